@@ -1,0 +1,37 @@
+"""The four bilateral controllers compared by the paper, behind one calling convention.
+
+========== ==================================================== ==================
+name       method                                               equations
+========== ==================================================== ==================
+proposed   NDOB composite (nonlinear, the paper's proposal)     (30), (37), (38), (27)
+baseline   nonlinear feedback linearisation                     (28), (27)
+mdob       modal-space linear DOB composite                     (13), (19), (20)
+wdob       workspace linear DOB composite                       (9), (12), (13)
+========== ==================================================== ==================
+"""
+
+from __future__ import annotations
+
+from .base import BilateralModel, Controller, FeedbackGains, Measurement
+from .mdob import MDOBComposite
+from .nfl import BaselineNFL
+from .proposed import ProposedNDOB
+from .wdob import WDOBComposite
+
+#: Registry: controller name → class. The order is the paper's (Figs. 5-8).
+CONTROLLERS = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}
+
+
+def build_controller(name: str, system, **options) -> Controller:
+    """Build controller ``name`` for ``system`` with the given options (gains, observer gains, ...)."""
+    try:
+        cls = CONTROLLERS[name]
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}") from None
+    if hasattr(cls, "from_system"):
+        return cls.from_system(system, **options)
+    return cls(system.master, system.slave, BilateralModel.of(system), **options)
+
+
+__all__ = ["CONTROLLERS", "build_controller", "BilateralModel", "Controller", "FeedbackGains", "Measurement",
+           "ProposedNDOB", "BaselineNFL", "MDOBComposite", "WDOBComposite"]

@@ -1,0 +1,91 @@
+"""What every controller sees and how it is called.
+
+A controller is a frozen parameter object. Its state is an explicit flat array
+(observer / filter states; empty for the baseline). Per tick it is called as a
+pure function::
+
+    tau_m, tau_s, state_dot, signals = controller.evaluate(state, meas, tm, ts)
+
+``tm``/``ts`` are the controller's own robot models evaluated at the measured
+joint states (:class:`~bilateral.robots.RobotTerms`), ``state_dot`` is the
+continuous-time derivative of the state (integrated with the plant in
+continuous mode, one forward-Euler step per tick in sampled mode) and
+``signals`` is a tuple of logged internal signals named by ``signal_names``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from ..robots.base import Robot, RobotTerms
+
+
+class Measurement(NamedTuple):
+    """Measured quantities at one instant."""
+
+    t: float
+    q_m: np.ndarray
+    qd_m: np.ndarray
+    q_s: np.ndarray
+    qd_s: np.ndarray
+    f_h: np.ndarray      #: measured operator contact force
+    f_e: np.ndarray      #: measured environment contact force
+    dfr_h: np.ndarray    #: d/dt f_h^r, feed-forward needed by F_F in (26) (NOTES item 4)
+    dfr_e: np.ndarray    #: d/dt f_e^r
+
+
+class BilateralModel(NamedTuple):
+    """The controller's knowledge of the scaling and the contact impedances of (3), (6)."""
+
+    alpha: float
+    beta: float
+    b_h: float
+    k_h: float
+    b_e: float
+    k_e: float
+    sigma: float   #: contact sign of eq. (1), shared with the plant
+
+    @classmethod
+    def of(cls, system) -> "BilateralModel":
+        return cls(system.alpha, system.beta, system.operator.damping_Ns_m, system.operator.stiffness_N_m,
+                   system.environment.damping_Ns_m, system.environment.stiffness_N_m, system.sigma)
+
+
+class FeedbackGains(NamedTuple):
+    """k_PD, k_PP, k_F of (13) and (28); Table 2 values by default."""
+
+    k_PD: float = 40.0
+    k_PP: float = 400.0
+    k_F: float = 20.0
+
+    def check(self) -> "FeedbackGains":
+        for key, v in self._asdict().items():
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{key} must be > 0 (got {v})")
+        return self
+
+
+class Controller(Protocol):
+    name: str
+    master: Robot
+    slave: Robot
+    signal_names: tuple[str, ...]
+
+    @property
+    def state_size(self) -> int: ...
+
+    def init(self, meas: Measurement, tm: RobotTerms, ts: RobotTerms) -> np.ndarray: ...
+
+    def evaluate(self, state: np.ndarray, meas: Measurement, tm: RobotTerms, ts: RobotTerms): ...
+
+
+def positive_vector(name: str, value, size: int) -> np.ndarray:
+    """A vector of ``size`` positive gains (a scalar is broadcast)."""
+    v = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    for i, x in enumerate(v):
+        if not (np.isfinite(x) and x > 0):
+            raise ValueError(f"{name}[{i}] must be > 0 (got {x})")
+    v.setflags(write=False)
+    return v

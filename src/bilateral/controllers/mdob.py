@@ -1,0 +1,106 @@
+"""Modal-space-DOB composite bilateral controller (peer method): (13), (19), (20), ``τ = Jᵀ f``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..robots.base import Robot
+from .base import BilateralModel, FeedbackGains, positive_vector
+from .ldob import ldob_derivative, ldob_estimate, ldob_init
+from .modal import from_modal, modal_inertia_blocks, task_space_inertia, to_modal
+from .nfl import tracking_errors
+
+
+def initial_modal_inertia_diagonals(system):
+    """Default nominal masses of the MDOB (NOTES item 2).
+
+    The diagonals of the modal blocks m̄_11, m̄_22 of (17) at the initial poses.
+    """
+    tm = system.master.terms(system.q_m0, np.zeros(system.master.n))
+    ts = system.slave.terms(system.q_s0, np.zeros(system.slave.n))
+    m11, _, _, m22 = modal_inertia_blocks(system.alpha, system.beta, task_space_inertia(tm), task_space_inertia(ts))
+    return np.diag(m11).copy(), np.diag(m22).copy()
+
+
+def mdob_modal_forces(gains: FeedbackGains, b_h, m_Xn, m_Fn, e_P, ed_P, e_F, fd_hat_X, fd_hat_F):
+    """Modal forces of the MDOB law, eq. (20) with C_P, C_F of eq. (13).
+
+    ``v_X = m̄_Xn C_P(s) x̃_X + f̂_dX``, ``v_F = m̄_Fn B_h⁻¹ K_F f̃_F + f̂_dF``;
+    then ``[f_m; f_s] = J_t⁻¹ [v_X; v_F]``.
+    """
+    v_X = m_Xn * (-gains.k_PP * e_P - gains.k_PD * ed_P) + fd_hat_X
+    v_F = m_Fn * (gains.k_F * e_F) / b_h + fd_hat_F
+    return v_X, v_F
+
+
+@dataclass(frozen=True)
+class MDOBComposite:
+    """MDOB-based composite bilateral controller.
+
+    State: the modal LDOB filter states ``w (2r)`` of (19), X channel first.
+
+    Parameters
+    ----------
+    nominal_masses_X, nominal_masses_F : diagonals of m̄_Xn, m̄_Fn in (18), kg.
+        :meth:`from_system` defaults them to the diagonals of m̄_11, m̄_22 at the
+        initial poses (NOTES item 2).
+    observer_gains : ḡ_1 … ḡ_2r of (19) (Table 2: 100); a scalar is broadcast.
+    initial_estimate : [f̂_dX(0); f̂_dF(0)], N (default 0).
+    """
+
+    master: Robot
+    slave: Robot
+    model: BilateralModel
+    nominal_masses_X: object
+    nominal_masses_F: object
+    gains: FeedbackGains = FeedbackGains()
+    observer_gains: object = 100.0
+    initial_estimate: object = 0.0
+    name: str = "mdob"
+    signal_names: tuple = ("f_hat_X", "f_hat_F")
+
+    def __post_init__(self):
+        self.gains.check()
+        r = self.master.r
+        object.__setattr__(self, "nominal_masses_X", positive_vector("nominal_masses_X", self.nominal_masses_X, r))
+        object.__setattr__(self, "nominal_masses_F", positive_vector("nominal_masses_F", self.nominal_masses_F, r))
+        object.__setattr__(self, "observer_gains", positive_vector("observer_gains", self.observer_gains, 2 * r))
+        object.__setattr__(self, "initial_estimate",
+                           np.broadcast_to(np.asarray(self.initial_estimate, float), (2 * r,)).copy())
+
+    @classmethod
+    def from_system(cls, system, nominal_masses_X="initial", nominal_masses_F="initial", **kw):
+        if isinstance(nominal_masses_X, str) or isinstance(nominal_masses_F, str):
+            dX, dF = initial_modal_inertia_diagonals(system)
+            nominal_masses_X = dX if isinstance(nominal_masses_X, str) else nominal_masses_X
+            nominal_masses_F = dF if isinstance(nominal_masses_F, str) else nominal_masses_F
+        return cls(system.master, system.slave, BilateralModel.of(system), nominal_masses_X, nominal_masses_F, **kw)
+
+    @property
+    def state_size(self) -> int:
+        return 2 * self.master.r
+
+    @property
+    def nominal_masses(self):
+        """m̄_n = diag[m̄_Xn, m̄_Fn] of (19), as a vector."""
+        return np.concatenate([self.nominal_masses_X, self.nominal_masses_F])
+
+    def _modal_velocity(self, meas, tm, ts):
+        return np.concatenate(to_modal(self.model.alpha, self.model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s))
+
+    def init(self, meas, tm, ts):
+        return ldob_init(self.observer_gains, self.nominal_masses, self._modal_velocity(meas, tm, ts),
+                         self.initial_estimate)
+
+    def evaluate(self, state, meas, tm, ts):
+        model, r, g, m_n = self.model, self.master.r, self.observer_gains, self.nominal_masses
+        xd_tilde = self._modal_velocity(meas, tm, ts)
+        fd_hat = ldob_estimate(state, g, m_n, xd_tilde)
+        e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+        v_X, v_F = mdob_modal_forces(self.gains, model.b_h, self.nominal_masses_X, self.nominal_masses_F,
+                                     e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
+        f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
+        state_dot = ldob_derivative(state, g, m_n, xd_tilde, np.concatenate([v_X, v_F]))
+        return tm.J.T @ f_m, ts.J.T @ f_s, state_dot, (fd_hat[:r], fd_hat[r:])

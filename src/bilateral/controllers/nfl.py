@@ -1,0 +1,119 @@
+"""Error dynamics of the proposed design, the torque map and the baseline NFL controller.
+
+Eqs. (24)-(28) of the paper. Everything here is shared by the baseline and the
+proposed (NDOB composite) controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..robots.base import Robot
+from .base import BilateralModel, FeedbackGains, Measurement
+
+
+def tracking_errors(model: BilateralModel, meas: Measurement, tm, ts):
+    """Position and force tracking errors, eq. (24), and ė_P of eq. (25).
+
+    Returns ``e_P = x_m − α x_s``, ``ė_P = J_m q̇_m − α J_s q̇_s``, ``e_F = f_h + β f_e``.
+    """
+    e_P = tm.x - model.alpha * ts.x
+    ed_P = tm.J @ meas.qd_m - model.alpha * (ts.J @ meas.qd_s)
+    e_F = meas.f_h + model.beta * meas.f_e
+    return e_P, ed_P, e_F
+
+
+def inverse_inertia_maps(tm, ts):
+    """``f1 = J_m M_m⁻¹`` and ``f2 = J_s M_s⁻¹`` of eq. (37) (r × n each)."""
+    f1 = np.linalg.solve(tm.M, tm.J.T).T   # M symmetric: (M⁻¹ Jᵀ)ᵀ = J M⁻¹
+    f2 = np.linalg.solve(ts.M, ts.J.T).T
+    return f1, f2
+
+
+def error_dynamics_terms(model: BilateralModel, meas: Measurement, tm, ts, f1, f2):
+    """The known nonlinear terms ``F_P`` of eq. (25) and ``F_F`` of eq. (26).
+
+    With ``b = σ Jᵀ f + C q̇ + G`` for each robot (σ = +1 is eq. (1) as printed)::
+
+        F_P = −f1 b_m + J̇_m q̇_m + α (f2 b_s − J̇_s q̇_s)
+        F_F = B_h (f1 b_m − J̇_m q̇_m) + β B_e (f2 b_s − J̇_s q̇_s)
+              + ḟ_h^r + β ḟ_e^r − K_h J_m q̇_m − β K_e J_s q̇_s
+    """
+    a, b = model.alpha, model.beta
+    free_m = f1 @ (model.sigma * (tm.J.T @ meas.f_h) + tm.Cqd + tm.G) - tm.Jdqd
+    free_s = f2 @ (model.sigma * (ts.J.T @ meas.f_e) + ts.Cqd + ts.G) - ts.Jdqd
+    F_P = -free_m + a * free_s
+    F_F = (model.b_h * free_m + b * model.b_e * free_s + meas.dfr_h + b * meas.dfr_e
+           - model.k_h * (tm.J @ meas.qd_m) - b * model.k_e * (ts.J @ meas.qd_s))
+    return F_P, F_F
+
+
+def task_acceleration_torque(terms, a):
+    """Joint torque τ whose task-space effect ``J M⁻¹ τ`` equals ``a``: ``τ = M J⁻¹ a``.
+
+    This is the inner part of eq. (27); it needs ``n = r`` and an invertible J
+    (NOTES item 5).
+    """
+    J = terms.J
+    if J.shape[0] != J.shape[1]:
+        raise ValueError(f"the torque map (27) needs n = r (got r = {J.shape[0]}, n = {J.shape[1]})")
+    return terms.M @ np.linalg.solve(J, a)
+
+
+def torque_map(model: BilateralModel, u_P, u_F, tm, ts):
+    """Real torques from the virtual controls, eq. (27).
+
+    Solves ``u_P = f1 τ_m − α f2 τ_s`` and ``u_F = −B_h f1 τ_m − β B_e f2 τ_s``::
+
+        τ_m = −M_m J_m⁻¹ (β B_e + α B_h)⁻¹ (α u_F − β B_e u_P)
+        τ_s = −M_s J_s⁻¹ (β B_e + α B_h)⁻¹ (B_h u_P + u_F)
+    """
+    a, b = model.alpha, model.beta
+    c = b * model.b_e + a * model.b_h
+    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c)
+    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c)
+    return tau_m, tau_s
+
+
+def baseline_virtual_controls(gains: FeedbackGains, F_P, F_F, e_P, ed_P, e_F):
+    """Baseline NFL virtual controls, eq. (28).
+
+    ``u_P0 = −F_P − K_PD ė_P − K_PP e_P``, ``u_F0 = −F_F − K_F e_F``.
+    """
+    u_P = -F_P - gains.k_PD * ed_P - gains.k_PP * e_P
+    u_F = -F_F - gains.k_F * e_F
+    return u_P, u_F
+
+
+@dataclass(frozen=True)
+class BaselineNFL:
+    """Baseline nonlinear feedback-linearising bilateral controller: (28) then (27).
+
+    Stateless. Parameters: the robots the controller assumes, the bilateral
+    model (scaling, contact impedances, contact sign) and the gains of Table 2.
+    """
+
+    master: Robot
+    slave: Robot
+    model: BilateralModel
+    gains: FeedbackGains = FeedbackGains()
+    name: str = "baseline"
+    signal_names: tuple = ()
+
+    def __post_init__(self):
+        self.gains.check()
+
+    state_size = 0
+
+    def init(self, meas, tm, ts):
+        return np.zeros(0)
+
+    def evaluate(self, state, meas, tm, ts):
+        e_P, ed_P, e_F = tracking_errors(self.model, meas, tm, ts)
+        f1, f2 = inverse_inertia_maps(tm, ts)
+        F_P, F_F = error_dynamics_terms(self.model, meas, tm, ts, f1, f2)
+        u_P, u_F = baseline_virtual_controls(self.gains, F_P, F_F, e_P, ed_P, e_F)
+        tau_m, tau_s = torque_map(self.model, u_P, u_F, tm, ts)
+        return tau_m, tau_s, state, ()

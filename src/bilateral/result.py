@@ -1,0 +1,81 @@
+"""The result of one simulation run: time, named signals, scenario and metadata."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+TRAJECTORY_FILE = "trajectory.csv"
+META_FILE = "result.json"
+
+
+@dataclass
+class Result:
+    """Time series of one run.
+
+    ``signals`` maps a signal name (``q_m``, ``x_s``, ``tau_m``, ``e_P``, ``d_hat_m``, ...)
+    to an array of shape (T, k); ``t`` has shape (T,). ``metadata`` holds the mode,
+    integration step, control rate, package version, controller, and the run's
+    status (``"completed"`` or ``"stopped"``) with the reason of an early stop.
+    """
+
+    t: np.ndarray
+    signals: dict
+    scenario: dict | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.signals[name]
+        except KeyError:
+            raise KeyError(f"no signal {name!r}; signals are {', '.join(self.signals)}") from None
+
+    @property
+    def completed(self) -> bool:
+        return self.metadata.get("status") == "completed"
+
+    @property
+    def stop_reason(self) -> str | None:
+        return self.metadata.get("stop_reason")
+
+    def columns(self) -> list[str]:
+        """CSV column names: ``t`` then ``<signal>_<i>`` (1-based)."""
+        return ["t"] + [f"{k}_{i + 1}" for k, v in self.signals.items() for i in range(v.shape[1])]
+
+    def table(self) -> np.ndarray:
+        """All signals side by side, (T, 1 + Σk), in :meth:`columns` order."""
+        return np.column_stack([self.t] + list(self.signals.values()))
+
+    def save(self, directory) -> Path:
+        """Write ``trajectory.csv`` and ``result.json`` into ``directory``."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        np.savetxt(d / TRAJECTORY_FILE, self.table(), delimiter=",", header=",".join(self.columns()),
+                   comments="", fmt="%.17g")
+        meta = {"metadata": self.metadata, "scenario": self.scenario,
+                "signals": {k: int(v.shape[1]) for k, v in self.signals.items()}}
+        (d / META_FILE).write_text(json.dumps(meta, indent=2, default=_jsonable))
+        return d
+
+    @classmethod
+    def load(cls, directory) -> "Result":
+        """Read a result written by :meth:`save`."""
+        d = Path(directory)
+        meta = json.loads((d / META_FILE).read_text())
+        data = np.loadtxt(d / TRAJECTORY_FILE, delimiter=",", skiprows=1, ndmin=2)
+        signals, col = {}, 1
+        for name, k in meta["signals"].items():
+            signals[name] = data[:, col:col + k]
+            col += k
+        return cls(data[:, 0], signals, meta.get("scenario"), meta.get("metadata", {}))
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"cannot store {type(o).__name__} in result.json")

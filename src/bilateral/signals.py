@@ -1,0 +1,103 @@
+"""Time profiles: exogenous forces f^r(t) of eq. (3) and disturbance torques d(t) of eq. (1).
+
+A profile is piecewise in time. Each piece holds from its ``start_s`` until the
+next piece starts and is, per component,
+
+    value(t) = offset + amplitude · sin(ω t + φ)
+
+(a constant piece has zero amplitude). Time derivatives are analytic, which the
+force-error dynamics (26) need for ḟ^r (NOTES item 4).
+
+Convention at a switching time: the profile is right-continuous, i.e. at
+exactly ``t = start_s`` the new piece already holds. The paper's Table 3 writes
+the pieces as (2, 4], (4, 6]; the two readings differ at isolated instants only,
+which an integrator never samples because it stops at every switching time
+(NOTES item 8) and evaluates each segment with the piece that holds inside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Piecewise:
+    """Piecewise sinusoid-plus-offset profile with k components.
+
+    Arrays have one row per piece: ``starts_s`` (P,), ``offset``, ``amplitude``,
+    ``omega_rad_s``, ``phase_rad`` (P, k). ``starts_s[0]`` must be 0 and starts
+    must increase strictly.
+    """
+
+    starts_s: np.ndarray
+    offset: np.ndarray
+    amplitude: np.ndarray
+    omega_rad_s: np.ndarray
+    phase_rad: np.ndarray
+
+    def __post_init__(self):
+        starts = np.atleast_1d(np.asarray(self.starts_s, dtype=float))
+        arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in
+                  (self.offset, self.amplitude, self.omega_rad_s, self.phase_rad)]
+        shape = arrays[0].shape
+        if any(a.shape != shape for a in arrays) or shape[0] != starts.size:
+            raise ValueError("profile: every piece needs offset, amplitude, frequency and phase of one length")
+        if starts[0] != 0.0 or np.any(np.diff(starts) <= 0):
+            raise ValueError("profile: the first piece must start at 0 s and starts must increase")
+        for a in arrays + [starts]:
+            if not np.all(np.isfinite(a)):
+                raise ValueError("profile: values must be finite")
+            a.setflags(write=False)
+        object.__setattr__(self, "starts_s", starts)
+        for name, a in zip(("offset", "amplitude", "omega_rad_s", "phase_rad"), arrays):
+            object.__setattr__(self, name, a)
+
+    # -- constructors -----------------------------------------------------
+
+    @classmethod
+    def constant(cls, value) -> "Piecewise":
+        """A profile that is ``value`` at all times."""
+        v = np.atleast_1d(np.asarray(value, dtype=float))
+        z = np.zeros_like(v)
+        return cls([0.0], [v], [z], [z], [z])
+
+    @classmethod
+    def from_pieces(cls, pieces) -> "Piecewise":
+        """From a list of ``(start_s, offset, amplitude, omega_rad_s, phase_rad)``."""
+        cols = list(zip(*pieces))
+        return cls(*(np.array(c, dtype=float) for c in cols))
+
+    # -- evaluation -------------------------------------------------------
+
+    @property
+    def size(self) -> int:
+        """Number of components k."""
+        return self.offset.shape[1]
+
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """Switching times (all starts after the first)."""
+        return self.starts_s[1:]
+
+    def piece_at(self, t: float) -> int:
+        """Index of the piece that holds at time t (right-continuous)."""
+        return int(np.searchsorted(self.starts_s, t, side="right") - 1)
+
+    def value(self, t: float, t_piece: float | None = None) -> np.ndarray:
+        """Value at time t using the piece that holds at ``t_piece`` (default: t)."""
+        i = self.piece_at(t if t_piece is None else t_piece)
+        return self.offset[i] + self.amplitude[i] * np.sin(self.omega_rad_s[i] * t + self.phase_rad[i])
+
+    def rate(self, t: float, t_piece: float | None = None) -> np.ndarray:
+        """Analytic time derivative at t (piece chosen as in :meth:`value`)."""
+        i = self.piece_at(t if t_piece is None else t_piece)
+        w = self.omega_rad_s[i]
+        return self.amplitude[i] * w * np.cos(w * t + self.phase_rad[i])
+
+    def values(self, t: np.ndarray) -> np.ndarray:
+        """Vectorised right-continuous evaluation on an array of times, (T, k)."""
+        t = np.asarray(t, dtype=float)
+        i = np.searchsorted(self.starts_s, t, side="right") - 1
+        return self.offset[i] + self.amplitude[i] * np.sin(self.omega_rad_s[i] * t[:, None] + self.phase_rad[i])

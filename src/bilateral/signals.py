@@ -8,11 +8,12 @@ next piece starts and is, per component,
 (a constant piece has zero amplitude). Time derivatives are analytic, which the
 force-error dynamics (26) need for ḟ^r (NOTES item 4).
 
-Convention at a switching time: the profile is right-continuous, i.e. at
-exactly ``t = start_s`` the new piece already holds. The paper's Table 3 writes
-the pieces as (2, 4], (4, 6]; the two readings differ at isolated instants only,
-which an integrator never samples because it stops at every switching time
-(NOTES item 8) and evaluates each segment with the piece that holds inside it.
+Convention at a switching time: a piece holds on ``(start_s, next start]``, as the
+paper's Table 3 writes them (``t ≤ 2``, ``2 < t ≤ 4``, ``4 < t ≤ 6``): at exactly a
+switching time the earlier piece still holds (left-continuous). This matches the
+phases of the metrics, which are closed on the right. The integrator never
+samples a profile across a jump: it stops at every switching time (NOTES item 8)
+and evaluates each segment with the piece that holds inside it.
 """
 
 from __future__ import annotations
@@ -82,8 +83,8 @@ class Piecewise:
         return self.starts_s[1:]
 
     def piece_at(self, t: float) -> int:
-        """Index of the piece that holds at time t (right-continuous)."""
-        return int(np.searchsorted(self.starts_s, t, side="right") - 1)
+        """Index of the piece that holds at time t (left-continuous, see the module docstring)."""
+        return max(int(np.searchsorted(self.starts_s, t, side="left")) - 1, 0)
 
     def value(self, t: float, t_piece: float | None = None) -> np.ndarray:
         """Value at time t using the piece that holds at ``t_piece`` (default: t)."""
@@ -97,7 +98,7 @@ class Piecewise:
         return self.amplitude[i] * w * np.cos(w * t + self.phase_rad[i])
 
     def values(self, t: np.ndarray) -> np.ndarray:
-        """Vectorised right-continuous evaluation on an array of times, (T, k)."""
+        """Vectorised evaluation on an array of times, (T, k)."""
         t = np.asarray(t, dtype=float)
-        i = np.searchsorted(self.starts_s, t, side="right") - 1
+        i = np.maximum(np.searchsorted(self.starts_s, t, side="left") - 1, 0)
         return self.offset[i] + self.amplitude[i] * np.sin(self.omega_rad_s[i] * t[:, None] + self.phase_rad[i])

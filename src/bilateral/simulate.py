@@ -261,25 +261,20 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     status, reason, t_stop = "completed", None, None
     wall0 = time.perf_counter()
     sampled = options.mode == "sampled"
-    period = 1.0 / (options.rate_hz if sampled else options.output_rate_hz)
+    rate = options.rate_hz if sampled else options.output_rate_hz
+    period = 1.0 / rate
     last = rows - 1
-
-    def piece_time(k):
-        # Right-continuous at every row but the last, which takes the piece before it.
-        return k * period if k < last else last * period - 0.5 * period
-
     with np.errstate(all="ignore"):
         try:
-            tm, ts, meas, ctm, cts = loop.measure(0.0, piece_time(0), y)
+            tm, ts, meas, ctm, cts = loop.measure(0.0, 0.0, y)
             c = np.asarray(controller.init(meas, ctm, cts), dtype=float)
             y = np.concatenate([y, c])
             for k in range(rows):
-                t = k * period
-                tp = piece_time(k)
+                t, t_next = k / rate, (k + 1) / rate    # exact on whole multiples of the period
                 if k > 0:
-                    tm, ts, meas, ctm, cts = loop.measure(t, tp, y)
+                    tm, ts, meas, ctm, cts = loop.measure(t, t, y)
                 tau_m, tau_s, cdot, sig = controller.evaluate(y[loop.n_plant:], meas, ctm, cts)
-                rec.record(t, tp, y, tau_m, tau_s, meas, tm, ts, sig)
+                rec.record(t, t, y, tau_m, tau_s, meas, tm, ts, sig)
                 if k == last:
                     break
                 if progress is not None and k % 200 == 0:
@@ -287,12 +282,12 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                 if sampled:
                     c_next = y[loop.n_plant:] + period * cdot            # forward Euler, once per tick
                     yp = _integrate(lambda tq: loop.open_loop(tq, tau_m, tau_s), y[:loop.n_plant],
-                                    t, t + period, breaks, options.max_step_s)
+                                    t, t_next, breaks, options.max_step_s)
                     y = np.concatenate([yp, c_next])
                 else:
-                    y = _integrate(loop.closed_loop, y, t, t + period, breaks, options.max_step_s)
+                    y = _integrate(loop.closed_loop, y, t, t_next, breaks, options.max_step_s)
                 if not np.all(np.isfinite(y)):
-                    raise _Stop(t + period, "the state became non-finite")
+                    raise _Stop(t_next, "the state became non-finite")
         except _Stop as stop:
             status, reason, t_stop = "stopped", f"t = {stop.t:.4f} s: {stop.reason}", stop.t
         except np.linalg.LinAlgError as err:

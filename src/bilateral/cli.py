@@ -1,0 +1,122 @@
+"""Command line: ``bilateral reproduce``, ``bilateral run``, ``bilateral scenarios``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+from .controllers import CONTROLLERS
+from .scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
+from .simulate import MODES
+
+
+def _positive(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="bilateral", description="Nonlinear bilateral teleoperation control.")
+    p.add_argument("--version", action="version", version=f"bilateral {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp):
+        sp.add_argument("--mode", choices=MODES, help="continuous (default of the scenario) or sampled")
+        sp.add_argument("--rate-hz", type=_positive, help="controller rate in sampled mode")
+        sp.add_argument("--no-figures", action="store_true", help="skip the figures")
+
+    rp = sub.add_parser("reproduce", help="run the paper's study with all four controllers and check its claims")
+    rp.add_argument("--out", default="results", help="output directory (default: results)")
+    rp.add_argument("--anchor", choices=("initial", "origin"),
+                    help="spring anchor of eq. (3) for operator and environment (NOTES item 1)")
+    common(rp)
+
+    run = sub.add_parser("run", help="run any scenario file")
+    run.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
+    run.add_argument("--controller", action="append", choices=list(CONTROLLERS),
+                     help="controller to run (repeatable; default: the scenario's controllers.run)")
+    run.add_argument("--out", help="output directory (default: results/<scenario name>)")
+    common(run)
+
+    sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
+    sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
+    return p
+
+
+def _overrides(args):
+    o = {}
+    if getattr(args, "mode", None):
+        o["simulation.mode"] = args.mode
+    if getattr(args, "rate_hz", None):
+        o["simulation.rate_hz"] = args.rate_hz
+        if not args.mode:
+            o["simulation.mode"] = "sampled"
+    if getattr(args, "anchor", None):
+        o["operator.anchor"] = o["environment.anchor"] = args.anchor
+    return o
+
+
+def _report(study, out, claims):
+    from .study import format_metrics_table
+    sc = study.scenario
+    opt = sc.options
+    mode = f"sampled at {opt.rate_hz:g} Hz" if opt.mode == "sampled" else f"continuous (RK4, step ≤ {opt.max_step_s:g} s)"
+    print(f"\nscenario {sc.name}: {mode}")
+    print(format_metrics_table(study))
+    if claims:
+        print("\nclaims of the paper (Section 5.3, Theorems 2-4):")
+        for c in study.claims:
+            print("  " + c.line())
+    stopped = {n: r for n, r in study.results.items() if not r.completed}
+    print(f"\nwrote {out}/<controller>/trajectory.csv, {out}/metrics.json"
+          + (f" and {len(study.figures)} figures" if study.figures else ""))
+    for n, r in stopped.items():
+        print(f"run {n} stopped early at {r.stop_reason}", file=sys.stderr)
+    return 0 if not stopped else 1
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "scenarios":
+            if args.name:
+                data, path = read_scenario_data(args.name)
+                print(Path(path).read_text(), end="")
+            else:
+                for n in shipped_scenarios():
+                    print(n)
+            return 0
+        from .study import run_study
+        t0 = time.perf_counter()
+        if args.command == "reproduce":
+            scenario = load_scenario("paper", _overrides(args))
+            study = run_study(scenario, None, args.out, figures=not args.no_figures, claims=True)
+            code = _report(study, args.out, True)
+        else:
+            scenario = load_scenario(args.scenario, _overrides(args))
+            out = args.out or str(Path("results") / scenario.name)
+            study = run_study(scenario, args.controller, out, figures=not args.no_figures)
+            code = _report(study, out, False)
+        print(f"total wall time {time.perf_counter() - t0:.1f} s")
+        return code
+    except ScenarioError as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("bilateral: interrupted", file=sys.stderr)
+        return 130
+    except OSError as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""Per-phase metrics: pure functions of a :class:`~bilateral.result.Result`.
+
+For each phase ``(start, end]`` (the first phase of a run includes t = 0):
+
+- ``e_P_rms``, ``e_P_max``: RMS and max of ‖e_P‖ (m) over the phase;
+- ``e_P_tail_rms``, ``e_P_tail_max``: the same over its last ``tail_s`` seconds;
+- ``e_P_end``: ‖e_P‖ at the phase end; likewise ``e_F_*`` (N);
+- ``tau_m_peak``, ``tau_s_peak``: peak |τ| over joints and the phase (N·m);
+- where the controller has an NDOB: ``d_err_m_*``, ``d_err_s_*`` for ‖d̂ − d‖ (N·m).
+
+A phase the run did not reach (it stopped earlier) has ``None`` values and
+``covered_s`` tells how much of it was simulated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TAIL_S = 1.0
+
+
+def _stats(prefix, values, tail):
+    if values.size == 0:
+        return {f"{prefix}_{k}": None for k in ("rms", "max", "tail_rms", "tail_max", "end")}
+    v, vt = values, values[tail]
+    return {f"{prefix}_rms": float(np.sqrt(np.mean(v ** 2))), f"{prefix}_max": float(v.max()),
+            f"{prefix}_tail_rms": float(np.sqrt(np.mean(vt ** 2))) if vt.size else None,
+            f"{prefix}_tail_max": float(vt.max()) if vt.size else None, f"{prefix}_end": float(v[-1])}
+
+
+def phase_window(t, start_s, end_s):
+    """Boolean mask of the rows in ``(start_s, end_s]`` (``[0, end_s]`` for a phase starting at 0)."""
+    lo = (t >= start_s) if start_s <= 0 else (t > start_s + 1e-12)
+    return lo & (t <= end_s + 1e-12)
+
+
+def phase_metrics(result, start_s, end_s, tail_s=TAIL_S) -> dict:
+    """Metrics of one phase (see the module docstring)."""
+    t = result.t
+    sel = phase_window(t, start_s, end_s)
+    tail = t[sel] > end_s - tail_s + 1e-12
+    out = {"covered_s": float(t[sel][-1] - start_s) if sel.any() else 0.0}
+    out.update(_stats("e_P", np.linalg.norm(result["e_P"][sel], axis=1), tail))
+    out.update(_stats("e_F", np.linalg.norm(result["e_F"][sel], axis=1), tail))
+    for side in ("m", "s"):
+        tau = np.abs(result[f"tau_{side}"][sel])
+        out[f"tau_{side}_peak"] = float(tau.max()) if tau.size else None
+    for side in ("m", "s"):
+        if f"d_hat_{side}" in result.signals:
+            err = np.linalg.norm(result[f"d_hat_{side}"][sel] - result[f"d_{side}"][sel], axis=1)
+            out.update(_stats(f"d_err_{side}", err, tail))
+    return out
+
+
+def run_metrics(result, phases, tail_s=TAIL_S) -> dict:
+    """``{phase name: phase metrics}`` for every phase of a scenario."""
+    return {p.name: phase_metrics(result, p.start_s, p.end_s, tail_s) for p in phases}

@@ -1,0 +1,140 @@
+"""Figures like the paper's Figs. 5-8, plus error norms on a log scale.
+
+Functions of Results only; each returns the saved path. The four controllers are
+overlaid in the paper's line styles: proposed solid, MDOB dashed, WDOB dotted,
+baseline dash-dot.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+STYLES = {"proposed": dict(ls="-", color="C3", label="proposed"),
+          "mdob": dict(ls="--", color="C0", label="MDOB"),
+          "wdob": dict(ls=":", color="C2", label="WDOB"),
+          "baseline": dict(ls="-.", color="k", label="baseline NFL")}
+AXES = "xyz"
+
+
+def _style(name):
+    return STYLES.get(name, dict(ls="-", label=name))
+
+
+def _phase_lines(ax, phases):
+    for p in phases[1:]:
+        ax.axvline(p.start_s, color="0.8", lw=0.8, zorder=0)
+
+
+def _grid(results, rows, phases, path, title):
+    """rows: list of (signal, component label format, y label); one column per component."""
+    ncol = max(next(iter(results.values()))[sig].shape[1] for sig, _, _ in rows)
+    fig, axs = plt.subplots(len(rows), ncol, figsize=(5.2 * ncol, 2.4 * len(rows)), sharex=True, squeeze=False)
+    for i, (sig, label, unit) in enumerate(rows):
+        for j in range(ncol):
+            ax = axs[i, j]
+            for name, res in results.items():
+                if j < res[sig].shape[1]:
+                    ax.plot(res.t, res[sig][:, j], lw=1.2, **_style(name))
+            ax.set_ylabel(f"{label.format(j=j + 1, a=AXES[j] if j < 3 else j + 1)} [{unit}]")
+            _phase_lines(ax, phases)
+            ax.grid(alpha=0.3)
+    for ax in axs[-1]:
+        ax.set_xlabel("t [s]")
+    axs[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_positions(results, phases, path):
+    """Fig. 5: end-effector positions of master and slave and the position error."""
+    return _grid(results, [("x_m", "master {a}", "m"), ("x_s", "slave {a}", "m"), ("e_P", "e_P {a}", "m")],
+                 phases, path, "End-effector positions and position tracking error (cf. Fig. 5)")
+
+
+def plot_forces(results, phases, path):
+    """Fig. 7: operator and environment forces and the force error."""
+    return _grid(results, [("f_h", "f_h {a}", "N"), ("f_e", "f_e {a}", "N"), ("e_F", "e_F {a}", "N")],
+                 phases, path, "Contact forces and force tracking error (cf. Fig. 7)")
+
+
+def plot_torques(results, phases, path):
+    """Fig. 8: joint torques of master and slave."""
+    return _grid(results, [("tau_m", "τ_m{j}", "N·m"), ("tau_s", "τ_s{j}", "N·m")],
+                 phases, path, "Control torques (cf. Fig. 8)")
+
+
+def plot_trajectories(results, phases, path):
+    """Fig. 6: master (solid) and slave (dotted) paths per phase and controller (plane of axes 1-2)."""
+    from .metrics import phase_window
+    names = list(results)
+    fig, axs = plt.subplots(len(phases), len(names), figsize=(3.2 * len(names), 3.0 * len(phases)),
+                            squeeze=False)
+    for i, p in enumerate(phases):
+        for j, name in enumerate(names):
+            res, ax = results[name], axs[i, j]
+            sel = phase_window(res.t, p.start_s, p.end_s)
+            if sel.any():
+                ax.plot(res["x_m"][sel, 0], res["x_m"][sel, 1], "-", color="C3", lw=1.2, label="master")
+                ax.plot(res["x_s"][sel, 0], res["x_s"][sel, 1], ":", color="k", lw=1.4, label="slave")
+            else:
+                ax.text(0.5, 0.5, "not reached", ha="center", va="center", transform=ax.transAxes)
+            ax.set_title(f"{_style(name)['label']}: {p.name}", fontsize=9)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(alpha=0.3)
+            if i == len(phases) - 1:
+                ax.set_xlabel("x [m]")
+            if j == 0:
+                ax.set_ylabel("y [m]")
+    axs[0, 0].legend(fontsize=8)
+    fig.suptitle("Master and slave end-effector paths (cf. Fig. 6)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_error_norms(results, phases, path):
+    """‖e_P‖, ‖e_F‖ and the NDOB error ‖d̂ − d‖ on a log scale: convergence versus bounded regions."""
+    fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    floor = 1e-14
+    for name, res in results.items():
+        st = _style(name)
+        axs[0].semilogy(res.t, np.maximum(np.linalg.norm(res["e_P"], axis=1), floor), lw=1.2, **st)
+        axs[1].semilogy(res.t, np.maximum(np.linalg.norm(res["e_F"], axis=1), floor), lw=1.2, **st)
+        for side, ls in (("m", "-"), ("s", "--")):
+            if f"d_hat_{side}" in res.signals:
+                err = np.linalg.norm(res[f"d_hat_{side}"] - res[f"d_{side}"], axis=1)
+                axs[2].semilogy(res.t, np.maximum(err, floor), ls, lw=1.2,
+                                label=f"{st['label']} {'master' if side == 'm' else 'slave'}")
+    for ax, lab in zip(axs, ("‖e_P‖ [m]", "‖e_F‖ [N]", "‖d̂ − d‖ [N·m]")):
+        ax.set_ylabel(lab)
+        _phase_lines(ax, phases)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="upper right")
+    axs[-1].set_xlabel("t [s]")
+    fig.suptitle("Tracking and estimation errors (log scale)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+FIGURES = {"fig5_positions.png": plot_positions, "fig6_trajectories.png": plot_trajectories,
+           "fig7_forces.png": plot_forces, "fig8_torques.png": plot_torques,
+           "error_norms.png": plot_error_norms}
+
+
+def plot_all(results: dict, phases, directory) -> list[Path]:
+    """Write every figure of :data:`FIGURES` into ``directory``."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    return [fn(results, list(phases), d / fname) for fname, fn in FIGURES.items()]

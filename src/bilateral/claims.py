@@ -177,7 +177,9 @@ def check_claims(scenario, results: dict, metrics: dict) -> list[Claim]:
 def _theorem2(scenario, result, phase):
     """Eq. (32) with constant d: ``e_d(t) = e_d(t₀) e^{−L (t − t₀)}`` on the phase start window."""
     text = "NDOB error obeys (32) with constant disturbances and vanishes"
-    if result is None or result.t[-1] < phase.start_s + THEOREM_WINDOW_S:
+    if result is None or "d_hat_m" not in result.signals:
+        return Claim("Theorem 2", text, None, "no NDOB estimates in the proposed run")
+    if result.t[-1] < phase.start_s + THEOREM_WINDOW_S:
         return Claim("Theorem 2", text, None, "phase not reached")
     ctl = scenario.controller("proposed")
     t = result.t

@@ -1,0 +1,174 @@
+"""The simulator on the paper scenario: analytic error dynamics, convergence, modes, stops."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from bilateral.result import Result
+from bilateral.scenario import load_scenario, parse_scenario, read_scenario_data
+from bilateral.simulate import SimulationOptions, _segments, simulate
+
+
+def scenario_with(**overrides):
+    data, src = read_scenario_data("paper")
+    data = copy.deepcopy(data)
+    for key, value in overrides.items():
+        d = data
+        *parents, last = key.split("__")
+        for p in parents:
+            d = d[p]
+        d[last] = value
+    return parse_scenario(data, src)
+
+
+@pytest.mark.parametrize("name", ["proposed", "baseline"])
+def test_disturbance_free_errors_follow_the_analytic_solution(paper_study, name):
+    """On [0, 2): e_F(t) = e_F(0) e^{−k_F t}, e_P(t) = e_P(0)(1 + 20 t) e^{−20 t} (k_PD = 40, k_PP = 400)."""
+    res = paper_study.results[name]
+    sel = res.t < 2.0
+    t = res.t[sel][:, None]
+    e_P, e_F = res["e_P"][sel], res["e_F"][sel]
+    np.testing.assert_allclose(e_F, e_F[0] * np.exp(-20.0 * t), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(e_P, e_P[0] * (1 + 20 * t) * np.exp(-20 * t), rtol=0, atol=1e-8)
+    assert np.abs(e_P[0]).max() > 0.05 and np.abs(e_F[0]).max() > 5   # the check is not vacuous
+
+
+def test_ndob_error_matches_the_analytic_solution_of_eq32(paper_study, paper):
+    """ė_d = −L e_d − ḋ solved in closed form for the Table 3 disturbances (with the jumps)."""
+    res = paper_study.results["proposed"]
+    t = res.t
+    for side, a, b, c in (("m", np.array([10.0, 10.0]), np.array([-5.0, 5.0]), 10.0),
+                          ("s", np.array([20.0, 20.0]), np.array([-10.0, 10.0]), 20.0)):
+        L, w = 100.0, 2.0
+        e_sim = res[f"d_hat_{side}"] - res[f"d_{side}"]
+
+        def particular(tt):      # e_p for ḋ = b w cos(w t)
+            A = -b * w * L / (L ** 2 + w ** 2)
+            B = -b * w ** 2 / (L ** 2 + w ** 2)
+            return A * np.cos(w * tt) + B * np.sin(w * tt)
+        e2 = -(a + b * np.sin(2 * w))                      # jump of d at t = 2⁺ (d̂ is continuous)
+        pred = np.zeros_like(e_sim)
+        mid = (t > 2) & (t <= 4)
+        tt = t[mid][:, None]
+        pred[mid] = particular(tt) + (e2 - particular(2.0)) * np.exp(-L * (tt - 2))
+        e4 = particular(4.0) + (e2 - particular(2.0)) * np.exp(-L * 2.0)
+        e4p = e4 - (c - (a + b * np.sin(4 * w)))           # jump at t = 4⁺
+        late = t > 4
+        pred[late] = e4p * np.exp(-L * (t[late][:, None] - 4))
+        assert np.abs(pred).max() > 10
+        # RK4 at h = 1 ms with L = 100: a few 1e-7 of the jump size right after a jump
+        np.testing.assert_allclose(e_sim, pred, rtol=0, atol=1e-6 * np.abs(pred).max())
+
+
+def test_halving_the_step_changes_trajectories_by_less_than_1e_7(paper):
+    for name in paper.run:
+        ctl = paper.controller(name)
+        runs = [simulate(paper.system, ctl, SimulationOptions(max_step_s=h)) for h in (1e-3, 5e-4)]
+        assert all(r.completed for r in runs)
+        diff = max(np.abs(runs[0][k] - runs[1][k]).max() for k in ("x_m", "x_s"))
+        assert diff < 1e-7, (name, diff)
+
+
+def test_integration_is_fourth_order_and_lands_on_switching_times():
+    """A switching time off the output grid (2.0005 s): the error still falls as h⁴ (a smeared jump gives h¹)."""
+    sc = scenario_with(master__disturbance=[
+        {"start_s": 0.0, "kind": "constant", "value": [0.0, 0.0]},
+        {"start_s": 0.2005, "kind": "constant", "value": [15.0, -10.0]}],
+        simulation__duration_s=0.4, phases=[])
+    assert _segments(0.200, 0.201, [0.2005]) == [(0.200, 0.2005), (0.2005, 0.201)]
+    ctl = sc.controller("proposed")
+    runs = {h: simulate(sc.system, ctl, SimulationOptions(duration_s=0.4, max_step_s=h))
+            for h in (1e-3, 5e-4, 2.5e-4)}
+    e1 = np.abs(runs[1e-3]["x_s"] - runs[2.5e-4]["x_s"]).max()
+    e2 = np.abs(runs[5e-4]["x_s"] - runs[2.5e-4]["x_s"]).max()
+    assert e1 / e2 > 10     # 4th order: (2⁴ − 1)/(1 − 2⁻⁴)... ≈ 17; 1st order would give ≈ 3
+
+
+def test_sampled_mode_holds_torques_and_steps_the_observer_with_forward_euler(paper):
+    from bilateral.controllers.ndob import ndob_derivative
+    ctl = paper.controller("proposed")
+    rate = 500.0
+    res = simulate(paper.system, ctl, SimulationOptions(mode="sampled", rate_hz=rate, duration_s=3.0))
+    assert res.completed and res.metadata["rate_hz"] == rate
+    np.testing.assert_allclose(np.diff(res.t), 1 / rate, rtol=1e-9)
+    m = paper.system.master
+    L = ctl.observer_gains_master
+    # z_k = d̂_k − p_k; z_{k+1} = z_k + T ż(z_k, measurements at tick k, τ_k)
+    for k in (10, 700, 1000, 1200):
+        tm_k = m.terms(res["q_m"][k], res["qd_m"][k])
+        tm_k1 = m.terms(res["q_m"][k + 1], res["qd_m"][k + 1])
+        z_k = res["d_hat_m"][k] + L * (tm_k.M @ res["qd_m"][k])
+        z_k1 = res["d_hat_m"][k + 1] + L * (tm_k1.M @ res["qd_m"][k + 1])
+        zdot = ndob_derivative(res["d_hat_m"][k], L, tm_k, res["tau_m"][k], res["f_h"][k], paper.system.sigma)
+        np.testing.assert_allclose(z_k1, z_k + zdot / rate, rtol=1e-10, atol=1e-9)
+
+
+def test_sampled_mode_approaches_continuous_as_the_rate_grows(paper):
+    ctl = paper.controller("proposed")
+    cont = simulate(paper.system, ctl, SimulationOptions(duration_s=3.0))
+    errs = []
+    for rate in (500.0, 5000.0):
+        res = simulate(paper.system, ctl, SimulationOptions(mode="sampled", rate_hz=rate, duration_s=3.0))
+        common = np.intersect1d(np.round(res.t, 9), np.round(cont.t, 9))
+        a = res["x_s"][np.isin(np.round(res.t, 9), common)]
+        b = cont["x_s"][np.isin(np.round(cont.t, 9), common)]
+        errs.append(np.abs(a - b).max())
+    assert errs[1] < errs[0] / 5, errs
+
+
+def test_literal_anchor_stops_at_the_singularity_and_keeps_the_rows():
+    sc = load_scenario("paper", {"operator.anchor": "origin", "environment.anchor": "origin"})
+    for name in sc.run:
+        res = simulate(sc.system, sc.controller(name), sc.options)
+        assert not res.completed
+        assert "singular" in res.stop_reason and "Jacobian" in res.stop_reason
+        assert res.t[-1] < 1.3 and len(res.t) > 10
+        assert all(np.all(np.isfinite(v)) for v in res.signals.values())
+        # the rows end at the detection time
+        assert abs(res.metadata["stop_time_s"] - res.t[-1]) < 1e-12
+
+
+def test_runaway_joint_speed_stops_the_run(paper):
+    res = simulate(paper.system, paper.controller("baseline"), SimulationOptions(max_joint_speed_rad_s=0.2))
+    assert not res.completed and "runaway" in res.stop_reason and "rad/s" in res.stop_reason
+
+
+def test_non_finite_state_stops_the_run(paper):
+    class Broken:
+        """A controller that returns NaN torques after 0.1 s."""
+        name, signal_names, state_size = "broken", (), 0
+
+        def __init__(self, inner):
+            self.inner, self.master, self.slave = inner, inner.master, inner.slave
+
+        def init(self, *a):
+            return np.zeros(0)
+
+        def evaluate(self, state, meas, tm, ts):
+            tau_m, tau_s, sd, sig = self.inner.evaluate(state, meas, tm, ts)
+            if meas.t > 0.1:
+                tau_m = tau_m * np.nan
+            return tau_m, tau_s, sd, sig
+
+    res = simulate(paper.system, Broken(paper.controller("baseline")), SimulationOptions(duration_s=1.0))
+    assert not res.completed and "non-finite" in res.stop_reason
+    assert 0.09 < res.t[-1] <= 0.101
+    assert all(np.all(np.isfinite(v)) for v in res.signals.values())
+
+
+def test_result_saves_and_loads(tmp_path, paper):
+    res = simulate(paper.system, paper.controller("proposed"), SimulationOptions(duration_s=0.2),
+                   scenario=paper.data)
+    res.save(tmp_path / "run")
+    back = Result.load(tmp_path / "run")
+    np.testing.assert_array_equal(back.t, res.t)
+    for k in res.signals:
+        np.testing.assert_array_equal(back[k], res[k])
+    assert back.metadata["mode"] == "continuous" and back.metadata["version"]
+    assert back.scenario["system"]["beta"] == 0.5
+    header = (tmp_path / "run" / "trajectory.csv").read_text().splitlines()[0].split(",")
+    for col in ("t", "q_m_1", "q_s_2", "x_m_1", "x_s_2", "f_h_1", "f_e_2", "tau_m_1", "tau_s_2", "e_P_1",
+                "e_F_2", "d_m_1", "d_s_2", "d_hat_m_1", "d_hat_s_2"):
+        assert col in header
+    assert res.t[0] == 0.0 and res.t[-1] == pytest.approx(0.2) and len(res.t) == 201

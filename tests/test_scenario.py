@@ -60,6 +60,9 @@ def test_every_notes_default_is_a_visible_key(data):
     (lambda d: d["operator"].__setitem__("anchor", "base"), "operator.anchor must be one of"),
     (lambda d: d.pop("slave"), "slave is required"),
     (lambda d: d["simulation"].__setitem__("output_rate_hz", 7.3), "whole number of ticks"),
+    (lambda d: d["simulation"].__setitem__("duration_s", float("inf")), "simulation.duration_s must be finite"),
+    (lambda d: d["slave"].__setitem__("initial_joint_angles_deg", [60.0, 0.0]),
+     "slave.initial_joint_angles_deg is a singular pose"),
 ])
 def test_mistakes_name_the_key(data, edit, message):
     edit(data)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .controllers import CONTROLLERS, FeedbackGains, build_controller
 from .interaction import ANCHORS, CONTACT_SIGNS, Contact
-from .robots import Planar2Link
+from .robots import Planar2Link, smallest_singular_value
 from .signals import Piecewise
 from .simulate import FORCE_RATE_SOURCES, MODES, SimulationOptions
 from .system import TeleoperationSystem
@@ -58,7 +58,10 @@ class Scenario:
         """Build controller ``name`` with this scenario's settings for it."""
         if name not in CONTROLLERS:
             raise ScenarioError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}")
-        return build_controller(name, self.system, **self.controller_options.get(name, {}))
+        try:
+            return build_controller(name, self.system, **self.controller_options.get(name, {}))
+        except (ValueError, np.linalg.LinAlgError) as err:
+            raise ScenarioError(f"controllers.{name}: {err}") from None
 
 
 # -- a small validating reader -------------------------------------------------
@@ -273,6 +276,11 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         t.finish()
         robots[side] = (robot, q0, qd0, dist)
     (m, q_m0, qd_m0, d_m), (s, q_s0, qd_s0, d_s) = robots["master"], robots["slave"]
+    for side, (robot, q0, _, _) in robots.items():
+        sv = smallest_singular_value(robot.J(q0))
+        if sv < options.min_singular_value:
+            raise ScenarioError(f"{side}.initial_joint_angles_deg is a singular pose (smallest singular value of J "
+                                f"{sv:.3g} < simulation.min_singular_value {options.min_singular_value:g})")
     if m.r != s.r:
         raise ScenarioError(f"master and slave task spaces differ (r = {m.r} and {s.r})")
     contacts = {}

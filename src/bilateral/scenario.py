@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .controllers import CONTROLLERS, FeedbackGains, build_controller
+from .controllers import CONTROLLERS, NULL_SPACE_DAMPING, NULL_SPACE_STIFFNESS, FeedbackGains, build_controller
 from .interaction import ANCHORS, CONTACT_SIGNS, Contact
 from .robots import Planar2Link, smallest_singular_value
 from .signals import Piecewise
@@ -183,15 +183,31 @@ def _profile(tables, size, where, default_zero=True):
     return Piecewise.from_pieces(pieces)
 
 
-ROBOT_MODELS = ("planar2link",)
+ROBOT_MODELS = ("planar2link", "urdf")
 
 
-def _robot(t: _Table, side):
+def _robot(t: _Table, side, base_dir):
     model = t.string("model", "planar2link", ROBOT_MODELS)
     if model == "planar2link":
         robot = Planar2Link(tuple(t.vector("masses_kg", length=2, gt=0)),
                             tuple(t.vector("lengths_m", length=2, gt=0)),
                             t.number("gravity_m_s2", 9.81, ge=0), name=side)
+    else:
+        from .robots.urdf import TASK_AXES, MissingExtra, URDFRobot, resolve_urdf
+        urdf = t.string("urdf")
+        frame = t.string("end_effector_frame", "ee")
+        axes = t.string("task_axes", "xyz", TASK_AXES)
+        gravity = t.vector("gravity_m_s2", [0.0, 0.0, -9.81], length=3)
+        try:
+            path = resolve_urdf(urdf, base_dir)
+        except FileNotFoundError as err:
+            raise ScenarioError(f"{t.key('urdf')}: {err}") from None
+        try:
+            robot = URDFRobot(path, frame, axes, gravity, name=side)
+        except MissingExtra as err:
+            raise ScenarioError(f"{t.path}: {err}") from None
+        except ValueError as err:
+            raise ScenarioError(f"{t.path}: {err}") from None
     q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n))
     qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n))
     return robot, q0, qd0
@@ -243,6 +259,7 @@ def _controller_options(name, t: _Table, n_m, n_s, r):
 def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     """Validate a scenario given as a dict (the parsed TOML) and build it."""
     top = _Table(data, "")
+    base_dir = Path(source).parent if source != "<dict>" else None
     name = top.string("name", Path(source).stem if source != "<dict>" else "scenario")
     description = top.string("description", "")
 
@@ -271,7 +288,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     robots = {}
     for side in ("master", "slave"):
         t = top.table(side, required=True)
-        robot, q0, qd0 = _robot(t, side)
+        robot, q0, qd0 = _robot(t, side, base_dir)
         dist = _profile(t.tables("disturbance"), robot.n, t.key("disturbance"))
         t.finish()
         robots[side] = (robot, q0, qd0, dist)
@@ -296,7 +313,10 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     for i, x in enumerate(run):
         if x not in CONTROLLERS:
             raise ScenarioError(f"controllers.run[{i}] must be one of {', '.join(CONTROLLERS)} (got {x!r})")
-    controller_options = {name: _controller_options(name, ct.table(name), m.n, s.n, m.r) for name in CONTROLLERS}
+    null_space = dict(null_space_stiffness=ct.number("null_space_stiffness_Nm_rad", NULL_SPACE_STIFFNESS, ge=0),
+                      null_space_damping=ct.number("null_space_damping_Nms_rad", NULL_SPACE_DAMPING, ge=0))
+    controller_options = {name: dict(_controller_options(name, ct.table(name), m.n, s.n, m.r), **null_space)
+                          for name in CONTROLLERS}
     ct.finish()
 
     phases = []

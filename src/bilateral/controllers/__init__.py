@@ -12,7 +12,8 @@ wdob       workspace linear DOB composite                       (9), (12), (13)
 
 from __future__ import annotations
 
-from .base import BilateralModel, Controller, FeedbackGains, Measurement
+from .base import (NULL_SPACE_DAMPING, NULL_SPACE_STIFFNESS, BilateralModel, Controller, FeedbackGains,
+                   Measurement, NullSpacePosture, default_postures)
 from .mdob import MDOBComposite
 from .nfl import BaselineNFL
 from .proposed import ProposedNDOB
@@ -22,16 +23,25 @@ from .wdob import WDOBComposite
 CONTROLLERS = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}
 
 
-def build_controller(name: str, system, **options) -> Controller:
-    """Build controller ``name`` for ``system`` with the given options (gains, observer gains, ...)."""
+def build_controller(name: str, system, *, null_space_stiffness=NULL_SPACE_STIFFNESS,
+                     null_space_damping=NULL_SPACE_DAMPING, **options) -> Controller:
+    """Build controller ``name`` for ``system`` with the given options (gains, observer gains, ...).
+
+    Redundant robots (n > r) get a null-space posture controller with the given
+    gains, resting at their initial posture, unless ``posture_master`` /
+    ``posture_slave`` are passed explicitly.
+    """
     try:
         cls = CONTROLLERS[name]
     except KeyError:
         raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}") from None
+    pm, ps = default_postures(system, null_space_stiffness, null_space_damping)
+    options.setdefault("posture_master", pm)
+    options.setdefault("posture_slave", ps)
     if hasattr(cls, "from_system"):
         return cls.from_system(system, **options)
     return cls(system.master, system.slave, BilateralModel.of(system), **options)
 
 
-__all__ = ["CONTROLLERS", "build_controller", "BilateralModel", "Controller", "FeedbackGains", "Measurement",
+__all__ = ["CONTROLLERS", "build_controller", "BilateralModel", "Controller", "FeedbackGains", "Measurement", "NullSpacePosture",
            "ProposedNDOB", "BaselineNFL", "MDOBComposite", "WDOBComposite"]

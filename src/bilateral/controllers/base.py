@@ -67,6 +67,40 @@ class FeedbackGains(NamedTuple):
         return self
 
 
+class NullSpacePosture(NamedTuple):
+    """Null-space posture controller of a redundant robot (n > r): ``τ₀ = −k_P (q − q_rest) − k_D q̇``.
+
+    Only its projection ``(I − Jᵀ J̄ᵀ) τ₀`` is applied, which leaves the task-space
+    motion untouched; it keeps the internal (self) motion bounded.
+    """
+
+    stiffness_Nm_rad: float
+    damping_Nms_rad: float
+    q_rest: np.ndarray
+
+    def torque(self, q, qd):
+        return -self.stiffness_Nm_rad * (q - self.q_rest) - self.damping_Nms_rad * qd
+
+
+#: Default null-space gains (k_P in N·m/rad, k_D in N·m·s/rad); the rest posture is the initial one.
+NULL_SPACE_STIFFNESS = 50.0
+NULL_SPACE_DAMPING = 10.0
+
+
+def default_postures(system, stiffness=NULL_SPACE_STIFFNESS, damping=NULL_SPACE_DAMPING):
+    """Posture controllers for the redundant robots of ``system`` (None where n = r)."""
+    out = []
+    for robot, q0 in ((system.master, system.q_m0), (system.slave, system.q_s0)):
+        if robot.n > robot.r:
+            for key, v in (("null_space_stiffness", stiffness), ("null_space_damping", damping)):
+                if not (np.isfinite(v) and v >= 0):
+                    raise ValueError(f"{key} must be >= 0 (got {v})")
+            out.append(NullSpacePosture(float(stiffness), float(damping), np.array(q0, dtype=float)))
+        else:
+            out.append(None)
+    return tuple(out)
+
+
 class Controller(Protocol):
     name: str
     master: Robot

@@ -10,7 +10,7 @@ from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ldob import ldob_derivative, ldob_estimate, ldob_init
 from .modal import from_modal, modal_inertia_blocks, task_space_inertia, to_modal
-from .nfl import tracking_errors
+from .nfl import task_force_torque, tracking_errors
 
 
 def initial_modal_inertia_diagonals(system):
@@ -58,6 +58,8 @@ class MDOBComposite:
     gains: FeedbackGains = FeedbackGains()
     observer_gains: object = 100.0
     initial_estimate: object = 0.0
+    posture_master: object = None
+    posture_slave: object = None
     name: str = "mdob"
     signal_names: tuple = ("f_hat_X", "f_hat_F")
 
@@ -103,4 +105,6 @@ class MDOBComposite:
                                      e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
         f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
         state_dot = ldob_derivative(state, g, m_n, xd_tilde, np.concatenate([v_X, v_F]))
-        return tm.J.T @ f_m, ts.J.T @ f_s, state_dot, (fd_hat[:r], fd_hat[r:])
+        tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, self.posture_master)
+        tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, self.posture_slave)
+        return tau_m, tau_s, state_dot, (fd_hat[:r], fd_hat[r:])

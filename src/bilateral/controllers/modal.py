@@ -31,6 +31,8 @@ def modal_inertia_blocks(alpha, beta, A, B):
 
 
 def task_space_inertia(terms):
-    """Task-space inertia ``m = J⁻ᵀ M J⁻¹`` of eq. (7) (needs n = r)."""
-    Jinv = np.linalg.inv(terms.J)
-    return Jinv.T @ terms.M @ Jinv
+    """Task-space inertia ``m = J⁻ᵀ M J⁻¹`` of eq. (7), computed as ``Λ = (J M⁻¹ Jᵀ)⁻¹``.
+
+    The two are equal for n = r; Λ is the task inertia of a redundant robot too.
+    """
+    return np.linalg.inv(terms.J @ np.linalg.solve(terms.M, terms.J.T))

@@ -50,19 +50,44 @@ def error_dynamics_terms(model: BilateralModel, meas: Measurement, tm, ts, f1, f
     return F_P, F_F
 
 
-def task_acceleration_torque(terms, a):
-    """Joint torque τ whose task-space effect ``J M⁻¹ τ`` equals ``a``: ``τ = M J⁻¹ a``.
+def null_space_torque(terms, Minv_JT, Lam, q, qd, posture):
+    """``(I − Jᵀ J̄ᵀ) τ₀`` with ``J̄ = M⁻¹ Jᵀ Λ``: a torque with no task-space effect (``J M⁻¹ τ = 0``)."""
+    if posture is None:
+        return 0.0
+    tau0 = posture.torque(q, qd)
+    return tau0 - terms.J.T @ (Lam @ (Minv_JT.T @ tau0))
 
-    This is the inner part of eq. (27); it needs ``n = r`` and an invertible J
-    (NOTES item 5).
+
+def task_acceleration_torque(terms, a, q=None, qd=None, posture=None):
+    """Joint torque τ whose task-space effect ``J M⁻¹ τ`` equals ``a``: the inner part of eq. (27).
+
+    For ``n = r`` this is the paper's ``τ = M J⁻¹ a`` (invertible J, NOTES item 5).
+    For a redundant robot (n > r) it is the generalisation
+    ``τ = Jᵀ Λ a + (I − Jᵀ J̄ᵀ) τ₀`` with ``Λ = (J M⁻¹ Jᵀ)⁻¹``, ``J̄ = M⁻¹ Jᵀ Λ`` and
+    the null-space posture torque τ₀ of ``posture``; it still gives exactly
+    ``J M⁻¹ τ = a``, so (25)-(26) and the closed loop (39) hold in task space.
     """
     J = terms.J
-    if J.shape[0] != J.shape[1]:
-        raise ValueError(f"the torque map (27) needs n = r (got r = {J.shape[0]}, n = {J.shape[1]})")
-    return terms.M @ np.linalg.solve(J, a)
+    if J.shape[0] == J.shape[1]:
+        return terms.M @ np.linalg.solve(J, a)
+    if J.shape[0] > J.shape[1]:
+        raise ValueError(f"the torque map (27) needs n >= r (got r = {J.shape[0]}, n = {J.shape[1]})")
+    Minv_JT = np.linalg.solve(terms.M, J.T)
+    Lam = np.linalg.inv(J @ Minv_JT)
+    return J.T @ (Lam @ a) + null_space_torque(terms, Minv_JT, Lam, q, qd, posture)
 
 
-def torque_map(model: BilateralModel, u_P, u_F, tm, ts):
+def task_force_torque(terms, f, q=None, qd=None, posture=None):
+    """``τ = Jᵀ f`` of the linear-DOB controllers, plus the null-space posture torque when n > r."""
+    tau = terms.J.T @ f
+    if posture is None or terms.J.shape[0] == terms.J.shape[1]:
+        return tau
+    Minv_JT = np.linalg.solve(terms.M, terms.J.T)
+    Lam = np.linalg.inv(terms.J @ Minv_JT)
+    return tau + null_space_torque(terms, Minv_JT, Lam, q, qd, posture)
+
+
+def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas=None, posture_master=None, posture_slave=None):
     """Real torques from the virtual controls, eq. (27).
 
     Solves ``u_P = f1 τ_m − α f2 τ_s`` and ``u_F = −B_h f1 τ_m − β B_e f2 τ_s``::
@@ -72,8 +97,9 @@ def torque_map(model: BilateralModel, u_P, u_F, tm, ts):
     """
     a, b = model.alpha, model.beta
     c = b * model.b_e + a * model.b_h
-    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c)
-    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c)
+    q_m, qd_m, q_s, qd_s = (None,) * 4 if meas is None else (meas.q_m, meas.qd_m, meas.q_s, meas.qd_s)
+    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c, q_m, qd_m, posture_master)
+    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c, q_s, qd_s, posture_slave)
     return tau_m, tau_s
 
 
@@ -99,6 +125,8 @@ class BaselineNFL:
     slave: Robot
     model: BilateralModel
     gains: FeedbackGains = FeedbackGains()
+    posture_master: object = None
+    posture_slave: object = None
     name: str = "baseline"
     signal_names: tuple = ()
 
@@ -115,5 +143,5 @@ class BaselineNFL:
         f1, f2 = inverse_inertia_maps(tm, ts)
         F_P, F_F = error_dynamics_terms(self.model, meas, tm, ts, f1, f2)
         u_P, u_F = baseline_virtual_controls(self.gains, F_P, F_F, e_P, ed_P, e_F)
-        tau_m, tau_s = torque_map(self.model, u_P, u_F, tm, ts)
+        tau_m, tau_s = torque_map(self.model, u_P, u_F, tm, ts, meas, self.posture_master, self.posture_slave)
         return tau_m, tau_s, state, ()

@@ -46,6 +46,8 @@ class ProposedNDOB:
         (Table 2: 100); a scalar is broadcast.
     initial_estimate_master, initial_estimate_slave : d̂(0), N·m (default 0,
         NOTES item 10).
+    posture_master, posture_slave : null-space posture controllers of redundant
+        robots (:class:`~bilateral.controllers.base.NullSpacePosture`; None for n = r).
     """
 
     master: Robot
@@ -56,6 +58,8 @@ class ProposedNDOB:
     observer_gains_slave: object = 100.0
     initial_estimate_master: object = 0.0
     initial_estimate_slave: object = 0.0
+    posture_master: object = None
+    posture_slave: object = None
     name: str = "proposed"
     signal_names: tuple = ("d_hat_m", "d_hat_s")
     n_m: int = field(init=False, repr=False)
@@ -93,7 +97,7 @@ class ProposedNDOB:
         F_P, F_F = error_dynamics_terms(model, meas, tm, ts, f1, f2)
         d1_hat, d2_hat = lumped_disturbance_estimates(model, f1, f2, d_hat_m, d_hat_s)
         u_P, u_F = composite_virtual_controls(self.gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat)
-        tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts)
+        tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, self.posture_master, self.posture_slave)
         state_dot = np.concatenate([
             ndob_derivative(d_hat_m, L_m, tm, tau_m, meas.f_h, model.sigma),
             ndob_derivative(d_hat_s, L_s, ts, tau_s, meas.f_e, model.sigma)])

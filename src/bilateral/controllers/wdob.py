@@ -10,11 +10,11 @@ from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ldob import ldob_derivative, ldob_estimate, ldob_init
 from .modal import from_modal, modal_inertia_blocks, task_space_inertia
-from .nfl import tracking_errors
+from .nfl import task_force_torque, tracking_errors
 
 
 def initial_task_inertia_diagonal(robot: Robot, q0) -> np.ndarray:
-    """Default nominal masses of the WDOB (NOTES item 2): diag(J⁻ᵀ M J⁻¹) at q(0)."""
+    """Default nominal masses of the WDOB (NOTES item 2): diag(J⁻ᵀ M J⁻¹) at q(0) (Λ for n > r)."""
     return np.diag(task_space_inertia(robot.terms(np.asarray(q0, float), np.zeros(robot.n)))).copy()
 
 
@@ -55,6 +55,8 @@ class WDOBComposite:
     observer_gains_slave: object = 100.0
     initial_estimate_master: object = 0.0
     initial_estimate_slave: object = 0.0
+    posture_master: object = None
+    posture_slave: object = None
     name: str = "wdob"
     signal_names: tuple = ("f_hat_m", "f_hat_s")
     _blocks: tuple = field(init=False, repr=False)
@@ -106,4 +108,6 @@ class WDOBComposite:
         f_m, f_s = f_m + fd_hat_m, f_s + fd_hat_s
         state_dot = np.concatenate([ldob_derivative(w_m, g_m, mn_m, xd_m, f_m),
                                     ldob_derivative(w_s, g_s, mn_s, xd_s, f_s)])
-        return tm.J.T @ f_m, ts.J.T @ f_s, state_dot, (fd_hat_m, fd_hat_s)
+        tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, self.posture_master)
+        tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, self.posture_slave)
+        return tau_m, tau_s, state_dot, (fd_hat_m, fd_hat_s)

@@ -174,17 +174,17 @@ def check_claims(scenario, results: dict, metrics: dict) -> list[Claim]:
     return claims
 
 
-def _theorem2(scenario, result, phase):
-    """Eq. (32) with constant d: ``e_d(t) = e_d(t₀) e^{−L (t − t₀)}`` on the phase start window."""
-    text = "NDOB error obeys (32) with constant disturbances and vanishes"
-    if result is None or "d_hat_m" not in result.signals:
-        return Claim("Theorem 2", text, None, "no NDOB estimates in the proposed run")
-    if result.t[-1] < phase.start_s + THEOREM_WINDOW_S:
-        return Claim("Theorem 2", text, None, "phase not reached")
+def ndob_deviation(scenario, result, phase, window_s=THEOREM_WINDOW_S):
+    """Eq. (32) with constant d on ``phase``: the NDOB error should be ``e_d(t₀) e^{−L_c (t − t₀)}``.
+
+    Returns ``(relative deviation over window_s after the first row past the phase
+    start, ‖d̂ − d‖ master and slave at the phase end)``. Deviation is relative to
+    ``max |e_d(t₀)|``.
+    """
     ctl = scenario.controller("proposed")
     t = result.t
     i0 = int(np.searchsorted(t, phase.start_s + 1e-12))   # first row after the switch
-    sel = (t >= t[i0]) & (t <= t[i0] + THEOREM_WINDOW_S + 1e-12)
+    sel = (t >= t[i0]) & (t <= t[i0] + window_s + 1e-12)
     dev, ends = [], []
     for side, L in (("m", ctl.observer_gains_master), ("s", ctl.observer_gains_slave)):
         e = result[f"d_hat_{side}"] - result[f"d_{side}"]
@@ -192,29 +192,54 @@ def _theorem2(scenario, result, phase):
         scale = np.abs(e[i0]).max()
         dev.append(float(np.abs(e[sel] - pred).max() / scale) if scale > 0 else 0.0)
         ends.append(float(np.linalg.norm(e[phase_window(t, phase.start_s, phase.end_s)][-1])))
-    ok = max(dev) < THEOREM_REL_TOL and max(ends) < ESTIMATE_CONVERGED_NM
-    return Claim("Theorem 2", text, ok, f"relative deviation from (32) {max(dev):.1e} over "
-                 f"{THEOREM_WINDOW_S:g} s; ‖d̂ − d‖ at {phase.end_s:g} s: master {ends[0]:.1e}, "
-                 f"slave {ends[1]:.1e} N·m")
+    return max(dev), ends[0], ends[1]
 
 
-def _theorem34(scenario, result, phase):
-    """Eq. (39) without disturbances: e_P, e_F against their analytic solutions."""
-    text = "closed loop obeys (39): analytic e_P, e_F with no disturbance"
-    if result is None:
-        return Claim("Theorems 3-4", text, None, "no proposed run")
-    ctl, sys = scenario.controller("proposed"), scenario.system
+def closed_loop_deviation(scenario, result, phase, controller="proposed"):
+    """Eq. (39) with no disturbance on ``phase``: e_P against the solution of
+    ``ë + k_PD ė + k_PP e = 0`` and e_F against ``e_F(t₀) e^{−k_F (t − t₀)}``.
+
+    The initial ė_P comes from the recorded joint speeds. Returns the max absolute
+    deviations ``(e_P in m, e_F in N)`` over the phase.
+    """
+    ctl, sys = scenario.controller(controller), scenario.system
     g = ctl.gains
     t = result.t
     sel = phase_window(t, phase.start_s, phase.end_s)
-    tt = t[sel] - t[sel][0]
-    e0 = result["e_P"][sel][0]
-    ed0 = sys.master.J(sys.q_m0) @ sys.qd_m0 - sys.alpha * (sys.slave.J(sys.q_s0) @ sys.qd_s0)
+    i0 = int(np.argmax(sel))
+    tt = t[sel] - t[i0]
+    e0 = result["e_P"][i0]
+    ed0 = (sys.master.J(result["q_m"][i0]) @ result["qd_m"][i0]
+           - sys.alpha * (sys.slave.J(result["q_s"][i0]) @ result["qd_s"][i0]))
     A = np.array([[0.0, 1.0], [-g.k_PP, -g.k_PD]])
-    pred_P = np.array([(expm(A * s) @ np.vstack([e0, ed0]))[0] for s in tt])
-    pred_F = result["e_F"][sel][0] * np.exp(-g.k_F * tt)[:, None]
-    dP = float(np.abs(result["e_P"][sel] - pred_P).max())
-    dF = float(np.abs(result["e_F"][sel] - pred_F).max())
+    step = expm(A * (tt[1] - tt[0])) if tt.size > 1 else np.eye(2)
+    w, pred_P = np.vstack([e0, ed0]), []
+    for _ in tt:                       # uniform rows: propagate with one matrix exponential
+        pred_P.append(w[0].copy())
+        w = step @ w
+    pred_F = result["e_F"][i0] * np.exp(-g.k_F * tt)[:, None]
+    return (float(np.abs(result["e_P"][sel] - np.array(pred_P)).max()),
+            float(np.abs(result["e_F"][sel] - pred_F).max()))
+
+
+def _theorem2(scenario, result, phase):
+    text = "NDOB error obeys (32) with constant disturbances and vanishes"
+    if result is None or "d_hat_m" not in result.signals:
+        return Claim("Theorem 2", text, None, "no NDOB estimates in the proposed run")
+    if result.t[-1] < phase.start_s + THEOREM_WINDOW_S:
+        return Claim("Theorem 2", text, None, "phase not reached")
+    dev, end_m, end_s = ndob_deviation(scenario, result, phase)
+    ok = dev < THEOREM_REL_TOL and max(end_m, end_s) < ESTIMATE_CONVERGED_NM
+    return Claim("Theorem 2", text, ok, f"relative deviation from (32) {dev:.1e} over "
+                 f"{THEOREM_WINDOW_S:g} s; ‖d̂ − d‖ at {phase.end_s:g} s: master {end_m:.1e}, "
+                 f"slave {end_s:.1e} N·m")
+
+
+def _theorem34(scenario, result, phase):
+    text = "closed loop obeys (39): analytic e_P, e_F with no disturbance"
+    if result is None:
+        return Claim("Theorems 3-4", text, None, "no proposed run")
+    dP, dF = closed_loop_deviation(scenario, result, phase)
     ok = dP < ANALYTIC_E_P_M and dF < ANALYTIC_E_F_N
     return Claim("Theorems 3-4", text, ok, f"max deviation on [{phase.start_s:g}, {phase.end_s:g}] s: "
                  f"e_P {dP:.1e} m, e_F {dF:.1e} N")

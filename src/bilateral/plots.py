@@ -73,28 +73,48 @@ def plot_torques(results, phases, path):
 
 
 def plot_trajectories(results, phases, path):
-    """Fig. 6: master (solid) and slave (dotted) paths per phase and controller (plane of axes 1-2)."""
+    """Fig. 6: master (solid) and slave (dotted) paths per phase and controller.
+
+    A plane plot for r = 2, a 3-D view for r = 3. With motion scaling the slave's
+    path is drawn as ``α x_s``, so that it lies on the master's when e_P = 0.
+    """
     from .metrics import phase_window
     names = list(results)
-    fig, axs = plt.subplots(len(phases), len(names), figsize=(3.2 * len(names), 3.0 * len(phases)),
-                            squeeze=False)
+    first = next(iter(results.values()))
+    r = first["x_m"].shape[1]
+    alpha = float(((first.scenario or {}).get("system") or {}).get("alpha", 1.0))
+    three_d = r >= 3
+    fig = plt.figure(figsize=(3.4 * len(names), 3.2 * len(phases)))
+    kw = {"projection": "3d"} if three_d else {}
+    slave_label = "slave" if alpha == 1.0 else f"slave × α ({alpha:g})"
     for i, p in enumerate(phases):
         for j, name in enumerate(names):
-            res, ax = results[name], axs[i, j]
+            res = results[name]
+            ax = fig.add_subplot(len(phases), len(names), i * len(names) + j + 1, **kw)
             sel = phase_window(res.t, p.start_s, p.end_s)
             if sel.any():
-                ax.plot(res["x_m"][sel, 0], res["x_m"][sel, 1], "-", color="C3", lw=1.2, label="master")
-                ax.plot(res["x_s"][sel, 0], res["x_s"][sel, 1], ":", color="k", lw=1.4, label="slave")
+                xm, xs = res["x_m"][sel], alpha * res["x_s"][sel]
+                cols = range(3) if three_d else range(min(r, 2))
+                ax.plot(*(xm[:, k] for k in cols), "-", color="C3", lw=1.2, label="master")
+                ax.plot(*(xs[:, k] for k in cols), ":", color="k", lw=1.4, label=slave_label)
             else:
-                ax.text(0.5, 0.5, "not reached", ha="center", va="center", transform=ax.transAxes)
+                ax.text2D(0.5, 0.5, "not reached", transform=ax.transAxes) if three_d else \
+                    ax.text(0.5, 0.5, "not reached", ha="center", va="center", transform=ax.transAxes)
             ax.set_title(f"{_style(name)['label']}: {p.name}", fontsize=9)
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.grid(alpha=0.3)
-            if i == len(phases) - 1:
-                ax.set_xlabel("x [m]")
-            if j == 0:
-                ax.set_ylabel("y [m]")
-    axs[0, 0].legend(fontsize=8)
+            if three_d:
+                ax.set_xlabel("x [m]", fontsize=8)
+                ax.set_ylabel("y [m]", fontsize=8)
+                ax.set_zlabel("z [m]", fontsize=8)
+                ax.tick_params(labelsize=6)
+            else:
+                ax.set_aspect("equal", adjustable="datalim")
+                ax.grid(alpha=0.3)
+                if i == len(phases) - 1:
+                    ax.set_xlabel("x [m]")
+                if j == 0:
+                    ax.set_ylabel("y [m]")
+            if i == 0 and j == 0:
+                ax.legend(fontsize=8)
     fig.suptitle("Master and slave end-effector paths (cf. Fig. 6)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

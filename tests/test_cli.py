@@ -95,3 +95,16 @@ def test_scenarios_lists_and_prints(capsys):
     assert "paper" in capsys.readouterr().out
     assert main(["scenarios", "paper"]) == 0
     assert "[controllers.proposed]" in capsys.readouterr().out
+
+
+def test_run_device3d_writes_three_axis_figures(tmp_path):
+    pytest.importorskip("pinocchio", reason='needs the optional extra: pip install "bilateral[pinocchio]"')
+    from importlib import resources
+    src = resources.files("bilateral").joinpath("scenarios", "device3d.toml").read_text()
+    short = tmp_path / "d.toml"      # 0.3 s, without the phases (which end later)
+    short.write_text(src.replace("duration_s = 4.5", "duration_s = 0.3").split("[[phases]]")[0])
+    out = tmp_path / "dev"
+    assert main(["run", str(short), "--out", str(out), "--controller", "proposed", "--controller", "baseline"]) == 0
+    header = (out / "proposed" / "trajectory.csv").read_text().splitlines()[0]
+    assert "x_m_3" in header and "tau_s_3" in header
+    assert (out / "fig6_trajectories.png").stat().st_size > 10_000

@@ -92,7 +92,7 @@ def test_free_urdf_robot_conserves_energy(urdf_robot, rng):
 def test_redundant_torque_map_gives_the_task_acceleration_exactly(rng):
     from bilateral.controllers.base import NullSpacePosture
     rob = URDFRobot("arm7", "ee", "xyz")
-    posture = NullSpacePosture(50.0, 10.0, np.zeros(7))
+    posture = NullSpacePosture(25.0, 10.0, np.zeros(7))
     for _ in range(20):
         q, qd = _state(rob, rng)
         t = rob.terms(q, qd)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .controllers import CONTROLLERS, NULL_SPACE_DAMPING, NULL_SPACE_STIFFNESS, FeedbackGains, build_controller
+from .controllers import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, FeedbackGains, build_controller
 from .interaction import ANCHORS, CONTACT_SIGNS, Contact
 from .robots import Planar2Link, smallest_singular_value
 from .signals import Piecewise
@@ -313,8 +313,8 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     for i, x in enumerate(run):
         if x not in CONTROLLERS:
             raise ScenarioError(f"controllers.run[{i}] must be one of {', '.join(CONTROLLERS)} (got {x!r})")
-    null_space = dict(null_space_stiffness=ct.number("null_space_stiffness_Nm_rad", NULL_SPACE_STIFFNESS, ge=0),
-                      null_space_damping=ct.number("null_space_damping_Nms_rad", NULL_SPACE_DAMPING, ge=0))
+    null_space = dict(null_space_kp=ct.number("null_space_kp_1_s2", NULL_SPACE_KP, ge=0),
+                      null_space_kd=ct.number("null_space_kd_1_s", NULL_SPACE_KD, ge=0))
     controller_options = {name: dict(_controller_options(name, ct.table(name), m.n, s.n, m.r), **null_space)
                           for name in CONTROLLERS}
     ct.finish()

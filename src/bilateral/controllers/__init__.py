@@ -12,7 +12,7 @@ wdob       workspace linear DOB composite                       (9), (12), (13)
 
 from __future__ import annotations
 
-from .base import (NULL_SPACE_DAMPING, NULL_SPACE_STIFFNESS, BilateralModel, Controller, FeedbackGains,
+from .base import (NULL_SPACE_KD, NULL_SPACE_KP, BilateralModel, Controller, FeedbackGains,
                    Measurement, NullSpacePosture, default_postures)
 from .mdob import MDOBComposite
 from .nfl import BaselineNFL
@@ -23,8 +23,8 @@ from .wdob import WDOBComposite
 CONTROLLERS = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}
 
 
-def build_controller(name: str, system, *, null_space_stiffness=NULL_SPACE_STIFFNESS,
-                     null_space_damping=NULL_SPACE_DAMPING, **options) -> Controller:
+def build_controller(name: str, system, *, null_space_kp=NULL_SPACE_KP, null_space_kd=NULL_SPACE_KD,
+                     **options) -> Controller:
     """Build controller ``name`` for ``system`` with the given options (gains, observer gains, ...).
 
     Redundant robots (n > r) get a null-space posture controller with the given
@@ -35,7 +35,7 @@ def build_controller(name: str, system, *, null_space_stiffness=NULL_SPACE_STIFF
         cls = CONTROLLERS[name]
     except KeyError:
         raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}") from None
-    pm, ps = default_postures(system, null_space_stiffness, null_space_damping)
+    pm, ps = default_postures(system, null_space_kp, null_space_kd)
     options.setdefault("posture_master", pm)
     options.setdefault("posture_slave", ps)
     if hasattr(cls, "from_system"):

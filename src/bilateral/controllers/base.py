@@ -68,34 +68,40 @@ class FeedbackGains(NamedTuple):
 
 
 class NullSpacePosture(NamedTuple):
-    """Null-space posture controller of a redundant robot (n > r): ``τ₀ = −k_P (q − q_rest) − k_D q̇``.
+    """Null-space posture controller of a redundant robot (n > r).
 
-    Only its projection ``(I − Jᵀ J̄ᵀ) τ₀`` is applied, which leaves the task-space
-    motion untouched; it keeps the internal (self) motion bounded.
+    ``τ₀ = M (−k_P (q − q_rest) − k_D q̇) + C q̇ + G (+ d̂)``. Only its projection
+    ``(I − Jᵀ J̄ᵀ) τ₀`` is applied; it leaves the task-space motion untouched and
+    makes the self-motion obey ``N q̈ = N (−k_P (q − q_rest) − k_D q̇) − N M⁻¹ (d − d̂)``
+    with ``N = I − J̄ J``: the model's nonlinear terms are cancelled in the null
+    space too, and the NDOB estimate, where the controller has one, rejects the
+    disturbance there. Acceleration-level gains give the same self-motion
+    bandwidth on heavy and on light joints.
     """
 
-    stiffness_Nm_rad: float
-    damping_Nms_rad: float
+    kp_1_s2: float
+    kd_1_s: float
     q_rest: np.ndarray
 
-    def torque(self, q, qd):
-        return -self.stiffness_Nm_rad * (q - self.q_rest) - self.damping_Nms_rad * qd
+    def torque(self, terms, q, qd, d_hat=None):
+        tau0 = terms.M @ (-self.kp_1_s2 * (q - self.q_rest) - self.kd_1_s * qd) + terms.Cqd + terms.G
+        return tau0 if d_hat is None else tau0 + d_hat
 
 
-#: Default null-space gains (k_P in N·m/rad, k_D in N·m·s/rad); the rest posture is the initial one.
-NULL_SPACE_STIFFNESS = 50.0
-NULL_SPACE_DAMPING = 10.0
+#: Default null-space gains: k_P in 1/s², k_D in 1/s (a critically damped 5 rad/s self-motion).
+NULL_SPACE_KP = 25.0
+NULL_SPACE_KD = 10.0
 
 
-def default_postures(system, stiffness=NULL_SPACE_STIFFNESS, damping=NULL_SPACE_DAMPING):
+def default_postures(system, kp=NULL_SPACE_KP, kd=NULL_SPACE_KD):
     """Posture controllers for the redundant robots of ``system`` (None where n = r)."""
     out = []
     for robot, q0 in ((system.master, system.q_m0), (system.slave, system.q_s0)):
         if robot.n > robot.r:
-            for key, v in (("null_space_stiffness", stiffness), ("null_space_damping", damping)):
+            for key, v in (("null_space_kp", kp), ("null_space_kd", kd)):
                 if not (np.isfinite(v) and v >= 0):
                     raise ValueError(f"{key} must be >= 0 (got {v})")
-            out.append(NullSpacePosture(float(stiffness), float(damping), np.array(q0, dtype=float)))
+            out.append(NullSpacePosture(float(kp), float(kd), np.array(q0, dtype=float)))
         else:
             out.append(None)
     return tuple(out)

@@ -50,15 +50,15 @@ def error_dynamics_terms(model: BilateralModel, meas: Measurement, tm, ts, f1, f
     return F_P, F_F
 
 
-def null_space_torque(terms, Minv_JT, Lam, q, qd, posture):
+def null_space_torque(terms, Minv_JT, Lam, q, qd, posture, d_hat=None):
     """``(I − Jᵀ J̄ᵀ) τ₀`` with ``J̄ = M⁻¹ Jᵀ Λ``: a torque with no task-space effect (``J M⁻¹ τ = 0``)."""
     if posture is None:
         return 0.0
-    tau0 = posture.torque(q, qd)
+    tau0 = posture.torque(terms, q, qd, d_hat)
     return tau0 - terms.J.T @ (Lam @ (Minv_JT.T @ tau0))
 
 
-def task_acceleration_torque(terms, a, q=None, qd=None, posture=None):
+def task_acceleration_torque(terms, a, q=None, qd=None, posture=None, d_hat=None):
     """Joint torque τ whose task-space effect ``J M⁻¹ τ`` equals ``a``: the inner part of eq. (27).
 
     For ``n = r`` this is the paper's ``τ = M J⁻¹ a`` (invertible J, NOTES item 5).
@@ -66,6 +66,7 @@ def task_acceleration_torque(terms, a, q=None, qd=None, posture=None):
     ``τ = Jᵀ Λ a + (I − Jᵀ J̄ᵀ) τ₀`` with ``Λ = (J M⁻¹ Jᵀ)⁻¹``, ``J̄ = M⁻¹ Jᵀ Λ`` and
     the null-space posture torque τ₀ of ``posture``; it still gives exactly
     ``J M⁻¹ τ = a``, so (25)-(26) and the closed loop (39) hold in task space.
+    ``d_hat`` (the NDOB estimate, if any) is passed on to the posture controller.
     """
     J = terms.J
     if J.shape[0] == J.shape[1]:
@@ -74,7 +75,7 @@ def task_acceleration_torque(terms, a, q=None, qd=None, posture=None):
         raise ValueError(f"the torque map (27) needs n >= r (got r = {J.shape[0]}, n = {J.shape[1]})")
     Minv_JT = np.linalg.solve(terms.M, J.T)
     Lam = np.linalg.inv(J @ Minv_JT)
-    return J.T @ (Lam @ a) + null_space_torque(terms, Minv_JT, Lam, q, qd, posture)
+    return J.T @ (Lam @ a) + null_space_torque(terms, Minv_JT, Lam, q, qd, posture, d_hat)
 
 
 def task_force_torque(terms, f, q=None, qd=None, posture=None):
@@ -87,7 +88,8 @@ def task_force_torque(terms, f, q=None, qd=None, posture=None):
     return tau + null_space_torque(terms, Minv_JT, Lam, q, qd, posture)
 
 
-def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas=None, posture_master=None, posture_slave=None):
+def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas=None, posture_master=None, posture_slave=None,
+               d_hat_m=None, d_hat_s=None):
     """Real torques from the virtual controls, eq. (27).
 
     Solves ``u_P = f1 τ_m − α f2 τ_s`` and ``u_F = −B_h f1 τ_m − β B_e f2 τ_s``::
@@ -98,8 +100,8 @@ def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas=None, posture_maste
     a, b = model.alpha, model.beta
     c = b * model.b_e + a * model.b_h
     q_m, qd_m, q_s, qd_s = (None,) * 4 if meas is None else (meas.q_m, meas.qd_m, meas.q_s, meas.qd_s)
-    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c, q_m, qd_m, posture_master)
-    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c, q_s, qd_s, posture_slave)
+    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c, q_m, qd_m, posture_master, d_hat_m)
+    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c, q_s, qd_s, posture_slave, d_hat_s)
     return tau_m, tau_s
 
 

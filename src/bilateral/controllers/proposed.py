@@ -97,7 +97,8 @@ class ProposedNDOB:
         F_P, F_F = error_dynamics_terms(model, meas, tm, ts, f1, f2)
         d1_hat, d2_hat = lumped_disturbance_estimates(model, f1, f2, d_hat_m, d_hat_s)
         u_P, u_F = composite_virtual_controls(self.gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat)
-        tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, self.posture_master, self.posture_slave)
+        tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, self.posture_master, self.posture_slave,
+                                  d_hat_m, d_hat_s)
         state_dot = np.concatenate([
             ndob_derivative(d_hat_m, L_m, tm, tau_m, meas.f_h, model.sigma),
             ndob_derivative(d_hat_s, L_s, ts, tau_s, meas.f_e, model.sigma)])

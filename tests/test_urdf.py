@@ -14,7 +14,7 @@ from bilateral.controllers.nfl import task_acceleration_torque, task_force_torqu
 from bilateral.robots import Planar2Link, Robot  # noqa: E402
 from bilateral.robots.urdf import URDFRobot, shipped_models  # noqa: E402
 from bilateral.scenario import load_scenario  # noqa: E402
-from bilateral.simulate import rk4_step, simulate  # noqa: E402
+from bilateral.simulate import SimulationOptions, rk4_step, simulate  # noqa: E402
 
 from helpers import christoffel_vector, fd_directional, fd_jacobian  # noqa: E402
 
@@ -111,7 +111,7 @@ _RUNS = {}
 def proposed_run(name):
     """The proposed controller on a shipped scenario, simulated once per test session."""
     if name not in _RUNS:
-        sc = load_scenario(name)
+        sc = load_scenario(name, {"simulation.max_step_s": 1e-3})   # the proposed loop is not stiff here
         _RUNS[name] = sc, simulate(sc.system, sc.controller("proposed"), sc.options)
     return _RUNS[name]
 
@@ -180,3 +180,14 @@ def test_bad_urdf_inputs_name_the_problem(tmp_path):
         load_scenario("redundant", {"slave.end_effector_frame": "tool"})
     with pytest.raises(ScenarioError, match="slave.initial_joint_angles_deg must have 3 values"):
         load_scenario("redundant", {"slave.initial_joint_angles_deg": [1.0, 2.0]})
+
+
+def test_device3d_step_is_converged_for_every_controller():
+    """The shipped step (0.25 ms): halving it changes the trajectories by < 1e-7 m (first 0.5 s)."""
+    sc = load_scenario("device3d", {"simulation.duration_s": 0.5, "phases": []})
+    for name in sc.run:
+        ctl = sc.controller(name)
+        a = simulate(sc.system, ctl, sc.options)
+        b = simulate(sc.system, ctl, SimulationOptions(duration_s=0.5, max_step_s=sc.options.max_step_s / 2))
+        assert a.completed and b.completed, (name, a.stop_reason, b.stop_reason)
+        assert max(np.abs(a[k] - b[k]).max() for k in ("x_m", "x_s")) < 1e-7, name

@@ -290,6 +290,8 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                     raise _Stop(t_next, "the state became non-finite")
         except _Stop as stop:
             status, reason, t_stop = "stopped", f"t = {stop.t:.4f} s: {stop.reason}", stop.t
+            if not sampled and ("runaway" in stop.reason or "non-finite" in stop.reason):
+                reason += f" (if the loop should be stable, a smaller max_step_s than {options.max_step_s:g} s may help)"
         except np.linalg.LinAlgError as err:
             t_now = rec.t[rec.k - 1] if rec.k else 0.0
             status, reason, t_stop = "stopped", f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now

@@ -140,3 +140,25 @@ def test_default_nominal_masses_follow_notes_item2(rng):
     m11, _, _, m22 = modal_inertia_blocks(system.alpha, system.beta, task_space_inertia(tm), task_space_inertia(ts))
     np.testing.assert_allclose(md.nominal_masses_X, np.diag(m11))
     np.testing.assert_allclose(md.nominal_masses_F, np.diag(m22))
+
+
+def test_wdob_and_mdob_coincide_with_equal_nominal_masses(rng):
+    """Two independent codes, one law: with all nominal masses equal (m̃ = m I, M_2 = 0) and equal
+    observer gains, (12) and (20) are the same controller, the MDOB state being J_t times the WDOB's."""
+    from bilateral.controllers import build_controller
+    from bilateral.controllers.modal import to_modal
+    for _ in range(20):
+        system = random_system(rng, rng.choice(["paper", "applied"]))
+        m, g = rng.uniform(0.5, 5), rng.uniform(20, 200)
+        w = build_controller("wdob", system, nominal_masses_master=m, nominal_masses_slave=m,
+                             observer_gains_master=g, observer_gains_slave=g)
+        md = build_controller("mdob", system, nominal_masses_X=m, nominal_masses_F=m, observer_gains=g)
+        from closed_loop_helpers import Snapshot
+        s = Snapshot(system, w, rng)
+        w_m, w_s = s.state[:2], s.state[2:]
+        state_md = np.concatenate(to_modal(system.alpha, system.beta, w_m, w_s))
+        tau_m, tau_s, sdot, _ = md.evaluate(state_md, s.meas, s.tm, s.ts)
+        np.testing.assert_allclose(tau_m, s.tau_m, **TOL)
+        np.testing.assert_allclose(tau_s, s.tau_s, **TOL)
+        np.testing.assert_allclose(sdot, np.concatenate(to_modal(system.alpha, system.beta, s.state_dot[:2],
+                                                                  s.state_dot[2:])), **TOL)

@@ -22,7 +22,7 @@ def test_torque_map_inverts_the_virtual_controls(rng):
     for system, ctl, s in snapshots(rng, "baseline", count=20):
         model = BilateralModel.of(system)
         u_P, u_F = rng.normal(0, 10, 2), rng.normal(0, 100, 2)
-        tau_m, tau_s = torque_map(model, u_P, u_F, s.tm, s.ts)
+        tau_m, tau_s = torque_map(model, u_P, u_F, s.tm, s.ts, s.meas)
         np.testing.assert_allclose(s.f1 @ tau_m - model.alpha * s.f2 @ tau_s, u_P, **TOL)
         np.testing.assert_allclose(-model.b_h * s.f1 @ tau_m - model.beta * model.b_e * s.f2 @ tau_s, u_F, **TOL)
 

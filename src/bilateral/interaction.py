@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._jit import jitable
 from .signals import Piecewise
 
 ANCHORS = ("initial", "origin")
@@ -57,6 +58,7 @@ class Contact:
         return np.array(x0, dtype=float) if self.anchor == "initial" else np.zeros_like(x0, dtype=float)
 
 
+@jitable
 def contact_force(fr, x, xd, b, k, anchor):
     """Contact force of eq. (3): ``f = f^r − (b ẋ + k (x − anchor))``."""
     return fr - (b * xd + k * (x - anchor))

@@ -22,6 +22,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._jit import jitable
+
+
+@jitable
+def piece_index(starts_s, t):
+    """Index of the piece holding at t: pieces hold on (start, next start] (left-continuous)."""
+    return max(int(np.searchsorted(starts_s, t, side="left")) - 1, 0)
+
+
+@jitable
+def piecewise_value(starts_s, offset, amplitude, omega, phase, t, t_piece):
+    """``offset + amplitude · sin(ω t + φ)`` of the piece holding at ``t_piece``."""
+    i = piece_index(starts_s, t_piece)
+    return offset[i] + amplitude[i] * np.sin(omega[i] * t + phase[i])
+
+
+@jitable
+def piecewise_rate(starts_s, offset, amplitude, omega, phase, t, t_piece):
+    """Analytic time derivative ``amplitude · ω cos(ω t + φ)`` of the piece holding at ``t_piece``."""
+    i = piece_index(starts_s, t_piece)
+    return amplitude[i] * omega[i] * np.cos(omega[i] * t + phase[i])
+
 
 @dataclass(frozen=True)
 class Piecewise:
@@ -82,20 +104,22 @@ class Piecewise:
         """Switching times (all starts after the first)."""
         return self.starts_s[1:]
 
+    @property
+    def arrays(self):
+        """``(starts_s, offset, amplitude, omega_rad_s, phase_rad)``, the arguments of :func:`piecewise_value`."""
+        return self.starts_s, self.offset, self.amplitude, self.omega_rad_s, self.phase_rad
+
     def piece_at(self, t: float) -> int:
         """Index of the piece that holds at time t (left-continuous, see the module docstring)."""
-        return max(int(np.searchsorted(self.starts_s, t, side="left")) - 1, 0)
+        return piece_index(self.starts_s, t)
 
     def value(self, t: float, t_piece: float | None = None) -> np.ndarray:
         """Value at time t using the piece that holds at ``t_piece`` (default: t)."""
-        i = self.piece_at(t if t_piece is None else t_piece)
-        return self.offset[i] + self.amplitude[i] * np.sin(self.omega_rad_s[i] * t + self.phase_rad[i])
+        return piecewise_value(*self.arrays, t, t if t_piece is None else t_piece)
 
     def rate(self, t: float, t_piece: float | None = None) -> np.ndarray:
         """Analytic time derivative at t (piece chosen as in :meth:`value`)."""
-        i = self.piece_at(t if t_piece is None else t_piece)
-        w = self.omega_rad_s[i]
-        return self.amplitude[i] * w * np.cos(w * t + self.phase_rad[i])
+        return piecewise_rate(*self.arrays, t, t if t_piece is None else t_piece)
 
     def values(self, t: np.ndarray) -> np.ndarray:
         """Vectorised evaluation on an array of times, (T, k)."""

@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._jit import jitable
 from .interaction import CONTACT_SIGNS, Contact
+from .linalg import solve
 from .robots.base import Robot
 from .signals import Piecewise
 
@@ -46,6 +48,9 @@ class TeleoperationSystem:
         m, s = self.master, self.slave
         if m.r != s.r:
             raise ValueError(f"master and slave task spaces differ (r = {m.r} and {s.r})")
+        for side, robot in (("master", m), ("slave", s)):
+            if robot.n < robot.r:
+                raise ValueError(f"{side} has fewer joints ({robot.n}) than task dimensions ({robot.r})")
         for key in ("alpha", "beta"):
             v = float(getattr(self, key))
             if not (np.isfinite(v) and v > 0):
@@ -81,6 +86,7 @@ class TeleoperationSystem:
             self.disturbance_master, self.disturbance_slave)]))
 
 
+@jitable
 def joint_acceleration(terms, tau, d, f, sigma):
     """Forward dynamics of eq. (1): ``q̈ = M⁻¹ (τ − C q̇ − G − d − σ Jᵀ f)``."""
-    return np.linalg.solve(terms.M, tau - terms.Cqd - terms.G - d - sigma * (terms.J.T @ f))
+    return solve(terms.M, tau - terms.Cqd - terms.G - d - sigma * (terms.J.T @ f))

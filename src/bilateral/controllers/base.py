@@ -19,6 +19,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from .._jit import jitable
 from ..robots.base import Robot, RobotTerms
 
 
@@ -83,9 +84,14 @@ class NullSpacePosture(NamedTuple):
     kd_1_s: float
     q_rest: np.ndarray
 
-    def torque(self, terms, q, qd, d_hat=None):
-        tau0 = terms.M @ (-self.kp_1_s2 * (q - self.q_rest) - self.kd_1_s * qd) + terms.Cqd + terms.G
-        return tau0 if d_hat is None else tau0 + d_hat
+
+@jitable
+def posture_torque(posture, terms, q, qd, d_hat=None):
+    """``τ₀ = M (−k_P (q − q_rest) − k_D q̇) + C q̇ + G (+ d̂)`` of :class:`NullSpacePosture`."""
+    tau0 = terms.M @ (-posture.kp_1_s2 * (q - posture.q_rest) - posture.kd_1_s * qd) + terms.Cqd + terms.G
+    if d_hat is None:
+        return tau0
+    return tau0 + d_hat
 
 
 #: Default null-space gains: k_P in 1/s², k_D in 1/s (a critically damped 5 rad/s self-motion).

@@ -14,17 +14,22 @@ NOTES item 10). All arguments are per-axis vectors.
 
 from __future__ import annotations
 
+from .._jit import jitable
 
+
+@jitable
 def ldob_estimate(w, g, m_n, xd):
     """Disturbance estimate f̂_d of eq. (9) / (19) from the filter state."""
     return w - g * m_n * xd
 
 
+@jitable
 def ldob_derivative(w, g, m_n, xd, f):
     """Filter-state derivative ẇ for the commanded (virtual) force f."""
     return g * (f + g * m_n * xd - w)
 
 
+@jitable
 def ldob_init(g, m_n, xd0, f_hat0):
     """Filter state giving the initial estimate ``f̂_d(0) = f_hat0``."""
     return f_hat0 + g * m_n * xd0

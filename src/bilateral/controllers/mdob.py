@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from .._jit import jitable
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ldob import ldob_derivative, ldob_estimate, ldob_init
@@ -24,6 +26,7 @@ def initial_modal_inertia_diagonals(system):
     return np.diag(m11).copy(), np.diag(m22).copy()
 
 
+@jitable
 def mdob_modal_forces(gains: FeedbackGains, b_h, m_Xn, m_Fn, e_P, ed_P, e_F, fd_hat_X, fd_hat_F):
     """Modal forces of the MDOB law, eq. (20) with C_P, C_F of eq. (13).
 
@@ -33,6 +36,37 @@ def mdob_modal_forces(gains: FeedbackGains, b_h, m_Xn, m_Fn, e_P, ed_P, e_F, fd_
     v_X = m_Xn * (-gains.k_PP * e_P - gains.k_PD * ed_P) + fd_hat_X
     v_F = m_Fn * (gains.k_F * e_F) / b_h + fd_hat_F
     return v_X, v_F
+
+
+class MDOBParams(NamedTuple):
+    """Per-tick parameters of the MDOB law."""
+
+    model: BilateralModel
+    gains: FeedbackGains
+    g: np.ndarray        #: ḡ_1 … ḡ_2r of (19)
+    m_n: np.ndarray      #: diag[m̄_Xn, m̄_Fn] of (19), as a vector
+    r: int
+    posture_master: object
+    posture_slave: object
+
+
+@jitable
+def mdob_law(p: MDOBParams, state, meas, tm, ts):
+    """The MDOB composite controller at one instant: (13), (19), (20), ``τ = Jᵀ f``.
+
+    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``(f̂_dX, f̂_dF)``.
+    """
+    model, r = p.model, p.r
+    xd_X, xd_F = to_modal(model.alpha, model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s)
+    xd_tilde = np.concatenate((xd_X, xd_F))
+    fd_hat = ldob_estimate(state, p.g, p.m_n, xd_tilde)
+    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+    v_X, v_F = mdob_modal_forces(p.gains, model.b_h, p.m_n[:r], p.m_n[r:], e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
+    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
+    state_dot = ldob_derivative(state, p.g, p.m_n, xd_tilde, np.concatenate((v_X, v_F)))
+    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
+    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
+    return tau_m, tau_s, state_dot, (fd_hat[:r], fd_hat[r:])
 
 
 @dataclass(frozen=True)
@@ -89,22 +123,16 @@ class MDOBComposite:
         """m̄_n = diag[m̄_Xn, m̄_Fn] of (19), as a vector."""
         return np.concatenate([self.nominal_masses_X, self.nominal_masses_F])
 
-    def _modal_velocity(self, meas, tm, ts):
-        return np.concatenate(to_modal(self.model.alpha, self.model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s))
+    law = staticmethod(mdob_law)
+
+    @property
+    def params(self) -> MDOBParams:
+        return MDOBParams(self.model, self.gains, self.observer_gains, self.nominal_masses, self.master.r,
+                          self.posture_master, self.posture_slave)
 
     def init(self, meas, tm, ts):
-        return ldob_init(self.observer_gains, self.nominal_masses, self._modal_velocity(meas, tm, ts),
-                         self.initial_estimate)
+        xd = np.concatenate(to_modal(self.model.alpha, self.model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s))
+        return ldob_init(self.observer_gains, self.nominal_masses, xd, self.initial_estimate)
 
     def evaluate(self, state, meas, tm, ts):
-        model, r, g, m_n = self.model, self.master.r, self.observer_gains, self.nominal_masses
-        xd_tilde = self._modal_velocity(meas, tm, ts)
-        fd_hat = ldob_estimate(state, g, m_n, xd_tilde)
-        e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
-        v_X, v_F = mdob_modal_forces(self.gains, model.b_h, self.nominal_masses_X, self.nominal_masses_F,
-                                     e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
-        f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
-        state_dot = ldob_derivative(state, g, m_n, xd_tilde, np.concatenate([v_X, v_F]))
-        tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, self.posture_master)
-        tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, self.posture_slave)
-        return tau_m, tau_s, state_dot, (fd_hat[:r], fd_hat[r:])
+        return mdob_law(self.params, state, meas, tm, ts)

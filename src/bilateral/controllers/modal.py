@@ -9,18 +9,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._jit import jitable
 
+
+@jitable
 def to_modal(alpha, beta, a_m, a_s):
     """``[a_X; a_F] = J_t [a_m; a_s]``, eq. (10)."""
     return a_m - alpha * a_s, a_m + beta * a_s
 
 
+@jitable
 def from_modal(alpha, beta, a_X, a_F):
     """``[a_m; a_s] = J_t⁻¹ [a_X; a_F]``."""
     s = alpha + beta
     return (beta * a_X + alpha * a_F) / s, (a_F - a_X) / s
 
 
+@jitable
 def modal_inertia_blocks(alpha, beta, A, B):
     """Blocks ``(11, 12, 21, 22)`` of ``J_t diag(A, B) J_t⁻¹`` (m̃ of (11), m̄ of (17)).
 
@@ -35,4 +40,4 @@ def task_space_inertia(terms):
 
     The two are equal for n = r; Λ is the task inertia of a redundant robot too.
     """
-    return np.linalg.inv(terms.J @ np.linalg.solve(terms.M, terms.J.T))
+    return np.linalg.inv(terms.J @ np.linalg.solve(terms.M, terms.J.T))   # set-up only, not per tick

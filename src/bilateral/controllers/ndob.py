@@ -18,22 +18,28 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._jit import jitable
 
+
+@jitable
 def ndob_p(L, terms, qd):
     """``p(q, q̇) = −L_c M(q) q̇`` of eq. (30)."""
     return -L * (terms.M @ qd)
 
 
+@jitable
 def ndob_estimate(z, L, terms, qd):
     """Disturbance estimate ``d̂ = z + p`` of eq. (30)."""
     return z + ndob_p(L, terms, qd)
 
 
+@jitable
 def ndob_derivative(d_hat, L, terms, tau, f, sigma):
     """Observer state derivative ż of eq. (30) (expanded form, see module docstring)."""
     return L * (terms.Mdqd + tau - terms.Cqd - terms.G - sigma * (terms.J.T @ f) - d_hat)
 
 
+@jitable
 def ndob_init(L, terms, qd, d_hat0):
     """Initial observer state giving the estimate ``d̂(0) = d_hat0`` (NOTES item 10)."""
     return d_hat0 - ndob_p(L, terms, qd)

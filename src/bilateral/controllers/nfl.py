@@ -10,10 +10,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from typing import NamedTuple
+
+from .._jit import jitable
+from ..linalg import solve
 from ..robots.base import Robot
-from .base import BilateralModel, FeedbackGains, Measurement
+from .base import BilateralModel, FeedbackGains, Measurement, posture_torque
 
 
+@jitable
 def tracking_errors(model: BilateralModel, meas: Measurement, tm, ts):
     """Position and force tracking errors, eq. (24), and ė_P of eq. (25).
 
@@ -25,13 +30,15 @@ def tracking_errors(model: BilateralModel, meas: Measurement, tm, ts):
     return e_P, ed_P, e_F
 
 
+@jitable
 def inverse_inertia_maps(tm, ts):
     """``f1 = J_m M_m⁻¹`` and ``f2 = J_s M_s⁻¹`` of eq. (37) (r × n each)."""
-    f1 = np.linalg.solve(tm.M, tm.J.T).T   # M symmetric: (M⁻¹ Jᵀ)ᵀ = J M⁻¹
-    f2 = np.linalg.solve(ts.M, ts.J.T).T
+    f1 = solve(tm.M, tm.J.T).T   # M symmetric: (M⁻¹ Jᵀ)ᵀ = J M⁻¹
+    f2 = solve(ts.M, ts.J.T).T
     return f1, f2
 
 
+@jitable
 def error_dynamics_terms(model: BilateralModel, meas: Measurement, tm, ts, f1, f2):
     """The known nonlinear terms ``F_P`` of eq. (25) and ``F_F`` of eq. (26).
 
@@ -50,14 +57,19 @@ def error_dynamics_terms(model: BilateralModel, meas: Measurement, tm, ts, f1, f
     return F_P, F_F
 
 
-def null_space_torque(terms, Minv_JT, Lam, q, qd, posture, d_hat=None):
-    """``(I − Jᵀ J̄ᵀ) τ₀`` with ``J̄ = M⁻¹ Jᵀ Λ``: a torque with no task-space effect (``J M⁻¹ τ = 0``)."""
+@jitable
+def null_space_torque(terms, Minv_JT, q, qd, posture, d_hat=None):
+    """``(I − Jᵀ J̄ᵀ) τ₀`` with ``J̄ = M⁻¹ Jᵀ Λ``: a torque with no task-space effect (``J M⁻¹ τ = 0``).
+
+    ``Minv_JT`` is ``M⁻¹ Jᵀ``; ``J̄ᵀ τ₀ = Λ J M⁻¹ τ₀`` is obtained by one solve with ``J M⁻¹ Jᵀ``.
+    """
     if posture is None:
-        return 0.0
-    tau0 = posture.torque(terms, q, qd, d_hat)
-    return tau0 - terms.J.T @ (Lam @ (Minv_JT.T @ tau0))
+        return np.zeros(terms.M.shape[0])
+    tau0 = posture_torque(posture, terms, q, qd, d_hat)
+    return tau0 - terms.J.T @ solve(terms.J @ Minv_JT, Minv_JT.T @ tau0)
 
 
+@jitable
 def task_acceleration_torque(terms, a, q=None, qd=None, posture=None, d_hat=None):
     """Joint torque τ whose task-space effect ``J M⁻¹ τ`` equals ``a``: the inner part of eq. (27).
 
@@ -70,25 +82,23 @@ def task_acceleration_torque(terms, a, q=None, qd=None, posture=None, d_hat=None
     """
     J = terms.J
     if J.shape[0] == J.shape[1]:
-        return terms.M @ np.linalg.solve(J, a)
-    if J.shape[0] > J.shape[1]:
-        raise ValueError(f"the torque map (27) needs n >= r (got r = {J.shape[0]}, n = {J.shape[1]})")
-    Minv_JT = np.linalg.solve(terms.M, J.T)
-    Lam = np.linalg.inv(J @ Minv_JT)
-    return J.T @ (Lam @ a) + null_space_torque(terms, Minv_JT, Lam, q, qd, posture, d_hat)
+        return terms.M @ solve(J, a)
+    Minv_JT = solve(terms.M, J.T)
+    Lam_a = solve(J @ Minv_JT, a)
+    return J.T @ Lam_a + null_space_torque(terms, Minv_JT, q, qd, posture, d_hat)
 
 
+@jitable
 def task_force_torque(terms, f, q=None, qd=None, posture=None):
     """``τ = Jᵀ f`` of the linear-DOB controllers, plus the null-space posture torque when n > r."""
     tau = terms.J.T @ f
     if posture is None or terms.J.shape[0] == terms.J.shape[1]:
         return tau
-    Minv_JT = np.linalg.solve(terms.M, terms.J.T)
-    Lam = np.linalg.inv(terms.J @ Minv_JT)
-    return tau + null_space_torque(terms, Minv_JT, Lam, q, qd, posture)
+    return tau + null_space_torque(terms, solve(terms.M, terms.J.T), q, qd, posture)
 
 
-def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas=None, posture_master=None, posture_slave=None,
+@jitable
+def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas, posture_master=None, posture_slave=None,
                d_hat_m=None, d_hat_s=None):
     """Real torques from the virtual controls, eq. (27).
 
@@ -99,12 +109,14 @@ def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas=None, posture_maste
     """
     a, b = model.alpha, model.beta
     c = b * model.b_e + a * model.b_h
-    q_m, qd_m, q_s, qd_s = (None,) * 4 if meas is None else (meas.q_m, meas.qd_m, meas.q_s, meas.qd_s)
-    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c, q_m, qd_m, posture_master, d_hat_m)
-    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c, q_s, qd_s, posture_slave, d_hat_s)
+    tau_m = task_acceleration_torque(tm, -(a * u_F - b * model.b_e * u_P) / c, meas.q_m, meas.qd_m,
+                                     posture_master, d_hat_m)
+    tau_s = task_acceleration_torque(ts, -(model.b_h * u_P + u_F) / c, meas.q_s, meas.qd_s,
+                                     posture_slave, d_hat_s)
     return tau_m, tau_s
 
 
+@jitable
 def baseline_virtual_controls(gains: FeedbackGains, F_P, F_F, e_P, ed_P, e_F):
     """Baseline NFL virtual controls, eq. (28).
 
@@ -113,6 +125,26 @@ def baseline_virtual_controls(gains: FeedbackGains, F_P, F_F, e_P, ed_P, e_F):
     u_P = -F_P - gains.k_PD * ed_P - gains.k_PP * e_P
     u_F = -F_F - gains.k_F * e_F
     return u_P, u_F
+
+
+class BaselineParams(NamedTuple):
+    """Per-tick parameters of the baseline NFL law."""
+
+    model: BilateralModel
+    gains: FeedbackGains
+    posture_master: object
+    posture_slave: object
+
+
+@jitable
+def baseline_law(p: BaselineParams, state, meas, tm, ts):
+    """Baseline NFL controller: (24)-(26), (28), then (27). Stateless; no logged estimates."""
+    e_P, ed_P, e_F = tracking_errors(p.model, meas, tm, ts)
+    f1, f2 = inverse_inertia_maps(tm, ts)
+    F_P, F_F = error_dynamics_terms(p.model, meas, tm, ts, f1, f2)
+    u_P, u_F = baseline_virtual_controls(p.gains, F_P, F_F, e_P, ed_P, e_F)
+    tau_m, tau_s = torque_map(p.model, u_P, u_F, tm, ts, meas, p.posture_master, p.posture_slave)
+    return tau_m, tau_s, state, ()
 
 
 @dataclass(frozen=True)
@@ -136,14 +168,14 @@ class BaselineNFL:
         self.gains.check()
 
     state_size = 0
+    law = staticmethod(baseline_law)
+
+    @property
+    def params(self) -> BaselineParams:
+        return BaselineParams(self.model, self.gains, self.posture_master, self.posture_slave)
 
     def init(self, meas, tm, ts):
         return np.zeros(0)
 
     def evaluate(self, state, meas, tm, ts):
-        e_P, ed_P, e_F = tracking_errors(self.model, meas, tm, ts)
-        f1, f2 = inverse_inertia_maps(tm, ts)
-        F_P, F_F = error_dynamics_terms(self.model, meas, tm, ts, f1, f2)
-        u_P, u_F = baseline_virtual_controls(self.gains, F_P, F_F, e_P, ed_P, e_F)
-        tau_m, tau_s = torque_map(self.model, u_P, u_F, tm, ts, meas, self.posture_master, self.posture_slave)
-        return tau_m, tau_s, state, ()
+        return baseline_law(self.params, state, meas, tm, ts)

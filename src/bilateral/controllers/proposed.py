@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
+from .._jit import jitable
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ndob import ndob_derivative, ndob_estimate, ndob_init
@@ -13,6 +15,7 @@ from .nfl import (baseline_virtual_controls, error_dynamics_terms, inverse_inert
                   torque_map, tracking_errors)
 
 
+@jitable
 def lumped_disturbance_estimates(model: BilateralModel, f1, f2, d_hat_m, d_hat_s):
     """Estimates of the lumped disturbances d_1, d_2 of (25)-(26), eq. (37).
 
@@ -22,6 +25,7 @@ def lumped_disturbance_estimates(model: BilateralModel, f1, f2, d_hat_m, d_hat_s
     return -a_m + model.alpha * a_s, model.b_h * a_m + model.beta * model.b_e * a_s
 
 
+@jitable
 def composite_virtual_controls(gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat):
     """Virtual controls of the proposed controller, eq. (38).
 
@@ -29,6 +33,40 @@ def composite_virtual_controls(gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat):
     """
     u_P, u_F = baseline_virtual_controls(gains, F_P, F_F, e_P, ed_P, e_F)
     return u_P - d1_hat, u_F - d2_hat
+
+
+class ProposedParams(NamedTuple):
+    """Per-tick parameters of the proposed law."""
+
+    model: BilateralModel
+    gains: FeedbackGains
+    L_m: np.ndarray          #: diagonal of L_mc, eq. (30)
+    L_s: np.ndarray          #: diagonal of L_sc
+    n_m: int
+    posture_master: object
+    posture_slave: object
+
+
+@jitable
+def proposed_law(p: ProposedParams, state, meas, tm, ts):
+    """The proposed controller at one instant: NDOB (30), (37), (38), then (27).
+
+    Returns ``τ_m, τ_s, ż`` (the NDOB state derivative) and the logged estimates
+    ``(d̂_m, d̂_s)``.
+    """
+    model = p.model
+    z_m, z_s = state[:p.n_m], state[p.n_m:]
+    d_hat_m = ndob_estimate(z_m, p.L_m, tm, meas.qd_m)
+    d_hat_s = ndob_estimate(z_s, p.L_s, ts, meas.qd_s)
+    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+    f1, f2 = inverse_inertia_maps(tm, ts)
+    F_P, F_F = error_dynamics_terms(model, meas, tm, ts, f1, f2)
+    d1_hat, d2_hat = lumped_disturbance_estimates(model, f1, f2, d_hat_m, d_hat_s)
+    u_P, u_F = composite_virtual_controls(p.gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat)
+    tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, p.posture_master, p.posture_slave, d_hat_m, d_hat_s)
+    state_dot = np.concatenate((ndob_derivative(d_hat_m, p.L_m, tm, tau_m, meas.f_h, model.sigma),
+                                ndob_derivative(d_hat_s, p.L_s, ts, tau_s, meas.f_e, model.sigma)))
+    return tau_m, tau_s, state_dot, (d_hat_m, d_hat_s)
 
 
 @dataclass(frozen=True)
@@ -83,23 +121,16 @@ class ProposedNDOB:
         return self.master.n + self.slave.n
 
     def init(self, meas, tm, ts):
-        return np.concatenate([
+        return np.concatenate((
             ndob_init(self.observer_gains_master, tm, meas.qd_m, self.initial_estimate_master),
-            ndob_init(self.observer_gains_slave, ts, meas.qd_s, self.initial_estimate_slave)])
+            ndob_init(self.observer_gains_slave, ts, meas.qd_s, self.initial_estimate_slave)))
+
+    law = staticmethod(proposed_law)
+
+    @property
+    def params(self) -> ProposedParams:
+        return ProposedParams(self.model, self.gains, self.observer_gains_master, self.observer_gains_slave,
+                              self.n_m, self.posture_master, self.posture_slave)
 
     def evaluate(self, state, meas, tm, ts):
-        model, L_m, L_s = self.model, self.observer_gains_master, self.observer_gains_slave
-        z_m, z_s = state[:self.n_m], state[self.n_m:]
-        d_hat_m = ndob_estimate(z_m, L_m, tm, meas.qd_m)
-        d_hat_s = ndob_estimate(z_s, L_s, ts, meas.qd_s)
-        e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
-        f1, f2 = inverse_inertia_maps(tm, ts)
-        F_P, F_F = error_dynamics_terms(model, meas, tm, ts, f1, f2)
-        d1_hat, d2_hat = lumped_disturbance_estimates(model, f1, f2, d_hat_m, d_hat_s)
-        u_P, u_F = composite_virtual_controls(self.gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat)
-        tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, self.posture_master, self.posture_slave,
-                                  d_hat_m, d_hat_s)
-        state_dot = np.concatenate([
-            ndob_derivative(d_hat_m, L_m, tm, tau_m, meas.f_h, model.sigma),
-            ndob_derivative(d_hat_s, L_s, ts, tau_s, meas.f_e, model.sigma)])
-        return tau_m, tau_s, state_dot, (d_hat_m, d_hat_s)
+        return proposed_law(self.params, state, meas, tm, ts)

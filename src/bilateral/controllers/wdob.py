@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
+from .._jit import jitable
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ldob import ldob_derivative, ldob_estimate, ldob_init
@@ -18,6 +20,7 @@ def initial_task_inertia_diagonal(robot: Robot, q0) -> np.ndarray:
     return np.diag(task_space_inertia(robot.terms(np.asarray(q0, float), np.zeros(robot.n)))).copy()
 
 
+@jitable
 def wdob_modal_forces(gains: FeedbackGains, b_h, M1, M2, m22, e_P, ed_P, e_F):
     """Modal forces of the WDOB law, eq. (12) with C_P, C_F of eq. (13).
 
@@ -28,6 +31,45 @@ def wdob_modal_forces(gains: FeedbackGains, b_h, M1, M2, m22, e_P, ed_P, e_F):
     v_F = m22 * (gains.k_F * e_F) / b_h
     v_X = M1 * (-gains.k_PP * e_P - gains.k_PD * ed_P) + M2 * v_F
     return v_X, v_F
+
+
+class WDOBParams(NamedTuple):
+    """Per-tick parameters of the WDOB law."""
+
+    model: BilateralModel
+    gains: FeedbackGains
+    g_m: np.ndarray      #: observer gains g_m^i of (9)
+    g_s: np.ndarray
+    mn_m: np.ndarray     #: nominal masses m_mn (diagonal) of (8)
+    mn_s: np.ndarray
+    M1: np.ndarray       #: M_1 of (12) (diagonal)
+    M2: np.ndarray       #: M_2 of (12) (diagonal)
+    m22: np.ndarray      #: m̃_22 of (11) (diagonal)
+    r: int
+    posture_master: object
+    posture_slave: object
+
+
+@jitable
+def wdob_law(p: WDOBParams, state, meas, tm, ts):
+    """The WDOB composite controller at one instant: (9), (12), (13), ``τ = Jᵀ f``.
+
+    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``(f̂_dm, f̂_ds)``.
+    """
+    model = p.model
+    w_m, w_s = state[:p.r], state[p.r:]
+    xd_m, xd_s = tm.J @ meas.qd_m, ts.J @ meas.qd_s
+    fd_hat_m = ldob_estimate(w_m, p.g_m, p.mn_m, xd_m)
+    fd_hat_s = ldob_estimate(w_s, p.g_s, p.mn_s, xd_s)
+    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+    v_X, v_F = wdob_modal_forces(p.gains, model.b_h, p.M1, p.M2, p.m22, e_P, ed_P, e_F)
+    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
+    f_m, f_s = f_m + fd_hat_m, f_s + fd_hat_s
+    state_dot = np.concatenate((ldob_derivative(w_m, p.g_m, p.mn_m, xd_m, f_m),
+                                ldob_derivative(w_s, p.g_s, p.mn_s, xd_s, f_s)))
+    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
+    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
+    return tau_m, tau_s, state_dot, (fd_hat_m, fd_hat_s)
 
 
 @dataclass(frozen=True)
@@ -88,26 +130,20 @@ class WDOBComposite:
         return 2 * self.master.r
 
     def init(self, meas, tm, ts):
-        return np.concatenate([
+        return np.concatenate((
             ldob_init(self.observer_gains_master, self.nominal_masses_master, tm.J @ meas.qd_m,
                       self.initial_estimate_master),
             ldob_init(self.observer_gains_slave, self.nominal_masses_slave, ts.J @ meas.qd_s,
-                      self.initial_estimate_slave)])
+                      self.initial_estimate_slave)))
+
+    law = staticmethod(wdob_law)
+
+    @property
+    def params(self) -> WDOBParams:
+        M1, M2, m22 = self._blocks
+        return WDOBParams(self.model, self.gains, self.observer_gains_master, self.observer_gains_slave,
+                          self.nominal_masses_master, self.nominal_masses_slave, M1, M2, m22, self.master.r,
+                          self.posture_master, self.posture_slave)
 
     def evaluate(self, state, meas, tm, ts):
-        model, r = self.model, self.master.r
-        g_m, g_s = self.observer_gains_master, self.observer_gains_slave
-        mn_m, mn_s = self.nominal_masses_master, self.nominal_masses_slave
-        w_m, w_s = state[:r], state[r:]
-        xd_m, xd_s = tm.J @ meas.qd_m, ts.J @ meas.qd_s
-        fd_hat_m = ldob_estimate(w_m, g_m, mn_m, xd_m)
-        fd_hat_s = ldob_estimate(w_s, g_s, mn_s, xd_s)
-        e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
-        v_X, v_F = wdob_modal_forces(self.gains, model.b_h, *self._blocks, e_P, ed_P, e_F)
-        f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
-        f_m, f_s = f_m + fd_hat_m, f_s + fd_hat_s
-        state_dot = np.concatenate([ldob_derivative(w_m, g_m, mn_m, xd_m, f_m),
-                                    ldob_derivative(w_s, g_s, mn_s, xd_s, f_s)])
-        tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, self.posture_master)
-        tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, self.posture_slave)
-        return tau_m, tau_s, state_dot, (fd_hat_m, fd_hat_s)
+        return wdob_law(self.params, state, meas, tm, ts)

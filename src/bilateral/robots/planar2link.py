@@ -11,7 +11,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._jit import jitable
 from .base import RobotTerms
+
+
+@jitable
+def planar2link_terms(p, q, qd):
+    """M, C q̇, G, h, J, J̇ q̇, Ṁ q̇ of Section 5.1 at (q, q̇); ``p = (m1, m2, l1, l2, g)``.
+
+    The same expressions as the single methods of :class:`Planar2Link`, with the
+    trigonometry shared; this is the function the compiled kernels call.
+    """
+    m1, m2, l1, l2, g = p
+    s1, c1 = np.sin(q[0]), np.cos(q[0])
+    s2, c2 = np.sin(q[1]), np.cos(q[1])
+    q12 = q[0] + q[1]
+    s12, c12 = np.sin(q12), np.cos(q12)
+    a = l1 * l2 * m2
+    m12 = l2 * l2 * m2 + a * c2
+    M = np.array([[l2 * l2 * m2 + 2 * a * c2 + l1 * l1 * (m1 + m2), m12], [m12, l2 * l2 * m2]])
+    k = a * s2
+    Cqd = np.array([-k * (2 * qd[0] * qd[1] + qd[1] * qd[1]), k * qd[0] * qd[0]])
+    G = np.array([m2 * l2 * g * c12 + (m1 + m2) * l1 * g * c1, m2 * l2 * g * c12])
+    x = np.array([l1 * c1 + l2 * c12, l1 * s1 + l2 * s12])
+    J = np.array([[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]])
+    w1, w12 = qd[0] * qd[0], (qd[0] + qd[1]) ** 2
+    Jdqd = np.array([-l1 * c1 * w1 - l2 * c12 * w12, -l1 * s1 * w1 - l2 * s12 * w12])
+    kd = -k * qd[1]
+    Mdqd = np.array([kd * (2 * qd[0] + qd[1]), kd * qd[0]])
+    return RobotTerms(M, Cqd, G, x, J, Jdqd, Mdqd)
 
 
 @dataclass(frozen=True)
@@ -119,28 +147,14 @@ class Planar2Link:
         k = -l1 * l2 * m2 * np.sin(q[1]) * qd[1]
         return np.array([k * (2 * qd[0] + qd[1]), k * qd[0]])
 
+    @property
+    def params(self):
+        """``(m1, m2, l1, l2, g)``: the parameter tuple of :func:`planar2link_terms`."""
+        return (self.masses_kg[0], self.masses_kg[1], self.lengths_m[0], self.lengths_m[1], self.gravity_m_s2)
+
     def terms(self, q, qd):
         """All model terms at (q, q̇) in one pass (shared trigonometry)."""
-        m1, m2 = self.masses_kg
-        l1, l2 = self.lengths_m
-        g = self.gravity_m_s2
-        s1, c1 = np.sin(q[0]), np.cos(q[0])
-        s2, c2 = np.sin(q[1]), np.cos(q[1])
-        q12 = q[0] + q[1]
-        s12, c12 = np.sin(q12), np.cos(q12)
-        a = l1 * l2 * m2
-        m12 = l2 * l2 * m2 + a * c2
-        M = np.array([[l2 * l2 * m2 + 2 * a * c2 + l1 * l1 * (m1 + m2), m12], [m12, l2 * l2 * m2]])
-        k = a * s2
-        Cqd = np.array([-k * (2 * qd[0] * qd[1] + qd[1] * qd[1]), k * qd[0] * qd[0]])
-        G = np.array([m2 * l2 * g * c12 + (m1 + m2) * l1 * g * c1, m2 * l2 * g * c12])
-        x = np.array([l1 * c1 + l2 * c12, l1 * s1 + l2 * s12])
-        J = np.array([[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]])
-        w1, w12 = qd[0] * qd[0], (qd[0] + qd[1]) ** 2
-        Jdqd = np.array([-l1 * c1 * w1 - l2 * c12 * w12, -l1 * s1 * w1 - l2 * s12 * w12])
-        kd = -k * qd[1]
-        Mdqd = np.array([kd * (2 * qd[0] + qd[1]), kd * qd[0]])
-        return RobotTerms(M, Cqd, G, x, J, Jdqd, Mdqd)
+        return planar2link_terms(self.params, q, qd)
 
     def kinetic_energy(self, q, qd):
         """½ q̇ᵀ M q̇."""

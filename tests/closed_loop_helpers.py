@@ -3,7 +3,7 @@
 import numpy as np
 
 from bilateral.controllers import build_controller
-from bilateral.controllers.base import Measurement
+from bilateral.controllers.base import Measurement, split_signals
 from bilateral.interaction import Contact, contact_force
 from bilateral.robots import Planar2Link
 from bilateral.signals import Piecewise
@@ -45,7 +45,8 @@ class Snapshot:
                                 env.exogenous_force.rate(t))
         self.state = rng.normal(0, 20, controller.state_size)
         self.d_m, self.d_s = rng.normal(0, 15, 2), rng.normal(0, 15, 2)
-        self.tau_m, self.tau_s, self.state_dot, self.signals = controller.evaluate(self.state, self.meas, tm, ts)
+        self.tau_m, self.tau_s, self.state_dot, flat = controller.evaluate(self.state, self.meas, tm, ts)
+        self.signals = split_signals(controller, flat)
         self.qdd_m = joint_acceleration(tm, self.tau_m, self.d_m, f_h, system.sigma)
         self.qdd_s = joint_acceleration(ts, self.tau_s, self.d_s, f_e, system.sigma)
         self.xdd_m = tm.J @ self.qdd_m + tm.Jdqd

@@ -7,7 +7,7 @@ import pytest
 
 from bilateral.result import Result
 from bilateral.scenario import load_scenario, parse_scenario, read_scenario_data
-from bilateral.simulate import SimulationOptions, _segments, simulate
+from bilateral.simulate import SimulationOptions, simulate
 
 
 def scenario_with(**overrides):
@@ -76,7 +76,6 @@ def test_integration_is_fourth_order_and_lands_on_switching_times():
         {"start_s": 0.0, "kind": "constant", "value": [0.0, 0.0]},
         {"start_s": 0.2005, "kind": "constant", "value": [15.0, -10.0]}],
         simulation__duration_s=0.4, phases=[])
-    assert _segments(0.200, 0.201, [0.2005]) == [(0.200, 0.2005), (0.2005, 0.201)]
     ctl = sc.controller("proposed")
     runs = {h: simulate(sc.system, ctl, SimulationOptions(duration_s=0.4, max_step_s=h))
             for h in (1e-3, 5e-4, 2.5e-4)}
@@ -137,7 +136,7 @@ def test_runaway_joint_speed_stops_the_run(paper):
 def test_non_finite_state_stops_the_run(paper):
     class Broken:
         """A controller that returns NaN torques after 0.1 s."""
-        name, signal_names, state_size = "broken", (), 0
+        name, signal_names, signal_sizes, state_size = "broken", (), (), 0
 
         def __init__(self, inner):
             self.inner, self.master, self.slave = inner, inner.master, inner.slave

@@ -1,9 +1,11 @@
 """Small dense linear algebra used per tick.
 
-``solve(A, B)`` is ``numpy.linalg.solve`` on the reference path; inside compiled
-kernels it is Gaussian elimination with partial pivoting (:func:`gauss_solve`),
-several times faster than a LAPACK call for the 2-7 dimensional systems here.
-Both solve the same equations; results agree to rounding.
+``solve(A, B)``, ``mv(A, x)`` (``A x``) and ``mm(A, B)`` (``A B``) are numpy's own
+operations on the reference path. Inside compiled kernels they are plain loops
+(Gaussian elimination with partial pivoting for ``solve``), several times faster
+than BLAS/LAPACK calls for the 2-7 dimensional systems of this package, and free
+of the library pointers that would keep numba from caching the kernels. Both
+compute the same quantities; results agree to rounding.
 """
 
 from __future__ import annotations
@@ -16,6 +18,26 @@ from ._jit import HAVE_NUMBA
 def solve(A, B):
     """Solve ``A X = B`` for a square A; B is a vector (n,) or a matrix (n, k)."""
     return np.linalg.solve(A, B)
+
+
+def mv(A, x):
+    """Matrix-vector product ``A x``."""
+    return A @ x
+
+
+def mm(A, B):
+    """Matrix product ``A B``."""
+    return A @ B
+
+
+def det_sign(A):
+    """Sign of det A (+1.0 or −1.0; 0.0 for an exactly singular A)."""
+    return float(np.sign(np.linalg.det(A)))
+
+
+def symmetric_min_eigenvalue(A):
+    """Smallest eigenvalue of a symmetric matrix."""
+    return float(np.linalg.eigvalsh(A)[0])
 
 
 def gauss_solve(A, B):
@@ -71,3 +93,93 @@ if HAVE_NUMBA:  # pragma: no cover - compiled path
         def impl2(A, B):
             return _gauss(np.ascontiguousarray(A), np.ascontiguousarray(B))
         return impl2
+
+    @overload(det_sign)
+    def _det_sign_overload(A):
+        def impl(A):
+            n = A.shape[0]
+            M = A.copy()
+            sign = 1.0
+            for k in range(n):
+                p = k
+                for i in range(k + 1, n):
+                    if abs(M[i, k]) > abs(M[p, k]):
+                        p = i
+                if M[p, k] == 0.0:
+                    return 0.0
+                if p != k:
+                    sign = -sign
+                    for j in range(n):
+                        tmp = M[k, j]
+                        M[k, j] = M[p, j]
+                        M[p, j] = tmp
+                if M[k, k] < 0:
+                    sign = -sign
+                for i in range(k + 1, n):
+                    f = M[i, k] / M[k, k]
+                    for j in range(k, n):
+                        M[i, j] -= f * M[k, j]
+            return sign
+        return impl
+
+    @overload(symmetric_min_eigenvalue)
+    def _sym_min_overload(A):
+        def impl(A):   # cyclic Jacobi rotations until the off-diagonal part vanishes
+            n = A.shape[0]
+            M = A.copy()
+            for sweep in range(50):
+                off = 0.0
+                for i in range(n):
+                    for j in range(i + 1, n):
+                        off += M[i, j] * M[i, j]
+                if off < 1e-30:
+                    break
+                for p in range(n):
+                    for q in range(p + 1, n):
+                        if M[p, q] == 0.0:
+                            continue
+                        theta = 0.5 * (M[q, q] - M[p, p]) / M[p, q]
+                        t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                        c = 1.0 / np.sqrt(t * t + 1.0)
+                        s = t * c
+                        for k in range(n):
+                            mkp, mkq = M[k, p], M[k, q]
+                            M[k, p] = c * mkp - s * mkq
+                            M[k, q] = s * mkp + c * mkq
+                        for k in range(n):
+                            mpk, mqk = M[p, k], M[q, k]
+                            M[p, k] = c * mpk - s * mqk
+                            M[q, k] = s * mpk + c * mqk
+            lam = M[0, 0]
+            for i in range(1, n):
+                lam = min(lam, M[i, i])
+            return lam
+        return impl
+
+    @overload(mv)
+    def _mv_overload(A, x):
+        def impl(A, x):
+            n, k = A.shape
+            out = np.zeros(n)
+            for i in range(n):
+                s = 0.0
+                for j in range(k):
+                    s += A[i, j] * x[j]
+                out[i] = s
+            return out
+        return impl
+
+    @overload(mm)
+    def _mm_overload(A, B):
+        def impl(A, B):
+            n, k = A.shape
+            m = B.shape[1]
+            out = np.zeros((n, m))
+            for i in range(n):
+                for j in range(m):
+                    s = 0.0
+                    for l in range(k):
+                        s += A[i, l] * B[l, j]
+                    out[i, j] = s
+            return out
+        return impl

@@ -17,6 +17,12 @@ Both modes stop a run early, keeping everything computed so far, when a
 Jacobian is near-singular (its smallest singular value falls below
 ``min_singular_value``, or det J changes sign between two rows), when the state
 becomes non-finite, or when a joint speed exceeds ``max_joint_speed_rad_s``.
+
+The loop (:func:`run_rows`) is written once. It runs as plain Python for any
+robot (the reference path), and, when numba is installed and both robots have a
+compiled model (:class:`~bilateral.robots.Planar2Link`), compiled together with
+the controller law and the robot model (``engine="compiled"``, the default
+where possible): the same functions, compiled. See :mod:`bilateral._jit`.
 """
 
 from __future__ import annotations
@@ -24,17 +30,25 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from . import __version__
+from ._jit import HAVE_NUMBA, jitable
+from .controllers import LAWS
 from .controllers.base import Measurement
+from .dispatch import EvaluateAdapter, call_law, call_terms
 from .interaction import contact_force
+from .linalg import det_sign, mm, mv, symmetric_min_eigenvalue
 from .result import Result
+from .robots.planar2link import Planar2Link
+from .signals import piecewise_rate, piecewise_value
 from .system import TeleoperationSystem, joint_acceleration
 
 MODES = ("continuous", "sampled")
 FORCE_RATE_SOURCES = ("analytic", "zero")
+ENGINES = ("auto", "compiled", "python")
 
 
 @dataclass(frozen=True)
@@ -76,231 +90,361 @@ class SimulationOptions:
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be > 0 (got {v})")
-        rate = self.rate_hz if self.mode == "sampled" else self.output_rate_hz
-        n = self.duration_s * rate
+        n = self.duration_s * self.row_rate
         if abs(n - round(n)) > 1e-9 * max(1.0, n):
             key = "rate_hz" if self.mode == "sampled" else "output_rate_hz"
             raise ValueError(f"duration_s × {key} must be a whole number of ticks (got {n:g})")
 
     @property
+    def row_rate(self) -> float:
+        """Rows per second: the control rate in sampled mode, the output rate in continuous mode."""
+        return self.rate_hz if self.mode == "sampled" else self.output_rate_hz
+
+    @property
     def row_count(self) -> int:
-        rate = self.rate_hz if self.mode == "sampled" else self.output_rate_hz
-        return int(round(self.duration_s * rate)) + 1
+        return int(round(self.duration_s * self.row_rate)) + 1
 
 
-class _Stop(Exception):
-    """Raised inside the loop to end a run early; carries the time and the cause."""
+# -- what the loop sees ----------------------------------------------------------------
 
-    def __init__(self, t, reason):
-        super().__init__(reason)
-        self.t, self.reason = t, reason
+class Plant(NamedTuple):
+    """The plant of eqs. (1)-(3) as numbers, arrays and the two robot models.
+
+    ``model_m``/``model_s`` are what ``terms(model, q, qd)`` takes: the robot object
+    on the reference path, the parameter tuple of the compiled model otherwise.
+    """
+
+    model_m: object
+    model_s: object
+    n_m: int
+    n_s: int
+    r: int
+    b_h: float
+    k_h: float
+    anchor_h: np.ndarray
+    b_e: float
+    k_e: float
+    anchor_e: np.ndarray
+    sigma: float
+    alpha: float
+    beta: float
+    fr_h: tuple          #: piecewise arrays (starts, offset, amplitude, ω, φ) of f_h^r
+    fr_e: tuple
+    d_m: tuple           #: piecewise arrays of d_m
+    d_s: tuple
+    breaks: np.ndarray   #: switching times strictly inside (0, duration)
+    force_rate: bool     #: feed the analytic ḟ^r (else zero)
+
+
+class LoopOptions(NamedTuple):
+    sampled: bool
+    rate: float
+    rows: int
+    max_step: float
+    min_sv: float
+    max_speed: float
+
+
+#: Stop causes: code → short name (0 means the run goes on / completed).
+STOP_CODES = {1: "singular", 2: "det sign change", 3: "runaway", 4: "non-finite"}
+
+
+def stop_message(code, robot, value, options: SimulationOptions) -> str:
+    """Text of a stop report (without the time), shared by both engines."""
+    side = ("master", "slave")[int(robot)] if robot >= 0 else "state"
+    if code == 1:
+        return (f"{side} Jacobian near-singular (smallest singular value {value:.3g} "
+                f"< min_singular_value {options.min_singular_value:g})")
+    if code == 2:
+        return f"{side} Jacobian passed through a singular pose (det J changed sign)"
+    if code == 3:
+        return (f"{side} joint speed {value:.3g} rad/s exceeds max_joint_speed_rad_s "
+                f"{options.max_joint_speed_rad_s:g} (runaway)")
+    return "the state or the torques became non-finite"
+
+
+@jitable
+def smallest_singular_value_of(J):
+    """Smallest singular value of a task Jacobian (closed form for r = 2)."""
+    A = mm(J, J.T)
+    if A.shape[0] == 2:
+        h = 0.5 * (A[0, 0] - A[1, 1])
+        lam = 0.5 * (A[0, 0] + A[1, 1]) - np.sqrt(h * h + A[0, 1] * A[1, 0])
+    else:
+        lam = symmetric_min_eigenvalue(A)
+    return np.sqrt(max(lam, 0.0))
+
+
+# -- the loop: one source for both engines --------------------------------------------------
+
+@jitable
+def measure(pl, t, tp, y):
+    """Plant model terms, contact forces (3) and the controller's measurement at time t."""
+    n_m, n_s = pl.n_m, pl.n_s
+    q_m, qd_m = y[0:n_m], y[n_m:2 * n_m]
+    q_s, qd_s = y[2 * n_m:2 * n_m + n_s], y[2 * n_m + n_s:2 * n_m + 2 * n_s]
+    tm = call_terms(pl.model_m, q_m, qd_m)
+    ts = call_terms(pl.model_s, q_s, qd_s)
+    f_h = contact_force(piecewise_value(pl.fr_h[0], pl.fr_h[1], pl.fr_h[2], pl.fr_h[3], pl.fr_h[4], t, tp),
+                        tm.x, mv(tm.J, qd_m), pl.b_h, pl.k_h, pl.anchor_h)
+    f_e = contact_force(piecewise_value(pl.fr_e[0], pl.fr_e[1], pl.fr_e[2], pl.fr_e[3], pl.fr_e[4], t, tp),
+                        ts.x, mv(ts.J, qd_s), pl.b_e, pl.k_e, pl.anchor_e)
+    if pl.force_rate:
+        dfr_h = piecewise_rate(pl.fr_h[0], pl.fr_h[1], pl.fr_h[2], pl.fr_h[3], pl.fr_h[4], t, tp)
+        dfr_e = piecewise_rate(pl.fr_e[0], pl.fr_e[1], pl.fr_e[2], pl.fr_e[3], pl.fr_e[4], t, tp)
+    else:
+        dfr_h = np.zeros(pl.r)
+        dfr_e = np.zeros(pl.r)
+    return tm, ts, Measurement(t, q_m, qd_m, q_s, qd_s, f_h, f_e, dfr_h, dfr_e)
+
+
+@jitable
+def disturbances(pl, t, tp):
+    d_m = piecewise_value(pl.d_m[0], pl.d_m[1], pl.d_m[2], pl.d_m[3], pl.d_m[4], t, tp)
+    d_s = piecewise_value(pl.d_s[0], pl.d_s[1], pl.d_s[2], pl.d_s[3], pl.d_s[4], t, tp)
+    return d_m, d_s
+
+
+@jitable
+def plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s):
+    """[q̇_m, q̈_m, q̇_s, q̈_s] from eq. (1)."""
+    d_m, d_s = disturbances(pl, t, tp)
+    qdd_m = joint_acceleration(tm, tau_m, d_m, meas.f_h, pl.sigma)
+    qdd_s = joint_acceleration(ts, tau_s, d_s, meas.f_e, pl.sigma)
+    return np.concatenate((meas.qd_m, qdd_m, meas.qd_s, qdd_s))
+
+
+@jitable
+def derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s):
+    """ẏ of plant and controller together (``closed``), or of the plant under held torques."""
+    tm, ts, meas = measure(pl, t, tp, y)
+    if closed:
+        tau_m, tau_s, cdot, _ = call_law(lp, y[n_plant:], meas, tm, ts)
+        return np.concatenate((plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s), cdot))
+    return plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s)
+
+
+@jitable
+def integrate(lp, pl, y, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
+    """Fixed-step RK4 from ta to tb, split at every switching time in between (NOTES item 8)."""
+    s0 = ta
+    nb = pl.breaks.shape[0]
+    for ib in range(nb + 1):
+        s1 = pl.breaks[ib] if ib < nb else tb
+        if ib < nb and not (ta < s1 < tb):
+            continue
+        tp = 0.5 * (s0 + s1)
+        n = max(1, int(math.ceil((s1 - s0) / max_step - 1e-9)))
+        h = (s1 - s0) / n
+        for i in range(n):
+            t = s0 + i * h
+            k1 = derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s)
+            k2 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k1, n_plant, closed, tau_m, tau_s)
+            k3 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k2, n_plant, closed, tau_m, tau_s)
+            k4 = derivative(lp, pl, t + h, tp, y + h * k3, n_plant, closed, tau_m, tau_s)
+            y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        s0 = s1
+    return y
+
+
+@jitable
+def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
+    """Advance the run from row k0 to row k1 (exclusive), writing rows into ``T``, ``D``.
+
+    ``y`` is the state at row k0 (plant then controller state). ``info`` carries
+    what outlives a call: ``[status, robot, value, stop time, det sign master,
+    det sign slave, rows written]``. Returns the state at the last row reached.
+    """
+    n_plant = 2 * pl.n_m + 2 * pl.n_s
+    last = opt.rows - 1
+    for k in range(k0, k1):
+        t = k / opt.rate
+        tm, ts, meas = measure(pl, t, t, y)
+        tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, tm, ts)
+        d_m, d_s = disturbances(pl, t, t)
+        sv_m = smallest_singular_value_of(tm.J)
+        sv_s = smallest_singular_value_of(ts.J)
+        row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
+                              tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s,
+                              np.array([sv_m, sv_s]), sig))
+        if not np.all(np.isfinite(row)):
+            info[0], info[1], info[3] = 4.0, -1.0, t
+            return y
+        T[k] = t
+        D[k] = row
+        info[6] = k + 1
+        # checks after recording: the offending row is kept, so the report can be seen
+        for i in range(2):
+            J = tm.J if i == 0 else ts.J
+            sv = sv_m if i == 0 else sv_s
+            qd = meas.qd_m if i == 0 else meas.qd_s
+            if sv < opt.min_sv:
+                info[0], info[1], info[2], info[3] = 1.0, i, sv, t
+                return y
+            if J.shape[0] == J.shape[1]:
+                sign = det_sign(J)
+                if info[4 + i] != 0.0 and sign != info[4 + i]:
+                    info[0], info[1], info[2], info[3] = 2.0, i, 0.0, t
+                    return y
+                info[4 + i] = sign
+            speed = np.max(np.abs(qd))
+            if speed > opt.max_speed:
+                info[0], info[1], info[2], info[3] = 3.0, i, speed, t
+                return y
+        if k == last:
+            return y
+        t_next = (k + 1) / opt.rate
+        if opt.sampled:
+            c_next = y[n_plant:] + cdot / opt.rate          # forward Euler, once per tick
+            yp = integrate(lp, pl, y[:n_plant], t, t_next, opt.max_step, n_plant, False, tau_m, tau_s)
+            y = np.concatenate((yp, c_next))
+        else:
+            y = integrate(lp, pl, y, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
+        if not np.all(np.isfinite(y)):
+            info[0], info[1], info[3] = 4.0, -1.0, t_next
+            return y
+    return y
+
+
+# -- building the loop's inputs and reading its outputs -----------------------------------
+
+def signal_layout(system, controller) -> dict:
+    """Row layout of ``run_rows``: signal name → number of columns, in order."""
+    m, s = system.master, system.slave
+    sizes = {"q_m": m.n, "qd_m": m.n, "q_s": s.n, "qd_s": s.n, "x_m": m.r, "x_s": s.r, "f_h": m.r,
+             "f_e": s.r, "tau_m": m.n, "tau_s": s.n, "e_P": m.r, "e_F": m.r, "d_m": m.n, "d_s": s.n,
+             "sv_min_m": 1, "sv_min_s": 1}
+    sizes.update(zip(controller.signal_names, controller.signal_sizes))
+    return sizes
+
+
+def compiled_models(system):
+    """Parameter tuples of the compiled robot models, or None if a robot has none."""
+    if all(type(r) is Planar2Link for r in (system.master, system.slave)):
+        return system.master.params, system.slave.params
+    return None
+
+
+def build_plant(system: TeleoperationSystem, options: SimulationOptions, models=None) -> Plant:
+    m, s = system.master, system.slave
+    op, env = system.operator, system.environment
+    breaks = np.array([b for b in system.breakpoints if 0 < b < options.duration_s], dtype=float)
+    mm, ms = models if models is not None else (m, s)
+    return Plant(mm, ms, m.n, s.n, m.r, op.damping_Ns_m, op.stiffness_N_m, system.anchor_h,
+                 env.damping_Ns_m, env.stiffness_N_m, system.anchor_e, system.sigma, system.alpha, system.beta,
+                 op.exogenous_force.arrays, env.exogenous_force.arrays,
+                 system.disturbance_master.arrays, system.disturbance_slave.arrays, breaks,
+                 options.exogenous_force_rate == "analytic")
+
+
+def loop_options(options: SimulationOptions) -> LoopOptions:
+    return LoopOptions(options.mode == "sampled", float(options.row_rate), options.row_count,
+                       float(options.max_step_s), float(options.min_singular_value),
+                       float(options.max_joint_speed_rad_s))
+
+
+def _engine_for(system, controller, engine):
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES} (got {engine!r})")
+    models = compiled_models(system)
+    shared = controller.master is system.master and controller.slave is system.slave
+    can = HAVE_NUMBA and models is not None and shared and type(getattr(controller, "params", None)) in LAWS
+    if engine == "compiled" and not can:
+        why = ("numba is not installed (pip install \"bilateral[fast]\")" if not HAVE_NUMBA else
+               "a robot has no compiled model" if models is None else
+               "the controller's model differs from the plant's" if not shared else
+               "the controller has no compiled law")
+        raise ValueError(f"the compiled engine cannot run this system: {why}")
+    return ("compiled" if can and engine != "python" else "python"), models
+
+
+def _reference_params(system, controller):
+    """What ``call_law`` takes for ``controller`` on the reference path.
+
+    A controller with a law of its own and the plant's robot models is used as
+    it is; any other object with ``evaluate`` (or one whose robot models differ
+    from the plant's, so that it must evaluate its own model) is wrapped.
+    """
+    shared = controller.master is system.master and controller.slave is system.slave
+    if hasattr(controller, "params") and type(controller.params) in LAWS and shared:
+        return controller.params
+
+    def evaluate(state, meas, tm, ts):
+        if not shared:
+            tm = controller.master.terms(meas.q_m, meas.qd_m)
+            ts = controller.slave.terms(meas.q_s, meas.qd_s)
+        return controller.evaluate(state, meas, tm, ts)
+    return EvaluateAdapter(evaluate)
+
+
+def simulate(system: TeleoperationSystem, controller, options: SimulationOptions = SimulationOptions(), *,
+             scenario: dict | None = None, progress=None, engine: str = "auto") -> Result:
+    """Simulate ``controller`` on ``system``; see the module docstring for the two modes.
+
+    ``engine``: ``"auto"`` (compiled where possible), ``"compiled"`` or ``"python"``
+    (the reference path). ``progress``, if given, is called with the completed
+    fraction (0..1) now and then. A run that stops early returns a :class:`Result`
+    whose ``metadata["status"]`` is ``"stopped"`` and whose
+    ``metadata["stop_reason"]`` says when and why.
+    """
+    used, models = _engine_for(system, controller, engine)
+    wall0 = time.perf_counter()
+    layout = signal_layout(system, controller)
+    width = sum(layout.values())
+    rows = options.row_count
+    T = np.zeros(rows)
+    D = np.zeros((rows, width))
+    info = np.zeros(7)
+    y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
+    opt = loop_options(options)
+    status, reason, t_stop = "completed", None, None
+    with np.errstate(all="ignore"):
+        try:
+            if used == "compiled":
+                from .fast import run_rows_compiled as run
+                pl, lp = build_plant(system, options, models), controller.params
+            else:
+                run, pl, lp = run_rows, build_plant(system, options), _reference_params(system, controller)
+            tm, ts, meas = measure(pl, 0.0, 0.0, y)
+            y = np.concatenate([y, np.asarray(controller.init(meas, tm, ts), dtype=float)])
+            chunk = max(1, rows // 20) if progress is not None else rows
+            k = 0
+            while k < rows and info[0] == 0:
+                k1 = min(rows, k + chunk)
+                y = run(lp, pl, opt, y, k, k1, T, D, info)
+                k = k1
+                if progress is not None:
+                    progress(k / rows)
+        except np.linalg.LinAlgError as err:
+            k_done = int(info[6])
+            t_now = T[k_done - 1] if k_done else 0.0
+            info[0] = -1
+            status, reason, t_stop = "stopped", f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now
+    code = int(info[0])
+    if code > 0:
+        t_stop = float(info[3])
+        msg = stop_message(code, int(info[1]), float(info[2]), options)
+        if options.mode != "sampled" and code in (3, 4):
+            msg += f" (if the loop should be stable, a smaller max_step_s than {options.max_step_s:g} s may help)"
+        status, reason = "stopped", f"t = {t_stop:.4f} s: {msg}"
+    k_done = int(info[6])
+    signals, col = {}, 0
+    for name, size in layout.items():
+        signals[name] = D[:k_done, col:col + size].copy()
+        col += size
+    meta = {"controller": controller.name, "mode": options.mode, "status": status, "stop_reason": reason,
+            "stop_time_s": t_stop, "max_step_s": options.max_step_s,
+            "rate_hz": options.rate_hz if options.mode == "sampled" else None,
+            "output_rate_hz": None if options.mode == "sampled" else options.output_rate_hz,
+            "options": asdict(options), "engine": used, "version": __version__,
+            "wall_time_s": time.perf_counter() - wall0}
+    return Result(T[:k_done].copy(), signals, scenario, meta)
 
 
 def rk4_step(f, t, y, h):
-    """One classical Runge-Kutta step of ``ẏ = f(t, y)``."""
+    """One classical Runge-Kutta step of ``ẏ = f(t, y)`` (for tests and examples)."""
     k1 = f(t, y)
     k2 = f(t + 0.5 * h, y + 0.5 * h * k1)
     k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
     k4 = f(t + h, y + h * k3)
     return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-class _Loop:
-    """The closed loop of one system and one controller: state layout and evaluations."""
-
-    def __init__(self, system: TeleoperationSystem, controller, options: SimulationOptions):
-        self.sys, self.ctl, self.opt = system, controller, options
-        m, s = system.master, system.slave
-        self.n_m, self.n_s, self.r = m.n, s.n, m.r
-        i = np.cumsum([0, m.n, m.n, s.n, s.n])
-        self.sl = [slice(i[k], i[k + 1]) for k in range(4)]
-        self.n_plant = int(i[-1])
-        # The controller's model is the plant's unless told otherwise: reuse its terms.
-        self.shared_model = controller.master is m and controller.slave is s
-        self.force_rate = options.exogenous_force_rate == "analytic"
-        self.zero_r = np.zeros(self.r)
-
-    def split(self, y):
-        return (y[self.sl[0]], y[self.sl[1]], y[self.sl[2]], y[self.sl[3]], y[self.n_plant:])
-
-    def measure(self, t, tp, y):
-        """Plant terms, contact forces and the controller's measurement at time t."""
-        sys = self.sys
-        q_m, qd_m, q_s, qd_s, _ = self.split(y)
-        tm, ts = sys.master.terms(q_m, qd_m), sys.slave.terms(q_s, qd_s)
-        op, env = sys.operator, sys.environment
-        f_h = contact_force(op.exogenous_force.value(t, tp), tm.x, tm.J @ qd_m, op.damping_Ns_m,
-                            op.stiffness_N_m, sys.anchor_h)
-        f_e = contact_force(env.exogenous_force.value(t, tp), ts.x, ts.J @ qd_s, env.damping_Ns_m,
-                            env.stiffness_N_m, sys.anchor_e)
-        if self.force_rate:
-            dfr_h, dfr_e = op.exogenous_force.rate(t, tp), env.exogenous_force.rate(t, tp)
-        else:
-            dfr_h = dfr_e = self.zero_r
-        meas = Measurement(t, q_m, qd_m, q_s, qd_s, f_h, f_e, dfr_h, dfr_e)
-        if self.shared_model:
-            ctm, cts = tm, ts
-        else:
-            ctm, cts = self.ctl.master.terms(q_m, qd_m), self.ctl.slave.terms(q_s, qd_s)
-        return tm, ts, meas, ctm, cts
-
-    def plant_derivative(self, t, tp, y_plant, tm, ts, f_h, f_e, tau_m, tau_s):
-        """[q̇_m, q̈_m, q̇_s, q̈_s] from eq. (1)."""
-        sys = self.sys
-        _, qd_m, _, qd_s, _ = self.split(y_plant)
-        qdd_m = joint_acceleration(tm, tau_m, sys.disturbance_master.value(t, tp), f_h, sys.sigma)
-        qdd_s = joint_acceleration(ts, tau_s, sys.disturbance_slave.value(t, tp), f_e, sys.sigma)
-        return np.concatenate([qd_m, qdd_m, qd_s, qdd_s])
-
-    def closed_loop(self, tp):
-        """ẏ = f(t, y) of plant and controller together (continuous mode), for the piece at tp."""
-        def f(t, y):
-            tm, ts, meas, ctm, cts = self.measure(t, tp, y)
-            tau_m, tau_s, cdot, _ = self.ctl.evaluate(y[self.n_plant:], meas, ctm, cts)
-            return np.concatenate([self.plant_derivative(t, tp, y, tm, ts, meas.f_h, meas.f_e, tau_m, tau_s),
-                                   cdot])
-        return f
-
-    def open_loop(self, tp, tau_m, tau_s):
-        """ẏ = f(t, y) of the plant alone under held torques (sampled mode)."""
-        def f(t, y):
-            tm, ts, meas, _, _ = self.measure(t, tp, y)
-            return self.plant_derivative(t, tp, y, tm, ts, meas.f_h, meas.f_e, tau_m, tau_s)
-        return f
-
-
-def _segments(ta, tb, breaks):
-    """Split [ta, tb] at the switching times strictly inside it."""
-    cuts = [ta] + [b for b in breaks if ta < b < tb] + [tb]
-    return list(zip(cuts[:-1], cuts[1:]))
-
-
-def _integrate(f_for_piece, y, ta, tb, breaks, max_step):
-    """Fixed-step RK4 from ta to tb, landing on every switching time in between."""
-    for s0, s1 in _segments(ta, tb, breaks):
-        f = f_for_piece(0.5 * (s0 + s1))
-        n = max(1, math.ceil((s1 - s0) / max_step - 1e-9))
-        h = (s1 - s0) / n
-        for i in range(n):
-            y = rk4_step(f, s0 + i * h, y, h)
-    return y
-
-
-class _Recorder:
-    """Collects rows and runs the safety checks on each."""
-
-    def __init__(self, loop: _Loop, rows: int):
-        self.loop = loop
-        sys = loop.sys
-        sizes = {"q_m": loop.n_m, "qd_m": loop.n_m, "q_s": loop.n_s, "qd_s": loop.n_s,
-                 "x_m": loop.r, "x_s": loop.r, "f_h": loop.r, "f_e": loop.r,
-                 "tau_m": loop.n_m, "tau_s": loop.n_s, "e_P": loop.r, "e_F": loop.r,
-                 "d_m": loop.n_m, "d_s": loop.n_s, "sv_min_m": 1, "sv_min_s": 1}
-        self.sizes = dict(sizes)
-        self.signal_names = tuple(loop.ctl.signal_names)
-        self.t = np.empty(rows)
-        self.data = {k: np.empty((rows, v)) for k, v in sizes.items()}
-        self.k = 0
-        self.det_sign = [None, None]
-        self.alpha, self.beta = sys.alpha, sys.beta
-
-    def record(self, t, tp, y, tau_m, tau_s, meas, tm, ts, signals):
-        loop, sys, k = self.loop, self.loop.sys, self.k
-        if k == 0 and signals:
-            for name, v in zip(self.signal_names, signals):
-                self.data[name] = np.empty((self.t.size, np.size(v)))
-        q_m, qd_m, q_s, qd_s, _ = loop.split(y)
-        row = {"q_m": q_m, "qd_m": qd_m, "q_s": q_s, "qd_s": qd_s, "x_m": tm.x, "x_s": ts.x,
-               "f_h": meas.f_h, "f_e": meas.f_e, "tau_m": tau_m, "tau_s": tau_s,
-               "e_P": tm.x - self.alpha * ts.x, "e_F": meas.f_h + self.beta * meas.f_e,
-               "d_m": sys.disturbance_master.value(t, tp), "d_s": sys.disturbance_slave.value(t, tp)}
-        row.update(zip(self.signal_names, signals))
-        if not all(np.all(np.isfinite(v)) for v in row.values()):
-            raise _Stop(t, "the state or the torques became non-finite")
-        svs = []
-        for i, (robot, terms) in enumerate((("master", tm), ("slave", ts))):
-            sv = float(np.linalg.svd(terms.J, compute_uv=False)[-1])
-            svs.append(sv)
-            row["sv_min_" + "ms"[i]] = sv
-        self.t[k] = t
-        for name, v in row.items():
-            self.data[name][k] = v
-        self.k += 1
-        # Checks after recording: the offending row is kept, so the report can be seen.
-        for i, (robot, terms, qd) in enumerate((("master", tm, qd_m), ("slave", ts, qd_s))):
-            if svs[i] < loop.opt.min_singular_value:
-                raise _Stop(t, f"{robot} Jacobian near-singular (smallest singular value {svs[i]:.3g} "
-                               f"< min_singular_value {loop.opt.min_singular_value:g})")
-            if terms.J.shape[0] == terms.J.shape[1]:
-                sign = np.sign(np.linalg.det(terms.J))
-                if self.det_sign[i] is not None and sign != self.det_sign[i]:
-                    raise _Stop(t, f"{robot} Jacobian passed through a singular pose (det J changed sign)")
-                self.det_sign[i] = sign
-            speed = float(np.max(np.abs(qd)))
-            if speed > loop.opt.max_joint_speed_rad_s:
-                raise _Stop(t, f"{robot} joint speed {speed:.3g} rad/s exceeds max_joint_speed_rad_s "
-                               f"{loop.opt.max_joint_speed_rad_s:g} (runaway)")
-
-    def signals(self):
-        return {k: v[:self.k] for k, v in self.data.items()}
-
-
-def simulate(system: TeleoperationSystem, controller, options: SimulationOptions = SimulationOptions(), *,
-             scenario: dict | None = None, progress=None) -> Result:
-    """Simulate ``controller`` on ``system``; see the module docstring for the two modes.
-
-    ``progress``, if given, is called with the completed fraction (0..1) now and then.
-    A run that stops early returns a :class:`Result` whose ``metadata["status"]`` is
-    ``"stopped"`` and whose ``metadata["stop_reason"]`` says when and why.
-    """
-    loop = _Loop(system, controller, options)
-    rows = options.row_count
-    rec = _Recorder(loop, rows)
-    breaks = [float(b) for b in system.breakpoints if 0 < b < options.duration_s]
-    y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
-    status, reason, t_stop = "completed", None, None
-    wall0 = time.perf_counter()
-    sampled = options.mode == "sampled"
-    rate = options.rate_hz if sampled else options.output_rate_hz
-    period = 1.0 / rate
-    last = rows - 1
-    with np.errstate(all="ignore"):
-        try:
-            tm, ts, meas, ctm, cts = loop.measure(0.0, 0.0, y)
-            c = np.asarray(controller.init(meas, ctm, cts), dtype=float)
-            y = np.concatenate([y, c])
-            for k in range(rows):
-                t, t_next = k / rate, (k + 1) / rate    # exact on whole multiples of the period
-                if k > 0:
-                    tm, ts, meas, ctm, cts = loop.measure(t, t, y)
-                tau_m, tau_s, cdot, sig = controller.evaluate(y[loop.n_plant:], meas, ctm, cts)
-                rec.record(t, t, y, tau_m, tau_s, meas, tm, ts, sig)
-                if k == last:
-                    break
-                if progress is not None and k % 200 == 0:
-                    progress(k / last)
-                if sampled:
-                    c_next = y[loop.n_plant:] + period * cdot            # forward Euler, once per tick
-                    yp = _integrate(lambda tq: loop.open_loop(tq, tau_m, tau_s), y[:loop.n_plant],
-                                    t, t_next, breaks, options.max_step_s)
-                    y = np.concatenate([yp, c_next])
-                else:
-                    y = _integrate(loop.closed_loop, y, t, t_next, breaks, options.max_step_s)
-                if not np.all(np.isfinite(y)):
-                    raise _Stop(t_next, "the state became non-finite")
-        except _Stop as stop:
-            status, reason, t_stop = "stopped", f"t = {stop.t:.4f} s: {stop.reason}", stop.t
-            if not sampled and ("runaway" in stop.reason or "non-finite" in stop.reason):
-                reason += f" (if the loop should be stable, a smaller max_step_s than {options.max_step_s:g} s may help)"
-        except np.linalg.LinAlgError as err:
-            t_now = rec.t[rec.k - 1] if rec.k else 0.0
-            status, reason, t_stop = "stopped", f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now
-    if progress is not None:
-        progress(1.0)
-    meta = {"controller": controller.name, "mode": options.mode, "status": status, "stop_reason": reason,
-            "stop_time_s": t_stop, "max_step_s": options.max_step_s,
-            "rate_hz": options.rate_hz if sampled else None,
-            "output_rate_hz": None if sampled else options.output_rate_hz,
-            "options": asdict(options), "version": __version__,
-            "wall_time_s": time.perf_counter() - wall0}
-    return Result(rec.t[:rec.k].copy(), rec.signals(), scenario, meta)

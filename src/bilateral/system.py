@@ -8,7 +8,7 @@ import numpy as np
 
 from ._jit import jitable
 from .interaction import CONTACT_SIGNS, Contact
-from .linalg import solve
+from .linalg import mv, solve
 from .robots.base import Robot
 from .signals import Piecewise
 
@@ -89,4 +89,4 @@ class TeleoperationSystem:
 @jitable
 def joint_acceleration(terms, tau, d, f, sigma):
     """Forward dynamics of eq. (1): ``q̈ = M⁻¹ (τ − C q̇ − G − d − σ Jᵀ f)``."""
-    return solve(terms.M, tau - terms.Cqd - terms.G - d - sigma * (terms.J.T @ f))
+    return solve(terms.M, tau - terms.Cqd - terms.G - d - sigma * mv(terms.J.T, f))

@@ -14,10 +14,13 @@ from __future__ import annotations
 
 from .base import (NULL_SPACE_KD, NULL_SPACE_KP, BilateralModel, Controller, FeedbackGains,
                    Measurement, NullSpacePosture, default_postures)
-from .mdob import MDOBComposite
-from .nfl import BaselineNFL
-from .proposed import ProposedNDOB
-from .wdob import WDOBComposite
+from .mdob import MDOBComposite, MDOBParams, mdob_law
+from .nfl import BaselineNFL, BaselineParams, baseline_law
+from .proposed import ProposedNDOB, ProposedParams, proposed_law
+from .wdob import WDOBComposite, WDOBParams, wdob_law
+
+#: Controller laws by the class of their parameters: ``law(params, state, meas, tm, ts)``.
+LAWS = {ProposedParams: proposed_law, BaselineParams: baseline_law, MDOBParams: mdob_law, WDOBParams: wdob_law}
 
 #: Registry: controller name → class. The order is the paper's (Figs. 5-8).
 CONTROLLERS = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}

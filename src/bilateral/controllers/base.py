@@ -10,7 +10,8 @@ pure function::
 joint states (:class:`~bilateral.robots.RobotTerms`), ``state_dot`` is the
 continuous-time derivative of the state (integrated with the plant in
 continuous mode, one forward-Euler step per tick in sampled mode) and
-``signals`` is a tuple of logged internal signals named by ``signal_names``.
+``signals`` is one flat array of logged internal signals (estimates), named by
+``signal_names`` with sizes ``signal_sizes``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from .._jit import jitable
+from ..linalg import mv
 from ..robots.base import Robot, RobotTerms
 
 
@@ -88,7 +90,7 @@ class NullSpacePosture(NamedTuple):
 @jitable
 def posture_torque(posture, terms, q, qd, d_hat=None):
     """``τ₀ = M (−k_P (q − q_rest) − k_D q̇) + C q̇ + G (+ d̂)`` of :class:`NullSpacePosture`."""
-    tau0 = terms.M @ (-posture.kp_1_s2 * (q - posture.q_rest) - posture.kd_1_s * qd) + terms.Cqd + terms.G
+    tau0 = mv(terms.M, -posture.kp_1_s2 * (q - posture.q_rest) - posture.kd_1_s * qd) + terms.Cqd + terms.G
     if d_hat is None:
         return tau0
     return tau0 + d_hat
@@ -113,11 +115,18 @@ def default_postures(system, kp=NULL_SPACE_KP, kd=NULL_SPACE_KD):
     return tuple(out)
 
 
+def split_signals(controller, flat) -> tuple:
+    """The flat signal array of ``evaluate`` as one array per name in ``signal_names``."""
+    edges = np.cumsum((0,) + tuple(controller.signal_sizes))
+    return tuple(flat[..., a:b] for a, b in zip(edges[:-1], edges[1:]))
+
+
 class Controller(Protocol):
     name: str
     master: Robot
     slave: Robot
     signal_names: tuple[str, ...]
+    signal_sizes: tuple[int, ...]
 
     @property
     def state_size(self) -> int: ...

@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._jit import jitable
+from ..linalg import mv
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ldob import ldob_derivative, ldob_estimate, ldob_init
@@ -54,10 +55,10 @@ class MDOBParams(NamedTuple):
 def mdob_law(p: MDOBParams, state, meas, tm, ts):
     """The MDOB composite controller at one instant: (13), (19), (20), ``τ = Jᵀ f``.
 
-    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``(f̂_dX, f̂_dF)``.
+    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dX, f̂_dF]`` (flat).
     """
     model, r = p.model, p.r
-    xd_X, xd_F = to_modal(model.alpha, model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s)
+    xd_X, xd_F = to_modal(model.alpha, model.beta, mv(tm.J, meas.qd_m), mv(ts.J, meas.qd_s))
     xd_tilde = np.concatenate((xd_X, xd_F))
     fd_hat = ldob_estimate(state, p.g, p.m_n, xd_tilde)
     e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
@@ -66,7 +67,7 @@ def mdob_law(p: MDOBParams, state, meas, tm, ts):
     state_dot = ldob_derivative(state, p.g, p.m_n, xd_tilde, np.concatenate((v_X, v_F)))
     tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
     tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
-    return tau_m, tau_s, state_dot, (fd_hat[:r], fd_hat[r:])
+    return tau_m, tau_s, state_dot, fd_hat
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,10 @@ class MDOBComposite:
     @property
     def state_size(self) -> int:
         return 2 * self.master.r
+
+    @property
+    def signal_sizes(self) -> tuple:
+        return (self.master.r, self.master.r)
 
     @property
     def nominal_masses(self):

@@ -19,12 +19,13 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import jitable
+from ..linalg import mv
 
 
 @jitable
 def ndob_p(L, terms, qd):
     """``p(q, q̇) = −L_c M(q) q̇`` of eq. (30)."""
-    return -L * (terms.M @ qd)
+    return -L * mv(terms.M, qd)
 
 
 @jitable
@@ -36,7 +37,7 @@ def ndob_estimate(z, L, terms, qd):
 @jitable
 def ndob_derivative(d_hat, L, terms, tau, f, sigma):
     """Observer state derivative ż of eq. (30) (expanded form, see module docstring)."""
-    return L * (terms.Mdqd + tau - terms.Cqd - terms.G - sigma * (terms.J.T @ f) - d_hat)
+    return L * (terms.Mdqd + tau - terms.Cqd - terms.G - sigma * mv(terms.J.T, f) - d_hat)
 
 
 @jitable

@@ -13,7 +13,7 @@ import numpy as np
 from typing import NamedTuple
 
 from .._jit import jitable
-from ..linalg import solve
+from ..linalg import mm, mv, solve
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, Measurement, posture_torque
 
@@ -25,7 +25,7 @@ def tracking_errors(model: BilateralModel, meas: Measurement, tm, ts):
     Returns ``e_P = x_m − α x_s``, ``ė_P = J_m q̇_m − α J_s q̇_s``, ``e_F = f_h + β f_e``.
     """
     e_P = tm.x - model.alpha * ts.x
-    ed_P = tm.J @ meas.qd_m - model.alpha * (ts.J @ meas.qd_s)
+    ed_P = mv(tm.J, meas.qd_m) - model.alpha * mv(ts.J, meas.qd_s)
     e_F = meas.f_h + model.beta * meas.f_e
     return e_P, ed_P, e_F
 
@@ -49,11 +49,11 @@ def error_dynamics_terms(model: BilateralModel, meas: Measurement, tm, ts, f1, f
               + ḟ_h^r + β ḟ_e^r − K_h J_m q̇_m − β K_e J_s q̇_s
     """
     a, b = model.alpha, model.beta
-    free_m = f1 @ (model.sigma * (tm.J.T @ meas.f_h) + tm.Cqd + tm.G) - tm.Jdqd
-    free_s = f2 @ (model.sigma * (ts.J.T @ meas.f_e) + ts.Cqd + ts.G) - ts.Jdqd
+    free_m = mv(f1, model.sigma * mv(tm.J.T, meas.f_h) + tm.Cqd + tm.G) - tm.Jdqd
+    free_s = mv(f2, model.sigma * mv(ts.J.T, meas.f_e) + ts.Cqd + ts.G) - ts.Jdqd
     F_P = -free_m + a * free_s
     F_F = (model.b_h * free_m + b * model.b_e * free_s + meas.dfr_h + b * meas.dfr_e
-           - model.k_h * (tm.J @ meas.qd_m) - b * model.k_e * (ts.J @ meas.qd_s))
+           - model.k_h * mv(tm.J, meas.qd_m) - b * model.k_e * mv(ts.J, meas.qd_s))
     return F_P, F_F
 
 
@@ -66,7 +66,7 @@ def null_space_torque(terms, Minv_JT, q, qd, posture, d_hat=None):
     if posture is None:
         return np.zeros(terms.M.shape[0])
     tau0 = posture_torque(posture, terms, q, qd, d_hat)
-    return tau0 - terms.J.T @ solve(terms.J @ Minv_JT, Minv_JT.T @ tau0)
+    return tau0 - mv(terms.J.T, solve(mm(terms.J, Minv_JT), mv(Minv_JT.T, tau0)))
 
 
 @jitable
@@ -82,16 +82,16 @@ def task_acceleration_torque(terms, a, q=None, qd=None, posture=None, d_hat=None
     """
     J = terms.J
     if J.shape[0] == J.shape[1]:
-        return terms.M @ solve(J, a)
+        return mv(terms.M, solve(J, a))
     Minv_JT = solve(terms.M, J.T)
-    Lam_a = solve(J @ Minv_JT, a)
-    return J.T @ Lam_a + null_space_torque(terms, Minv_JT, q, qd, posture, d_hat)
+    Lam_a = solve(mm(J, Minv_JT), a)
+    return mv(J.T, Lam_a) + null_space_torque(terms, Minv_JT, q, qd, posture, d_hat)
 
 
 @jitable
 def task_force_torque(terms, f, q=None, qd=None, posture=None):
     """``τ = Jᵀ f`` of the linear-DOB controllers, plus the null-space posture torque when n > r."""
-    tau = terms.J.T @ f
+    tau = mv(terms.J.T, f)
     if posture is None or terms.J.shape[0] == terms.J.shape[1]:
         return tau
     return tau + null_space_torque(terms, solve(terms.M, terms.J.T), q, qd, posture)
@@ -144,7 +144,7 @@ def baseline_law(p: BaselineParams, state, meas, tm, ts):
     F_P, F_F = error_dynamics_terms(p.model, meas, tm, ts, f1, f2)
     u_P, u_F = baseline_virtual_controls(p.gains, F_P, F_F, e_P, ed_P, e_F)
     tau_m, tau_s = torque_map(p.model, u_P, u_F, tm, ts, meas, p.posture_master, p.posture_slave)
-    return tau_m, tau_s, state, ()
+    return tau_m, tau_s, state, np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -168,6 +168,7 @@ class BaselineNFL:
         self.gains.check()
 
     state_size = 0
+    signal_sizes = ()
     law = staticmethod(baseline_law)
 
     @property

@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._jit import jitable
+from ..linalg import mv
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ndob import ndob_derivative, ndob_estimate, ndob_init
@@ -21,7 +22,7 @@ def lumped_disturbance_estimates(model: BilateralModel, f1, f2, d_hat_m, d_hat_s
 
     ``d̂_1 = −f1 d̂_m + α f2 d̂_s``, ``d̂_2 = B_h f1 d̂_m + β B_e f2 d̂_s``.
     """
-    a_m, a_s = f1 @ d_hat_m, f2 @ d_hat_s
+    a_m, a_s = mv(f1, d_hat_m), mv(f2, d_hat_s)
     return -a_m + model.alpha * a_s, model.b_h * a_m + model.beta * model.b_e * a_s
 
 
@@ -52,7 +53,7 @@ def proposed_law(p: ProposedParams, state, meas, tm, ts):
     """The proposed controller at one instant: NDOB (30), (37), (38), then (27).
 
     Returns ``τ_m, τ_s, ż`` (the NDOB state derivative) and the logged estimates
-    ``(d̂_m, d̂_s)``.
+    ``[d̂_m, d̂_s]`` as one flat array.
     """
     model = p.model
     z_m, z_s = state[:p.n_m], state[p.n_m:]
@@ -66,7 +67,7 @@ def proposed_law(p: ProposedParams, state, meas, tm, ts):
     tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, p.posture_master, p.posture_slave, d_hat_m, d_hat_s)
     state_dot = np.concatenate((ndob_derivative(d_hat_m, p.L_m, tm, tau_m, meas.f_h, model.sigma),
                                 ndob_derivative(d_hat_s, p.L_s, ts, tau_s, meas.f_e, model.sigma)))
-    return tau_m, tau_s, state_dot, (d_hat_m, d_hat_s)
+    return tau_m, tau_s, state_dot, np.concatenate((d_hat_m, d_hat_s))
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,10 @@ class ProposedNDOB:
     @property
     def state_size(self) -> int:
         return self.master.n + self.slave.n
+
+    @property
+    def signal_sizes(self) -> tuple:
+        return (self.master.n, self.slave.n)
 
     def init(self, meas, tm, ts):
         return np.concatenate((

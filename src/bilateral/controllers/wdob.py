@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._jit import jitable
+from ..linalg import mv
 from ..robots.base import Robot
 from .base import BilateralModel, FeedbackGains, positive_vector
 from .ldob import ldob_derivative, ldob_estimate, ldob_init
@@ -54,11 +55,11 @@ class WDOBParams(NamedTuple):
 def wdob_law(p: WDOBParams, state, meas, tm, ts):
     """The WDOB composite controller at one instant: (9), (12), (13), ``τ = Jᵀ f``.
 
-    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``(f̂_dm, f̂_ds)``.
+    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dm, f̂_ds]`` (flat).
     """
     model = p.model
     w_m, w_s = state[:p.r], state[p.r:]
-    xd_m, xd_s = tm.J @ meas.qd_m, ts.J @ meas.qd_s
+    xd_m, xd_s = mv(tm.J, meas.qd_m), mv(ts.J, meas.qd_s)
     fd_hat_m = ldob_estimate(w_m, p.g_m, p.mn_m, xd_m)
     fd_hat_s = ldob_estimate(w_s, p.g_s, p.mn_s, xd_s)
     e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
@@ -69,7 +70,7 @@ def wdob_law(p: WDOBParams, state, meas, tm, ts):
                                 ldob_derivative(w_s, p.g_s, p.mn_s, xd_s, f_s)))
     tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
     tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
-    return tau_m, tau_s, state_dot, (fd_hat_m, fd_hat_s)
+    return tau_m, tau_s, state_dot, np.concatenate((fd_hat_m, fd_hat_s))
 
 
 @dataclass(frozen=True)
@@ -128,6 +129,10 @@ class WDOBComposite:
     @property
     def state_size(self) -> int:
         return 2 * self.master.r
+
+    @property
+    def signal_sizes(self) -> tuple:
+        return (self.master.r, self.master.r)
 
     def init(self, meas, tm, ts):
         return np.concatenate((

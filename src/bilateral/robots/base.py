@@ -74,3 +74,13 @@ class Robot(Protocol):
 def smallest_singular_value(J: np.ndarray) -> float:
     """Smallest singular value of a task Jacobian: the distance to a singular pose."""
     return float(np.linalg.svd(J, compute_uv=False)[-1])
+
+
+#: Compiled robot models: parameter NamedTuple class → terms function (filled in by the model modules).
+COMPILED_MODELS: dict = {}
+
+
+def model_terms(model, q, qd) -> RobotTerms:
+    """Terms of a robot ``model``: a :class:`Robot` object, or the parameters of a compiled model."""
+    fn = COMPILED_MODELS.get(type(model))
+    return fn(model, q, qd) if fn is not None else model.terms(q, qd)

@@ -8,11 +8,22 @@ end-effector position in the x-y plane (r = n = 2).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from .._jit import jitable
-from .base import RobotTerms
+from .base import COMPILED_MODELS, RobotTerms
+
+
+class Planar2LinkParams(NamedTuple):
+    """The parameters of :func:`planar2link_terms`."""
+
+    m1: float
+    m2: float
+    l1: float
+    l2: float
+    g: float
 
 
 @jitable
@@ -148,9 +159,10 @@ class Planar2Link:
         return np.array([k * (2 * qd[0] + qd[1]), k * qd[0]])
 
     @property
-    def params(self):
-        """``(m1, m2, l1, l2, g)``: the parameter tuple of :func:`planar2link_terms`."""
-        return (self.masses_kg[0], self.masses_kg[1], self.lengths_m[0], self.lengths_m[1], self.gravity_m_s2)
+    def params(self) -> Planar2LinkParams:
+        """The parameters of :func:`planar2link_terms` (what compiled kernels take as the model)."""
+        return Planar2LinkParams(self.masses_kg[0], self.masses_kg[1], self.lengths_m[0], self.lengths_m[1],
+                                 self.gravity_m_s2)
 
     def terms(self, q, qd):
         """All model terms at (q, q̇) in one pass (shared trigonometry)."""
@@ -167,3 +179,6 @@ class Planar2Link:
         y1 = l1 * np.sin(q[0])
         y2 = y1 + l2 * np.sin(q[0] + q[1])
         return self.gravity_m_s2 * (m1 * y1 + m2 * y2)
+
+
+COMPILED_MODELS[Planar2LinkParams] = planar2link_terms

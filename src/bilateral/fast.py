@@ -1,0 +1,17 @@
+"""The compiled simulation loop (numba).
+
+Nothing here restates an equation: :data:`run_rows_compiled` is
+:func:`bilateral.simulate.run_rows` compiled by numba, together with the robot
+model and the controller law it dispatches to statically (:mod:`bilateral.dispatch`),
+all of which are the package's ordinary functions. Compiled code is cached in the
+user cache directory (see :mod:`bilateral._jit`); the first call for a
+controller in a fresh environment compiles it.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .simulate import run_rows
+
+run_rows_compiled = njit(cache=True)(run_rows)

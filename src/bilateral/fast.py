@@ -12,6 +12,9 @@ from __future__ import annotations
 
 from numba import njit
 
-from .simulate import run_rows
+from .dispatch import call_law
+from .simulate import controller_step, run_rows
 
 run_rows_compiled = njit(cache=True)(run_rows)
+controller_step_compiled = njit(cache=True)(controller_step)
+call_law_compiled = njit(cache=True)(call_law)

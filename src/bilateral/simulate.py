@@ -306,6 +306,20 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
     return y
 
 
+@jitable
+def controller_step(lp, model_m, model_s, state, meas, period):
+    """One tick of a sampled-data controller, as in a real loop: measurements in, torques out.
+
+    Evaluates the controller's robot models at the measured joint states, the law
+    of ``lp``, and advances the observer state by one forward-Euler step of length
+    ``period``. Returns ``τ_m, τ_s`` (to hold until the next tick) and the next state.
+    """
+    tm = call_terms(model_m, meas.q_m, meas.qd_m)
+    ts = call_terms(model_s, meas.q_s, meas.qd_s)
+    tau_m, tau_s, state_dot, _ = call_law(lp, state, meas, tm, ts)
+    return tau_m, tau_s, state + period * state_dot
+
+
 # -- building the loop's inputs and reading its outputs -----------------------------------
 
 def signal_layout(system, controller) -> dict:

@@ -46,6 +46,22 @@ def _parser():
     run.add_argument("--out", help="output directory (default: results/<scenario name>)")
     common(run)
 
+    sw = sub.add_parser("sweep", help="run many variants of a scenario (grid and/or Monte Carlo), resumable")
+    sw.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="grid over these values of KEY (repeatable: Cartesian product)")
+    sw.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="N random draws (per grid point)")
+    sw.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo draws")
+    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST(a,b)",
+                    help="draw KEY from uniform(a,b), normal(m,s), scale(a,b) or offset(a,b) (repeatable)")
+    sw.add_argument("--controller", action="append", choices=list(CONTROLLERS),
+                    help="controller to run (repeatable; default: the scenario's controllers.run)")
+    sw.add_argument("--out", help="output directory (default: results/<scenario>-sweep)")
+    sw.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    sw.add_argument("--chunk-size", type=int, default=20, help="variants per chunk written to disk (default 20)")
+    sw.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (e.g. tcp://host:8786)")
+    sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
     return p
@@ -83,6 +99,48 @@ def _report(study, out, claims):
     return 0 if not stopped else 1
 
 
+def _sweep(args) -> int:
+    from .scenario import load_scenario
+    from .study import Progress
+    from .sweep import SweepError, SweepSpec, parse_set, parse_vary, run_sweep
+    t0 = time.perf_counter()
+    try:
+        sc = load_scenario(args.scenario)
+        if args.chunk_size < 1 or (args.workers is not None and args.workers < 1) or args.monte_carlo < 0:
+            raise SweepError("--chunk-size and --workers must be >= 1, --monte-carlo >= 0")
+        spec = SweepSpec(args.scenario, tuple(args.controller or sc.run),
+                         tuple((k, tuple(v)) for k, v in map(parse_set, args.set)), args.monte_carlo, args.seed,
+                         tuple(parse_vary(v) for v in args.vary), args.chunk_size)
+        out = args.out or str(Path("results") / f"{sc.name}-sweep")
+        client = None
+        if args.cluster:
+            try:
+                from dask.distributed import Client
+            except ImportError:
+                raise SweepError('--cluster needs Dask: pip install "bilateral[cluster]"') from None
+            client = Client(args.cluster, timeout="20s")
+        bar = None
+
+        def progress(done, total):
+            nonlocal bar
+            bar = bar or Progress(f"sweep: {total} runs")
+            bar(done / total if total else 1.0)
+        outcome = run_sweep(spec, out, workers=args.workers, client=client, progress=progress,
+                            figures=not args.no_figures)
+        if bar:
+            bar.done()
+    except SweepError as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+    stopped = sum(1 for r in outcome.rows if r["status"] != "completed")
+    print(f"{len(outcome.rows)} runs ({outcome.ran_chunks} chunks run, {outcome.resumed_chunks} kept from "
+          f"an earlier start); {stopped} stopped early")
+    print(f"wrote {outcome.table}" + (f", {outcome.parquet}" if outcome.parquet else "")
+          + (f" and {len(outcome.figures)} figures" if outcome.figures else ""))
+    print(f"total wall time {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -94,6 +152,8 @@ def main(argv=None) -> int:
                 for n in shipped_scenarios():
                     print(n)
             return 0
+        if args.command == "sweep":
+            return _sweep(args)
         from .study import run_study
         t0 = time.perf_counter()
         if args.command == "reproduce":

@@ -7,6 +7,7 @@ baseline dash-dot.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -158,3 +159,64 @@ def plot_all(results: dict, phases, directory) -> list[Path]:
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     return [fn(results, list(phases), d / fname) for fname, fn in FIGURES.items()]
+
+
+def _phases_of(rows, metric):
+    return list(dict.fromkeys(k.rsplit(".", 1)[0] for k in rows[0] if k.endswith("." + metric)))
+
+
+def plot_sweep(rows, spec, directory) -> list[Path]:
+    """Summary figures of a sweep: metric distributions per controller, metric against each swept key."""
+    d = Path(directory)
+    paths = []
+    metrics = [("e_P_rms", "RMS ‖e_P‖ [m]"), ("e_F_rms", "RMS ‖e_F‖ [N]")]
+    phases = _phases_of(rows, "e_P_rms")
+    names = list(spec.controllers)
+    fig, axs = plt.subplots(len(metrics), len(phases), figsize=(4.2 * len(phases), 3.4 * len(metrics)),
+                            squeeze=False)
+    for i, (key, label) in enumerate(metrics):
+        for j, ph in enumerate(phases):
+            ax = axs[i, j]
+            data = [[r[f"{ph}.{key}"] for r in rows if r["controller"] == c and r.get(f"{ph}.{key}") is not None]
+                    for c in names]
+            ax.boxplot([x if x else [np.nan] for x in data], showfliers=True)
+            ax.set_xticks(range(1, len(names) + 1), [_style(c)["label"] for c in names], fontsize=8)
+            ax.set_yscale("log")
+            ax.set_title(ph, fontsize=9)
+            if j == 0:
+                ax.set_ylabel(label)
+            ax.grid(alpha=0.3, which="both")
+    fig.suptitle(f"Sweep: {len(rows)} runs — metric distributions per controller")
+    fig.tight_layout()
+    p = d / "sweep_distributions.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    for key, values in spec.grid:
+        col = key if key in rows[0] else None
+        if col is None or not all(isinstance(v, (int, float)) for v in values):
+            continue
+        fig, axs = plt.subplots(len(metrics), len(phases), figsize=(4.2 * len(phases), 3.2 * len(metrics)),
+                                squeeze=False)
+        for i, (mk, label) in enumerate(metrics):
+            for j, ph in enumerate(phases):
+                ax = axs[i, j]
+                for c in names:
+                    xs = sorted({r[col] for r in rows if r["controller"] == c})
+                    ys = [np.nanmean([r[f"{ph}.{mk}"] if r.get(f"{ph}.{mk}") is not None else np.nan
+                                      for r in rows if r["controller"] == c and r[col] == x]) for x in xs]
+                    ax.plot(xs, ys, marker="o", lw=1.2, **_style(c))
+                ax.set_yscale("log")
+                ax.set_xlabel(key)
+                ax.set_title(ph, fontsize=9)
+                if j == 0:
+                    ax.set_ylabel(label)
+                ax.grid(alpha=0.3, which="both")
+        axs[0, 0].legend(fontsize=8)
+        fig.suptitle(f"Sweep: metrics against {key}" + (" (mean over draws)" if spec.monte_carlo else ""))
+        fig.tight_layout()
+        p = d / ("sweep_vs_" + re.sub(r"[^A-Za-z0-9_]+", "_", key) + ".png")
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths

@@ -7,7 +7,9 @@ Pairs: the paper's 2-DOF closed form, the same arms as URDF (Pinocchio), the
 the null-space posture controller). For each: the cost of one controller tick
 of the proposed controller (both robots' model terms + the control law +
 observer derivative; median of many calls) and the wall time of a 6 s
-continuous-mode run (RK4, 1 ms step). Needs the pinocchio extra.
+continuous-mode run (RK4, 1 ms step) on the default engine (compiled for the
+closed form when numba is installed, reference Python otherwise). Needs the
+pinocchio extra. The compiled controller step is measured by bench_speed.py (P4).
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from bilateral.controllers import build_controller
 from bilateral.interaction import Contact
 from bilateral.scenario import load_scenario, parse_scenario, read_scenario_data
 from bilateral.signals import Piecewise
-from bilateral.simulate import SimulationOptions, _Loop, simulate
+from bilateral.dispatch import call_law
+from bilateral.simulate import SimulationOptions, _reference_params, build_plant, measure, simulate
 from bilateral.system import TeleoperationSystem
 
 
@@ -61,16 +64,18 @@ def pairs():
 
 
 def tick_cost(system, controller, calls):
-    loop = _Loop(system, controller, SimulationOptions())
+    """Reference-path (plain Python) cost of one tick: both robots' terms + the law."""
     y = np.concatenate([system.q_m0, system.qd_m0 + 0.1, system.q_s0, system.qd_s0 - 0.1])
-    _, _, meas, tm, ts = loop.measure(0.0, 0.0, y)
-    state = controller.init(meas, tm, ts)
+    _, _, meas = measure(build_plant(system, SimulationOptions()), 0.0, 0.0, y)
+    lp = _reference_params(system, controller)
+    state = controller.init(meas, *(r.terms(q, qd) for r, q, qd in ((system.master, meas.q_m, meas.qd_m),
+                                                                      (system.slave, meas.q_s, meas.qd_s))))
     times = []
     for _ in range(calls):
         t0 = time.perf_counter()
         tm = system.master.terms(meas.q_m, meas.qd_m)
         ts = system.slave.terms(meas.q_s, meas.qd_s)
-        controller.evaluate(state, meas, tm, ts)
+        call_law(lp, state, meas, tm, ts)
         times.append(time.perf_counter() - t0)
     return np.percentile(times, [50, 99]) * 1e6
 
@@ -93,7 +98,7 @@ def main():
             t0 = time.perf_counter()
             res = simulate(system, ctl, opts)
             runs.append(time.perf_counter() - t0)
-        status = "" if res.completed else f"  (stopped: {res.stop_reason})"
+        status = f"  [{res.metadata['engine']}]" + ("" if res.completed else f"  (stopped: {res.stop_reason})")
         dims = f"{system.master.n}/{system.slave.n}/{system.master.r}"
         print(f"{label:<26s} {dims:>9s} {p50:14.1f} {p99:14.1f} {min(runs):16.2f} "
               f"{statistics.median(runs):11.2f}{status}")

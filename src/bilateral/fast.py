@@ -17,4 +17,9 @@ from .simulate import controller_step, run_rows
 
 run_rows_compiled = njit(cache=True)(run_rows)
 controller_step_compiled = njit(cache=True)(controller_step)
-call_law_compiled = njit(cache=True)(call_law)
+
+
+@njit(cache=True)
+def call_law_compiled(params, state, meas, tm, ts):
+    """A controller law, compiled, for model terms computed elsewhere (e.g. by Pinocchio)."""
+    return call_law(params, state, meas, tm, ts)

@@ -28,3 +28,12 @@ def christoffel_vector(robot, q, qd, eps=1e-6):
 
 def random_state(robot, rng, speed=3.0):
     return rng.uniform(-np.pi, np.pi, robot.n), rng.uniform(-speed, speed, robot.n)
+
+
+def rk4_step(f, t, y, h):
+    """One classical Runge-Kutta step of ẏ = f(t, y) (for the tests' own small integrations)."""
+    k1 = f(t, y)
+    k2 = f(t + 0.5 * h, y + 0.5 * h * k1)
+    k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
+    k4 = f(t + h, y + h * k3)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

@@ -110,7 +110,7 @@ def test_mdob_closed_loop_is_eq21_with_restored_factors(rng):
 def test_ldob_estimate_is_first_order_filter_of_the_disturbance():
     """Nominal plant m ẍ = f − f_d with constant f_d: f̂_d(t) = f_d (1 − e^{−g t}) (eq. (23))."""
     from bilateral.controllers.ldob import ldob_derivative, ldob_estimate, ldob_init
-    from bilateral.simulate import rk4_step
+    from helpers import rk4_step
     m, g, fd = 2.5, 40.0, 3.0
 
     def force(t):

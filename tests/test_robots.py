@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 
 from bilateral.robots import Planar2Link, Robot
-from bilateral.simulate import rk4_step
 
-from helpers import christoffel_vector, fd_directional, fd_jacobian, random_state
+from helpers import christoffel_vector, fd_directional, fd_jacobian, random_state, rk4_step
 
 ARMS = [Planar2Link((2.0, 1.0), (1.0, 1.0)), Planar2Link((4.6, 2.3), (1.0, 1.0)),
         Planar2Link((0.7, 3.1), (0.4, 1.3), gravity_m_s2=3.7)]

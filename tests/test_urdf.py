@@ -14,9 +14,9 @@ from bilateral.controllers.nfl import task_acceleration_torque, task_force_torqu
 from bilateral.robots import Planar2Link, Robot  # noqa: E402
 from bilateral.robots.urdf import URDFRobot, shipped_models  # noqa: E402
 from bilateral.scenario import load_scenario  # noqa: E402
-from bilateral.simulate import SimulationOptions, rk4_step, simulate  # noqa: E402
+from bilateral.simulate import SimulationOptions, simulate  # noqa: E402
 
-from helpers import christoffel_vector, fd_directional, fd_jacobian  # noqa: E402
+from helpers import christoffel_vector, fd_directional, fd_jacobian, rk4_step  # noqa: E402
 
 TASK = {"planar2link_master.urdf": ("xy", (0, -9.81, 0)), "planar2link_slave.urdf": ("xy", (0, -9.81, 0)),
         "planar3link.urdf": ("xy", (0, -9.81, 0)), "device3_master.urdf": ("xyz", (0, 0, -9.81)),

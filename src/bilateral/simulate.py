@@ -40,8 +40,9 @@ from .controllers import LAWS
 from .controllers.base import Measurement
 from .dispatch import EvaluateAdapter, call_law, call_terms
 from .interaction import contact_force
-from .linalg import det_sign, mm, mv, symmetric_min_eigenvalue
+from .linalg import det_sign, mv
 from .result import Result
+from .robots.base import smallest_singular_value
 from .robots.planar2link import Planar2Link
 from .signals import piecewise_rate, piecewise_value
 from .system import TeleoperationSystem, joint_acceleration
@@ -163,18 +164,6 @@ def stop_message(code, robot, value, options: SimulationOptions) -> str:
     return "the state or the torques became non-finite"
 
 
-@jitable
-def smallest_singular_value_of(J):
-    """Smallest singular value of a task Jacobian (closed form for r = 2)."""
-    A = mm(J, J.T)
-    if A.shape[0] == 2:
-        h = 0.5 * (A[0, 0] - A[1, 1])
-        lam = 0.5 * (A[0, 0] + A[1, 1]) - np.sqrt(h * h + A[0, 1] * A[1, 0])
-    else:
-        lam = symmetric_min_eigenvalue(A)
-    return np.sqrt(max(lam, 0.0))
-
-
 # -- the loop: one source for both engines --------------------------------------------------
 
 @jitable
@@ -262,8 +251,8 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
         tm, ts, meas = measure(pl, t, t, y)
         tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, tm, ts)
         d_m, d_s = disturbances(pl, t, t)
-        sv_m = smallest_singular_value_of(tm.J)
-        sv_s = smallest_singular_value_of(ts.J)
+        sv_m = smallest_singular_value(tm.J)
+        sv_s = smallest_singular_value(ts.J)
         row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
                               tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s,
                               np.array([sv_m, sv_s]), sig))
@@ -453,12 +442,3 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             "options": asdict(options), "engine": used, "version": __version__,
             "wall_time_s": time.perf_counter() - wall0}
     return Result(T[:k_done].copy(), signals, scenario, meta)
-
-
-def rk4_step(f, t, y, h):
-    """One classical Runge-Kutta step of ``ẏ = f(t, y)`` (for tests and examples)."""
-    k1 = f(t, y)
-    k2 = f(t + 0.5 * h, y + 0.5 * h * k1)
-    k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
-    k4 = f(t + h, y + h * k3)
-    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

@@ -12,6 +12,9 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._jit import jitable
+from ..linalg import mm, symmetric_min_eigenvalue
+
 
 class RobotTerms(NamedTuple):
     """Every model quantity the controllers need, evaluated at one state (q, q̇).
@@ -71,9 +74,19 @@ class Robot(Protocol):
         """All of the above at once (shares the trigonometry)."""
 
 
-def smallest_singular_value(J: np.ndarray) -> float:
-    """Smallest singular value of a task Jacobian: the distance to a singular pose."""
-    return float(np.linalg.svd(J, compute_uv=False)[-1])
+@jitable
+def smallest_singular_value(J):
+    """Smallest singular value of a task Jacobian: the distance to a singular pose.
+
+    ``sqrt(λ_min(J Jᵀ))``, in closed form for r = 2.
+    """
+    A = mm(J, J.T)
+    if A.shape[0] == 2:
+        h = 0.5 * (A[0, 0] - A[1, 1])
+        lam = 0.5 * (A[0, 0] + A[1, 1]) - np.sqrt(h * h + A[0, 1] * A[1, 0])
+    else:
+        lam = symmetric_min_eigenvalue(A)
+    return np.sqrt(max(lam, 0.0))
 
 
 #: Compiled robot models: parameter NamedTuple class → terms function (filled in by the model modules).

@@ -1,4 +1,4 @@
-"""Speed figures P1-P4 of the speed issue, measured side by side in one process run.
+"""Speed figures P1-P4, measured side by side in one process run.
 
     python benchmarks/bench_speed.py [--repeats N] [--mc-runs N] [--only P1,P2,P3,P4]
 

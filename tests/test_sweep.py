@@ -100,3 +100,13 @@ def test_dask_cluster_gives_the_local_result(short, tmp_path):
         with distributed.Client(cl) as client:
             remote = read(run_sweep(mc_spec(short), tmp_path / "dask", client=client, figures=False).table)
     assert remote == local
+
+
+def test_an_invalid_draw_is_recorded_not_fatal(short, tmp_path):
+    spec = SweepSpec(short, ("baseline",), (), 6, 3, (parse_vary("slave.masses_kg[1]=normal(0.5,2.0)"),), 2)
+    rows = read(run_sweep(spec, tmp_path / "inv", workers=1, figures=False).table)
+    assert len(rows) == 6
+    bad = [r for r in rows if r["status"] == "invalid"]
+    good = [r for r in rows if r["status"] == "completed"]
+    assert bad and good, [r["slave.masses_kg[1]"] for r in rows]
+    assert all("slave.masses_kg[1] must be > 0" in r["stop_reason"] for r in bad)

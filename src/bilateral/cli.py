@@ -118,7 +118,11 @@ def _sweep(args) -> int:
                 from dask.distributed import Client
             except ImportError:
                 raise SweepError('--cluster needs Dask: pip install "bilateral[cluster]"') from None
-            client = Client(args.cluster, timeout="20s")
+            try:
+                client = Client(args.cluster, timeout="20s")
+            except (OSError, TimeoutError, ValueError) as err:
+                raise SweepError(f"cannot reach the Dask scheduler at {args.cluster}: "
+                                 f"{str(err).splitlines()[0] if str(err) else type(err).__name__}") from None
         bar = None
 
         def progress(done, total):

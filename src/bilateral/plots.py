@@ -162,7 +162,7 @@ def plot_all(results: dict, phases, directory) -> list[Path]:
 
 
 def _phases_of(rows, metric):
-    return list(dict.fromkeys(k.rsplit(".", 1)[0] for k in rows[0] if k.endswith("." + metric)))
+    return list(dict.fromkeys(k.rsplit(".", 1)[0] for r in rows for k in r if k.endswith("." + metric)))
 
 
 def plot_sweep(rows, spec, directory) -> list[Path]:
@@ -171,6 +171,8 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
     paths = []
     metrics = [("e_P_rms", "RMS ‖e_P‖ [m]"), ("e_F_rms", "RMS ‖e_F‖ [N]")]
     phases = _phases_of(rows, "e_P_rms")
+    if not phases:
+        return paths          # no run produced metrics (all invalid)
     names = list(spec.controllers)
     fig, axs = plt.subplots(len(metrics), len(phases), figsize=(4.2 * len(phases), 3.4 * len(metrics)),
                             squeeze=False)
@@ -193,7 +195,7 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     for key, values in spec.grid:
-        col = key if key in rows[0] else None
+        col = key if any(key in r for r in rows) else None
         if col is None or not all(isinstance(v, (int, float)) for v in values):
             continue
         fig, axs = plt.subplots(len(metrics), len(phases), figsize=(4.2 * len(phases), 3.2 * len(metrics)),
@@ -202,7 +204,7 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
             for j, ph in enumerate(phases):
                 ax = axs[i, j]
                 for c in names:
-                    xs = sorted({r[col] for r in rows if r["controller"] == c})
+                    xs = sorted({r[col] for r in rows if r["controller"] == c and r.get(col) is not None})
                     ys = [np.nanmean([r[f"{ph}.{mk}"] if r.get(f"{ph}.{mk}") is not None else np.nan
                                       for r in rows if r["controller"] == c and r[col] == x]) for x in xs]
                     ax.plot(xs, ys, marker="o", lw=1.2, **_style(c))

@@ -201,7 +201,15 @@ def run_chunk(args) -> list[dict]:
         data = copy.deepcopy(base)
         for k, v in var.items():
             set_key(data, k, v)
-        sc = parse_scenario(data, source)
+        try:
+            sc = parse_scenario(data, source)
+        except ScenarioError as err:       # e.g. a draw that made a mass negative: record it, go on
+            for name in controllers:
+                row = {"variant": index, "controller": name}
+                for k, v in var.items():
+                    row.update(_flat(k, v))
+                rows.append(dict(row, status="invalid", stop_reason=str(err)))
+            continue
         for name in controllers:
             res = simulate(sc.system, sc.controller(name), sc.options)
             row = {"variant": index, "controller": name}

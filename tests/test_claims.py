@@ -1,7 +1,5 @@
 """The paper's qualitative claims (Section 5.3) and Theorems 2-4 on its own scenario."""
 
-import pytest
-
 from bilateral.claims import check_claims
 
 

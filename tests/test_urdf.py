@@ -9,7 +9,6 @@ import pytest
 pin = pytest.importorskip("pinocchio", reason='URDF robots need the optional extra: pip install "bilateral[pinocchio]"')
 
 from bilateral.claims import closed_loop_deviation, ndob_deviation  # noqa: E402
-from bilateral.controllers import build_controller  # noqa: E402
 from bilateral.controllers.nfl import task_acceleration_torque, task_force_torque  # noqa: E402
 from bilateral.robots import Planar2Link, Robot  # noqa: E402
 from bilateral.robots.urdf import URDFRobot, shipped_models  # noqa: E402

@@ -24,8 +24,7 @@ def _cache_dir() -> str:
 os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
 
 try:  # pragma: no cover - exercised when numba is installed
-    import numba  # noqa: F401
-    from numba.extending import overload, register_jitable
+    from numba.extending import overload, register_jitable  # noqa: F401  (overload: used by linalg, dispatch)
 
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover

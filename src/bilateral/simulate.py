@@ -146,12 +146,12 @@ class LoopOptions(NamedTuple):
     max_speed: float
 
 
-#: Stop causes: code → short name (0 means the run goes on / completed).
-STOP_CODES = {1: "singular", 2: "det sign change", 3: "runaway", 4: "non-finite"}
-
-
 def stop_message(code, robot, value, options: SimulationOptions) -> str:
-    """Text of a stop report (without the time), shared by both engines."""
+    """Text of a stop report (without the time), shared by both engines.
+
+    Codes written by :func:`run_rows` into ``info[0]``: 1 near-singular Jacobian,
+    2 det J changed sign, 3 runaway joint speed, 4 non-finite state (0: no stop).
+    """
     side = ("master", "slave")[int(robot)] if robot >= 0 else "state"
     if code == 1:
         return (f"{side} Jacobian near-singular (smallest singular value {value:.3g} "

@@ -26,7 +26,6 @@ import copy
 import csv
 import itertools
 import json
-import math
 import os
 import re
 from dataclasses import asdict, dataclass, field
@@ -343,7 +342,6 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=N
     outcome.table = out / "runs.csv"
     _write_rows(outcome.table, rows)
     try:
-        import pyarrow  # noqa: F401
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
         pq.write_table(pacsv.read_csv(outcome.table), out / "runs.parquet")

@@ -16,8 +16,6 @@ estimate (zero by default, NOTES item 10).
 
 from __future__ import annotations
 
-import numpy as np
-
 from .._jit import jitable
 from ..linalg import mv
 

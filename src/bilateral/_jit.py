@@ -34,3 +34,8 @@ except ImportError:  # pragma: no cover
 def jitable(func):
     """Mark an equation function as callable from compiled kernels (no-op without numba)."""
     return register_jitable(func) if HAVE_NUMBA else func
+
+
+def cache_root() -> str:
+    """The package's user cache directory (compiled and generated code)."""
+    return str(Path(_cache_dir()).parent)

@@ -16,7 +16,14 @@ from ._jit import HAVE_NUMBA
 
 
 def solve(A, B):
-    """Solve ``A X = B`` for a square A; B is a vector (n,) or a matrix (n, k)."""
+    """Solve ``A X = B`` for a square A; B is a vector (n,) or a matrix (n, k).
+
+    Traced (object) arrays, see :mod:`bilateral.codegen`, are solved by
+    :func:`bilateral.codegen.traced_solve`.
+    """
+    if A.dtype == object or np.asarray(B).dtype == object:
+        from .codegen import traced_solve
+        return traced_solve(A, B)
     return np.linalg.solve(A, B)
 
 

@@ -49,7 +49,7 @@ from .system import TeleoperationSystem, joint_acceleration
 
 MODES = ("continuous", "sampled")
 FORCE_RATE_SOURCES = ("analytic", "zero")
-ENGINES = ("auto", "compiled", "python")
+ENGINES = ("auto", "generated", "compiled", "python")
 
 
 @dataclass(frozen=True)
@@ -237,6 +237,24 @@ def integrate(lp, pl, y, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
 
 
 @jitable
+def row_values(lp, pl, t, tp, y):
+    """What the loop records at a row time t (signals of the piece holding at tp = t), and what its checks need.
+
+    Returns ``row`` (every signal of :func:`signal_layout` but the two smallest
+    singular values, which the loop appends), the controller state derivative
+    ``ċ``, the torques ``τ_m, τ_s`` to hold in sampled mode and the Jacobians
+    ``J_m, J_s``.
+    """
+    n_plant = 2 * pl.n_m + 2 * pl.n_s
+    tm, ts, meas = measure(pl, t, tp, y)
+    tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, tm, ts)
+    d_m, d_s = disturbances(pl, t, tp)
+    row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
+                          tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s, sig))
+    return row, cdot, tau_m, tau_s, tm.J, ts.J
+
+
+@jitable
 def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
     """Advance the run from row k0 to row k1 (exclusive), writing rows into ``T``, ``D``.
 
@@ -246,27 +264,25 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
     """
     n_plant = 2 * pl.n_m + 2 * pl.n_s
     last = opt.rows - 1
+    width = D.shape[1]
     for k in range(k0, k1):
         t = k / opt.rate
-        tm, ts, meas = measure(pl, t, t, y)
-        tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, tm, ts)
-        d_m, d_s = disturbances(pl, t, t)
-        sv_m = smallest_singular_value(tm.J)
-        sv_s = smallest_singular_value(ts.J)
-        row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
-                              tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s,
-                              np.array([sv_m, sv_s]), sig))
-        if not np.all(np.isfinite(row)):
+        row, cdot, tau_m, tau_s, J_m, J_s = row_values(lp, pl, t, t, y)
+        sv_m = smallest_singular_value(J_m)
+        sv_s = smallest_singular_value(J_s)
+        if not (np.all(np.isfinite(row)) and np.isfinite(sv_m) and np.isfinite(sv_s)):
             info[0], info[1], info[3] = 4.0, -1.0, t
             return y
         T[k] = t
-        D[k] = row
+        D[k, :width - 2] = row
+        D[k, width - 2] = sv_m
+        D[k, width - 1] = sv_s
         info[6] = k + 1
         # checks after recording: the offending row is kept, so the report can be seen
         for i in range(2):
-            J = tm.J if i == 0 else ts.J
+            J = J_m if i == 0 else J_s
             sv = sv_m if i == 0 else sv_s
-            qd = meas.qd_m if i == 0 else meas.qd_s
+            qd = y[pl.n_m:2 * pl.n_m] if i == 0 else y[2 * pl.n_m + pl.n_s:n_plant]
             if sv < opt.min_sv:
                 info[0], info[1], info[2], info[3] = 1.0, i, sv, t
                 return y
@@ -315,9 +331,9 @@ def signal_layout(system, controller) -> dict:
     """Row layout of ``run_rows``: signal name → number of columns, in order."""
     m, s = system.master, system.slave
     sizes = {"q_m": m.n, "qd_m": m.n, "q_s": s.n, "qd_s": s.n, "x_m": m.r, "x_s": s.r, "f_h": m.r,
-             "f_e": s.r, "tau_m": m.n, "tau_s": s.n, "e_P": m.r, "e_F": m.r, "d_m": m.n, "d_s": s.n,
-             "sv_min_m": 1, "sv_min_s": 1}
+             "f_e": s.r, "tau_m": m.n, "tau_s": s.n, "e_P": m.r, "e_F": m.r, "d_m": m.n, "d_s": s.n}
     sizes.update(zip(controller.signal_names, controller.signal_sizes))
+    sizes.update(sv_min_m=1, sv_min_s=1)      # appended by run_rows after row_values
     return sizes
 
 
@@ -352,13 +368,33 @@ def _engine_for(system, controller, engine):
     models = compiled_models(system)
     shared = controller.master is system.master and controller.slave is system.slave
     can = HAVE_NUMBA and models is not None and shared and type(getattr(controller, "params", None)) in LAWS
-    if engine == "compiled" and not can:
+    if engine in ("compiled", "generated") and not can:
         why = ("numba is not installed (pip install \"bilateral[fast]\")" if not HAVE_NUMBA else
                "a robot has no compiled model" if models is None else
                "the controller's model differs from the plant's" if not shared else
                "the controller has no compiled law")
-        raise ValueError(f"the compiled engine cannot run this system: {why}")
-    return ("compiled" if can and engine != "python" else "python"), models
+        raise ValueError(f"the {engine} engine cannot run this system: {why}")
+    if not can or engine == "python":
+        return "python", models
+    return ("generated" if engine == "auto" else engine), models
+
+
+def _compiled_loop(used, system, options, controller, models):
+    """The loop, its law argument and its plant for the ``generated`` or ``compiled`` engine.
+
+    ``generated`` falls back to ``compiled`` (same results) when the law cannot be
+    traced; the engine actually used is returned first.
+    """
+    pl, lp = build_plant(system, options, models), controller.params
+    if used == "generated":
+        from . import codegen
+        try:
+            mod = codegen.load_module(lp, pl, controller.state_size, type(lp).__qualname__)
+            return "generated", mod.run_rows_compiled, codegen.parameter_vector(lp, pl), pl
+        except codegen.TracingError:
+            pass
+    from .fast import run_rows_compiled
+    return "compiled", run_rows_compiled, lp, pl
 
 
 def _reference_params(system, controller):
@@ -384,8 +420,11 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
              scenario: dict | None = None, progress=None, engine: str = "auto") -> Result:
     """Simulate ``controller`` on ``system``; see the module docstring for the two modes.
 
-    ``engine``: ``"auto"`` (compiled where possible), ``"compiled"`` or ``"python"``
-    (the reference path). ``progress``, if given, is called with the completed
+    ``engine``: ``"auto"`` (the fastest available), ``"generated"`` (kernels
+    generated from the equation functions, :mod:`bilateral.codegen`),
+    ``"compiled"`` (the equation functions compiled as written,
+    :mod:`bilateral.fast`) or ``"python"`` (the reference path). The engine used
+    is ``metadata["engine"]``. ``progress``, if given, is called with the completed
     fraction (0..1) now and then. A run that stops early returns a :class:`Result`
     whose ``metadata["status"]`` is ``"stopped"`` and whose
     ``metadata["stop_reason"]`` says when and why.
@@ -403,9 +442,8 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     status, reason, t_stop = "completed", None, None
     with np.errstate(all="ignore"):
         try:
-            if used == "compiled":
-                from .fast import run_rows_compiled as run
-                pl, lp = build_plant(system, options, models), controller.params
+            if used != "python":
+                used, run, lp, pl = _compiled_loop(used, system, options, controller, models)
             else:
                 run, pl, lp = run_rows, build_plant(system, options), _reference_params(system, controller)
             tm, ts, meas = measure(pl, 0.0, 0.0, y)

@@ -1,0 +1,592 @@
+"""Straight-line kernels generated from the equation functions, for the compiled engine.
+
+The compiled engine of :mod:`bilateral.fast` compiles the equation functions as
+written: every intermediate vector is a new small array, and one closed-loop
+evaluation costs about 11 µs, almost all of it allocation. This module removes
+that cost without a second copy of any equation. It *traces* the very functions
+the reference path runs (:func:`~bilateral.simulate.row_values`,
+:func:`~bilateral.simulate.derivative`, :func:`~bilateral.simulate.controller_step`)
+on symbolic inputs: every float parameter, state component and signal
+coefficient becomes a symbol, numpy carries the symbols through its object-array
+operations, and each arithmetic operation is recorded once (equal
+sub-expressions are shared). The recorded graph is written out as a Python
+module of scalar assignments, ``v12 = v3 * v7``, which numba compiles into
+kernels that write into one output array and allocate nothing.
+
+What is symbolic and what is fixed
+    Floats and float arrays in the controller parameters and the plant (masses,
+    lengths, gains, α, β, σ, contact impedances, anchors) are inputs of the
+    kernel (the vector ``th``): a Monte Carlo draw changes ``th``, not the code.
+    Integers, booleans, ``None`` and array shapes (n, r, which optional terms are
+    present) fix the structure: each structure has its own generated module.
+    Signals enter through the coefficients of the piece that holds (``sc``); the
+    piece itself is chosen outside the kernels, at the segment's ``t_piece``.
+
+What the tracer cannot follow
+    A branch or a comparison on a traced value (``if x > 0``, ``max(x, 0)``),
+    ``float(x)``, or a linear solve larger than 3 × 3 raises
+    :class:`TracingError`; the compiled engine then falls back to compiling the
+    equation functions directly (:mod:`bilateral.fast`), with identical results.
+    Solves of up to 3 × 3 are traced by Cramer's rule (the reference path uses
+    LAPACK); both agree to rounding for the well-conditioned matrices a run
+    allows (a near-singular Jacobian stops it).
+
+The loop itself (:func:`~bilateral.simulate.integrate`,
+:func:`~bilateral.simulate.run_rows`) is not retyped either: its source is copied
+into the generated module, where the names ``row_values`` and ``derivative`` are
+bound to the kernel wrappers. Generated modules live in the user cache directory
+(``~/.cache/bilateral/generated``), named by a hash of the structure and of the
+package's source, so that an edited equation is never served from a stale file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import inspect
+import math
+import os
+import struct
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+from ._jit import cache_root
+
+FORMAT_VERSION = "1"   #: bump when the emitted code changes shape
+
+
+class TracingError(TypeError):
+    """A traced function did something the tracer cannot record (a branch on a traced value, ...)."""
+
+
+# -- the recording ---------------------------------------------------------------------
+
+class Tape:
+    """Operations recorded while tracing; equal operations are recorded once."""
+
+    def __init__(self):
+        self.ops: list[tuple] = []       # (op, arg ids or value)
+        self._index: dict = {}
+
+    def _add(self, key) -> "Sym":
+        i = self._index.get(key)
+        if i is None:
+            i = len(self.ops)
+            self.ops.append(key)
+            self._index[key] = i
+        return Sym(self, i)
+
+    def const(self, value: float) -> "Sym":
+        value = float(value)
+        return self._add(("const", struct.pack("<d", value)))
+
+    def input(self, array: str, index: int) -> "Sym":
+        return self._add(("in", array, index))
+
+    def value_of(self, i):
+        """The constant held by node i, or None."""
+        op = self.ops[i]
+        return struct.unpack("<d", op[1])[0] if op[0] == "const" else None
+
+    def operand(self, x) -> int:
+        if isinstance(x, Sym):
+            if x.tape is not self:
+                raise TracingError("symbols of two traces were mixed")
+            return x.i
+        if isinstance(x, (bool, np.bool_)):
+            raise TracingError("a boolean entered traced arithmetic")
+        if isinstance(x, (int, float, np.integer, np.floating)):
+            return self.const(x).i
+        raise TracingError(f"cannot trace an operation with a {type(x).__name__}")
+
+    def binary(self, op, a, b) -> "Sym":
+        ia, ib = self.operand(a), self.operand(b)
+        va, vb = self.value_of(ia), self.value_of(ib)
+        if va is not None and vb is not None:
+            return self.const(_FOLD[op](va, vb))
+        # identities that hold in IEEE arithmetic (up to the sign of a zero)
+        if op == "+" and vb == 0.0:
+            return Sym(self, ia)
+        if op == "+" and va == 0.0:
+            return Sym(self, ib)
+        if op == "-" and vb == 0.0:
+            return Sym(self, ia)
+        if op == "-" and va == 0.0:
+            return self.unary("neg", Sym(self, ib))
+        if op == "*" and vb == 1.0 or op == "/" and vb == 1.0:
+            return Sym(self, ia)
+        if op == "*" and va == 1.0:
+            return Sym(self, ib)
+        if op in "+*" and ia > ib:          # commutative: one order, so a*b and b*a are shared
+            ia, ib = ib, ia
+        return self._add((op, ia, ib))
+
+    def unary(self, op, a) -> "Sym":
+        ia = self.operand(a)
+        va = self.value_of(ia)
+        if va is not None:
+            return self.const(_UNARY_FOLD[op](va))
+        if op == "neg" and self.ops[ia][0] == "neg":
+            return Sym(self, self.ops[ia][1])
+        return self._add((op, ia))
+
+
+def _ieee(f):
+    """A float operation with IEEE results (inf, nan) instead of Python's exceptions."""
+    def g(*args):
+        with np.errstate(all="ignore"):
+            return float(f(*(np.float64(a) for a in args)))
+    return g
+
+
+_FOLD = {"+": _ieee(np.add), "-": _ieee(np.subtract), "*": _ieee(np.multiply), "/": _ieee(np.divide),
+         "pow": _ieee(np.power)}
+_UNARY_FOLD = {"neg": _ieee(np.negative), "sin": _ieee(np.sin), "cos": _ieee(np.cos), "sqrt": _ieee(np.sqrt),
+               "exp": _ieee(np.exp), "log": _ieee(np.log), "tan": _ieee(np.tan), "abs": _ieee(np.abs)}
+
+
+class Sym:
+    """A traced scalar. numpy object arrays of these follow numpy's own operations."""
+
+    __slots__ = ("tape", "i")
+
+    def __init__(self, tape: Tape, i: int):
+        self.tape, self.i = tape, i
+
+    def _bin(self, op, other, reverse=False):
+        if isinstance(other, np.ndarray):
+            return NotImplemented            # let numpy broadcast the symbol over the array
+        return self.tape.binary(op, other, self) if reverse else self.tape.binary(op, self, other)
+
+    def __add__(self, o):
+        return self._bin("+", o)
+
+    def __radd__(self, o):
+        return self._bin("+", o, True)
+
+    def __sub__(self, o):
+        return self._bin("-", o)
+
+    def __rsub__(self, o):
+        return self._bin("-", o, True)
+
+    def __mul__(self, o):
+        return self._bin("*", o)
+
+    def __rmul__(self, o):
+        return self._bin("*", o, True)
+
+    def __truediv__(self, o):
+        return self._bin("/", o)
+
+    def __rtruediv__(self, o):
+        return self._bin("/", o, True)
+
+    def __pow__(self, o):
+        if isinstance(o, (int, np.integer)) and 1 <= o <= 4:
+            out = self
+            for _ in range(int(o) - 1):
+                out = out * self
+            return out
+        return self._bin("pow", o)
+
+    def __neg__(self):
+        return self.tape.unary("neg", self)
+
+    def __pos__(self):
+        return self
+
+    def __abs__(self):
+        return self.tape.unary("abs", self)
+
+    def sin(self):
+        return self.tape.unary("sin", self)
+
+    def cos(self):
+        return self.tape.unary("cos", self)
+
+    def sqrt(self):
+        return self.tape.unary("sqrt", self)
+
+    def exp(self):
+        return self.tape.unary("exp", self)
+
+    def log(self):
+        return self.tape.unary("log", self)
+
+    def tan(self):
+        return self.tape.unary("tan", self)
+
+    def _no(self, *args):
+        raise TracingError("a traced function branches on or compares a traced value")
+
+    __bool__ = __lt__ = __le__ = __gt__ = __ge__ = __float__ = __int__ = __index__ = _no
+
+    def __eq__(self, other):
+        return self._no()
+
+    __hash__ = object.__hash__
+
+
+def is_traced(a) -> bool:
+    """True for an object array (a traced value on its way through the equations)."""
+    return isinstance(a, np.ndarray) and a.dtype == object
+
+
+def traced_solve(A, B):
+    """``A X = B`` on traced arrays: Cramer's rule for n ≤ 3 (no pivoting decisions to trace)."""
+    n = A.shape[0]
+    if n > 3:
+        raise TracingError(f"traced linear solves are limited to 3 × 3 (got {n} × {n})")
+    if n == 1:
+        adj = np.array([[1.0]], dtype=object)
+        det = A[0, 0]
+    elif n == 2:
+        adj = np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]], dtype=object)
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    else:
+        adj = np.empty((3, 3), dtype=object)
+        for i in range(3):
+            for j in range(3):
+                r = [k for k in range(3) if k != j]
+                c = [k for k in range(3) if k != i]
+                minor = A[r[0], c[0]] * A[r[1], c[1]] - A[r[0], c[1]] * A[r[1], c[0]]
+                adj[i, j] = minor if (i + j) % 2 == 0 else -minor
+        det = A[0, 0] * adj[0, 0] + A[0, 1] * adj[1, 0] + A[0, 2] * adj[2, 0]
+    return (adj @ B) / det
+
+
+# -- parameters: the same walk for symbols and for numbers -----------------------------
+
+def _walk(obj, leaf, describe):
+    """Copy ``obj`` replacing every float (and float-array element) by ``leaf(value)``.
+
+    ``describe`` collects the structure: types, integers, booleans, shapes.
+    """
+    if obj is None or isinstance(obj, (bool, np.bool_, str)):
+        describe.append(repr(obj))
+        return obj
+    if isinstance(obj, (int, np.integer)):
+        describe.append(f"i{int(obj)}")
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        describe.append("f")
+        return leaf(float(obj))
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind not in "fiu":
+            raise TracingError(f"cannot trace an array of dtype {obj.dtype}")
+        describe.append(f"a{obj.shape}")
+        flat = [leaf(float(v)) for v in obj.ravel()]
+        out = np.empty(obj.size, dtype=object)
+        out[:] = flat
+        return out.reshape(obj.shape)
+    if isinstance(obj, tuple):
+        describe.append(f"{type(obj).__module__}.{type(obj).__qualname__}(")
+        items = [_walk(v, leaf, describe) for v in obj]
+        describe.append(")")
+        return type(obj)(*items) if hasattr(obj, "_fields") else tuple(items)
+    raise TracingError(f"cannot trace a parameter of type {type(obj).__name__}")
+
+
+def _plant_without_signals(pl):
+    """The plant tuple with what the kernels do not take as ``th`` set aside (signals, switching times)."""
+    return pl._replace(fr_h=None, fr_e=None, d_m=None, d_s=None, breaks=None)
+
+
+def parameter_vector(lp, pl) -> np.ndarray:
+    """``th`` of the generated kernels.
+
+    Every float of the law's and the plant's parameters, in walk order, then the
+    coefficient table of each signal (f_h^r, f_e^r, d_m, d_s): per piece, its
+    offset, amplitude, ω and φ rows (``4 k`` numbers). The kernels read the piece
+    that holds at offset ``o<s>`` (see ``signal_offsets`` in the generated module).
+    """
+    values: list[float] = []
+
+    def leaf(v):
+        values.append(v)
+        return v
+    _walk((lp, _plant_without_signals(pl)), leaf, [])
+    tables = [np.hstack(prof[1:5]).ravel() for prof in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s)]
+    return np.concatenate([np.array(values, dtype=float)] + tables)
+
+
+def _signal_sizes(pl):
+    return tuple(int(s[1].shape[1]) for s in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s))
+
+
+def structure_key(lp, pl, law_name: str) -> str:
+    desc: list[str] = []
+    _walk((lp, _plant_without_signals(pl)), lambda v: v, desc)
+    return f"{law_name}|{''.join(desc)}|signals{_signal_sizes(pl)}"
+
+
+# -- tracing the loop's functions -----------------------------------------------------
+
+def _symbolic_inputs(tape, lp, pl):
+    """Symbolic copies of the law and plant parameters, and the signal coefficients."""
+    count = [0]
+
+    def leaf(_):
+        s = tape.input("th", count[0])
+        count[0] += 1
+        return s
+    lp_s, pl_s = _walk((lp, _plant_without_signals(pl)), leaf, [])
+
+    def piece(s, k):
+        # one piece starting at 0 whose offset, amplitude, ω, φ (each (1, k)) are the
+        # coefficients of the piece that holds, read by the kernel at th[o<s> + (a - 1) k + j]
+        arrays = []
+        for a in range(1, 5):
+            arr = np.empty((1, k), dtype=object)
+            for j in range(k):
+                arr[0, j] = tape.input("sig", (s, (a - 1) * k + j))
+            arrays.append(arr)
+        return (np.zeros(1),) + tuple(arrays)
+    sizes = _signal_sizes(pl)
+    pl_s = pl_s._replace(fr_h=piece(0, sizes[0]), fr_e=piece(1, sizes[1]), d_m=piece(2, sizes[2]),
+                         d_s=piece(3, sizes[3]), breaks=np.zeros(0))
+    return lp_s, pl_s, count[0]
+
+
+#: kernel arguments that locate the coefficients of the piece holding, for f_h^r, f_e^r, d_m, d_s, in th
+_SIGNAL_ARGS = ("o0", "o1", "o2", "o3")
+
+
+def _vector(tape, name, n):
+    v = np.empty(n, dtype=object)
+    for i in range(n):
+        v[i] = tape.input(name, i)
+    return v
+
+
+def _flat(parts):
+    return [x for p in parts for x in np.asarray(p, dtype=object).ravel()]
+
+
+def trace_kernels(lp, pl, state_size: int):
+    """Trace the row, closed-loop, plant-only and controller-tick functions; returns kernels and sizes."""
+    from .controllers.base import Measurement
+    from .simulate import controller_step, derivative, row_values
+
+    n_m, n_s, r = pl.n_m, pl.n_s, pl.r
+    n_plant = 2 * (n_m + n_s)
+    kernels = {}
+    # row: everything recorded and checked at a row time
+    tape = Tape()
+    lp_s, pl_s, n_th = _symbolic_inputs(tape, lp, pl)
+    t = tape.input("t", 0)
+    y = _vector(tape, "y", n_plant + state_size)
+    row, cdot, tau_m, tau_s, J_m, J_s = row_values(lp_s, pl_s, t, 0.0, y)
+    sizes = {"row": len(row), "cdot": len(cdot), "tau_m": n_m, "tau_s": n_s, "J_m": J_m.shape, "J_s": J_s.shape,
+             "th": n_th, "y": n_plant + state_size}
+    kernels["k_row"] = (tape, ("th", "t", "y") + _SIGNAL_ARGS, _flat((row, cdot, tau_m, tau_s, J_m, J_s)))
+    # closed loop ẏ
+    tape = Tape()
+    lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
+    t = tape.input("t", 0)
+    y = _vector(tape, "y", n_plant + state_size)
+    zero = np.zeros(n_m)
+    kernels["k_closed"] = (tape, ("th", "t", "y") + _SIGNAL_ARGS,
+                           _flat((derivative(lp_s, pl_s, t, 0.0, y, n_plant, True, zero, zero),)))
+    # plant under held torques
+    tape = Tape()
+    lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
+    t = tape.input("t", 0)
+    y = _vector(tape, "y", n_plant)
+    kernels["k_open"] = (tape, ("th", "t", "y", "tau_m", "tau_s") + _SIGNAL_ARGS,
+                         _flat((derivative(lp_s, pl_s, t, 0.0, y, n_plant, False, _vector(tape, "tau_m", n_m),
+                                           _vector(tape, "tau_s", n_s)),)))
+    # one controller tick of a real loop: measurements in, torques and next state out
+    tape = Tape()
+    lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
+    u = _vector(tape, "u", 1 + 2 * n_m + 2 * n_s + 4 * r)
+    i = iter(range(len(u)))
+    take = lambda k: u[[next(i) for _ in range(k)]]                     # noqa: E731
+    meas = Measurement(u[next(i)], take(n_m), take(n_m), take(n_s), take(n_s), take(r), take(r), take(r), take(r))
+    state = _vector(tape, "state", state_size)
+    period = tape.input("period", 0)
+    tau_m, tau_s, state_next = controller_step(lp_s, pl_s.model_m, pl_s.model_s, state, meas, period)
+    kernels["k_tick"] = (tape, ("th", "state", "u", "period"), _flat((tau_m, tau_s, state_next)))
+    sizes["u"] = len(u)
+    return kernels, sizes
+
+
+# -- writing the module ----------------------------------------------------------------
+
+_PY = {"+": "{} + {}", "-": "{} - {}", "*": "{} * {}", "/": "{} / {}", "pow": "{} ** {}"}
+_FN = {"neg": "-{}", "sin": "math.sin({})", "cos": "math.cos({})", "sqrt": "math.sqrt({})", "exp": "math.exp({})",
+       "log": "math.log({})", "tan": "math.tan({})", "abs": "abs({})"}
+
+
+def emit_kernel(name, tape: Tape, args, outputs) -> str:
+    """Python source of one kernel: scalar assignments, then ``out[i] = ...``."""
+    ids = [tape.operand(o) for o in outputs]
+    live = set()
+    stack = list(ids)
+    while stack:
+        i = stack.pop()
+        if i in live:
+            continue
+        live.add(i)
+        op = tape.ops[i]
+        if op[0] not in ("const", "in"):
+            stack.extend(op[1:])
+    lines = [f"def {name}({', '.join(args)}, out):"]
+    ref = {}
+    for i in sorted(live):
+        op = tape.ops[i]
+        if op[0] == "const":
+            v = tape.value_of(i)
+            ref[i] = (repr(v) if math.isfinite(v) else "math.nan" if math.isnan(v)
+                      else "math.inf" if v > 0 else "(-math.inf)")
+            if v < 0:
+                ref[i] = f"({ref[i]})"
+            continue
+        if op[0] == "in" and op[1] == "sig":
+            sig, j = op[2]
+            src = f"th[o{sig} + {j}]"
+        elif op[0] == "in":
+            src = op[1] if op[1] in ("t", "period") else f"{op[1]}[{op[2]}]"
+        elif op[0] in _PY:
+            src = _PY[op[0]].format(ref[op[1]], ref[op[2]])
+        else:
+            src = _FN[op[0]].format(ref[op[1]])
+        lines.append(f"    v{i} = {src}")
+        ref[i] = f"v{i}"
+    for k, i in enumerate(ids):
+        lines.append(f"    out[{k}] = {ref[i]}")
+    lines.append("    return out")
+    return "\n".join(lines)
+
+
+_WRAPPERS = '''
+@register_jitable
+def signal_offsets(pl, tp):
+    """Where in th the coefficients of the piece holding at tp start, for f_h^r, f_e^r, d_m, d_s."""
+    o0 = N_TH + piece_index(pl.fr_h[0], tp) * 4 * K0
+    base = N_TH + pl.fr_h[0].shape[0] * 4 * K0
+    o1 = base + piece_index(pl.fr_e[0], tp) * 4 * K1
+    base += pl.fr_e[0].shape[0] * 4 * K1
+    o2 = base + piece_index(pl.d_m[0], tp) * 4 * K2
+    base += pl.d_m[0].shape[0] * 4 * K2
+    o3 = base + piece_index(pl.d_s[0], tp) * 4 * K3
+    return o0, o1, o2, o3
+
+
+@register_jitable
+def row_values(lp, pl, t, tp, y):
+    o0, o1, o2, o3 = signal_offsets(pl, tp)
+    out = k_row(lp, t, y, o0, o1, o2, o3, np.empty(N_ROW_OUT))
+    a = N_ROW
+    b = a + N_CDOT
+    c = b + N_M
+    d = c + N_S
+    e = d + R * N_M
+    return out[:a], out[a:b], out[b:c], out[c:d], out[d:e].reshape((R, N_M)), out[e:].reshape((R, N_S))
+
+
+@register_jitable
+def derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s):
+    o0, o1, o2, o3 = signal_offsets(pl, tp)
+    if closed:
+        return k_closed(lp, t, y, o0, o1, o2, o3, np.empty(N_Y))
+    return k_open(lp, t, y, tau_m, tau_s, o0, o1, o2, o3, np.empty(n_plant))
+
+
+@njit(cache=True)
+def controller_tick(lp, state, u, period):
+    """One controller tick (see simulate.controller_step): u = [t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r]."""
+    out = k_tick(lp, state, u, period, np.empty(N_M + N_S + N_STATE))
+    return out[:N_M], out[N_M:N_M + N_S], out[N_M + N_S:]
+'''
+
+
+def _loop_source() -> str:
+    simulate = importlib.import_module("bilateral.simulate")   # the module, not the function of that name
+    return "\n\n".join(textwrap.dedent(inspect.getsource(f)) for f in (simulate.integrate, simulate.run_rows))
+
+
+def module_source(lp, pl, state_size: int, key: str) -> str:
+    kernels, sizes = trace_kernels(lp, pl, state_size)
+    head = f'''"""Generated by bilateral.codegen; do not edit. Structure: {key!r}"""
+import math
+
+import numpy as np
+from numba import njit
+from numba.extending import register_jitable
+
+from bilateral.linalg import det_sign
+from bilateral.robots.base import smallest_singular_value
+from bilateral.signals import piece_index
+
+jitable = register_jitable
+N_TH = {sizes["th"]}
+N_Y = {sizes["y"]}
+N_ROW = {sizes["row"]}
+K0, K1, K2, K3 = {_signal_sizes(pl)}
+N_CDOT = {sizes["cdot"]}
+N_M = {sizes["tau_m"]}
+N_S = {sizes["tau_s"]}
+R = {sizes["J_m"][0]}
+N_STATE = {state_size}
+N_U = {sizes["u"]}
+N_ROW_OUT = N_ROW + N_CDOT + N_M + N_S + R * (N_M + N_S)
+'''
+    parts = [head]
+    for name, (tape, args, outputs) in kernels.items():
+        parts.append("@njit(cache=True, inline='never')\n" + emit_kernel(name, tape, args, outputs))
+    parts.append(_WRAPPERS)
+    parts.append(_loop_source())
+    parts.append("run_rows_compiled = njit(cache=True)(run_rows)\n")
+    return "\n\n".join(parts)
+
+
+# -- finding or writing the module for a run ------------------------------------------
+
+_SOURCE_HASH = None
+_LOADED: dict = {}
+
+
+def _package_hash() -> str:
+    """Hash of the package's own source files: a change to any equation changes every module name."""
+    global _SOURCE_HASH
+    if _SOURCE_HASH is None:
+        h = hashlib.sha256(FORMAT_VERSION.encode())
+        root = Path(__file__).resolve().parent
+        for p in sorted(root.rglob("*.py")):
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+        _SOURCE_HASH = h.hexdigest()
+    return _SOURCE_HASH
+
+
+def generated_dir() -> Path:
+    return Path(cache_root()) / "generated"
+
+
+def load_module(lp, pl, state_size: int, law_name: str):
+    """The generated module for this structure: loaded, or traced, written and loaded."""
+    key = structure_key(lp, pl, law_name)
+    digest = hashlib.sha256(f"{key}|{state_size}|{_package_hash()}".encode()).hexdigest()[:20]
+    mod = _LOADED.get(digest)
+    if mod is not None:
+        return mod
+    d = generated_dir()
+    path = d / f"bilateral_gen_{digest}.py"
+    if not path.exists():
+        src = module_source(lp, pl, state_size, key)
+        d.mkdir(parents=True, exist_ok=True)
+        tmp = d / f".{path.name}.{os.getpid()}.tmp"
+        tmp.write_text(src)
+        os.replace(tmp, path)                 # atomic: parallel workers never see half a file
+    name = path.stem
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    _LOADED[digest] = mod
+    return mod

@@ -5,7 +5,7 @@ written: every intermediate vector is a new small array, and one closed-loop
 evaluation costs about 11 µs, almost all of it allocation. This module removes
 that cost without a second copy of any equation. It *traces* the very functions
 the reference path runs (:func:`~bilateral.simulate.row_values`,
-:func:`~bilateral.simulate.derivative`, :func:`~bilateral.simulate.controller_step`)
+:func:`~bilateral.simulate.rk4_step`, :func:`~bilateral.simulate.controller_step`)
 on symbolic inputs: every float parameter, state component and signal
 coefficient becomes a symbol, numpy carries the symbols through its object-array
 operations, and each arithmetic operation is recorded once (equal
@@ -33,7 +33,7 @@ What the tracer cannot follow
 
 The loop itself (:func:`~bilateral.simulate.integrate`,
 :func:`~bilateral.simulate.run_rows`) is not retyped either: its source is copied
-into the generated module, where the names ``row_values`` and ``derivative`` are
+into the generated module, where the names ``row_values`` and ``rk4_step`` are
 bound to the kernel wrappers. Generated modules live in the user cache directory
 (``~/.cache/bilateral/generated``), named by a hash of the structure and of the
 package's source, so that an edited equation is never served from a stale file.
@@ -50,6 +50,7 @@ import struct
 import sys
 import textwrap
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -291,37 +292,61 @@ def _walk(obj, leaf, describe):
     raise TracingError(f"cannot trace a parameter of type {type(obj).__name__}")
 
 
+class LoopPlant(NamedTuple):
+    """What the generated loop needs of the plant besides ``th``: sizes, piece start times, switching times.
+
+    Passing this instead of the whole :class:`~bilateral.simulate.Plant` keeps the
+    per-call cost of the loop's functions low (fewer arrays to pass and count).
+    """
+
+    n_m: int
+    n_s: int
+    r: int
+    fr_h: tuple     #: (starts_s,) of f_h^r; likewise below
+    fr_e: tuple
+    d_m: tuple
+    d_s: tuple
+    breaks: np.ndarray
+
+
+def loop_plant(pl) -> LoopPlant:
+    return LoopPlant(pl.n_m, pl.n_s, pl.r, (pl.fr_h[0],), (pl.fr_e[0],), (pl.d_m[0],), (pl.d_s[0],), pl.breaks)
+
+
 def _plant_without_signals(pl):
     """The plant tuple with what the kernels do not take as ``th`` set aside (signals, switching times)."""
     return pl._replace(fr_h=None, fr_e=None, d_m=None, d_s=None, breaks=None)
 
 
-def parameter_vector(lp, pl) -> np.ndarray:
-    """``th`` of the generated kernels.
+def parameters_and_structure(lp, pl):
+    """``th`` of the generated kernels and the structure key of (law, plant), from one walk.
 
-    Every float of the law's and the plant's parameters, in walk order, then the
-    coefficient table of each signal (f_h^r, f_e^r, d_m, d_s): per piece, its
-    offset, amplitude, ω and φ rows (``4 k`` numbers). The kernels read the piece
-    that holds at offset ``o<s>`` (see ``signal_offsets`` in the generated module).
+    ``th`` holds every float of the law's and the plant's parameters, in walk
+    order, then the coefficient table of each signal (f_h^r, f_e^r, d_m, d_s):
+    per piece, its offset, amplitude, ω and φ rows (``4 k`` numbers). The kernels
+    read the piece that holds at offset ``o<s>`` (``signal_offsets`` in the
+    generated module). The key names the law, the integers, booleans, ``None``
+    and shapes of the parameters and the signal sizes: what the code depends on.
     """
     values: list[float] = []
+    desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
 
     def leaf(v):
         values.append(v)
         return v
-    _walk((lp, _plant_without_signals(pl)), leaf, [])
+    _walk((lp, _plant_without_signals(pl)), leaf, desc)
     tables = [np.hstack(prof[1:5]).ravel() for prof in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s)]
-    return np.concatenate([np.array(values, dtype=float)] + tables)
+    desc.append(f"|signals{_signal_sizes(pl)}")
+    return np.concatenate([np.array(values, dtype=float)] + tables), "".join(desc)
+
+
+def parameter_vector(lp, pl) -> np.ndarray:
+    """``th`` of the generated kernels (see :func:`parameters_and_structure`)."""
+    return parameters_and_structure(lp, pl)[0]
 
 
 def _signal_sizes(pl):
     return tuple(int(s[1].shape[1]) for s in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s))
-
-
-def structure_key(lp, pl, law_name: str) -> str:
-    desc: list[str] = []
-    _walk((lp, _plant_without_signals(pl)), lambda v: v, desc)
-    return f"{law_name}|{''.join(desc)}|signals{_signal_sizes(pl)}"
 
 
 # -- tracing the loop's functions -----------------------------------------------------
@@ -370,7 +395,7 @@ def _flat(parts):
 def trace_kernels(lp, pl, state_size: int):
     """Trace the row, closed-loop, plant-only and controller-tick functions; returns kernels and sizes."""
     from .controllers.base import Measurement
-    from .simulate import controller_step, derivative, row_values
+    from .simulate import controller_step, rk4_step, row_values
 
     n_m, n_s, r = pl.n_m, pl.n_s, pl.r
     n_plant = 2 * (n_m + n_s)
@@ -384,22 +409,22 @@ def trace_kernels(lp, pl, state_size: int):
     sizes = {"row": len(row), "cdot": len(cdot), "tau_m": n_m, "tau_s": n_s, "J_m": J_m.shape, "J_s": J_s.shape,
              "th": n_th, "y": n_plant + state_size}
     kernels["k_row"] = (tape, ("th", "t", "y") + _SIGNAL_ARGS, _flat((row, cdot, tau_m, tau_s, J_m, J_s)))
-    # closed loop ẏ
+    # one RK4 step of the closed loop
     tape = Tape()
     lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
-    t = tape.input("t", 0)
+    t, h = tape.input("t", 0), tape.input("h", 0)
     y = _vector(tape, "y", n_plant + state_size)
     zero = np.zeros(n_m)
-    kernels["k_closed"] = (tape, ("th", "t", "y") + _SIGNAL_ARGS,
-                           _flat((derivative(lp_s, pl_s, t, 0.0, y, n_plant, True, zero, zero),)))
-    # plant under held torques
+    kernels["k_step_closed"] = (tape, ("th", "t", "h", "y") + _SIGNAL_ARGS,
+                                _flat((rk4_step(lp_s, pl_s, t, 0.0, h, y, n_plant, True, zero, zero),)))
+    # one RK4 step of the plant under held torques
     tape = Tape()
     lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
-    t = tape.input("t", 0)
+    t, h = tape.input("t", 0), tape.input("h", 0)
     y = _vector(tape, "y", n_plant)
-    kernels["k_open"] = (tape, ("th", "t", "y", "tau_m", "tau_s") + _SIGNAL_ARGS,
-                         _flat((derivative(lp_s, pl_s, t, 0.0, y, n_plant, False, _vector(tape, "tau_m", n_m),
-                                           _vector(tape, "tau_s", n_s)),)))
+    tau_m, tau_s = _vector(tape, "tau_m", n_m), _vector(tape, "tau_s", n_s)
+    kernels["k_step_open"] = (tape, ("th", "t", "h", "y", "tau_m", "tau_s") + _SIGNAL_ARGS,
+                              _flat((rk4_step(lp_s, pl_s, t, 0.0, h, y, n_plant, False, tau_m, tau_s),)))
     # one controller tick of a real loop: measurements in, torques and next state out
     tape = Tape()
     lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
@@ -435,10 +460,35 @@ def emit_kernel(name, tape: Tape, args, outputs) -> str:
         op = tape.ops[i]
         if op[0] not in ("const", "in"):
             stack.extend(op[1:])
+    uses: dict = {}
+    for i in live:
+        op = tape.ops[i]
+        if op[0] not in ("const", "in"):
+            for a in op[1:]:
+                uses[a] = uses.get(a, 0) + 1
+    # a sine or cosine used once, as a factor of a product (the ``amplitude · sin(ω t + φ)`` of a
+    # signal), is evaluated only when the other factor is non-zero: constant pieces cost no trigonometry
+    guarded = {}
+    for i in live:
+        op = tape.ops[i]
+        if op[0] == "*":
+            for a, b in ((op[1], op[2]), (op[2], op[1])):
+                if tape.ops[b][0] in ("sin", "cos") and uses.get(b) == 1 and tape.value_of(a) is None:
+                    guarded[i] = (a, b)
+                    break
+    skip = {b for _, b in guarded.values()}
     lines = [f"def {name}({', '.join(args)}, out):"]
     ref = {}
     for i in sorted(live):
         op = tape.ops[i]
+        if i in skip:
+            continue
+        if i in guarded:
+            a, b = guarded[i]
+            trig = _FN[tape.ops[b][0]].format(ref[tape.ops[b][1]])
+            lines.append(f"    v{i} = {ref[a]} * {trig} if {ref[a]} != 0.0 else {ref[a]} * 0.0")
+            ref[i] = f"v{i}"
+            continue
         if op[0] == "const":
             v = tape.value_of(i)
             ref[i] = (repr(v) if math.isfinite(v) else "math.nan" if math.isnan(v)
@@ -450,7 +500,7 @@ def emit_kernel(name, tape: Tape, args, outputs) -> str:
             sig, j = op[2]
             src = f"th[o{sig} + {j}]"
         elif op[0] == "in":
-            src = op[1] if op[1] in ("t", "period") else f"{op[1]}[{op[2]}]"
+            src = op[1] if op[1] in ("t", "h", "period") else f"{op[1]}[{op[2]}]"
         elif op[0] in _PY:
             src = _PY[op[0]].format(ref[op[1]], ref[op[2]])
         else:
@@ -490,11 +540,11 @@ def row_values(lp, pl, t, tp, y):
 
 
 @register_jitable
-def derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s):
+def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
     o0, o1, o2, o3 = signal_offsets(pl, tp)
     if closed:
-        return k_closed(lp, t, y, o0, o1, o2, o3, np.empty(N_Y))
-    return k_open(lp, t, y, tau_m, tau_s, o0, o1, o2, o3, np.empty(n_plant))
+        return k_step_closed(lp, t, h, y, o0, o1, o2, o3, np.empty(N_Y))
+    return k_step_open(lp, t, h, y, tau_m, tau_s, o0, o1, o2, o3, np.empty(n_plant))
 
 
 @njit(cache=True)
@@ -519,7 +569,7 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
-from bilateral.linalg import det_sign
+from bilateral.linalg import all_finite, det_sign, max_abs
 from bilateral.robots.base import smallest_singular_value
 from bilateral.signals import piece_index
 
@@ -538,7 +588,8 @@ N_ROW_OUT = N_ROW + N_CDOT + N_M + N_S + R * (N_M + N_S)
 '''
     parts = [head]
     for name, (tape, args, outputs) in kernels.items():
-        parts.append("@njit(cache=True, inline='never')\n" + emit_kernel(name, tape, args, outputs))
+        # error_model="numpy": a division by zero gives inf/nan as on the (numpy) reference path
+        parts.append("@njit(cache=True, error_model='numpy')\n" + emit_kernel(name, tape, args, outputs))
     parts.append(_WRAPPERS)
     parts.append(_loop_source())
     parts.append("run_rows_compiled = njit(cache=True)(run_rows)\n")
@@ -568,9 +619,12 @@ def generated_dir() -> Path:
     return Path(cache_root()) / "generated"
 
 
-def load_module(lp, pl, state_size: int, law_name: str):
-    """The generated module for this structure: loaded, or traced, written and loaded."""
-    key = structure_key(lp, pl, law_name)
+def load_module(lp, pl, state_size: int, key: str | None = None):
+    """The generated module for this structure: loaded, or traced, written and loaded.
+
+    ``key`` is the structure key of :func:`parameters_and_structure` (computed if not given).
+    """
+    key = parameters_and_structure(lp, pl)[1] if key is None else key
     digest = hashlib.sha256(f"{key}|{state_size}|{_package_hash()}".encode()).hexdigest()[:20]
     mod = _LOADED.get(digest)
     if mod is not None:

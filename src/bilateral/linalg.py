@@ -42,6 +42,16 @@ def det_sign(A):
     return float(np.sign(np.linalg.det(A)))
 
 
+def all_finite(a):
+    """True when every element of the array ``a`` is finite."""
+    return bool(np.all(np.isfinite(a)))
+
+
+def max_abs(a):
+    """Largest absolute value of the elements of ``a`` (0 for an empty array)."""
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
 def symmetric_min_eigenvalue(A):
     """Smallest eigenvalue of a symmetric matrix."""
     return float(np.linalg.eigvalsh(A)[0])
@@ -101,10 +111,31 @@ if HAVE_NUMBA:  # pragma: no cover - compiled path
             return _gauss(np.ascontiguousarray(A), np.ascontiguousarray(B))
         return impl2
 
+    @overload(all_finite)
+    def _all_finite_overload(a):
+        def impl(a):
+            for v in a.flat:
+                if not np.isfinite(v):
+                    return False
+            return True
+        return impl
+
+    @overload(max_abs)
+    def _max_abs_overload(a):
+        def impl(a):
+            m = 0.0
+            for v in a.flat:
+                m = max(m, abs(v))
+            return m
+        return impl
+
     @overload(det_sign)
     def _det_sign_overload(A):
         def impl(A):
             n = A.shape[0]
+            if n == 2:
+                d = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+                return 1.0 if d > 0 else -1.0 if d < 0 else 0.0
             M = A.copy()
             sign = 1.0
             for k in range(n):

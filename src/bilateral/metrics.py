@@ -34,24 +34,35 @@ def phase_window(t, start_s, end_s):
     return lo & (t <= end_s + 1e-12)
 
 
-def phase_metrics(result, start_s, end_s, tail_s=TAIL_S) -> dict:
-    """Metrics of one phase (see the module docstring)."""
+def _norms(result) -> dict:
+    """Row norms and peak torques of a run, computed once for all its phases."""
+    out = {"e_P": np.linalg.norm(result["e_P"], axis=1), "e_F": np.linalg.norm(result["e_F"], axis=1)}
+    for side in ("m", "s"):
+        out[f"tau_{side}"] = np.abs(result[f"tau_{side}"]).max(axis=1, initial=0.0)
+        if f"d_hat_{side}" in result.signals:
+            out[f"d_err_{side}"] = np.linalg.norm(result[f"d_hat_{side}"] - result[f"d_{side}"], axis=1)
+    return out
+
+
+def phase_metrics(result, start_s, end_s, tail_s=TAIL_S, norms=None) -> dict:
+    """Metrics of one phase (see the module docstring); ``norms`` of :func:`_norms` may be passed in."""
+    norms = _norms(result) if norms is None else norms
     t = result.t
     sel = phase_window(t, start_s, end_s)
     tail = t[sel] > end_s - tail_s + 1e-12
     out = {"covered_s": float(t[sel][-1] - start_s) if sel.any() else 0.0}
-    out.update(_stats("e_P", np.linalg.norm(result["e_P"][sel], axis=1), tail))
-    out.update(_stats("e_F", np.linalg.norm(result["e_F"][sel], axis=1), tail))
+    out.update(_stats("e_P", norms["e_P"][sel], tail))
+    out.update(_stats("e_F", norms["e_F"][sel], tail))
     for side in ("m", "s"):
-        tau = np.abs(result[f"tau_{side}"][sel])
+        tau = norms[f"tau_{side}"][sel]
         out[f"tau_{side}_peak"] = float(tau.max()) if tau.size else None
     for side in ("m", "s"):
-        if f"d_hat_{side}" in result.signals:
-            err = np.linalg.norm(result[f"d_hat_{side}"][sel] - result[f"d_{side}"][sel], axis=1)
-            out.update(_stats(f"d_err_{side}", err, tail))
+        if f"d_err_{side}" in norms:
+            out.update(_stats(f"d_err_{side}", norms[f"d_err_{side}"][sel], tail))
     return out
 
 
 def run_metrics(result, phases, tail_s=TAIL_S) -> dict:
     """``{phase name: phase metrics}`` for every phase of a scenario."""
-    return {p.name: phase_metrics(result, p.start_s, p.end_s, tail_s) for p in phases}
+    norms = _norms(result)
+    return {p.name: phase_metrics(result, p.start_s, p.end_s, tail_s, norms) for p in phases}

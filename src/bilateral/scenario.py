@@ -8,7 +8,6 @@ a complete, commented example.
 
 from __future__ import annotations
 
-import copy
 import math
 import tomllib
 from dataclasses import dataclass
@@ -337,7 +336,16 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     except ValueError as err:
         raise ScenarioError(str(err)) from None
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
-                    copy.deepcopy(data), source)
+                    _copy_data(data), source)
+
+
+def _copy_data(x):
+    """A copy of nested tables and lists (what TOML gives), faster than ``copy.deepcopy``."""
+    if isinstance(x, dict):
+        return {k: _copy_data(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_copy_data(v) for v in x]
+    return x
 
 
 def set_key(data: dict, path: str, value):

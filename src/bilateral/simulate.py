@@ -40,7 +40,7 @@ from .controllers import LAWS
 from .controllers.base import Measurement
 from .dispatch import EvaluateAdapter, call_law, call_terms
 from .interaction import contact_force
-from .linalg import det_sign, mv
+from .linalg import all_finite, det_sign, max_abs, mv
 from .result import Result
 from .robots.base import smallest_singular_value
 from .robots.planar2link import Planar2Link
@@ -214,6 +214,16 @@ def derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s):
 
 
 @jitable
+def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
+    """One classical Runge-Kutta step of length h from (t, y), signals of the piece holding at tp."""
+    k1 = derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s)
+    k2 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k1, n_plant, closed, tau_m, tau_s)
+    k3 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k2, n_plant, closed, tau_m, tau_s)
+    k4 = derivative(lp, pl, t + h, tp, y + h * k3, n_plant, closed, tau_m, tau_s)
+    return y + (h / 6.0) * (k1 + k4) + (h / 3.0) * (k2 + k3)
+
+
+@jitable
 def integrate(lp, pl, y, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
     """Fixed-step RK4 from ta to tb, split at every switching time in between (NOTES item 8)."""
     s0 = ta
@@ -226,12 +236,7 @@ def integrate(lp, pl, y, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
         n = max(1, int(math.ceil((s1 - s0) / max_step - 1e-9)))
         h = (s1 - s0) / n
         for i in range(n):
-            t = s0 + i * h
-            k1 = derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s)
-            k2 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k1, n_plant, closed, tau_m, tau_s)
-            k3 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k2, n_plant, closed, tau_m, tau_s)
-            k4 = derivative(lp, pl, t + h, tp, y + h * k3, n_plant, closed, tau_m, tau_s)
-            y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            y = rk4_step(lp, pl, s0 + i * h, tp, h, y, n_plant, closed, tau_m, tau_s)
         s0 = s1
     return y
 
@@ -270,7 +275,7 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
         row, cdot, tau_m, tau_s, J_m, J_s = row_values(lp, pl, t, t, y)
         sv_m = smallest_singular_value(J_m)
         sv_s = smallest_singular_value(J_s)
-        if not (np.all(np.isfinite(row)) and np.isfinite(sv_m) and np.isfinite(sv_s)):
+        if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
             info[0], info[1], info[3] = 4.0, -1.0, t
             return y
         T[k] = t
@@ -292,7 +297,7 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
                     info[0], info[1], info[2], info[3] = 2.0, i, 0.0, t
                     return y
                 info[4 + i] = sign
-            speed = np.max(np.abs(qd))
+            speed = max_abs(qd)
             if speed > opt.max_speed:
                 info[0], info[1], info[2], info[3] = 3.0, i, speed, t
                 return y
@@ -305,7 +310,7 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
             y = np.concatenate((yp, c_next))
         else:
             y = integrate(lp, pl, y, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
-        if not np.all(np.isfinite(y)):
+        if not all_finite(y):
             info[0], info[1], info[3] = 4.0, -1.0, t_next
             return y
     return y
@@ -389,8 +394,9 @@ def _compiled_loop(used, system, options, controller, models):
     if used == "generated":
         from . import codegen
         try:
-            mod = codegen.load_module(lp, pl, controller.state_size, type(lp).__qualname__)
-            return "generated", mod.run_rows_compiled, codegen.parameter_vector(lp, pl), pl
+            th, key = codegen.parameters_and_structure(lp, pl)
+            mod = codegen.load_module(lp, pl, controller.state_size, key)
+            return "generated", mod.run_rows_compiled, th, codegen.loop_plant(pl)
         except codegen.TracingError:
             pass
     from .fast import run_rows_compiled
@@ -442,11 +448,12 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     status, reason, t_stop = "completed", None, None
     with np.errstate(all="ignore"):
         try:
+            pl = build_plant(system, options)
+            tm, ts, meas = measure(pl, 0.0, 0.0, y)
             if used != "python":
                 used, run, lp, pl = _compiled_loop(used, system, options, controller, models)
             else:
-                run, pl, lp = run_rows, build_plant(system, options), _reference_params(system, controller)
-            tm, ts, meas = measure(pl, 0.0, 0.0, y)
+                run, lp = run_rows, _reference_params(system, controller)
             y = np.concatenate([y, np.asarray(controller.init(meas, tm, ts), dtype=float)])
             chunk = max(1, rows // 20) if progress is not None else rows
             k = 0
@@ -471,7 +478,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     k_done = int(info[6])
     signals, col = {}, 0
     for name, size in layout.items():
-        signals[name] = D[:k_done, col:col + size].copy()
+        signals[name] = D[:k_done, col:col + size]     # views of one fresh array: no copies
         col += size
     meta = {"controller": controller.name, "mode": options.mode, "status": status, "stop_reason": reason,
             "stop_time_s": t_stop, "max_step_s": options.max_step_s,
@@ -479,4 +486,4 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             "output_rate_hz": None if options.mode == "sampled" else options.output_rate_hz,
             "options": asdict(options), "engine": used, "version": __version__,
             "wall_time_s": time.perf_counter() - wall0}
-    return Result(T[:k_done].copy(), signals, scenario, meta)
+    return Result(T[:k_done], signals, scenario, meta)

@@ -191,15 +191,36 @@ def _flat(prefix, value):
     return {prefix: value}
 
 
+def with_values(base: dict, var: dict) -> dict:
+    """``base`` with the values of ``var`` set, copying only the tables and lists on the way to each key.
+
+    ``base`` is left unchanged; the parts of it no key touches are shared.
+    """
+    data = dict(base)
+    copied = {id(data)}
+    for key, value in var.items():
+        node = data
+        for tok in parse_key(key)[:-1]:
+            try:
+                child = node[tok]
+            except (KeyError, IndexError, TypeError):
+                break                               # set_key reports it (or creates the table)
+            if isinstance(child, (dict, list)) and id(child) not in copied:
+                child = dict(child) if isinstance(child, dict) else list(child)
+                copied.add(id(child))
+                node[tok] = child
+            node = child
+        set_key(data, key, value)
+    return data
+
+
 def run_chunk(args) -> list[dict]:
     """Run one chunk of ``(variant index, variant)`` for every controller; one row per run."""
     base, source, controllers, items = args
     from .simulate import simulate
     rows = []
     for index, var in items:
-        data = copy.deepcopy(base)
-        for k, v in var.items():
-            set_key(data, k, v)
+        data = with_values(base, var)
         try:
             sc = parse_scenario(data, source)
         except ScenarioError as err:       # e.g. a draw that made a mass negative: record it, go on

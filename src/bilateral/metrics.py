@@ -20,11 +20,12 @@ TAIL_S = 1.0
 
 
 def _stats(prefix, values, tail):
+    """RMS, max, tail RMS, tail max and end value of ``values``; ``tail`` is the index where the tail starts."""
     if values.size == 0:
         return {f"{prefix}_{k}": None for k in ("rms", "max", "tail_rms", "tail_max", "end")}
-    v, vt = values, values[tail]
-    return {f"{prefix}_rms": float(np.sqrt(np.mean(v ** 2))), f"{prefix}_max": float(v.max()),
-            f"{prefix}_tail_rms": float(np.sqrt(np.mean(vt ** 2))) if vt.size else None,
+    v, vt = values, values[tail:]
+    return {f"{prefix}_rms": float(np.sqrt(np.dot(v, v) / v.size)), f"{prefix}_max": float(v.max()),
+            f"{prefix}_tail_rms": float(np.sqrt(np.dot(vt, vt) / vt.size)) if vt.size else None,
             f"{prefix}_tail_max": float(vt.max()) if vt.size else None, f"{prefix}_end": float(v[-1])}
 
 
@@ -34,13 +35,25 @@ def phase_window(t, start_s, end_s):
     return lo & (t <= end_s + 1e-12)
 
 
+def _row_norms(x):
+    """Euclidean norm of each row (faster than ``np.linalg.norm(axis=1)`` for a few columns)."""
+    return np.sqrt(np.einsum("ij,ij->i", x, x))
+
+
+def _row_max_abs(x):
+    m = np.zeros(x.shape[0])
+    for j in range(x.shape[1]):
+        np.maximum(m, np.abs(x[:, j]), out=m)
+    return m
+
+
 def _norms(result) -> dict:
     """Row norms and peak torques of a run, computed once for all its phases."""
-    out = {"e_P": np.linalg.norm(result["e_P"], axis=1), "e_F": np.linalg.norm(result["e_F"], axis=1)}
+    out = {"e_P": _row_norms(result["e_P"]), "e_F": _row_norms(result["e_F"])}
     for side in ("m", "s"):
-        out[f"tau_{side}"] = np.abs(result[f"tau_{side}"]).max(axis=1, initial=0.0)
+        out[f"tau_{side}"] = _row_max_abs(result[f"tau_{side}"])
         if f"d_hat_{side}" in result.signals:
-            out[f"d_err_{side}"] = np.linalg.norm(result[f"d_hat_{side}"] - result[f"d_{side}"], axis=1)
+            out[f"d_err_{side}"] = _row_norms(result[f"d_hat_{side}"] - result[f"d_{side}"])
     return out
 
 
@@ -48,17 +61,18 @@ def phase_metrics(result, start_s, end_s, tail_s=TAIL_S, norms=None) -> dict:
     """Metrics of one phase (see the module docstring); ``norms`` of :func:`_norms` may be passed in."""
     norms = _norms(result) if norms is None else norms
     t = result.t
-    sel = phase_window(t, start_s, end_s)
-    tail = t[sel] > end_s - tail_s + 1e-12
-    out = {"covered_s": float(t[sel][-1] - start_s) if sel.any() else 0.0}
-    out.update(_stats("e_P", norms["e_P"][sel], tail))
-    out.update(_stats("e_F", norms["e_F"][sel], tail))
+    idx = np.flatnonzero(phase_window(t, start_s, end_s))     # t increases: the phase is one range
+    rows = slice(idx[0], idx[-1] + 1) if idx.size else slice(0, 0)
+    tail = int(np.searchsorted(t[rows], end_s - tail_s + 1e-12, side="right"))
+    out = {"covered_s": float(t[idx[-1]] - start_s) if idx.size else 0.0}
+    out.update(_stats("e_P", norms["e_P"][rows], tail))
+    out.update(_stats("e_F", norms["e_F"][rows], tail))
     for side in ("m", "s"):
-        tau = norms[f"tau_{side}"][sel]
+        tau = norms[f"tau_{side}"][rows]
         out[f"tau_{side}_peak"] = float(tau.max()) if tau.size else None
     for side in ("m", "s"):
         if f"d_err_{side}" in norms:
-            out.update(_stats(f"d_err_{side}", norms[f"d_err_{side}"][sel], tail))
+            out.update(_stats(f"d_err_{side}", norms[f"d_err_{side}"][rows], tail))
     return out
 
 

@@ -23,13 +23,18 @@ What is symbolic and what is fixed
     piece itself is chosen outside the kernels, at the segment's ``t_piece``.
 
 What the tracer cannot follow
-    A branch or a comparison on a traced value (``if x > 0``, ``max(x, 0)``),
-    ``float(x)``, or a linear solve larger than 3 × 3 raises
-    :class:`TracingError`; the compiled engine then falls back to compiling the
-    equation functions directly (:mod:`bilateral.fast`), with identical results.
-    Solves of up to 3 × 3 are traced by Cramer's rule (the reference path uses
-    LAPACK); both agree to rounding for the well-conditioned matrices a run
-    allows (a near-singular Jacobian stops it).
+    A branch or a comparison on a traced value (``if x > 0``, ``max(x, 0)``) or
+    ``float(x)`` raises :class:`TracingError`; the compiled engine then falls
+    back to compiling the equation functions directly (:mod:`bilateral.fast`),
+    with identical results. Linear solves are traced by Cramer's rule up to
+    3 × 3 and by elimination without pivoting above (:func:`traced_solve`); the
+    reference path uses LAPACK, and both agree to rounding for the
+    well-conditioned matrices a run allows (a near-singular Jacobian stops it).
+
+Robots without a traceable model (URDF models evaluated by Pinocchio)
+    The controller law alone is generated (:func:`law_kernel`): the robot terms
+    become inputs, the loop stays on the reference path, and only the law, the
+    costliest part of a tick, runs compiled.
 
 The loop itself (:func:`~bilateral.simulate.integrate`,
 :func:`~bilateral.simulate.run_rows`) is not retyped either: its source is copied
@@ -238,10 +243,25 @@ def is_traced(a) -> bool:
 
 
 def traced_solve(A, B):
-    """``A X = B`` on traced arrays: Cramer's rule for n ≤ 3 (no pivoting decisions to trace)."""
+    """``A X = B`` on traced arrays, with no pivoting decisions to trace.
+
+    Cramer's rule for n ≤ 3 (any invertible A). For n > 3, Gaussian elimination
+    without pivoting, which is stable for the symmetric positive definite
+    matrices this package solves with more than three rows (the inertia M); the
+    reference path's LAPACK solve pivots, and the two agree to rounding there.
+    """
     n = A.shape[0]
     if n > 3:
-        raise TracingError(f"traced linear solves are limited to 3 × 3 (got {n} × {n})")
+        M = np.array(A, dtype=object)
+        X = np.array(B, dtype=object).reshape(n, -1)
+        for k in range(n):
+            for i in range(k + 1, n):
+                f = M[i, k] / M[k, k]
+                M[i, k:] = M[i, k:] - f * M[k, k:]
+                X[i] = X[i] - f * X[k]
+        for k in range(n - 1, -1, -1):
+            X[k] = (X[k] - M[k, k + 1:] @ X[k + 1:]) / M[k, k]
+        return X.reshape(np.shape(B))
     if n == 1:
         adj = np.array([[1.0]], dtype=object)
         det = A[0, 0]
@@ -440,6 +460,42 @@ def trace_kernels(lp, pl, state_size: int):
     return kernels, sizes
 
 
+def _symbolic_terms(tape, name, n, r):
+    from .robots.base import RobotTerms
+    it = iter(range(n * n + 3 * n + 2 * r + r * n))
+    take = lambda shape: np.array([tape.input(name, next(it)) for _ in range(int(np.prod(shape)))],  # noqa: E731
+                                  dtype=object).reshape(shape)
+    return RobotTerms(take((n, n)), take((n,)), take((n,)), take((r,)), take((r, n)), take((r,)), take((n,)))
+
+
+def pack_terms(terms) -> np.ndarray:
+    """Robot terms as the flat input of a law kernel (the order of :func:`_symbolic_terms`)."""
+    return np.concatenate((terms.M.ravel(), terms.Cqd, terms.G, terms.x, terms.J.ravel(), terms.Jdqd, terms.Mdqd))
+
+
+def trace_law(lp, n_m: int, n_s: int, r: int, state_size: int):
+    """Trace the law of ``lp`` with the robot terms as inputs: ``(state, meas, tm, ts) → τ_m, τ_s, ċ, logged``."""
+    from .controllers.base import Measurement
+    from .dispatch import call_law
+
+    tape = Tape()
+    count = [0]
+
+    def leaf(_):
+        s_ = tape.input("th", count[0])
+        count[0] += 1
+        return s_
+    lp_s = _walk(lp, leaf, [])
+    u = _vector(tape, "u", 1 + 2 * n_m + 2 * n_s + 4 * r)
+    i = iter(range(len(u)))
+    take = lambda k: u[[next(i) for _ in range(k)]]                     # noqa: E731
+    meas = Measurement(u[next(i)], take(n_m), take(n_m), take(n_s), take(n_s), take(r), take(r), take(r), take(r))
+    state = _vector(tape, "state", state_size)
+    tm, ts = _symbolic_terms(tape, "tm", n_m, r), _symbolic_terms(tape, "ts", n_s, r)
+    tau_m, tau_s, cdot, sig = call_law(lp_s, state, meas, tm, ts)
+    return tape, _flat((tau_m, tau_s, cdot, sig)), len(sig)
+
+
 # -- writing the module ----------------------------------------------------------------
 
 _PY = {"+": "{} + {}", "-": "{} - {}", "*": "{} * {}", "/": "{} / {}", "pow": "{} ** {}"}
@@ -620,20 +676,14 @@ def generated_dir() -> Path:
     return Path(cache_root()) / "generated"
 
 
-def load_module(lp, pl, state_size: int, key: str | None = None):
-    """The generated module for this structure: loaded, or traced, written and loaded.
-
-    ``key`` is the structure key of :func:`parameters_and_structure` (computed if not given).
-    """
-    key = parameters_and_structure(lp, pl)[1] if key is None else key
-    digest = hashlib.sha256(f"{key}|{state_size}|{_package_hash()}".encode()).hexdigest()[:20]
+def _load(digest: str, make_source):
     mod = _LOADED.get(digest)
     if mod is not None:
         return mod
     d = generated_dir()
     path = d / f"bilateral_gen_{digest}.py"
     if not path.exists():
-        src = module_source(lp, pl, state_size, key)
+        src = make_source()
         d.mkdir(parents=True, exist_ok=True)
         tmp = d / f".{path.name}.{os.getpid()}.tmp"
         tmp.write_text(src)
@@ -645,3 +695,55 @@ def load_module(lp, pl, state_size: int, key: str | None = None):
     spec.loader.exec_module(mod)
     _LOADED[digest] = mod
     return mod
+
+
+class GeneratedLaw:
+    """A controller law as one generated kernel, called from Python with the robot terms as inputs.
+
+    ``GeneratedLaw(lp, n_m, n_s, r, state_size)(state, meas, tm, ts)`` returns what
+    the law of ``lp`` returns (``τ_m, τ_s, ċ, logged``). Used where the robot
+    models cannot be traced (URDF robots through Pinocchio): the reference loop
+    runs with this law in place of the Python one (``engine="generated"``).
+    """
+
+    def __init__(self, lp, n_m: int, n_s: int, r: int, state_size: int):
+        desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
+        values: list[float] = []
+
+        def leaf(v):
+            values.append(v)
+            return v
+        _walk(lp, leaf, desc)
+        key = f"law|{''.join(desc)}|{n_m},{n_s},{r},{state_size}"
+        digest = hashlib.sha256(f"{key}|{_package_hash()}".encode()).hexdigest()[:20]
+
+        def source():
+            tape, outputs, n_sig = trace_law(lp, n_m, n_s, r, state_size)
+            return (f'"""Generated by bilateral.codegen; do not edit. Structure: {key!r}"""\n'
+                    "import math\n\nimport numpy as np\nfrom numba import njit\n\n"
+                    f"N_SIG = {n_sig}\nN_OUT = {len(outputs)}\n\n\n"
+                    "@njit(cache=True, error_model='numpy')\n"
+                    + emit_kernel("k_law", tape, ("th", "u", "state", "tm", "ts"), outputs) + "\n")
+        self.module = _load(digest, source)
+        self.th = np.array(values, dtype=float)
+        self.sizes = (n_m, n_s, state_size)
+        self._kernel = self.module.k_law
+
+    def __call__(self, state, meas, tm, ts):
+        n_m, n_s, n_c = self.sizes
+        u = np.concatenate(([meas.t], meas.q_m, meas.qd_m, meas.q_s, meas.qd_s, meas.f_h, meas.f_e,
+                            meas.dfr_h, meas.dfr_e))
+        out = self._kernel(self.th, u, np.asarray(state, dtype=float), pack_terms(tm), pack_terms(ts),
+                           np.empty(self.module.N_OUT))
+        a, b = n_m, n_m + n_s
+        return out[:a], out[a:b], out[b:b + n_c], out[b + n_c:]
+
+
+def load_module(lp, pl, state_size: int, key: str | None = None):
+    """The generated module for this structure: loaded, or traced, written and loaded.
+
+    ``key`` is the structure key of :func:`parameters_and_structure` (computed if not given).
+    """
+    key = parameters_and_structure(lp, pl)[1] if key is None else key
+    digest = hashlib.sha256(f"{key}|{state_size}|{_package_hash()}".encode()).hexdigest()[:20]
+    return _load(digest, lambda: module_source(lp, pl, state_size, key))

@@ -368,39 +368,51 @@ def loop_options(options: SimulationOptions) -> LoopOptions:
 
 
 def _engine_for(system, controller, engine):
+    """The engine to try (``generated``, ``compiled`` or ``python``) and the compiled robot models, if any."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES} (got {engine!r})")
     models = compiled_models(system)
     shared = controller.master is system.master and controller.slave is system.slave
-    can = HAVE_NUMBA and models is not None and shared and type(getattr(controller, "params", None)) in LAWS
-    if engine in ("compiled", "generated") and not can:
+    has_law = HAVE_NUMBA and shared and type(getattr(controller, "params", None)) in LAWS
+    if engine in ("compiled", "generated"):
         why = ("numba is not installed (pip install \"bilateral[fast]\")" if not HAVE_NUMBA else
-               "a robot has no compiled model" if models is None else
                "the controller's model differs from the plant's" if not shared else
-               "the controller has no compiled law")
-        raise ValueError(f"the {engine} engine cannot run this system: {why}")
-    if not can or engine == "python":
+               "the controller has no compiled law" if not has_law else
+               "a robot has no compiled model" if engine == "compiled" and models is None else None)
+        if why:
+            raise ValueError(f"the {engine} engine cannot run this system: {why}")
+    if not has_law or engine == "python":
         return "python", models
     return ("generated" if engine == "auto" else engine), models
 
 
-def _compiled_loop(used, system, options, controller, models):
+def _compiled_loop(used, system, options, controller, models, pl):
     """The loop, its law argument and its plant for the ``generated`` or ``compiled`` engine.
 
-    ``generated`` falls back to ``compiled`` (same results) when the law cannot be
-    traced; the engine actually used is returned first.
+    With compiled robot models, ``generated`` runs the whole loop on generated
+    kernels; otherwise (URDF robots) only the law is generated and the loop runs
+    on the reference path (``generated-law``). Where the law cannot be traced,
+    ``generated`` falls back to ``compiled`` or to ``python`` (same results).
+    The engine actually used is returned first.
     """
-    pl, lp = build_plant(system, options, models), controller.params
-    if used == "generated":
-        from . import codegen
+    from . import codegen
+    if used == "generated" and models is None:
         try:
-            th, key = codegen.parameters_and_structure(lp, pl)
-            mod = codegen.load_module(lp, pl, controller.state_size, key)
-            return "generated", mod.run_rows_compiled, th, codegen.loop_plant(pl)
+            law = codegen.GeneratedLaw(controller.params, system.master.n, system.slave.n, system.master.r,
+                                       controller.state_size)
+            return "generated-law", run_rows, EvaluateAdapter(law), pl
+        except codegen.TracingError:
+            return "python", run_rows, _reference_params(system, controller), pl
+    pl_c, lp = build_plant(system, options, models), controller.params
+    if used == "generated":
+        try:
+            th, key = codegen.parameters_and_structure(lp, pl_c)
+            mod = codegen.load_module(lp, pl_c, controller.state_size, key)
+            return "generated", mod.run_rows_compiled, th, codegen.loop_plant(pl_c)
         except codegen.TracingError:
             pass
     from .fast import run_rows_compiled
-    return "compiled", run_rows_compiled, lp, pl
+    return "compiled", run_rows_compiled, lp, pl_c
 
 
 def _reference_params(system, controller):
@@ -427,7 +439,9 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     """Simulate ``controller`` on ``system``; see the module docstring for the two modes.
 
     ``engine``: ``"auto"`` (the fastest available), ``"generated"`` (kernels
-    generated from the equation functions, :mod:`bilateral.codegen`),
+    generated from the equation functions, :mod:`bilateral.codegen`; for robots
+    without a compiled model, such as URDF robots, the law alone:
+    ``"generated-law"``),
     ``"compiled"`` (the equation functions compiled as written,
     :mod:`bilateral.fast`) or ``"python"`` (the reference path). The engine used
     is ``metadata["engine"]``. ``progress``, if given, is called with the completed
@@ -451,7 +465,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             pl = build_plant(system, options)
             tm, ts, meas = measure(pl, 0.0, 0.0, y)
             if used != "python":
-                used, run, lp, pl = _compiled_loop(used, system, options, controller, models)
+                used, run, lp, pl = _compiled_loop(used, system, options, controller, models, pl)
             else:
                 run, lp = run_rows, _reference_params(system, controller)
             y = np.concatenate([y, np.asarray(controller.init(meas, tm, ts), dtype=float)])

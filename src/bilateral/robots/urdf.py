@@ -106,6 +106,7 @@ class URDFRobot:
         self.name = name or model.name
         self._rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._zero = np.zeros(model.nv)
+        self._lower = np.tril_indices(model.nv, -1)
 
     def __repr__(self):
         return (f"URDFRobot({Path(self.urdf).name!r}, end_effector_frame={self.end_effector_frame!r}, "
@@ -167,21 +168,21 @@ class URDFRobot:
 
     def terms(self, q, qd):
         """All model terms at (q, q̇), sharing Pinocchio's kinematics passes."""
-        pin, model, data = self._pin, self.model, self.data
+        pin, model, data, fid, rf = self._pin, self.model, self.data, self.frame_id, self._rf
         q, qd = np.asarray(q, float), np.asarray(qd, float)
         pin.forwardKinematics(model, data, q, qd, self._zero)
-        pin.updateFramePlacement(model, data, self.frame_id)
-        x = data.oMf[self.frame_id].translation[self.axes].copy()
-        Jdqd = np.asarray(pin.getFrameClassicalAcceleration(model, data, self.frame_id, self._rf).linear)[self.axes]
+        pin.updateFramePlacement(model, data, fid)
+        x = data.oMf[fid].translation[self.axes]
+        Jdqd = pin.getFrameClassicalAcceleration(model, data, fid, rf).linear[self.axes]
         pin.computeJointJacobians(model, data, q)
-        J = pin.getFrameJacobian(model, data, self.frame_id, self._rf)[self.axes].copy()
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        J = pin.getFrameJacobian(model, data, fid, rf)[self.axes]
+        M = pin.crba(model, data, q).copy()          # the upper triangle; mirror it
+        M[self._lower] = M.T[self._lower]
         G = pin.computeGeneralizedGravity(model, data, q).copy()
         Cqd = pin.nonLinearEffects(model, data, q, qd) - G
         C = pin.computeCoriolisMatrix(model, data, q, qd)
-        Mdqd = (C + C.T) @ qd
-        return RobotTerms(M, Cqd, G, x, J, Jdqd.copy(), Mdqd)
+        Mdqd = C @ qd + qd @ C                          # (C + Cᵀ) q̇ = Ṁ q̇
+        return RobotTerms(M, Cqd, G, x, J, Jdqd, Mdqd)
 
     def kinetic_energy(self, q, qd):
         return 0.5 * float(qd @ self.M(q) @ qd)

@@ -1,13 +1,20 @@
-"""The compiled engine is the reference loop compiled: both must give the same runs.
+"""The fast engines run the reference equations: all of them must give the same runs.
 
-Skipped (with the reason) when numba is missing; CI installs the ``fast`` extra.
+``generated`` (kernels traced from the equation functions), ``compiled`` (the
+equation functions compiled as written) and, for URDF robots, ``generated-law``
+(reference loop, generated law) are compared with the reference ``python``
+engine. Skipped (with the reason) when numba is missing; CI installs the
+``fast`` extra.
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-pytest.importorskip("numba", reason='the compiled engine needs the optional extra: pip install "bilateral[fast]"')
+pytest.importorskip("numba", reason='the fast engines need the optional extra: pip install "bilateral[fast]"')
 
+from bilateral import codegen  # noqa: E402
 from bilateral.scenario import load_scenario  # noqa: E402
 from bilateral.simulate import SimulationOptions, simulate  # noqa: E402
 
@@ -19,31 +26,77 @@ def _max_diff(a, b):
 
 
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
-def test_compiled_and_reference_agree_on_the_paper_scenario(paper, mode):
+def test_generated_and_reference_agree_on_the_paper_scenario(paper, mode):
     options = SimulationOptions(mode=mode, duration_s=6.0 if mode == "continuous" else 3.0)
     for name in paper.run:
         ctl = paper.controller(name)
-        fast = simulate(paper.system, ctl, options, engine="compiled")
+        fast = simulate(paper.system, ctl, options, engine="generated")
         ref = simulate(paper.system, ctl, options, engine="python")
-        assert fast.metadata["engine"] == "compiled" and ref.metadata["engine"] == "python"
+        assert fast.metadata["engine"] == "generated" and ref.metadata["engine"] == "python"
         assert fast.completed and ref.completed
         assert _max_diff(fast, ref) < 1e-10, (name, mode, _max_diff(fast, ref))
 
 
-def test_both_engines_stop_alike_at_the_singularity():
+def test_compiled_and_reference_agree_on_the_paper_scenario(paper):
+    options = SimulationOptions(duration_s=3.0)
+    for name in ("proposed", "mdob"):
+        ctl = paper.controller(name)
+        fast = simulate(paper.system, ctl, options, engine="compiled")
+        ref = simulate(paper.system, ctl, options, engine="python")
+        assert fast.metadata["engine"] == "compiled"
+        assert _max_diff(fast, ref) < 1e-10, (name, _max_diff(fast, ref))
+
+
+def test_fast_engines_stop_alike_at_the_singularity():
     sc = load_scenario("paper", {"operator.anchor": "origin", "environment.anchor": "origin"})
     for name in ("proposed", "wdob"):
         ctl = sc.controller(name)
-        fast = simulate(sc.system, ctl, sc.options, engine="compiled")
         ref = simulate(sc.system, ctl, sc.options, engine="python")
-        assert fast.stop_reason == ref.stop_reason and "near-singular" in fast.stop_reason
-        assert _max_diff(fast, ref) < 1e-9
+        assert "near-singular" in ref.stop_reason
+        for engine in ("generated", "compiled"):
+            fast = simulate(sc.system, ctl, sc.options, engine=engine)
+            assert fast.stop_reason == ref.stop_reason, engine
+            assert _max_diff(fast, ref) < 1e-9
 
 
-def test_compiled_engine_refuses_what_it_cannot_run(paper):
+@pytest.mark.parametrize("scenario", ["device3d", "redundant"])
+def test_generated_law_and_reference_agree_on_urdf_scenarios(scenario):
+    pytest.importorskip("pinocchio", reason="needs the URDF robots")
+    sc = load_scenario(scenario)
+    options = replace(sc.options, duration_s=0.6)
+    for name in sc.run:
+        ctl = sc.controller(name)
+        fast = simulate(sc.system, ctl, options)              # auto: the law is generated
+        ref = simulate(sc.system, ctl, options, engine="python")
+        assert fast.metadata["engine"] == "generated-law"
+        assert fast.completed and ref.completed
+        assert _max_diff(fast, ref) < 1e-10, (scenario, name, _max_diff(fast, ref))
+
+
+def test_compiled_engine_refuses_what_it_cannot_run():
     pytest.importorskip("pinocchio", reason="needs a URDF robot")
     sc = load_scenario("redundant")
     with pytest.raises(ValueError, match="a robot has no compiled model"):
         simulate(sc.system, sc.controller("proposed"), sc.options, engine="compiled")
-    res = simulate(sc.system, sc.controller("proposed"), SimulationOptions(duration_s=0.05))
-    assert res.metadata["engine"] == "python" and res.completed
+
+
+def test_generated_engine_falls_back_when_a_law_cannot_be_traced(paper, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise codegen.TracingError("a traced function branches on or compares a traced value")
+    monkeypatch.setattr(codegen, "load_module", refuse)
+    options = SimulationOptions(duration_s=0.5)
+    ctl = paper.controller("proposed")
+    res = simulate(paper.system, ctl, options)
+    assert res.metadata["engine"] == "compiled"
+    assert _max_diff(res, simulate(paper.system, ctl, options, engine="python")) < 1e-10
+
+
+def test_generated_modules_live_in_the_user_cache(paper):
+    from bilateral.simulate import build_plant, compiled_models
+    ctl = paper.controller("proposed")
+    pl = build_plant(paper.system, SimulationOptions(), compiled_models(paper.system))
+    mod = codegen.load_module(ctl.params, pl, ctl.state_size)
+    path = codegen.generated_dir().resolve()
+    assert path in type(path)(mod.__file__).resolve().parents
+    package = type(path)(codegen.__file__).resolve().parent
+    assert package not in path.parents and path != package

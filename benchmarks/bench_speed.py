@@ -2,20 +2,25 @@
 
     python benchmarks/bench_speed.py [--repeats N] [--mc-runs N] [--only P1,P2,P3,P4]
 
-P1  one 6 s paper run per controller, continuous mode, compiled engine, against a
-    straightforward implementation contained here: scipy ``solve_ivp`` (RK45) on a
-    numpy right-hand side made of the package's equation functions, at tolerances
-    that reach 1e-7 m agreement; the two trajectories are compared.
+P1  one 6 s paper run per controller, continuous mode, on the default engine
+    (``generated``: kernels traced from the equation functions), against a
+    straightforward implementation contained here: scipy ``solve_ivp`` (RK45) on
+    a numpy right-hand side made of the package's equation functions. Its
+    tolerance is the loosest of a ladder whose trajectory agrees with the
+    package's to 1e-7 m (the core issue's accuracy); both agreements are printed.
+    The ``compiled`` engine (the equation functions compiled as written) is
+    timed too.
 P2  ``bilateral reproduce`` from the shell (four controllers, metrics, figures).
-P3  Monte Carlo throughput: the paper scenario, proposed controller, sampled at
-    1 kHz, with randomised plant masses (±20 %), disturbance amplitudes (±50 %)
-    and initial slave pose (±5°), on all local cores (process pool).
+P3  Monte Carlo throughput through ``bilateral sweep`` (the Python API it calls):
+    the paper scenario, proposed controller, sampled at 1 kHz, with randomised
+    plant masses (±20 %), disturbance amplitudes (±50 %) and initial slave pose
+    (±5°), on all local cores; per-phase metrics and the results table included.
 P4  controller step latency (measurements in, torques out, observer update):
-    2-DOF closed form (compiled) and the largest shipped URDF model (Pinocchio
-    terms + compiled law), p50 / p99 / max.
+    2-DOF closed form (generated tick kernel, and the compiled step) and the
+    largest shipped URDF model (Pinocchio terms + generated law), p50 / p99 / max.
 
-Times are min / median / max over repeats after a warm-up; compile time is
-reported separately.
+Times are min / median / max over repeats after a warm-up; compile time (a
+cold cache) is reported separately, as the first call.
 """
 
 from __future__ import annotations
@@ -28,7 +33,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -37,50 +41,74 @@ def stats(xs):
     return f"min {min(xs):.4g}  median {statistics.median(xs):.4g}  max {max(xs):.4g}"
 
 
-def p1(repeats):
+def _ivp_run(sc, ctl, rtol, atol):
+    """The straightforward implementation: solve_ivp on a numpy right-hand side, stopping at switching times."""
     from scipy.integrate import solve_ivp
 
+    from bilateral.simulate import _reference_params, build_plant, derivative, measure
+    pl, lp = build_plant(sc.system, sc.options), _reference_params(sc.system, ctl)
+    y0 = np.concatenate([sc.system.q_m0, sc.system.qd_m0, sc.system.q_s0, sc.system.qd_s0])
+    tm, ts, meas = measure(pl, 0.0, 0.0, y0)
+    y = np.concatenate([y0, ctl.init(meas, tm, ts)])
+    n_plant = 2 * (sc.system.master.n + sc.system.slave.n)
+    zero = np.zeros(sc.system.master.n)
+    out, nfev = [], 0
+    edges = [0.0, *[b for b in sc.system.breakpoints if 0 < b < 6.0], 6.0]
+    for a, b in zip(edges[:-1], edges[1:]):
+        tp = 0.5 * (a + b)
+        te = np.arange(round(a * 1000), round(b * 1000) + 1) / 1000.0
+        sol = solve_ivp(lambda t, yy: derivative(lp, pl, t, tp, yy, n_plant, True, zero, zero),
+                        (a, b), y, method="RK45", rtol=rtol, atol=atol, t_eval=te)
+        y = sol.y[:, -1]
+        nfev += sol.nfev
+        out.append(sol.y[:, :-1] if b < 6.0 else sol.y)
+    return np.hstack(out).T, nfev
+
+
+def _positions(sc, rows):
+    m, s = sc.system.master, sc.system.slave
+    xm = np.array([m.h(r[0:2]) for r in rows])
+    xs = np.array([s.h(r[4:6]) for r in rows])
+    return np.hstack([xm, xs])
+
+
+def p1(repeats):
     from bilateral.scenario import load_scenario
-    from bilateral.simulate import _reference_params, build_plant, derivative, measure, simulate
+    from bilateral.simulate import simulate
     sc = load_scenario("paper")
-    print("P1: one 6 s paper run, continuous mode; compiled engine vs scipy solve_ivp (RK45)")
+    print("P1: one 6 s paper run, continuous mode; generated engine vs scipy solve_ivp (RK45)")
+    ladder = [(1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
     for name in sc.run:
         ctl = sc.controller(name)
         t0 = time.perf_counter()
-        simulate(sc.system, ctl, sc.options, engine="compiled")
-        compile_s = time.perf_counter() - t0
+        res = simulate(sc.system, ctl, sc.options)
+        first = time.perf_counter() - t0
         fast = []
+        for _ in range(max(5, repeats)):
+            t0 = time.perf_counter()
+            res = simulate(sc.system, ctl, sc.options)
+            fast.append(time.perf_counter() - t0)
+        comp = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            res = simulate(sc.system, ctl, sc.options, engine="compiled")
-            fast.append(time.perf_counter() - t0)
-        # the straightforward implementation: numpy RHS from the package's functions, solve_ivp
-        pl, lp = build_plant(sc.system, sc.options), _reference_params(sc.system, ctl)
-        y0 = np.concatenate([sc.system.q_m0, sc.system.qd_m0, sc.system.q_s0, sc.system.qd_s0])
-        tm, ts, meas = measure(pl, 0.0, 0.0, y0)
-        y0 = np.concatenate([y0, ctl.init(meas, tm, ts)])
-        n_plant = 2 * (sc.system.master.n + sc.system.slave.n)
-        zero = np.zeros(sc.system.master.n)
-        slow, rows = [], None
+            simulate(sc.system, ctl, sc.options, engine="compiled")
+            comp.append(time.perf_counter() - t0)
+        x = np.hstack([res["x_m"], res["x_s"]])
+        for rtol, atol in ladder:                    # the loosest tolerance that reaches 1e-7 m
+            rows, nfev = _ivp_run(sc, ctl, rtol, atol)
+            dev = float(np.abs(_positions(sc, rows) - x).max())
+            if dev < 1e-7:
+                break
+        slow = []
         for _ in range(max(1, repeats // 2)):
             t0 = time.perf_counter()
-            y, out = y0, []
-            edges = [0.0, *[b for b in sc.system.breakpoints if 0 < b < 6.0], 6.0]
-            for a, b in zip(edges[:-1], edges[1:]):      # stop at the switching times
-                tp = 0.5 * (a + b)
-                te = np.arange(round(a * 1000), round(b * 1000) + 1) / 1000.0
-                sol = solve_ivp(lambda t, yy: derivative(lp, pl, t, tp, yy, n_plant, True, zero, zero),
-                                (a, b), y, method="RK45", rtol=1e-9, atol=1e-11, t_eval=te)
-                y = sol.y[:, -1]
-                out.append(sol.y[:, :-1] if b < 6.0 else sol.y)
+            _ivp_run(sc, ctl, rtol, atol)
             slow.append(time.perf_counter() - t0)
-            rows = np.hstack(out).T
-        q = np.hstack([res["q_m"], res["q_s"]])
-        ref_q = np.hstack([rows[:, 0:2], rows[:, 4:6]])
-        dev = np.abs(q - ref_q).max()
-        print(f"  {name:<9s} compiled: {stats(fast)} s (first call incl. compile/load {compile_s:.2f} s)")
-        print(f"  {'':<9s} solve_ivp: {stats(slow)} s;  ratio (median) {statistics.median(slow) / statistics.median(fast):.1f}x;"
-              f"  max |q - q_ivp| = {dev:.1e} rad")
+        ratio = statistics.median(slow) / statistics.median(fast)
+        print(f"  {name:<9s} {res.metadata['engine']}: {stats(fast)} s (first call, incl. loading or "
+              f"compiling the kernels: {first:.2f} s);  compiled: median {statistics.median(comp):.3f} s")
+        print(f"  {'':<9s} solve_ivp rtol {rtol:g} atol {atol:g} ({nfev} evaluations): {stats(slow)} s;"
+              f"  max |x - x_ivp| = {dev:.1e} m;  ratio (median) {ratio:.0f}x")
 
 
 def p2(repeats):
@@ -96,71 +124,78 @@ def p2(repeats):
     print(f"  {stats(times)} s (exit status {p.returncode})")
 
 
-def _mc_chunk(args):
-    seeds, = args
-    from bilateral.scenario import load_scenario
-    from bilateral.simulate import simulate
-    out = []
-    for seed in seeds:
-        rng = np.random.default_rng(seed)
-        mm = (np.array([2.0, 1.0]) * rng.uniform(0.8, 1.2, 2)).tolist()
-        ms = (np.array([4.6, 2.3]) * rng.uniform(0.8, 1.2, 2)).tolist()
-        k = rng.uniform(0.5, 1.5)
-        qs = (np.array([60.0, -55.0]) + rng.uniform(-5, 5, 2)).tolist()
-        ov = {"simulation.mode": "sampled", "simulation.rate_hz": 1000.0, "master.masses_kg": mm,
-              "slave.masses_kg": ms, "slave.initial_joint_angles_deg": qs}
-        sc = load_scenario("paper", ov)
-        for side in ("master", "slave"):
-            d = sc.data[side]["disturbance"]
-            for piece in d[1:]:
-                for key in ("offset", "amplitude", "value"):
-                    if key in piece:
-                        piece[key] = [v * k for v in piece[key]]
-        from bilateral.scenario import parse_scenario
-        sc = parse_scenario(sc.data, sc.source)
-        res = simulate(sc.system, sc.controller("proposed"), sc.options)
-        out.append(float(np.sqrt(np.mean(np.sum(res["e_P"] ** 2, axis=1)))))
-    return out
+MC_VARY = ["master.masses_kg=scale(0.8,1.2)", "slave.masses_kg=scale(0.8,1.2)",
+           "master.disturbance[1].offset=scale(0.5,1.5)", "master.disturbance[1].amplitude=scale(0.5,1.5)",
+           "master.disturbance[2].value=scale(0.5,1.5)", "slave.disturbance[1].offset=scale(0.5,1.5)",
+           "slave.disturbance[1].amplitude=scale(0.5,1.5)", "slave.disturbance[2].value=scale(0.5,1.5)",
+           "slave.initial_joint_angles_deg=offset(-5,5)"]
 
 
 def p3(runs):
+    from bilateral.sweep import SweepSpec, parse_vary, run_sweep
     workers = os.cpu_count() or 1
-    print(f"P3: Monte Carlo, {runs} runs of the paper scenario (proposed, sampled 1 kHz), {workers} processes")
-    chunks = [list(range(i, runs, workers)) for i in range(workers)]
-    with ProcessPoolExecutor(workers) as ex:
-        list(ex.map(_mc_chunk, [([0],)] * workers))           # warm-up: import, load compiled code
+    print(f"P3: Monte Carlo through the sweep, {runs} runs of the paper scenario (proposed, sampled 1 kHz), "
+          f"{workers} processes")
+    spec = SweepSpec("paper", ("proposed",), grid=(("simulation.mode", ("sampled",)),), monte_carlo=runs, seed=1,
+                     vary=tuple(parse_vary(v) for v in MC_VARY))
+    warm = SweepSpec("paper", ("proposed",), grid=(("simulation.mode", ("sampled",)),), monte_carlo=2, seed=1,
+                     vary=spec.vary)
+    with tempfile.TemporaryDirectory() as d:
+        run_sweep(warm, os.path.join(d, "warm"), workers=1, figures=False)     # kernels compiled once, on disk
         t0 = time.perf_counter()
-        res = [x for part in ex.map(_mc_chunk, [(c,) for c in chunks]) for x in part]
+        out = run_sweep(spec, os.path.join(d, "mc"), workers=workers, figures=False)
         el = time.perf_counter() - t0
-    print(f"  {runs} runs in {el:.2f} s: {runs / el * 60:.0f} runs/min "
-          f"(10,000 runs would take {10000 / runs * el:.0f} s); RMS e_P over runs: median {np.median(res):.2e} m")
+    ok = sum(r["status"] == "completed" for r in out.rows)
+    rms = [r["disturbance-free.e_P_rms"] for r in out.rows if r["status"] == "completed"]
+    print(f"  {runs} runs in {el:.2f} s: {runs / el * 60:.0f} runs/min (10,000 runs: {10000 / runs * el:.1f} s);"
+          f" {ok} completed; RMS e_P, disturbance-free phase: median {np.median(rms):.3e} m")
+
+
+def _latency(f, calls):
+    lat = []
+    for _ in range(calls):
+        t0 = time.perf_counter_ns()
+        f()
+        lat.append((time.perf_counter_ns() - t0) / 1e3)
+    return f"p50 {np.percentile(lat, 50):.1f} us, p99 {np.percentile(lat, 99):.1f} us, max {max(lat):.1f} us"
 
 
 def p4(calls):
+    from bilateral import codegen
     from bilateral.controllers.base import Measurement
-    from bilateral.fast import call_law_compiled, controller_step_compiled
+    from bilateral.fast import controller_step_compiled
     from bilateral.scenario import load_scenario
+    from bilateral.simulate import SimulationOptions, build_plant, compiled_models
     print(f"P4: controller step latency over {calls} ticks (p50 / p99 / max)")
     sc = load_scenario("paper")
     ctl, s = sc.controller("proposed"), sc.system
-    lp, mm, ms = ctl.params, s.master.params, s.slave.params
     rng = np.random.default_rng(0)
 
     def meas_at(n_m, n_s, r, q_m, q_s):
         return Measurement(0.1, q_m + rng.normal(0, 1e-3, n_m), rng.normal(0, 0.1, n_m),
                            q_s + rng.normal(0, 1e-3, n_s), rng.normal(0, 0.1, n_s),
                            rng.normal(0, 5, r), rng.normal(0, 5, r), np.zeros(r), np.zeros(r))
-    state = np.zeros(ctl.state_size)
-    meas = meas_at(2, 2, 2, s.q_m0, s.q_s0)
-    controller_step_compiled(lp, mm, ms, state, meas, 1e-3)
-    lat = []
-    for _ in range(calls):
-        meas = meas_at(2, 2, 2, s.q_m0, s.q_s0)
-        t0 = time.perf_counter_ns()
-        tau_m, tau_s, state = controller_step_compiled(lp, mm, ms, state, meas, 1e-3)
-        lat.append((time.perf_counter_ns() - t0) / 1e3)
-    print(f"  2-DOF closed form (compiled): p50 {np.percentile(lat, 50):.1f} us, p99 {np.percentile(lat, 99):.1f} us,"
-          f" max {max(lat):.1f} us")
+    ms = [meas_at(2, 2, 2, s.q_m0, s.q_s0) for _ in range(calls)]
+    it = iter(ms * 2)
+    # generated tick: measurements as one vector [t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r]
+    pl = build_plant(s, SimulationOptions(), compiled_models(s))
+    th, key = codegen.parameters_and_structure(ctl.params, pl)
+    tick = codegen.load_module(ctl.params, pl, ctl.state_size, key).controller_tick
+    us = [np.concatenate([[m.t], m.q_m, m.qd_m, m.q_s, m.qd_s, m.f_h, m.f_e, m.dfr_h, m.dfr_e]) for m in ms]
+    state = [np.zeros(ctl.state_size)]
+    ui = iter(us * 2)
+
+    def gen_tick():
+        tau_m, tau_s, state[0] = tick(th, state[0], next(ui), 1e-3)
+    gen_tick()
+    print(f"  2-DOF closed form, generated tick kernel: {_latency(gen_tick, calls)}")
+    lp, mm_, ms_ = ctl.params, s.master.params, s.slave.params
+    state = [np.zeros(ctl.state_size)]
+
+    def comp_tick():
+        tau_m, tau_s, state[0] = controller_step_compiled(lp, mm_, ms_, state[0], next(it), 1e-3)
+    comp_tick()
+    print(f"  2-DOF closed form, compiled step:         {_latency(comp_tick, calls)}")
     try:
         from bench_robots import arm7_system
         from bilateral.controllers import build_controller
@@ -169,26 +204,34 @@ def p4(calls):
         print(f"  URDF: skipped ({err})")
         return
     c7 = build_controller("proposed", sys7)
-    lp7, state = c7.params, np.zeros(c7.state_size)
-    meas = meas_at(7, 7, 3, sys7.q_m0, sys7.q_s0)
-    tm, ts = sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
-    call_law_compiled(lp7, state, meas, tm, ts)
-    lat = []
-    for _ in range(calls):
-        meas = meas_at(7, 7, 3, sys7.q_m0, sys7.q_s0)
-        t0 = time.perf_counter_ns()
+    law = codegen.GeneratedLaw(c7.params, 7, 7, 3, c7.state_size)
+    ms7 = [meas_at(7, 7, 3, sys7.q_m0, sys7.q_s0) for _ in range(calls)]
+    it7 = iter(ms7 * 2)
+    state = [np.zeros(c7.state_size)]
+
+    def urdf_tick():
+        meas = next(it7)
         tm, ts = sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
-        tau_m, tau_s, sd, _ = call_law_compiled(lp7, state, meas, tm, ts)
-        state = state + 1e-3 * sd
-        lat.append((time.perf_counter_ns() - t0) / 1e3)
-    print(f"  7-DOF URDF arm pair (Pinocchio terms + compiled law): p50 {np.percentile(lat, 50):.1f} us, "
-          f"p99 {np.percentile(lat, 99):.1f} us, max {max(lat):.1f} us")
+        tau_m, tau_s, sd, _ = law(state[0], meas, tm, ts)
+        state[0] = state[0] + 1e-3 * sd
+    urdf_tick()
+    print(f"  7-DOF URDF arm pair, Pinocchio terms + generated law: {_latency(urdf_tick, calls)}")
+    meas = ms7[0]
+
+    def terms_only():
+        sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
+
+    def law_only():
+        law(state[0], meas, tm7, ts7)
+    tm7, ts7 = sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
+    print(f"    of which both robots' Pinocchio terms: {_latency(terms_only, calls)}")
+    print(f"    of which the generated law:            {_latency(law_only, calls)}")
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--mc-runs", type=int, default=200)
+    ap.add_argument("--mc-runs", type=int, default=2000)
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--only", default="P1,P2,P3,P4")
     args = ap.parse_args()

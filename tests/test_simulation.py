@@ -171,3 +171,47 @@ def test_result_saves_and_loads(tmp_path, paper):
                 "e_F_2", "d_m_1", "d_s_2", "d_hat_m_1", "d_hat_s_2"):
         assert col in header
     assert res.t[0] == 0.0 and res.t[-1] == pytest.approx(0.2) and len(res.t) == 201
+
+
+def test_dopri5_reaches_the_core_accuracy_and_agrees_with_rk4(paper):
+    """Adaptive Dormand-Prince: tightening its tolerances tenfold changes x by < 1e-7 m, and it matches RK4."""
+    from dataclasses import replace
+
+    from bilateral.simulate import simulate
+    for name in ("proposed", "wdob"):
+        ctl = paper.controller(name)
+        rk4 = simulate(paper.system, ctl, paper.options)
+        runs = [simulate(paper.system, ctl, replace(paper.options, integrator="dopri5", rtol=rtol, atol=rtol * 1e-2,
+                                                    max_step_s=0.05))
+                for rtol in (1e-6, 1e-7)]
+        x = [np.hstack([r["x_m"], r["x_s"]]) for r in (rk4, *runs)]
+        assert all(r.completed and r.t.shape == rk4.t.shape for r in runs)
+        assert np.abs(x[1] - x[2]).max() < 1e-7, name
+        assert np.abs(x[1] - x[0]).max() < 1e-7, name
+
+
+def test_dopri5_reference_and_fast_engines_agree(paper):
+    pytest.importorskip("numba", reason='the fast engines need the optional extra: pip install "bilateral[fast]"')
+    from dataclasses import replace
+
+    from bilateral.simulate import simulate
+    opts = replace(paper.options, duration_s=2.5, integrator="dopri5", max_step_s=0.05)
+    ctl = paper.controller("proposed")
+    fast, ref = simulate(paper.system, ctl, opts), simulate(paper.system, ctl, opts, engine="python")
+    assert fast.metadata["engine"] == "generated"
+    assert max(np.abs(fast[k] - ref[k]).max() for k in ref.signals) < 1e-10
+
+
+def test_dopri5_lands_on_switching_times(paper):
+    """A step never crosses a switching time: the row at t = 2 s sees the disturbance-free piece."""
+    from dataclasses import replace
+
+    from bilateral.simulate import simulate
+    opts = replace(paper.options, duration_s=3.0, integrator="dopri5", max_step_s=0.5, rtol=1e-5, atol=1e-7)
+    res = simulate(paper.system, paper.controller("proposed"), opts)
+    i2 = int(np.argmin(np.abs(res.t - 2.0)))
+    assert np.all(res["d_m"][i2] == 0.0) and np.any(res["d_m"][i2 + 1] != 0.0)
+    # up to the switch the estimate of the zero disturbance stays at integration-error level (1e-5 at
+    # rtol 1e-5); a step straddling the 10 N·m jump would have pulled it to order 1 before t = 2 s
+    assert np.abs(res["d_hat_m"][: i2 + 1]).max() < 1e-3
+    assert np.abs(res["d_hat_m"][i2 + 200]).max() > 1.0

@@ -38,8 +38,8 @@ Robots without a traceable model (URDF models evaluated by Pinocchio)
 
 The loop itself (:func:`~bilateral.simulate.integrate`,
 :func:`~bilateral.simulate.run_rows`) is not retyped either: its source is copied
-into the generated module, where the names ``row_values`` and ``rk4_step`` are
-bound to the kernel wrappers. Generated modules live in the user cache directory
+into the generated module, where the names ``row_values``, ``rk4_step``,
+``dopri5_step`` and ``derivative`` are bound to the kernel wrappers. Generated modules live in the user cache directory
 (``~/.cache/bilateral/generated``), named by a hash of the structure and of the
 package's source, so that an edited equation is never served from a stale file.
 """
@@ -415,7 +415,7 @@ def _flat(parts):
 def trace_kernels(lp, pl, state_size: int):
     """Trace the row, closed-loop, plant-only and controller-tick functions; returns kernels and sizes."""
     from .controllers.base import Measurement
-    from .simulate import controller_step, rk4_step, row_values
+    from .simulate import controller_step, derivative, dopri5_step, rk4_step, row_values
 
     n_m, n_s, r = pl.n_m, pl.n_s, pl.r
     n_plant = 2 * (n_m + n_s)
@@ -437,6 +437,20 @@ def trace_kernels(lp, pl, state_size: int):
     zero = np.zeros(n_m)
     kernels["k_step_closed"] = (tape, ("th", "t", "h", "y") + _SIGNAL_ARGS,
                                 _flat((rk4_step(lp_s, pl_s, t, 0.0, h, y, n_plant, True, zero, zero),)))
+    # one Dormand-Prince step of the closed loop, and the closed-loop ẏ (its first stage)
+    tape = Tape()
+    lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
+    t, h = tape.input("t", 0), tape.input("h", 0)
+    y = _vector(tape, "y", n_plant + state_size)
+    k1 = _vector(tape, "k1", n_plant + state_size)
+    kernels["k_dopri5"] = (tape, ("th", "t", "h", "y", "k1") + _SIGNAL_ARGS,
+                           _flat((dopri5_step(lp_s, pl_s, t, 0.0, h, y, k1, n_plant),)))
+    tape = Tape()
+    lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
+    t = tape.input("t", 0)
+    y = _vector(tape, "y", n_plant + state_size)
+    kernels["k_closed"] = (tape, ("th", "t", "y") + _SIGNAL_ARGS,
+                           _flat((derivative(lp_s, pl_s, t, 0.0, y, n_plant, True, zero, zero),)))
     # one RK4 step of the plant under held torques
     tape = Tape()
     lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
@@ -597,6 +611,18 @@ def row_values(lp, pl, t, tp, y):
 
 
 @register_jitable(inline='always')
+def derivative(lp, pl, t, tp, y, n_plant, closed, tau_m, tau_s):
+    o0, o1, o2, o3 = signal_offsets(pl, tp)
+    return k_closed(lp, t, y, o0, o1, o2, o3, np.empty(N_Y))     # closed loop only: what dopri5 needs
+
+
+@register_jitable(inline='always')
+def dopri5_step(lp, pl, t, tp, h, y, k1, n_plant):
+    o0, o1, o2, o3 = signal_offsets(pl, tp)
+    return k_dopri5(lp, t, h, y, k1, o0, o1, o2, o3, np.empty(8 * N_Y))
+
+
+@register_jitable(inline='always')
 def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
     o0, o1, o2, o3 = signal_offsets(pl, tp)
     if closed:
@@ -614,7 +640,9 @@ def controller_tick(lp, state, u, period):
 
 def _loop_source() -> str:
     simulate = importlib.import_module("bilateral.simulate")   # the module, not the function of that name
-    return "\n\n".join(textwrap.dedent(inspect.getsource(f)) for f in (simulate.integrate, simulate.run_rows))
+    return "\n\n".join(textwrap.dedent(inspect.getsource(f))
+                       for f in (simulate.integrate, simulate.dopri5_error, simulate.dopri5_dense,
+                                 simulate.dopri5_advance, simulate.run_rows))
 
 
 def module_source(lp, pl, state_size: int, key: str) -> str:
@@ -629,6 +657,7 @@ from numba.extending import register_jitable
 from bilateral.linalg import all_finite, det_sign, max_abs
 from bilateral.robots.base import smallest_singular_value
 from bilateral.signals import piece_index
+from bilateral.simulate import DP_P
 
 jitable = register_jitable
 N_TH = {sizes["th"]}

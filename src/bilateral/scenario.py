@@ -20,7 +20,7 @@ from .controllers import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, FeedbackGain
 from .interaction import ANCHORS, CONTACT_SIGNS, Contact
 from .robots import Planar2Link, smallest_singular_value
 from .signals import Piecewise
-from .simulate import FORCE_RATE_SOURCES, MODES, SimulationOptions
+from .simulate import FORCE_RATE_SOURCES, INTEGRATORS, MODES, SimulationOptions
 from .system import TeleoperationSystem
 
 _MISSING = object()
@@ -271,7 +271,10 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         output_rate_hz=sim.number("output_rate_hz", 1000.0, gt=0),
         min_singular_value=sim.number("min_singular_value", 1e-2, gt=0),
         max_joint_speed_rad_s=sim.number("max_joint_speed_rad_s", 100.0, gt=0),
-        exogenous_force_rate=sim.string("exogenous_force_rate", "analytic", FORCE_RATE_SOURCES))
+        exogenous_force_rate=sim.string("exogenous_force_rate", "analytic", FORCE_RATE_SOURCES),
+        integrator=sim.string("integrator", "rk4", INTEGRATORS),
+        rtol=sim.number("rtol", 1e-6, gt=0),
+        atol=sim.number("atol", 1e-8, gt=0))
     sim.finish()
     try:
         options = SimulationOptions(**options_kw)

@@ -48,6 +48,7 @@ from .signals import piecewise_rate, piecewise_value
 from .system import TeleoperationSystem, joint_acceleration
 
 MODES = ("continuous", "sampled")
+INTEGRATORS = ("rk4", "dopri5")
 FORCE_RATE_SOURCES = ("analytic", "zero")
 ENGINES = ("auto", "generated", "compiled", "python")
 
@@ -61,8 +62,16 @@ class SimulationOptions:
     duration_s : simulated time.
     mode : ``"continuous"`` or ``"sampled"``.
     rate_hz : controller rate in sampled mode.
-    max_step_s : largest RK4 step (continuous mode; plant between ticks in sampled mode).
+    max_step_s : largest step: the RK4 step (continuous mode; the plant between
+        ticks in sampled mode), or the largest adaptive step of ``dopri5``.
     output_rate_hz : rows per second in continuous mode.
+    integrator : continuous mode only. ``"rk4"``: classical Runge-Kutta, fixed
+        step, split at every row and switching time (the default). ``"dopri5"``:
+        Dormand-Prince 5(4) with adaptive steps (``rtol``, ``atol``) that may span
+        several rows, rows read from its 4th-order continuous extension; steps
+        still end on every switching time.
+    rtol, atol : error tolerances of ``dopri5`` (per state component:
+        ``atol + rtol·|y|``).
     min_singular_value : a Jacobian whose smallest singular value falls below this
         stops the run (m/rad for the planar arms).
     max_joint_speed_rad_s : a faster joint stops the run as a runaway.
@@ -79,15 +88,20 @@ class SimulationOptions:
     min_singular_value: float = 1e-2
     max_joint_speed_rad_s: float = 100.0
     exogenous_force_rate: str = "analytic"
+    integrator: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-8
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES} (got {self.mode!r})")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS} (got {self.integrator!r})")
         if self.exogenous_force_rate not in FORCE_RATE_SOURCES:
             raise ValueError(f"exogenous_force_rate must be one of {FORCE_RATE_SOURCES} "
                              f"(got {self.exogenous_force_rate!r})")
         for key in ("duration_s", "rate_hz", "max_step_s", "output_rate_hz", "min_singular_value",
-                    "max_joint_speed_rad_s"):
+                    "max_joint_speed_rad_s", "rtol", "atol"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be > 0 (got {v})")
@@ -144,6 +158,10 @@ class LoopOptions(NamedTuple):
     max_step: float
     min_sv: float
     max_speed: float
+    adaptive: bool      #: dopri5 (continuous mode)
+    rtol: float
+    atol: float
+    end: float          #: duration_s
 
 
 def stop_message(code, robot, value, options: SimulationOptions) -> str:
@@ -241,6 +259,120 @@ def integrate(lp, pl, y, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
     return y
 
 
+# Dormand-Prince 5(4) (Dormand & Prince 1980): the tableau is written out in dopri5_step; DP_P holds
+# the coefficients of its 4th-order continuous extension (Shampine 1986), y(t + θh) = y + h Σ_i k_i p_i(θ)
+DP_P = ((1.0, -8048581381.0 / 2820520608.0, 8663915743.0 / 2820520608.0, -12715105075.0 / 11282082432.0),
+        (0.0, 0.0, 0.0, 0.0),
+        (0.0, 131558114200.0 / 32700410799.0, -68118460800.0 / 10900136933.0, 87487479700.0 / 32700410799.0),
+        (0.0, -1754552775.0 / 470086768.0, 14199869525.0 / 1410260304.0, -10690763975.0 / 1880347072.0),
+        (0.0, 127303824393.0 / 49829197408.0, -318862633887.0 / 49829197408.0, 701980252875.0 / 199316789632.0),
+        (0.0, -282668133.0 / 205662961.0, 2019193451.0 / 616988883.0, -1453857185.0 / 822651844.0),
+        (0.0, 40617522.0 / 29380423.0, -110615467.0 / 29380423.0, 69997945.0 / 29380423.0))
+
+
+@jitable
+def dopri5_step(lp, pl, t, tp, h, y, k1, n_plant):
+    """One Dormand-Prince 5(4) step of the closed loop from (t, y), with ``k1 = ẏ(t)`` given.
+
+    Returns the 5th-order ``y(t + h)``, the error estimate (5th − 4th order) and
+    the stages ``k2 … k7`` (``k7 = ẏ(t + h)``, the next step's k1) as one array.
+    """
+    z = np.zeros(pl.n_m)
+    k2 = derivative(lp, pl, t + 0.2 * h, tp, y + (0.2 * h) * k1, n_plant, True, z, z)
+    k3 = derivative(lp, pl, t + 0.3 * h, tp, y + h * ((3.0 / 40.0) * k1 + (9.0 / 40.0) * k2), n_plant, True, z, z)
+    k4 = derivative(lp, pl, t + 0.8 * h, tp,
+                    y + h * ((44.0 / 45.0) * k1 - (56.0 / 15.0) * k2 + (32.0 / 9.0) * k3), n_plant, True, z, z)
+    k5 = derivative(lp, pl, t + (8.0 / 9.0) * h, tp,
+                    y + h * ((19372.0 / 6561.0) * k1 - (25360.0 / 2187.0) * k2 + (64448.0 / 6561.0) * k3
+                             - (212.0 / 729.0) * k4), n_plant, True, z, z)
+    k6 = derivative(lp, pl, t + h, tp,
+                    y + h * ((9017.0 / 3168.0) * k1 - (355.0 / 33.0) * k2 + (46732.0 / 5247.0) * k3
+                             + (49.0 / 176.0) * k4 - (5103.0 / 18656.0) * k5), n_plant, True, z, z)
+    y1 = y + h * ((35.0 / 384.0) * k1 + (500.0 / 1113.0) * k3 + (125.0 / 192.0) * k4
+                  - (2187.0 / 6784.0) * k5 + (11.0 / 84.0) * k6)
+    k7 = derivative(lp, pl, t + h, tp, y1, n_plant, True, z, z)
+    err = h * ((71.0 / 57600.0) * k1 - (71.0 / 16695.0) * k3 + (71.0 / 1920.0) * k4
+               - (17253.0 / 339200.0) * k5 + (22.0 / 525.0) * k6 - (1.0 / 40.0) * k7)
+    return np.concatenate((y1, err, k2, k3, k4, k5, k6, k7))
+
+
+@jitable
+def dopri5_advance(lp, pl, opt, t_target, work, n_plant):
+    """The closed-loop state at ``t_target`` from adaptive Dormand-Prince steps (``integrator = "dopri5"``).
+
+    ``work`` holds the last accepted step across calls: ``[t_a, h, h_next,
+    y_a, y_b, k1 … k7]`` (``h = 0``: none yet; then ``y_b`` is the state at
+    ``t_a``). Steps are taken from ``t_a + h`` until one covers ``t_target``; a
+    step never crosses a switching time (it ends on it) nor the end of the run.
+    The state at ``t_target`` is read from the continuous extension (DP_P).
+    Returns it, or a non-finite array if the step size collapsed.
+    """
+    N = (work.shape[0] - 3) // 9
+    ya, yb, K = work[3:3 + N], work[3 + N:3 + 2 * N], work[3 + 2 * N:].reshape((7, N))
+    while work[0] + work[1] < t_target - 1e-12 * max(1.0, t_target):
+        t0 = work[0] + work[1]
+        y0 = yb.copy()
+        switched = False                     # a step that starts on a switching time needs ẏ of the new piece
+        for b in pl.breaks:
+            if abs(t0 - b) <= 1e-12 * max(1.0, b):
+                switched = True
+        if work[1] > 0 and not switched:
+            k1 = K[6].copy()                 # first same as last
+        else:
+            k1 = derivative(lp, pl, t0, t0 + 1e-9, y0, n_plant, True, np.zeros(pl.n_m), np.zeros(pl.n_m))
+        t_stop = opt.end
+        for b in pl.breaks:
+            if t0 + 1e-12 < b < t_stop:
+                t_stop = b
+        h = min(work[2], opt.max_step, t_stop - t0)
+        if t_stop - t0 - h < 1e-9 * h:      # land on the switching time instead of stopping just before it
+            h = t_stop - t0
+        while True:
+            out = dopri5_step(lp, pl, t0, t0 + 0.5 * h, h, y0, k1, n_plant)
+            e = dopri5_error(out, y0, N, opt.rtol, opt.atol)
+            if e <= 1.0:
+                break
+            h = h * max(0.2, 0.9 * e ** -0.2) if math.isfinite(e) else 0.2 * h
+            if h < 1e-12 * max(1.0, t0):
+                return np.full(N, np.nan)
+        work[0], work[1] = t0, h
+        work[2] = h * (5.0 if e == 0.0 else min(5.0, 0.9 * e ** -0.2))
+        ya[:] = y0
+        yb[:] = out[:N]
+        K[0] = k1
+        K[1:] = out[2 * N:].reshape((6, N))
+    if work[1] == 0.0:
+        return yb.copy()
+    return dopri5_dense(ya, K, work[1], (t_target - work[0]) / work[1])
+
+
+@jitable
+def dopri5_error(out, y0, N, rtol, atol):
+    """RMS of the error estimate ``out[N:2N]`` scaled by ``atol + rtol·max(|y0|, |y1|)`` (inf if non-finite)."""
+    s = 0.0
+    for j in range(N):
+        y1 = out[j]
+        sc = atol + rtol * max(abs(y0[j]), abs(y1))
+        s += (out[N + j] / sc) ** 2
+    e = math.sqrt(s / N)
+    return e if math.isfinite(e) else math.inf
+
+
+@jitable
+def dopri5_dense(ya, K, h, th):
+    """The continuous extension at ``t_a + θh``: ``y_a + h Σ_i k_i p_i(θ)`` (coefficients DP_P)."""
+    w = np.empty(7)
+    for i in range(7):
+        w[i] = th * (DP_P[i][0] + th * (DP_P[i][1] + th * (DP_P[i][2] + th * DP_P[i][3])))
+    out = np.empty(ya.shape[0])
+    for j in range(ya.shape[0]):
+        acc = 0.0
+        for i in range(7):
+            acc += w[i] * K[i, j]
+        out[j] = ya[j] + h * acc
+    return out
+
+
 @jitable
 def row_values(lp, pl, t, tp, y):
     """What the loop records at a row time t (signals of the piece holding at tp = t), and what its checks need.
@@ -260,12 +392,13 @@ def row_values(lp, pl, t, tp, y):
 
 
 @jitable
-def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
+def run_rows(lp, pl, opt, y, k0, k1, T, D, info, work):
     """Advance the run from row k0 to row k1 (exclusive), writing rows into ``T``, ``D``.
 
     ``y`` is the state at row k0 (plant then controller state). ``info`` carries
     what outlives a call: ``[status, robot, value, stop time, det sign master,
-    det sign slave, rows written]``. Returns the state at the last row reached.
+    det sign slave, rows written]``; ``work``, the integrator's state
+    (``dopri5``, see :func:`dopri5_advance`). Returns the state at the last row reached.
     """
     n_plant = 2 * pl.n_m + 2 * pl.n_s
     last = opt.rows - 1
@@ -308,6 +441,8 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info):
             c_next = y[n_plant:] + cdot / opt.rate          # forward Euler, once per tick
             yp = integrate(lp, pl, y[:n_plant], t, t_next, opt.max_step, n_plant, False, tau_m, tau_s)
             y = np.concatenate((yp, c_next))
+        elif opt.adaptive:
+            y = dopri5_advance(lp, pl, opt, t_next, work, n_plant)
         else:
             y = integrate(lp, pl, y, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
         if not all_finite(y):
@@ -364,7 +499,9 @@ def build_plant(system: TeleoperationSystem, options: SimulationOptions, models=
 def loop_options(options: SimulationOptions) -> LoopOptions:
     return LoopOptions(options.mode == "sampled", float(options.row_rate), options.row_count,
                        float(options.max_step_s), float(options.min_singular_value),
-                       float(options.max_joint_speed_rad_s))
+                       float(options.max_joint_speed_rad_s),
+                       options.mode != "sampled" and options.integrator == "dopri5",
+                       float(options.rtol), float(options.atol), float(options.duration_s))
 
 
 def _engine_for(system, controller, engine):
@@ -469,11 +606,14 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             else:
                 run, lp = run_rows, _reference_params(system, controller)
             y = np.concatenate([y, np.asarray(controller.init(meas, tm, ts), dtype=float)])
+            work = np.zeros(3 + 9 * y.size)            # dopri5: no step yet, the state at t = 0
+            work[2] = min(options.max_step_s, 1.0 / options.row_rate)
+            work[3 + y.size:3 + 2 * y.size] = y
             chunk = max(1, rows // 20) if progress is not None else rows
             k = 0
             while k < rows and info[0] == 0:
                 k1 = min(rows, k + chunk)
-                y = run(lp, pl, opt, y, k, k1, T, D, info)
+                y = run(lp, pl, opt, y, k, k1, T, D, info, work)
                 k = k1
                 if progress is not None:
                     progress(k / rows)

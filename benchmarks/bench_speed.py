@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -93,6 +94,13 @@ def p1(repeats):
             t0 = time.perf_counter()
             simulate(sc.system, ctl, sc.options, engine="compiled")
             comp.append(time.perf_counter() - t0)
+        adaptive = replace(sc.options, integrator="dopri5", rtol=1e-6, atol=1e-8, max_step_s=0.05)
+        res_a = simulate(sc.system, ctl, adaptive)
+        dp = []
+        for _ in range(max(5, repeats)):
+            t0 = time.perf_counter()
+            res_a = simulate(sc.system, ctl, adaptive)
+            dp.append(time.perf_counter() - t0)
         x = np.hstack([res["x_m"], res["x_s"]])
         for rtol, atol in ladder:                    # the loosest tolerance that reaches 1e-7 m
             rows, nfev = _ivp_run(sc, ctl, rtol, atol)
@@ -104,15 +112,22 @@ def p1(repeats):
             t0 = time.perf_counter()
             _ivp_run(sc, ctl, rtol, atol)
             slow.append(time.perf_counter() - t0)
-        ratio = statistics.median(slow) / statistics.median(fast)
-        print(f"  {name:<9s} {res.metadata['engine']}: {stats(fast)} s (first call, incl. loading or "
-              f"compiling the kernels: {first:.2f} s);  compiled: median {statistics.median(comp):.3f} s")
-        print(f"  {'':<9s} solve_ivp rtol {rtol:g} atol {atol:g} ({nfev} evaluations): {stats(slow)} s;"
-              f"  max |x - x_ivp| = {dev:.1e} m;  ratio (median) {ratio:.0f}x")
+        dev_a = float(np.abs(np.hstack([res_a["x_m"], res_a["x_s"]]) - x).max())
+        ivp = statistics.median(slow)
+        print(f"  {name:<9s} solve_ivp rtol {rtol:g} atol {atol:g} ({nfev} evaluations, max |x - x_rk4| "
+              f"{dev:.1e} m): {stats(slow)} s")
+        print(f"  {'':<9s} {res.metadata['engine']}, RK4 1 ms: {stats(fast)} s -> {ivp / statistics.median(fast):.0f}x"
+              f"  (first call, loading or compiling the kernels: {first:.2f} s)")
+        print(f"  {'':<9s} {res_a.metadata['engine']}, dopri5 rtol 1e-6 (max |x - x_rk4| {dev_a:.1e} m): "
+              f"{stats(dp)} s -> {ivp / statistics.median(dp):.0f}x")
+        print(f"  {'':<9s} compiled (equations compiled as written), RK4: median {statistics.median(comp):.3f} s"
+              f" -> {ivp / statistics.median(comp):.1f}x")
 
 
 def p2(repeats):
-    print("P2: `bilateral reproduce` wall time from the shell")
+    print("P2: `bilateral reproduce` wall time from the shell (after one warm-up run: compiled kernels cached)")
+    with tempfile.TemporaryDirectory() as d:
+        subprocess.run(["bilateral", "reproduce", "--out", d], capture_output=True, text=True)
     times = []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as d:

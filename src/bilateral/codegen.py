@@ -721,7 +721,13 @@ def _load(digest: str, make_source):
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
-    spec.loader.exec_module(mod)
+    try:
+        spec.loader.exec_module(mod)
+    except Exception:
+        # e.g. the package's files changed while this process ran: never leave a broken module in the cache
+        sys.modules.pop(name, None)
+        path.unlink(missing_ok=True)
+        raise
     _LOADED[digest] = mod
     return mod
 

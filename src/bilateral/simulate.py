@@ -2,10 +2,13 @@
 
 ``continuous``
     Controller and observers are evaluated inside the integration, as in the
-    paper's analysis. Fixed-step classical Runge-Kutta (RK4) with the step
-    bounded by ``max_step_s``; the integration is split at every output row and
-    at every switching time of the signals, so it lands on them exactly (NOTES
-    item 8). Rows are written at ``output_rate_hz``.
+    paper's analysis. ``integrator = "rk4"`` (default): fixed-step classical
+    Runge-Kutta with the step bounded by ``max_step_s``; the integration is split
+    at every output row and at every switching time of the signals, so it lands
+    on them exactly (NOTES item 8). ``integrator = "dopri5"``: adaptive
+    Dormand-Prince 5(4) under ``rtol``/``atol``, steps that may span several
+    rows (read from its continuous extension) but end on every switching time.
+    Rows are written at ``output_rate_hz``.
 ``sampled``
     The controller runs at ``rate_hz``: at each tick it measures the state,
     computes torques that are held until the next tick (zero-order hold) and
@@ -19,10 +22,12 @@ Jacobian is near-singular (its smallest singular value falls below
 becomes non-finite, or when a joint speed exceeds ``max_joint_speed_rad_s``.
 
 The loop (:func:`run_rows`) is written once. It runs as plain Python for any
-robot (the reference path), and, when numba is installed and both robots have a
-compiled model (:class:`~bilateral.robots.Planar2Link`), compiled together with
-the controller law and the robot model (``engine="compiled"``, the default
-where possible): the same functions, compiled. See :mod:`bilateral._jit`.
+robot (the reference path, ``engine="python"``). With numba installed and
+closed-form robots (:class:`~bilateral.robots.Planar2Link`) it runs on kernels
+generated from the same functions (``engine="generated"``, the default where
+possible, :mod:`bilateral.codegen`), or on the same functions compiled as written
+(``engine="compiled"``, :mod:`bilateral.fast`). For URDF robots the law alone is
+generated (``"generated-law"``). See :mod:`bilateral._jit`.
 """
 
 from __future__ import annotations

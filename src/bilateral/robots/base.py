@@ -80,12 +80,16 @@ def smallest_singular_value(J):
 
     ``sqrt(λ_min(J Jᵀ))``, in closed form for r = 2.
     """
-    A = mm(J, J.T)
-    if A.shape[0] == 2:
-        h = 0.5 * (A[0, 0] - A[1, 1])
-        lam = 0.5 * (A[0, 0] + A[1, 1]) - np.sqrt(h * h + A[0, 1] * A[1, 0])
+    if J.shape[0] == 2:          # the entries of A = J Jᵀ, summed in place (called at every row)
+        a00 = a11 = a01 = 0.0
+        for j in range(J.shape[1]):
+            a00 += J[0, j] * J[0, j]
+            a11 += J[1, j] * J[1, j]
+            a01 += J[0, j] * J[1, j]
+        h = 0.5 * (a00 - a11)
+        lam = 0.5 * (a00 + a11) - np.sqrt(h * h + a01 * a01)
     else:
-        lam = symmetric_min_eigenvalue(A)
+        lam = symmetric_min_eigenvalue(mm(J, J.T))
     return np.sqrt(max(lam, 0.0))
 
 

@@ -7,7 +7,9 @@ model provides the :class:`~bilateral.robots.Robot` protocol:
 - ``C q̇ + G``: the non-linear effects of RNEA, ``G``: generalised gravity;
 - ``h``, ``J``, ``J̇ q̇``: position, frame Jacobian in the world-aligned frame
   (``LOCAL_WORLD_ALIGNED``) and the classical acceleration of the end-effector
-  frame at zero joint acceleration, restricted to the task axes;
+  frame at zero joint acceleration, restricted to the task axes (``terms``
+  computes it as J̇ q̇ from the time variation of the frame Jacobian, the same
+  quantity);
 - ``Ṁ q̇ = (C + Cᵀ) q̇`` with Pinocchio's Christoffel-consistent Coriolis matrix.
 
 The task space is the end-effector position along ``task_axes``: ``"xyz"``
@@ -167,19 +169,19 @@ class URDFRobot:
         return (C + C.T) @ qd
 
     def terms(self, q, qd):
-        """All model terms at (q, q̇), sharing Pinocchio's kinematics passes."""
+        """All model terms at (q, q̇) in six Pinocchio calls (this runs at every evaluation)."""
         pin, model, data, fid, rf = self._pin, self.model, self.data, self.frame_id, self._rf
         q, qd = np.asarray(q, float), np.asarray(qd, float)
-        pin.forwardKinematics(model, data, q, qd, self._zero)
+        pin.computeAllTerms(model, data, q, qd)     # kinematics, M (upper triangle), nle, g, joint Jacobians
+        M = data.M.copy()
+        M[self._lower] = M.T[self._lower]
+        G = data.g.copy()
+        Cqd = data.nle - G
         pin.updateFramePlacement(model, data, fid)
         x = data.oMf[fid].translation[self.axes]
-        Jdqd = pin.getFrameClassicalAcceleration(model, data, fid, rf).linear[self.axes]
-        pin.computeJointJacobians(model, data, q)
         J = pin.getFrameJacobian(model, data, fid, rf)[self.axes]
-        M = pin.crba(model, data, q).copy()          # the upper triangle; mirror it
-        M[self._lower] = M.T[self._lower]
-        G = pin.computeGeneralizedGravity(model, data, q).copy()
-        Cqd = pin.nonLinearEffects(model, data, q, qd) - G
+        pin.computeJointJacobiansTimeVariation(model, data, q, qd)
+        Jdqd = pin.getFrameJacobianTimeVariation(model, data, fid, rf)[self.axes] @ qd   # = classical acc. at q̈ = 0
         C = pin.computeCoriolisMatrix(model, data, q, qd)
         Mdqd = C @ qd + qd @ C                          # (C + Cᵀ) q̇ = Ṁ q̇
         return RobotTerms(M, Cqd, G, x, J, Jdqd, Mdqd)

@@ -7,9 +7,10 @@ Pairs: the paper's 2-DOF closed form, the same arms as URDF (Pinocchio), the
 the null-space posture controller). For each: the cost of one controller tick
 of the proposed controller (both robots' model terms + the control law +
 observer derivative; median of many calls) and the wall time of a 6 s
-continuous-mode run (RK4, 1 ms step) on the default engine (compiled for the
-closed form when numba is installed, reference Python otherwise). Needs the
-pinocchio extra. The compiled controller step is measured by bench_speed.py (P4).
+continuous-mode run (RK4, 1 ms step) on the default engine (with numba:
+``generated`` for the closed form, ``generated-law`` for URDF robots; reference
+Python otherwise), after a warm-up run. Needs the pinocchio extra. The fast
+controller step is measured by bench_speed.py (P4).
 """
 
 from __future__ import annotations
@@ -93,6 +94,7 @@ def main():
         ctl = build_controller("proposed", system)
         p50, p99 = tick_cost(system, ctl, args.calls)
         opts = SimulationOptions(duration_s=6.0)
+        simulate(system, ctl, SimulationOptions(duration_s=0.01))     # warm-up: load or compile the kernels
         runs = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()

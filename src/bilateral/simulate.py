@@ -243,7 +243,7 @@ def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
     k2 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k1, n_plant, closed, tau_m, tau_s)
     k3 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k2, n_plant, closed, tau_m, tau_s)
     k4 = derivative(lp, pl, t + h, tp, y + h * k3, n_plant, closed, tau_m, tau_s)
-    return y + (h / 6.0) * (k1 + k4) + (h / 3.0) * (k2 + k3)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 @jitable

@@ -31,13 +31,13 @@ def planar2link_terms(p, q, qd):
     """M, C q̇, G, h, J, J̇ q̇, Ṁ q̇ of Section 5.1 at (q, q̇); ``p = (m1, m2, l1, l2, g)``.
 
     The same expressions as the single methods of :class:`Planar2Link`, with the
-    trigonometry shared (four sines and cosines per call); this is the function
-    the compiled kernels call.
+    trigonometry shared; this is the function the compiled kernels call.
     """
     m1, m2, l1, l2, g = p
     s1, c1 = np.sin(q[0]), np.cos(q[0])
     s2, c2 = np.sin(q[1]), np.cos(q[1])
-    s12, c12 = s1 * c2 + c1 * s2, c1 * c2 - s1 * s2      # sin, cos of q1 + q2 by the angle-sum identity
+    q12 = q[0] + q[1]
+    s12, c12 = np.sin(q12), np.cos(q12)
     a = l1 * l2 * m2
     m12 = l2 * l2 * m2 + a * c2
     M = np.array([[l2 * l2 * m2 + 2 * a * c2 + l1 * l1 * (m1 + m2), m12], [m12, l2 * l2 * m2]])

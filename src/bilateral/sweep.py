@@ -258,7 +258,7 @@ class SweepOutcome:
 
 def _write_rows(path: Path, rows: list[dict]):
     cols = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")      # unique: concurrent writers never clash
     with open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()

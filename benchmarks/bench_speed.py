@@ -6,8 +6,10 @@ P1  one 6 s paper run per controller, continuous mode, on the default engine
     (``generated``: kernels traced from the equation functions), against a
     straightforward implementation contained here: scipy ``solve_ivp`` (RK45) on
     a numpy right-hand side made of the package's equation functions. Its
-    tolerance is the loosest of a ladder whose trajectory agrees with the
-    package's to 1e-7 m (the core issue's accuracy); both agreements are printed.
+    tolerance is the loosest of a ladder (rtol 1e-4 … 1e-9) whose trajectory
+    agrees with the package's RK4 run to 1e-7 m (the core issue's accuracy); the
+    package's adaptive run (dopri5) is chosen by the same rule. Both agreements
+    are printed.
     The ``compiled`` engine (the equation functions compiled as written) is
     timed too.
 P2  ``bilateral reproduce`` from the shell (four controllers, metrics, figures).
@@ -78,7 +80,7 @@ def p1(repeats):
     from bilateral.simulate import simulate
     sc = load_scenario("paper")
     print("P1: one 6 s paper run, continuous mode; generated engine vs scipy solve_ivp (RK45)")
-    ladder = [(1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
+    ladder = [(1e-4, 1e-6), (1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
     for name in sc.run:
         ctl = sc.controller(name)
         t0 = time.perf_counter()
@@ -94,14 +96,17 @@ def p1(repeats):
             t0 = time.perf_counter()
             simulate(sc.system, ctl, sc.options, engine="compiled")
             comp.append(time.perf_counter() - t0)
-        adaptive = replace(sc.options, integrator="dopri5", rtol=1e-6, atol=1e-8, max_step_s=0.05)
-        res_a = simulate(sc.system, ctl, adaptive)
+        x = np.hstack([res["x_m"], res["x_s"]])
+        for a_rtol, a_atol in ladder:                # the same rule for the package's adaptive run
+            adaptive = replace(sc.options, integrator="dopri5", rtol=a_rtol, atol=a_atol, max_step_s=0.05)
+            res_a = simulate(sc.system, ctl, adaptive)
+            if np.abs(np.hstack([res_a["x_m"], res_a["x_s"]]) - x).max() < 1e-7:
+                break
         dp = []
         for _ in range(max(5, repeats)):
             t0 = time.perf_counter()
             res_a = simulate(sc.system, ctl, adaptive)
             dp.append(time.perf_counter() - t0)
-        x = np.hstack([res["x_m"], res["x_s"]])
         for rtol, atol in ladder:                    # the loosest tolerance that reaches 1e-7 m
             rows, nfev = _ivp_run(sc, ctl, rtol, atol)
             dev = float(np.abs(_positions(sc, rows) - x).max())
@@ -118,7 +123,7 @@ def p1(repeats):
               f"{dev:.1e} m): {stats(slow)} s")
         print(f"  {'':<9s} {res.metadata['engine']}, RK4 1 ms: {stats(fast)} s -> {ivp / statistics.median(fast):.0f}x"
               f"  (first call, loading or compiling the kernels: {first:.2f} s)")
-        print(f"  {'':<9s} {res_a.metadata['engine']}, dopri5 rtol 1e-6 (max |x - x_rk4| {dev_a:.1e} m): "
+        print(f"  {'':<9s} {res_a.metadata['engine']}, dopri5 rtol {a_rtol:g} (max |x - x_rk4| {dev_a:.1e} m): "
               f"{stats(dp)} s -> {ivp / statistics.median(dp):.0f}x")
         print(f"  {'':<9s} compiled (equations compiled as written), RK4: median {statistics.median(comp):.3f} s"
               f" -> {ivp / statistics.median(comp):.1f}x")

@@ -1,0 +1,80 @@
+"""The numpy URDF chain model (robots/chain.py) against Pinocchio, finite differences, and its generated tick."""
+
+import numpy as np
+import pytest
+
+from bilateral.robots.chain import chain_from_urdf, chain_terms
+from bilateral.robots.urdf import resolve_urdf
+
+MODELS = [("arm7", "ee", "xyz", (0.0, 0.0, -9.81)), ("device3_master", "ee", "xyz", (0.0, 0.0, -9.81)),
+          ("planar3link", "ee", "xy", (0.0, -9.81, 0.0)), ("planar2link_master", "ee", "xy", (0.0, -9.81, 0.0))]
+
+
+@pytest.mark.parametrize("name,ee,axes,g", MODELS)
+def test_chain_terms_match_pinocchio(name, ee, axes, g):
+    pytest.importorskip("pinocchio", reason='the cross-check needs the optional extra: pip install "bilateral[pinocchio]"')
+    from bilateral.robots.urdf import URDFRobot
+    rob = URDFRobot(name, ee, axes, gravity_m_s2=list(g))
+    p = chain_from_urdf(resolve_urdf(name), ee, axes, g)
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        q, qd = rng.uniform(-2.5, 2.5, rob.n), rng.uniform(-2, 2, rob.n)
+        ours, ref = chain_terms(p, q, qd), rob.terms(q, qd)
+        for field, a, b in zip(ours._fields, ours, ref):
+            scale = max(1.0, float(np.abs(b).max()))
+            assert np.abs(np.asarray(a) - np.asarray(b)).max() < 1e-11 * scale, (name, field)
+
+
+@pytest.mark.parametrize("name,ee,axes,g", MODELS[:2])
+def test_chain_terms_are_consistent_derivatives(name, ee, axes, g):
+    """J = ∂h/∂q, J̇q̇ and Ṁq̇ as directional derivatives along q̇, M symmetric positive definite (no Pinocchio)."""
+    p = chain_from_urdf(resolve_urdf(name), ee, axes, g)
+    n = len(p.joint_types)
+    rng = np.random.default_rng(4)
+    eps = 1e-6
+    for _ in range(10):
+        q, qd = rng.uniform(-2, 2, n), rng.uniform(-1, 1, n)
+        t = chain_terms(p, q, qd)
+        plus, minus = chain_terms(p, q + eps * qd, qd), chain_terms(p, q - eps * qd, qd)
+        np.testing.assert_allclose(t.J @ qd, (plus.x - minus.x) / (2 * eps), atol=1e-8)
+        np.testing.assert_allclose(t.Jdqd, (plus.J - minus.J) @ qd / (2 * eps), atol=1e-7)
+        np.testing.assert_allclose(t.Mdqd, (plus.M - minus.M) @ qd / (2 * eps), atol=1e-7)
+        np.testing.assert_allclose(t.M, t.M.T, atol=1e-14)
+        assert np.linalg.eigvalsh(t.M)[0] > 0
+
+
+def test_chain_from_urdf_reports_what_it_cannot_read(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text('<robot name="r"><link name="a"/><link name="b"/>'
+                   '<joint name="j" type="floating"><parent link="a"/><child link="b"/></joint></robot>')
+    with pytest.raises(ValueError, match="type 'floating' is not supported"):
+        chain_from_urdf(bad, "b")
+    with pytest.raises(ValueError, match="no link or joint named 'tool'"):
+        chain_from_urdf(bad, "tool")
+
+
+def test_generated_tick_of_a_urdf_pair_matches_the_reference_tick():
+    pytest.importorskip("numba", reason='needs the optional extra: pip install "bilateral[fast]"')
+    pytest.importorskip("pinocchio", reason="the reference tick uses the Pinocchio model")
+    from bilateral.codegen import GeneratedTick
+    from bilateral.controllers.base import Measurement
+    from bilateral.scenario import load_scenario
+    from bilateral.simulate import controller_step
+    sc = load_scenario("device3d")
+    s, rng = sc.system, np.random.default_rng(5)
+    models = [chain_from_urdf(resolve_urdf(f"device3_{side}"), "ee", "xyz") for side in ("master", "slave")]
+    for name in sc.run:
+        ctl = sc.controller(name)
+        tick = GeneratedTick(ctl.params, *models, ctl.state_size)
+        for _ in range(5):
+            m = Measurement(0.3, s.q_m0 + rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3), s.q_s0 + rng.normal(0, 0.1, 3),
+                            rng.normal(0, 0.5, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3), rng.normal(0, 1, 3),
+                            rng.normal(0, 1, 3))
+            u = np.concatenate([[m.t], m.q_m, m.qd_m, m.q_s, m.qd_s, m.f_h, m.f_e, m.dfr_h, m.dfr_e])
+            state = rng.normal(0, 1, ctl.state_size)
+            got = tick(state, u, 1e-3)
+            want = controller_step(ctl.params, s.master, s.slave, state, m, 1e-3)
+            for a, b in zip(got, want):
+                assert a.shape == b.shape
+                if b.size:                               # the baseline has no state
+                    assert np.abs(a - b).max() < 1e-9 * max(1.0, np.abs(b).max()), name

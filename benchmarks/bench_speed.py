@@ -19,7 +19,8 @@ P3  Monte Carlo throughput through ``bilateral sweep`` (the Python API it calls)
     (±5°), on all local cores; per-phase metrics and the results table included.
 P4  controller step latency (measurements in, torques out, observer update):
     2-DOF closed form (generated tick kernel, and the compiled step) and the
-    largest shipped URDF model (Pinocchio terms + generated law), p50 / p99 / max.
+    largest shipped URDF model, arm7: Pinocchio terms + generated law, and the
+    whole tick generated with the URDF read by robots/chain.py; p50 / p99 / max.
 
 Times are min / median / max over repeats after a warm-up; compile time (a
 cold cache) is reported separately, as the first call.
@@ -246,6 +247,28 @@ def p4(calls):
     tm7, ts7 = sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
     print(f"    of which both robots' Pinocchio terms: {_latency(terms_only, calls)}")
     print(f"    of which the generated law:            {_latency(law_only, calls)}")
+    # the same pair with the URDF read by robots/chain.py and the whole tick generated
+    from bilateral.robots.chain import chain_from_urdf
+    from bilateral.robots.urdf import resolve_urdf
+    from bilateral.simulate import controller_step
+    chain = chain_from_urdf(resolve_urdf("arm7"), "ee", "xyz")
+    t0 = time.perf_counter()
+    tick7 = codegen.GeneratedTick(c7.params, chain, chain, c7.state_size)
+    u7 = [np.concatenate([[m.t], m.q_m, m.qd_m, m.q_s, m.qd_s, m.f_h, m.f_e, m.dfr_h, m.dfr_e]) for m in ms7]
+    dev = 0.0
+    for m, u in list(zip(ms7, u7))[:20]:
+        st = rng.normal(0, 1, c7.state_size)
+        dev = max(dev, max(float(np.abs(a - b).max()) for a, b in zip(tick7(st, u, 1e-3),
+                                                                        controller_step(c7.params, sys7.master,
+                                                                                        sys7.slave, st, m, 1e-3))))
+    first = time.perf_counter() - t0
+    ui7 = iter(u7 * 2)
+    state = [np.zeros(c7.state_size)]
+
+    def gen7_tick():
+        tau_m, tau_s, state[0] = tick7(state[0], next(ui7), 1e-3)
+    print(f"  7-DOF URDF arm pair, generated tick (URDF chain model): {_latency(gen7_tick, calls)}")
+    print(f"    agrees with the Pinocchio-based reference tick to {dev:.1e}; trace + compile (or load) {first:.1f} s")
 
 
 def main():

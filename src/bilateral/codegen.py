@@ -607,7 +607,14 @@ def row_values(lp, pl, t, tp, y):
     c = b + N_M
     d = c + N_S
     e = d + R * N_M
-    return out[:a], out[a:b], out[b:c], out[c:d], out[d:e].reshape((R, N_M)), out[e:].reshape((R, N_S))
+    J_m = np.empty((R, N_M))          # filled by loops: reshaping a slice costs ~0.1 µs here
+    J_s = np.empty((R, N_S))
+    for i in range(R):
+        for j in range(N_M):
+            J_m[i, j] = out[d + i * N_M + j]
+        for j in range(N_S):
+            J_s[i, j] = out[e + i * N_S + j]
+    return out[:a], out[a:b], out[b:c], out[c:d], J_m, J_s
 
 
 @register_jitable(inline='always')

@@ -2,7 +2,8 @@
 
 The compiled engine of :mod:`bilateral.fast` compiles the equation functions as
 written: every intermediate vector is a new small array, and one closed-loop
-evaluation costs about 11 µs, almost all of it allocation. This module removes
+evaluation costs about 11 µs, almost all of it allocation (a generated kernel:
+0.15-0.35 µs). This module removes
 that cost without a second copy of any equation. It *traces* the very functions
 the reference path runs (:func:`~bilateral.simulate.row_values`,
 :func:`~bilateral.simulate.rk4_step`, :func:`~bilateral.simulate.controller_step`)
@@ -19,8 +20,9 @@ What is symbolic and what is fixed
     kernel (the vector ``th``): a Monte Carlo draw changes ``th``, not the code.
     Integers, booleans, ``None`` and array shapes (n, r, which optional terms are
     present) fix the structure: each structure has its own generated module.
-    Signals enter through the coefficients of the piece that holds (``sc``); the
-    piece itself is chosen outside the kernels, at the segment's ``t_piece``.
+    Signals enter through the coefficient tables of their pieces, appended to
+    ``th``; the piece that holds is chosen outside the kernels, at the
+    segment's ``t_piece``, and passed as an offset.
 
 What the tracer cannot follow
     A branch or a comparison on a traced value (``if x > 0``, ``max(x, 0)``) or
@@ -32,16 +34,23 @@ What the tracer cannot follow
     well-conditioned matrices a run allows (a near-singular Jacobian stops it).
 
 Robots without a traceable model (URDF models evaluated by Pinocchio)
-    The controller law alone is generated (:func:`law_kernel`): the robot terms
-    become inputs, the loop stays on the reference path, and only the law, the
-    costliest part of a tick, runs compiled.
+    The controller law alone is generated (:class:`GeneratedLaw`): the robot
+    terms become inputs, the loop stays on the reference path, and only the law
+    runs compiled.
+
+One controller tick
+    :class:`GeneratedTick` traces :func:`~bilateral.simulate.controller_step`
+    for a real loop, with the closed-form arms or URDF chains read by
+    :mod:`bilateral.robots.chain` (whose dynamics are written in numpy, so they
+    trace like everything else).
 
 The loop itself (:func:`~bilateral.simulate.integrate`,
 :func:`~bilateral.simulate.run_rows`) is not retyped either: its source is copied
 into the generated module, where the names ``row_values``, ``rk4_step``,
-``dopri5_step`` and ``derivative`` are bound to the kernel wrappers. Generated modules live in the user cache directory
-(``~/.cache/bilateral/generated``), named by a hash of the structure and of the
-package's source, so that an edited equation is never served from a stale file.
+``dopri5_step`` and ``derivative`` are bound to the kernel wrappers. Generated
+modules live in the user cache directory (``~/.cache/bilateral/generated``),
+named by a hash of the structure and of the package's source, so that an
+edited equation is never served from a stale file.
 """
 
 from __future__ import annotations

@@ -100,3 +100,23 @@ def test_generated_modules_live_in_the_user_cache(paper):
     assert path in type(path)(mod.__file__).resolve().parents
     package = type(path)(codegen.__file__).resolve().parent
     assert package not in path.parents and path != package
+
+
+def test_generated_engine_by_name_generates_urdf_robots_through_their_chain_model():
+    """engine="generated" on a URDF pair: whole-run kernels from robots/chain.py, equal to the Pinocchio reference."""
+    pytest.importorskip("pinocchio", reason="the reference run uses the Pinocchio model")
+    from bilateral.scenario import parse_scenario, read_scenario_data
+    data, source = read_scenario_data("paper")
+    for side in ("master", "slave"):
+        t = data[side]
+        for key in ("masses_kg", "lengths_m"):
+            t.pop(key)
+        t.update(model="urdf", urdf=f"planar2link_{side}", task_axes="xy", gravity_m_s2=[0.0, -9.81, 0.0])
+    sc = parse_scenario(data, source)
+    options = replace(sc.options, duration_s=2.5)
+    ctl = sc.controller("baseline")
+    fast = simulate(sc.system, ctl, options, engine="generated")
+    ref = simulate(sc.system, ctl, options, engine="python")
+    assert fast.metadata["engine"] == "generated" and simulate(sc.system, ctl, replace(options, duration_s=0.01)
+                                                                ).metadata["engine"] == "generated-law"
+    assert _max_diff(fast, ref) < 1e-10, _max_diff(fast, ref)

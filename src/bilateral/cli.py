@@ -10,7 +10,7 @@ from pathlib import Path
 from . import __version__
 from .controllers import CONTROLLERS
 from .scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
-from .simulate import MODES
+from .simulate import ENGINES, MODES, EngineError
 
 
 def _positive(text):
@@ -32,6 +32,12 @@ def _parser():
         sp.add_argument("--mode", choices=MODES, help="continuous (default of the scenario) or sampled")
         sp.add_argument("--rate-hz", type=_positive, help="controller rate in sampled mode")
         sp.add_argument("--no-figures", action="store_true", help="skip the figures")
+        engine(sp)
+
+    def engine(sp):
+        sp.add_argument("--engine", choices=ENGINES, default="auto",
+                        help="simulation engine (default auto; 'generated' also generates URDF robots: "
+                             "much faster runs after minutes of compilation per controller, once)")
 
     rp = sub.add_parser("reproduce", help="run the paper's study with all four controllers and check its claims")
     rp.add_argument("--out", default="results", help="output directory (default: results)")
@@ -61,6 +67,7 @@ def _parser():
     sw.add_argument("--chunk-size", type=int, default=20, help="variants per chunk written to disk (default 20)")
     sw.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (e.g. tcp://host:8786)")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    engine(sw)
 
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
@@ -130,7 +137,7 @@ def _sweep(args) -> int:
             bar = bar or Progress(f"sweep: {total} runs")
             bar(done / total if total else 1.0)
         outcome = run_sweep(spec, out, workers=args.workers, client=client, progress=progress,
-                            figures=not args.no_figures)
+                            figures=not args.no_figures, engine=args.engine)
         if bar:
             bar.done()
     except SweepError as err:
@@ -162,16 +169,17 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         if args.command == "reproduce":
             scenario = load_scenario("paper", _overrides(args))
-            study = run_study(scenario, None, args.out, figures=not args.no_figures, claims=True)
+            study = run_study(scenario, None, args.out, figures=not args.no_figures, claims=True,
+                              engine=args.engine)
             code = _report(study, args.out, True)
         else:
             scenario = load_scenario(args.scenario, _overrides(args))
             out = args.out or str(Path("results") / scenario.name)
-            study = run_study(scenario, args.controller, out, figures=not args.no_figures)
+            study = run_study(scenario, args.controller, out, figures=not args.no_figures, engine=args.engine)
             code = _report(study, out, False)
         print(f"total wall time {time.perf_counter() - t0:.1f} s")
         return code
-    except ScenarioError as err:
+    except (ScenarioError, EngineError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

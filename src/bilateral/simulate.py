@@ -53,6 +53,11 @@ from .signals import piecewise_rate, piecewise_value
 from .system import TeleoperationSystem, joint_acceleration
 
 MODES = ("continuous", "sampled")
+
+
+class EngineError(ValueError):
+    """An engine asked for by name cannot run this system; the message says why."""
+
 INTEGRATORS = ("rk4", "dopri5")
 FORCE_RATE_SOURCES = ("analytic", "zero")
 ENGINES = ("auto", "generated", "compiled", "python")
@@ -482,11 +487,22 @@ def signal_layout(system, controller) -> dict:
     return sizes
 
 
-def compiled_models(system):
-    """Parameter tuples of the compiled robot models, or None if a robot has none."""
-    if all(type(r) is Planar2Link for r in (system.master, system.slave)):
-        return system.master.params, system.slave.params
-    return None
+def compiled_models(system, urdf_chains: bool = False):
+    """Parameter tuples of the compiled robot models, or None if a robot has none.
+
+    With ``urdf_chains``, a URDF robot is read as a :class:`~bilateral.robots.chain.ChainParams`
+    (the same model as Pinocchio's, in numpy, so that it can be traced).
+    """
+    out = []
+    for r in (system.master, system.slave):
+        if type(r) is Planar2Link:
+            out.append(r.params)
+        elif urdf_chains and type(r).__name__ == "URDFRobot":
+            from .robots.chain import chain_from_urdf
+            out.append(chain_from_urdf(r.urdf, r.end_effector_frame, r.task_axes, r.gravity_m_s2))
+        else:
+            return None
+    return tuple(out)
 
 
 def build_plant(system: TeleoperationSystem, options: SimulationOptions, models=None) -> Plant:
@@ -513,7 +529,9 @@ def _engine_for(system, controller, engine):
     """The engine to try (``generated``, ``compiled`` or ``python``) and the compiled robot models, if any."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES} (got {engine!r})")
-    models = compiled_models(system)
+    # engine="generated" asked for by name also generates URDF robots, through their chain model: whole-run
+    # kernels that are ~20x faster than "generated-law" but compile for minutes (auto picks the law only)
+    models = compiled_models(system, urdf_chains=engine == "generated" and HAVE_NUMBA)
     shared = controller.master is system.master and controller.slave is system.slave
     has_law = HAVE_NUMBA and shared and type(getattr(controller, "params", None)) in LAWS
     if engine in ("compiled", "generated"):
@@ -522,7 +540,7 @@ def _engine_for(system, controller, engine):
                "the controller has no compiled law" if not has_law else
                "a robot has no compiled model" if engine == "compiled" and models is None else None)
         if why:
-            raise ValueError(f"the {engine} engine cannot run this system: {why}")
+            raise EngineError(f"the {engine} engine cannot run this system: {why}")
     if not has_law or engine == "python":
         return "python", models
     return ("generated" if engine == "auto" else engine), models
@@ -580,10 +598,12 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
              scenario: dict | None = None, progress=None, engine: str = "auto") -> Result:
     """Simulate ``controller`` on ``system``; see the module docstring for the two modes.
 
-    ``engine``: ``"auto"`` (the fastest available), ``"generated"`` (kernels
-    generated from the equation functions, :mod:`bilateral.codegen`; for robots
-    without a compiled model, such as URDF robots, the law alone:
-    ``"generated-law"``),
+    ``engine``: ``"auto"`` (the fastest available without long compilation),
+    ``"generated"`` (kernels generated from the equation functions,
+    :mod:`bilateral.codegen`; asked for by name, it also generates URDF robots
+    through :mod:`bilateral.robots.chain`, which runs about 20× faster than the
+    default for them but compiles for minutes per controller, once; ``"auto"``
+    generates only their law: ``"generated-law"``),
     ``"compiled"`` (the equation functions compiled as written,
     :mod:`bilateral.fast`) or ``"python"`` (the reference path). The engine used
     is ``metadata["engine"]``. ``progress``, if given, is called with the completed

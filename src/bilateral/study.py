@@ -54,7 +54,8 @@ class Study:
         return all(r.completed for r in self.results.values())
 
 
-def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=False, progress=True) -> Study:
+def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=False, progress=True,
+              engine="auto") -> Study:
     """Simulate ``controllers`` (default: the scenario's ``controllers.run``) and write the outputs."""
     names = list(controllers or scenario.run)
     study = Study(scenario)
@@ -62,7 +63,7 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
     for i, name in enumerate(names):
         ctl = scenario.controller(name)
         bar = Progress(f"[{i + 1}/{len(names)}] {name:<9s}") if progress else None
-        res = simulate(scenario.system, ctl, scenario.options, scenario=scenario.data, progress=bar)
+        res = simulate(scenario.system, ctl, scenario.options, scenario=scenario.data, progress=bar, engine=engine)
         res.metadata["scenario_name"] = scenario.name
         if bar:
             bar.done("" if res.completed else f" — STOPPED: {res.stop_reason}")

@@ -216,7 +216,7 @@ def with_values(base: dict, var: dict) -> dict:
 
 def run_chunk(args) -> list[dict]:
     """Run one chunk of ``(variant index, variant)`` for every controller; one row per run."""
-    base, source, controllers, items = args
+    base, source, controllers, items, engine = args
     from .simulate import simulate
     rows = []
     for index, var in items:
@@ -231,7 +231,7 @@ def run_chunk(args) -> list[dict]:
                 rows.append(dict(row, status="invalid", stop_reason=str(err)))
             continue
         for name in controllers:
-            res = simulate(sc.system, sc.controller(name), sc.options)
+            res = simulate(sc.system, sc.controller(name), sc.options, engine=engine)
             row = {"variant": index, "controller": name}
             for k, v in var.items():
                 row.update(_flat(k, v))
@@ -315,7 +315,7 @@ def prepare(spec: SweepSpec, out_dir):
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=None,
-              figures=True) -> SweepOutcome:
+              figures=True, engine="auto") -> SweepOutcome:
     """Run (or resume) a sweep locally on ``workers`` processes, or on a Dask ``client``."""
     base, source, chunks, out = prepare(spec, out_dir)
     outcome = SweepOutcome()
@@ -329,7 +329,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=N
     done_runs = sum(len(chunks[i]) for i in range(len(chunks)) if i not in todo) * len(spec.controllers)
     if progress:
         progress(done_runs, total_runs)
-    args = {i: (base, source, spec.controllers, chunks[i]) for i in todo}
+    args = {i: (base, source, spec.controllers, chunks[i], engine) for i in todo}
 
     def finished(i, rows):
         nonlocal done_runs

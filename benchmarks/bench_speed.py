@@ -186,7 +186,6 @@ def p4(calls):
     from bilateral.controllers.base import Measurement
     from bilateral.fast import controller_step_compiled
     from bilateral.scenario import load_scenario
-    from bilateral.simulate import SimulationOptions, build_plant, compiled_models
     print(f"P4: controller step latency over {calls} ticks (p50 / p99 / max)")
     sc = load_scenario("paper")
     ctl, s = sc.controller("proposed"), sc.system
@@ -198,16 +197,14 @@ def p4(calls):
                            rng.normal(0, 5, r), rng.normal(0, 5, r), np.zeros(r), np.zeros(r))
     ms = [meas_at(2, 2, 2, s.q_m0, s.q_s0) for _ in range(calls)]
     it = iter(ms * 2)
-    # generated tick: measurements as one vector [t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r]
-    pl = build_plant(s, SimulationOptions(), compiled_models(s))
-    th, key = codegen.parameters_and_structure(ctl.params, pl)
-    tick = codegen.load_module(ctl.params, pl, ctl.state_size, key).controller_tick
-    us = [np.concatenate([[m.t], m.q_m, m.qd_m, m.q_s, m.qd_s, m.f_h, m.f_e, m.dfr_h, m.dfr_e]) for m in ms]
+    # generated tick: measurements as one vector (codegen.measurement_vector)
+    tick = codegen.GeneratedTick(ctl.params, s.master.params, s.slave.params, ctl.state_size)
+    us = [codegen.measurement_vector(m) for m in ms]
     state = [np.zeros(ctl.state_size)]
     ui = iter(us * 2)
 
     def gen_tick():
-        tau_m, tau_s, state[0] = tick(th, state[0], next(ui), 1e-3)
+        tau_m, tau_s, state[0] = tick(state[0], next(ui), 1e-3)
     gen_tick()
     print(f"  2-DOF closed form, generated tick kernel: {_latency(gen_tick, calls)}")
     lp, mm_, ms_ = ctl.params, s.master.params, s.slave.params
@@ -254,7 +251,7 @@ def p4(calls):
     chain = chain_from_urdf(resolve_urdf("arm7"), "ee", "xyz")
     t0 = time.perf_counter()
     tick7 = codegen.GeneratedTick(c7.params, chain, chain, c7.state_size)
-    u7 = [np.concatenate([[m.t], m.q_m, m.qd_m, m.q_s, m.qd_s, m.f_h, m.f_e, m.dfr_h, m.dfr_e]) for m in ms7]
+    u7 = [codegen.measurement_vector(m) for m in ms7]
     dev = 0.0
     for m, u in list(zip(ms7, u7))[:20]:
         st = rng.normal(0, 1, c7.state_size)

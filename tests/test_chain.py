@@ -56,7 +56,7 @@ def test_chain_from_urdf_reports_what_it_cannot_read(tmp_path):
 def test_generated_tick_of_a_urdf_pair_matches_the_reference_tick():
     pytest.importorskip("numba", reason='needs the optional extra: pip install "bilateral[fast]"')
     pytest.importorskip("pinocchio", reason="the reference tick uses the Pinocchio model")
-    from bilateral.codegen import GeneratedTick
+    from bilateral.codegen import GeneratedTick, measurement_vector
     from bilateral.controllers.base import Measurement
     from bilateral.scenario import load_scenario
     from bilateral.simulate import controller_step
@@ -70,7 +70,7 @@ def test_generated_tick_of_a_urdf_pair_matches_the_reference_tick():
             m = Measurement(0.3, s.q_m0 + rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3), s.q_s0 + rng.normal(0, 0.1, 3),
                             rng.normal(0, 0.5, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3), rng.normal(0, 1, 3),
                             rng.normal(0, 1, 3))
-            u = np.concatenate([[m.t], m.q_m, m.qd_m, m.q_s, m.qd_s, m.f_h, m.f_e, m.dfr_h, m.dfr_e])
+            u = measurement_vector(m)
             state = rng.normal(0, 1, ctl.state_size)
             got = tick(state, u, 1e-3)
             want = controller_step(ctl.params, s.master, s.slave, state, m, 1e-3)

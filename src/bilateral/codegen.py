@@ -357,21 +357,11 @@ def parameters_and_structure(lp, pl):
     generated module). The key names the law, the integers, booleans, ``None``
     and shapes of the parameters and the signal sizes: what the code depends on.
     """
-    values: list[float] = []
     desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
-
-    def leaf(v):
-        values.append(v)
-        return v
-    _walk((lp, _plant_without_signals(pl)), leaf, desc)
+    values = _parameter_values((lp, _plant_without_signals(pl)), desc)
     tables = [np.hstack(prof[1:5]).ravel() for prof in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s)]
     desc.append(f"|signals{_signal_sizes(pl)}")
     return np.concatenate([np.array(values, dtype=float)] + tables), "".join(desc)
-
-
-def parameter_vector(lp, pl) -> np.ndarray:
-    """``th`` of the generated kernels (see :func:`parameters_and_structure`)."""
-    return parameters_and_structure(lp, pl)[0]
 
 
 def _signal_sizes(pl):
@@ -382,13 +372,7 @@ def _signal_sizes(pl):
 
 def _symbolic_inputs(tape, lp, pl):
     """Symbolic copies of the law and plant parameters, and the signal coefficients."""
-    count = [0]
-
-    def leaf(_):
-        s = tape.input("th", count[0])
-        count[0] += 1
-        return s
-    lp_s, pl_s = _walk((lp, _plant_without_signals(pl)), leaf, [])
+    (lp_s, pl_s), n_th = _symbolic_parameters(tape, (lp, _plant_without_signals(pl)))
 
     def piece(s, k):
         # one piece starting at 0 whose offset, amplitude, ω, φ (each (1, k)) are the
@@ -403,7 +387,7 @@ def _symbolic_inputs(tape, lp, pl):
     sizes = _signal_sizes(pl)
     pl_s = pl_s._replace(fr_h=piece(0, sizes[0]), fr_e=piece(1, sizes[1]), d_m=piece(2, sizes[2]),
                          d_s=piece(3, sizes[3]), breaks=np.zeros(0))
-    return lp_s, pl_s, count[0]
+    return lp_s, pl_s, n_th
 
 
 #: kernel arguments that locate the coefficients of the piece holding, for f_h^r, f_e^r, d_m, d_s, in th
@@ -417,16 +401,58 @@ def _vector(tape, name, n):
     return v
 
 
+def _symbolic_parameters(tape, obj):
+    """A copy of ``obj`` with every float replaced by ``th[i]``, in walk order; returns it and the count."""
+    count = [0]
+
+    def leaf(_):
+        x = tape.input("th", count[0])
+        count[0] += 1
+        return x
+    return _walk(obj, leaf, []), count[0]
+
+
+def _parameter_values(obj, desc: list):
+    """The floats of ``obj`` in walk order (the numbers behind :func:`_symbolic_parameters`); fills ``desc``."""
+    values: list[float] = []
+
+    def leaf(v):
+        values.append(v)
+        return v
+    _walk(obj, leaf, desc)
+    return values
+
+
+def measurement_vector(meas) -> np.ndarray:
+    """A :class:`~bilateral.controllers.base.Measurement` as the flat input ``u`` of the generated kernels:
+    ``[t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r]``."""
+    return np.concatenate(([meas.t], meas.q_m, meas.qd_m, meas.q_s, meas.qd_s, meas.f_h, meas.f_e,
+                           meas.dfr_h, meas.dfr_e))
+
+
+def _symbolic_measurement(tape, n_m, n_s, r):
+    """A Measurement whose entries are ``u[i]`` in the order of :func:`measurement_vector`."""
+    from .controllers.base import Measurement
+    it = iter(range(1 + 2 * n_m + 2 * n_s + 4 * r))
+
+    def take(k):
+        return np.array([tape.input("u", next(it)) for _ in range(k)], dtype=object)
+    return Measurement(tape.input("u", next(it)), take(n_m), take(n_m), take(n_s), take(n_s), take(r), take(r),
+                       take(r), take(r))
+
+
 def _flat(parts):
     return [x for p in parts for x in np.asarray(p, dtype=object).ravel()]
 
 
 def trace_kernels(lp, pl, state_size: int):
-    """Trace the row, closed-loop, plant-only and controller-tick functions; returns kernels and sizes."""
-    from .controllers.base import Measurement
-    from .simulate import controller_step, derivative, dopri5_step, rk4_step, row_values
+    """Trace the functions of the loop (row, RK4 and Dormand-Prince steps, ẏ); returns kernels and sizes.
 
-    n_m, n_s, r = pl.n_m, pl.n_s, pl.r
+    A real-loop controller tick is :class:`GeneratedTick`.
+    """
+    from .simulate import derivative, dopri5_step, rk4_step, row_values
+
+    n_m, n_s = pl.n_m, pl.n_s
     n_plant = 2 * (n_m + n_s)
     kernels = {}
     # row: everything recorded and checked at a row time
@@ -468,18 +494,6 @@ def trace_kernels(lp, pl, state_size: int):
     tau_m, tau_s = _vector(tape, "tau_m", n_m), _vector(tape, "tau_s", n_s)
     kernels["k_step_open"] = (tape, ("th", "t", "h", "y", "tau_m", "tau_s") + _SIGNAL_ARGS,
                               _flat((rk4_step(lp_s, pl_s, t, 0.0, h, y, n_plant, False, tau_m, tau_s),)))
-    # one controller tick of a real loop: measurements in, torques and next state out
-    tape = Tape()
-    lp_s, pl_s, _ = _symbolic_inputs(tape, lp, pl)
-    u = _vector(tape, "u", 1 + 2 * n_m + 2 * n_s + 4 * r)
-    i = iter(range(len(u)))
-    take = lambda k: u[[next(i) for _ in range(k)]]                     # noqa: E731
-    meas = Measurement(u[next(i)], take(n_m), take(n_m), take(n_s), take(n_s), take(r), take(r), take(r), take(r))
-    state = _vector(tape, "state", state_size)
-    period = tape.input("period", 0)
-    tau_m, tau_s, state_next = controller_step(lp_s, pl_s.model_m, pl_s.model_s, state, meas, period)
-    kernels["k_tick"] = (tape, ("th", "state", "u", "period"), _flat((tau_m, tau_s, state_next)))
-    sizes["u"] = len(u)
     return kernels, sizes
 
 
@@ -498,21 +512,11 @@ def pack_terms(terms) -> np.ndarray:
 
 def trace_law(lp, n_m: int, n_s: int, r: int, state_size: int):
     """Trace the law of ``lp`` with the robot terms as inputs: ``(state, meas, tm, ts) → τ_m, τ_s, ċ, logged``."""
-    from .controllers.base import Measurement
     from .dispatch import call_law
 
     tape = Tape()
-    count = [0]
-
-    def leaf(_):
-        s_ = tape.input("th", count[0])
-        count[0] += 1
-        return s_
-    lp_s = _walk(lp, leaf, [])
-    u = _vector(tape, "u", 1 + 2 * n_m + 2 * n_s + 4 * r)
-    i = iter(range(len(u)))
-    take = lambda k: u[[next(i) for _ in range(k)]]                     # noqa: E731
-    meas = Measurement(u[next(i)], take(n_m), take(n_m), take(n_s), take(n_s), take(r), take(r), take(r), take(r))
+    lp_s, _ = _symbolic_parameters(tape, lp)
+    meas = _symbolic_measurement(tape, n_m, n_s, r)
     state = _vector(tape, "state", state_size)
     tm, ts = _symbolic_terms(tape, "tm", n_m, r), _symbolic_terms(tape, "ts", n_s, r)
     tau_m, tau_s, cdot, sig = call_law(lp_s, state, meas, tm, ts)
@@ -644,13 +648,6 @@ def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
     if closed:
         return k_step_closed(lp, t, h, y, o0, o1, o2, o3, np.empty(N_Y))
     return k_step_open(lp, t, h, y, tau_m, tau_s, o0, o1, o2, o3, np.empty(n_plant))
-
-
-@njit(cache=True)
-def controller_tick(lp, state, u, period):
-    """One controller tick (see simulate.controller_step): u = [t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r]."""
-    out = k_tick(lp, state, u, period, np.empty(N_M + N_S + N_STATE))
-    return out[:N_M], out[N_M:N_M + N_S], out[N_M + N_S:]
 '''
 
 
@@ -685,7 +682,6 @@ N_M = {sizes["tau_m"]}
 N_S = {sizes["tau_s"]}
 R = {sizes["J_m"][0]}
 N_STATE = {state_size}
-N_U = {sizes["u"]}
 N_ROW_OUT = N_ROW + N_CDOT + N_M + N_S + R * (N_M + N_S)
 '''
     parts = [head]
@@ -759,12 +755,7 @@ class GeneratedLaw:
 
     def __init__(self, lp, n_m: int, n_s: int, r: int, state_size: int):
         desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
-        values: list[float] = []
-
-        def leaf(v):
-            values.append(v)
-            return v
-        _walk(lp, leaf, desc)
+        values = _parameter_values(lp, desc)
         key = f"law|{''.join(desc)}|{n_m},{n_s},{r},{state_size}"
         digest = hashlib.sha256(f"{key}|{_package_hash()}".encode()).hexdigest()[:20]
 
@@ -782,9 +773,7 @@ class GeneratedLaw:
 
     def __call__(self, state, meas, tm, ts):
         n_m, n_s, n_c = self.sizes
-        u = np.concatenate(([meas.t], meas.q_m, meas.qd_m, meas.q_s, meas.qd_s, meas.f_h, meas.f_e,
-                            meas.dfr_h, meas.dfr_e))
-        out = self._kernel(self.th, u, np.asarray(state, dtype=float), pack_terms(tm), pack_terms(ts),
+        out = self._kernel(self.th, measurement_vector(meas), np.asarray(state, dtype=float), pack_terms(tm), pack_terms(ts),
                            np.empty(self.module.N_OUT))
         a, b = n_m, n_m + n_s
         return out[:a], out[a:b], out[b:b + n_c], out[b + n_c:]
@@ -802,38 +791,22 @@ class GeneratedTick:
     """
 
     def __init__(self, lp, model_m, model_s, state_size: int):
-        from .robots.base import COMPILED_MODELS
+        from .robots.base import COMPILED_MODELS, model_terms
         for m in (model_m, model_s):
             if type(m) not in COMPILED_MODELS:
                 raise TracingError(f"{type(m).__name__} is not a model that can be traced")
         desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
-        values: list[float] = []
-
-        def leaf(v):
-            values.append(v)
-            return v
-        _walk((lp, model_m, model_s), leaf, desc)
-        n_m, n_s = model_terms_sizes(model_m), model_terms_sizes(model_s)
-        r = len(_first_terms(model_m, n_m).x)
+        values = _parameter_values((lp, model_m, model_s), desc)
+        n_m, n_s = model_m.n, model_s.n
+        r = len(model_terms(model_m, np.zeros(n_m), np.zeros(n_m)).x)
         key = f"tick|{''.join(desc)}|{n_m},{n_s},{r},{state_size}"
         digest = hashlib.sha256(f"{key}|{_package_hash()}".encode()).hexdigest()[:20]
 
         def source():
-            from .controllers.base import Measurement
             from .simulate import controller_step
             tape = Tape()
-            count = [0]
-
-            def sym(_):
-                x = tape.input("th", count[0])
-                count[0] += 1
-                return x
-            lp_s, mm_s, ms_s = _walk((lp, model_m, model_s), sym, [])
-            u = _vector(tape, "u", 1 + 2 * n_m + 2 * n_s + 4 * r)
-            it = iter(range(len(u)))
-            take = lambda k: u[[next(it) for _ in range(k)]]             # noqa: E731
-            meas = Measurement(u[next(it)], take(n_m), take(n_m), take(n_s), take(n_s), take(r), take(r), take(r),
-                               take(r))
+            (lp_s, mm_s, ms_s), _ = _symbolic_parameters(tape, (lp, model_m, model_s))
+            meas = _symbolic_measurement(tape, n_m, n_s, r)
             state = _vector(tape, "state", state_size)
             tau_m, tau_s, nxt = controller_step(lp_s, mm_s, ms_s, state, meas, tape.input("period", 0))
             outputs = _flat((tau_m, tau_s, nxt))
@@ -845,22 +818,11 @@ class GeneratedTick:
         self.th = np.array(values, dtype=float)
         self.sizes = (n_m, n_s)
         self._kernel = self.module.k_tick
-        self._out = np.empty(self.module.N_OUT)
 
     def __call__(self, state, u, period):
         n_m, n_s = self.sizes
-        out = self._kernel(self.th, state, u, period, self._out)
-        return out[:n_m].copy(), out[n_m:n_m + n_s].copy(), out[n_m + n_s:].copy()
-
-
-def model_terms_sizes(model) -> int:
-    """Number of joints of a compiled-kind robot model."""
-    return int(len(model.joint_types)) if hasattr(model, "joint_types") else 2
-
-
-def _first_terms(model, n):
-    from .robots.base import model_terms
-    return model_terms(model, np.zeros(n), np.zeros(n))
+        out = self._kernel(self.th, state, u, period, np.empty(self.module.N_OUT))
+        return out[:n_m], out[n_m:n_m + n_s], out[n_m + n_s:]
 
 
 def load_module(lp, pl, state_size: int, key: str | None = None):

@@ -49,6 +49,7 @@ from .linalg import all_finite, det_sign, max_abs, mv
 from .result import Result
 from .robots.base import smallest_singular_value
 from .robots.planar2link import Planar2Link
+from .robots.urdf import URDFRobot
 from .signals import piecewise_rate, piecewise_value
 from .system import TeleoperationSystem, joint_acceleration
 
@@ -497,7 +498,7 @@ def compiled_models(system, urdf_chains: bool = False):
     for r in (system.master, system.slave):
         if type(r) is Planar2Link:
             out.append(r.params)
-        elif urdf_chains and type(r).__name__ == "URDFRobot":
+        elif urdf_chains and isinstance(r, URDFRobot):
             from .robots.chain import chain_from_urdf
             out.append(chain_from_urdf(r.urdf, r.end_effector_frame, r.task_axes, r.gravity_m_s2))
         else:

@@ -57,6 +57,11 @@ class ChainParams(NamedTuple):
     ee_p: np.ndarray          #: (3,) end-effector point in the frame of the last link
     gravity: np.ndarray       #: (3,) gravity vector, world frame
 
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.joint_types)
+
 
 def _cross(a, b):
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -25,6 +25,11 @@ class Planar2LinkParams(NamedTuple):
     l2: float
     g: float
 
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return 2
+
 
 @jitable
 def planar2link_terms(p, q, qd):

@@ -46,7 +46,7 @@ One controller tick
 
 The loop itself (:func:`~bilateral.simulate.integrate`,
 :func:`~bilateral.simulate.run_rows`) is not retyped either: its source is copied
-into the generated module, where the names ``row_values``, ``rk4_step``,
+into the generated module, where the names ``record_row``, ``rk4_step``,
 ``dopri5_step`` and ``derivative`` are bound to the kernel wrappers. Generated
 modules live in the user cache directory (``~/.cache/bilateral/generated``),
 named by a hash of the structure and of the package's source, so that an
@@ -612,22 +612,9 @@ def signal_offsets(pl, tp):
 
 
 @register_jitable(inline='always')
-def row_values(lp, pl, t, tp, y):
-    o0, o1, o2, o3 = signal_offsets(pl, tp)
-    out = k_row(lp, t, y, o0, o1, o2, o3, np.empty(N_ROW_OUT))
-    a = N_ROW
-    b = a + N_CDOT
-    c = b + N_M
-    d = c + N_S
-    e = d + R * N_M
-    J_m = np.empty((R, N_M))          # filled by loops: reshaping a slice costs ~0.1 µs here
-    J_s = np.empty((R, N_S))
-    for i in range(R):
-        for j in range(N_M):
-            J_m[i, j] = out[d + i * N_M + j]
-        for j in range(N_S):
-            J_s[i, j] = out[e + i * N_S + j]
-    return out[:a], out[a:b], out[b:c], out[c:d], J_m, J_s
+def record_row(lp, pl, t, y, out):
+    o0, o1, o2, o3 = signal_offsets(pl, t)
+    k_row(lp, t, y, o0, o1, o2, o3, out)     # the layout of simulate.record_row: row, cdot, tau_m, tau_s, J_m, J_s
 
 
 @register_jitable(inline='always')
@@ -654,7 +641,7 @@ def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
 def _loop_source() -> str:
     simulate = importlib.import_module("bilateral.simulate")   # the module, not the function of that name
     return "\n\n".join(textwrap.dedent(inspect.getsource(f))
-                       for f in (simulate.integrate, simulate.dopri5_error, simulate.dopri5_dense,
+                       for f in (simulate.integrate, simulate.dopri5_error, simulate.dopri5_dense, simulate.dopri5_covers,
                                  simulate.dopri5_advance, simulate.run_rows))
 
 
@@ -698,6 +685,7 @@ N_ROW_OUT = N_ROW + N_CDOT + N_M + N_S + R * (N_M + N_S)
 
 _SOURCE_HASH = None
 _LOADED: dict = {}
+_DIGESTS: dict = {}     #: (structure key, state size) → module digest, within this process
 
 
 def _package_hash() -> str:
@@ -831,5 +819,8 @@ def load_module(lp, pl, state_size: int, key: str | None = None):
     ``key`` is the structure key of :func:`parameters_and_structure` (computed if not given).
     """
     key = parameters_and_structure(lp, pl)[1] if key is None else key
-    digest = hashlib.sha256(f"{key}|{state_size}|{_package_hash()}".encode()).hexdigest()[:20]
+    digest = _DIGESTS.get((key, state_size))
+    if digest is None:
+        digest = hashlib.sha256(f"{key}|{state_size}|{_package_hash()}".encode()).hexdigest()[:20]
+        _DIGESTS[(key, state_size)] = digest
     return _load(digest, lambda: module_source(lp, pl, state_size, key))

@@ -638,6 +638,18 @@ def rk4_step(lp, pl, t, tp, h, y, n_plant, closed, tau_m, tau_s):
 '''
 
 
+_BORROWED_ENTRY = '''
+@njit(cache=True)
+def run_rows_compiled(lp, pl, opt, y, k0, k1, T, D, info, work):
+    """run_rows on borrowed views of its arrays (bilateral._borrow): no reference counting in the rows."""
+    pb = LoopPlant(pl.n_m, pl.n_s, pl.r, (borrowed(pl.fr_h[0]),), (borrowed(pl.fr_e[0]),), (borrowed(pl.d_m[0]),),
+                   (borrowed(pl.d_s[0]),), borrowed(pl.breaks))
+    y_end = run_rows(borrowed(lp), pb, opt, borrowed(y), k0, k1, borrowed(T), borrowed(D), borrowed(info),
+                     borrowed(work))
+    return y_end.copy()          # never return a borrowed view
+'''
+
+
 def _loop_source() -> str:
     simulate = importlib.import_module("bilateral.simulate")   # the module, not the function of that name
     return "\n\n".join(textwrap.dedent(inspect.getsource(f))
@@ -657,6 +669,8 @@ from numba.extending import register_jitable
 from bilateral.linalg import all_finite, det_sign, max_abs
 from bilateral.robots.base import smallest_singular_value
 from bilateral.signals import piece_index
+from bilateral._borrow import borrowed
+from bilateral.codegen import LoopPlant
 from bilateral.simulate import DP_P
 
 jitable = register_jitable
@@ -677,7 +691,7 @@ N_ROW_OUT = N_ROW + N_CDOT + N_M + N_S + R * (N_M + N_S)
         parts.append("@njit(cache=True, error_model='numpy')\n" + emit_kernel(name, tape, args, outputs))
     parts.append(_WRAPPERS)
     parts.append(_loop_source())
-    parts.append("run_rows_compiled = njit(cache=True)(run_rows)\n")
+    parts.append(_BORROWED_ENTRY)
     return "\n\n".join(parts)
 
 

@@ -120,3 +120,42 @@ def test_generated_engine_by_name_generates_urdf_robots_through_their_chain_mode
     assert fast.metadata["engine"] == "generated" and simulate(sc.system, ctl, replace(options, duration_s=0.01)
                                                                 ).metadata["engine"] == "generated-law"
     assert _max_diff(fast, ref) < 1e-10, _max_diff(fast, ref)
+
+
+def test_borrowed_views_read_the_same_data_and_are_never_returned(paper):
+    """The generated loop runs on views without reference counts; what it returns must own its data."""
+    from numba import njit
+
+    from bilateral._borrow import borrowed
+    from bilateral.simulate import build_plant, loop_options, loop_work, measure, signal_layout
+
+    @njit
+    def total(a):
+        b = borrowed(a)
+        b[0] = 5.0                        # the same memory
+        return b.sum()
+
+    a = np.arange(4.0)
+    assert total(a) == 11.0 and a[0] == 5.0
+
+    # a whole generated run from row 0 to 10; the state it returns is not a view of `work`
+    ctl = paper.controller("proposed")
+    options = replace(paper.options, integrator="dopri5")
+    pl = build_plant(paper.system, options)
+    y = np.concatenate([paper.system.q_m0, paper.system.qd_m0, paper.system.q_s0, paper.system.qd_s0])
+    tm, ts, meas = measure(pl, 0.0, 0.0, y)
+    y = np.concatenate([y, ctl.init(meas, tm, ts)])
+    from bilateral.simulate import _compiled_loop, _engine_for
+    used, models = _engine_for(paper.system, ctl, "generated")
+    used, run, lp, lpl = _compiled_loop(used, paper.system, options, ctl, models, pl)
+    assert used == "generated"
+    width = sum(signal_layout(paper.system, ctl).values())
+    T, D, info = np.zeros(11), np.zeros((11, width)), np.zeros(7)
+    work = loop_work(lpl, y.size, width)
+    work[2] = 1e-3
+    work[3 + y.size:3 + 2 * y.size] = y
+    y10 = run(lp, lpl, loop_options(replace(options, duration_s=0.01)), y, 0, 11, T, D, info, work)
+    assert info[0] == 0 and info[6] == 11
+    before = y10.copy()
+    work[:] = np.nan
+    assert not np.shares_memory(y10, work) and np.array_equal(y10, before)

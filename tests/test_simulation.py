@@ -215,3 +215,23 @@ def test_dopri5_lands_on_switching_times(paper):
     # rtol 1e-5); a step straddling the 10 N·m jump would have pulled it to order 1 before t = 2 s
     assert np.abs(res["d_hat_m"][: i2 + 1]).max() < 1e-3
     assert np.abs(res["d_hat_m"][i2 + 200]).max() > 1.0
+
+
+def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
+    """record_row's buffer (what the loop reads) is row, ċ, τ_m, τ_s, J_m, J_s of row_values, at a random state."""
+    from bilateral.simulate import _reference_params, build_plant, loop_work, record_row, row_values, signal_layout
+
+    rng = np.random.default_rng(3)
+    ctl = paper.controller("proposed")
+    pl = build_plant(paper.system, paper.options)
+    lp = _reference_params(paper.system, ctl)
+    y = np.concatenate([paper.system.q_m0, paper.system.qd_m0, paper.system.q_s0, paper.system.qd_s0,
+                        np.zeros(ctl.state_size)]) + 0.1 * rng.standard_normal(8 + ctl.state_size)
+    width = sum(signal_layout(paper.system, ctl).values())
+    work = loop_work(pl, y.size, width)
+    buf = work[3 + 10 * y.size:]
+    record_row(lp, pl, 2.5, y, buf)
+    parts = row_values(lp, pl, 2.5, 2.5, y)
+    assert parts[0].size == width - 2                   # the two singular values are appended by the loop
+    expected = np.concatenate([p.ravel() for p in parts])
+    assert buf.size == expected.size and np.array_equal(buf, expected)

@@ -628,7 +628,7 @@ def _compiled_loop(used, system, options, controller, models, pl):
             return "generated-law", run_rows, EvaluateAdapter(law), pl
         except codegen.TracingError:
             return "python", run_rows, _reference_params(system, controller), pl
-    pl_c, lp = build_plant(system, options, models), controller.params
+    pl_c, lp = pl._replace(model_m=models[0], model_s=models[1]), controller.params    # = build_plant(.., models)
     if used == "generated":
         try:
             th, key = codegen.parameters_and_structure(lp, pl_c)

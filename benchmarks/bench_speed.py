@@ -114,7 +114,7 @@ def p1(repeats):
             if dev < 1e-7:
                 break
         slow = []
-        for _ in range(max(1, repeats // 2)):
+        for _ in range(max(3, repeats)):
             t0 = time.perf_counter()
             _ivp_run(sc, ctl, rtol, atol)
             slow.append(time.perf_counter() - t0)

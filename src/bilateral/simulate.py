@@ -447,10 +447,9 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info, work):
     det sign slave, rows written]``; ``work`` (:func:`loop_work`), the integrator's
     state and the row buffer. Returns the state at the last row reached.
 
-    Every view of ``work`` is taken once, before the rows, and the per-row checks
-    are loops over the buffer rather than calls: compiled, each view or call
-    that passes an array costs atomic reference-count updates, which were most
-    of a row's cost.
+    Every view of ``work`` is taken once, before the rows, and nothing is
+    allocated per row (the generated engine runs this on borrowed views,
+    :mod:`bilateral._borrow`, so that passing arrays costs no reference counting).
     """
     N = y.shape[0]
     n_plant = 2 * pl.n_m + 2 * pl.n_s
@@ -465,20 +464,17 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info, work):
     buf = work[3 + 10 * N:]
     row, cdot, tau_m, tau_s = buf[:a], buf[a:b], buf[b:c], buf[c:d]
     J_m, J_s = buf[d:e].reshape((pl.r, pl.n_m)), buf[e:].reshape((pl.r, pl.n_s))
+    qd_m, qd_s = row[pl.n_m:2 * pl.n_m], row[2 * pl.n_m + pl.n_s:n_plant]     # a row starts with the plant state
     for k in range(k0, k1):
         t = k / opt.rate
         record_row(lp, pl, t, y, buf)
         sv_m = smallest_singular_value(J_m)
         sv_s = smallest_singular_value(J_s)
-        finite = math.isfinite(sv_m) and math.isfinite(sv_s)
-        for j in range(a):
-            finite = finite and math.isfinite(buf[j])
-        if not finite:
+        if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
             info[0], info[1], info[3] = 4.0, -1.0, t
             return y
         T[k] = t
-        for j in range(a):
-            D[k, j] = buf[j]
+        D[k, :a] = row
         D[k, a] = sv_m
         D[k, a + 1] = sv_s
         info[6] = k + 1
@@ -494,9 +490,7 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info, work):
                     info[0], info[1], info[2], info[3] = 2.0, i, 0.0, t
                     return y
                 info[4 + i] = sign
-            speed = 0.0                      # max |q̇| of this robot; a row starts with [q_m, q̇_m, q_s, q̇_s]
-            for j in range(pl.n_m, 2 * pl.n_m) if i == 0 else range(2 * pl.n_m + pl.n_s, n_plant):
-                speed = max(speed, abs(buf[j]))
+            speed = max_abs(qd_m) if i == 0 else max_abs(qd_s)
             if speed > opt.max_speed:
                 info[0], info[1], info[2], info[3] = 3.0, i, speed, t
                 return y
@@ -517,10 +511,7 @@ def run_rows(lp, pl, opt, y, k0, k1, T, D, info, work):
             y = y_row
         else:
             y = integrate(lp, pl, y, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
-        finite = True
-        for j in range(N):
-            finite = finite and math.isfinite(y[j])
-        if not finite:
+        if not all_finite(y):
             info[0], info[1], info[3] = 4.0, -1.0, t_next
             return y
     return y

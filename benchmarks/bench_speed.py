@@ -114,18 +114,21 @@ def p1(repeats):
             if dev < 1e-7:
                 break
         slow = []
-        for _ in range(max(3, repeats)):
+        for _ in range(max(3, repeats)):             # each side timed in a block after its warm-up
             t0 = time.perf_counter()
             _ivp_run(sc, ctl, rtol, atol)
             slow.append(time.perf_counter() - t0)
         dev_a = float(np.abs(np.hstack([res_a["x_m"], res_a["x_s"]]) - x).max())
         ivp = statistics.median(slow)
+
+        def ratio(ours):       # median over median, and min over min (less sensitive to a busy machine)
+            return f"{ivp / statistics.median(ours):.0f}x (min/min {min(slow) / min(ours):.0f}x)"
         print(f"  {name:<9s} solve_ivp rtol {rtol:g} atol {atol:g} ({nfev} evaluations, max |x - x_rk4| "
               f"{dev:.1e} m): {stats(slow)} s")
-        print(f"  {'':<9s} {res.metadata['engine']}, RK4 1 ms: {stats(fast)} s -> {ivp / statistics.median(fast):.0f}x"
+        print(f"  {'':<9s} {res.metadata['engine']}, RK4 1 ms: {stats(fast)} s -> {ratio(fast)}"
               f"  (first call, loading or compiling the kernels: {first:.2f} s)")
         print(f"  {'':<9s} {res_a.metadata['engine']}, dopri5 rtol {a_rtol:g} (max |x - x_rk4| {dev_a:.1e} m): "
-              f"{stats(dp)} s -> {ivp / statistics.median(dp):.0f}x")
+              f"{stats(dp)} s -> {ratio(dp)}")
         print(f"  {'':<9s} compiled (equations compiled as written), RK4: median {statistics.median(comp):.3f} s"
               f" -> {ivp / statistics.median(comp):.1f}x")
 

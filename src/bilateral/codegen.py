@@ -291,11 +291,16 @@ def traced_solve(A, B):
 
 # -- parameters: the same walk for symbols and for numbers -----------------------------
 
-def _walk(obj, leaf, describe):
+def _walk(obj, leaf, describe, copy=True):
     """Copy ``obj`` replacing every float (and float-array element) by ``leaf(value)``.
 
-    ``describe`` collects the structure: types, integers, booleans, shapes.
+    ``describe`` collects the structure: types, integers, booleans, shapes. With
+    ``copy=False`` only ``leaf`` and ``describe`` see the values (no copy is built:
+    what every run pays to read its parameters).
     """
+    if type(obj) is float:                # the common case first: this walk runs once per simulation
+        describe.append("f")
+        return leaf(obj)
     if obj is None or isinstance(obj, (bool, np.bool_, str)):
         describe.append(repr(obj))
         return obj
@@ -309,14 +314,18 @@ def _walk(obj, leaf, describe):
         if obj.dtype.kind not in "fiu":
             raise TracingError(f"cannot trace an array of dtype {obj.dtype}")
         describe.append(f"a{obj.shape}")
-        flat = [leaf(float(v)) for v in obj.ravel()]
+        flat = [leaf(float(v)) for v in obj.ravel().tolist()]
+        if not copy:
+            return None
         out = np.empty(obj.size, dtype=object)
         out[:] = flat
         return out.reshape(obj.shape)
     if isinstance(obj, tuple):
         describe.append(f"{type(obj).__module__}.{type(obj).__qualname__}(")
-        items = [_walk(v, leaf, describe) for v in obj]
+        items = [_walk(v, leaf, describe, copy) for v in obj]
         describe.append(")")
+        if not copy:
+            return None
         return type(obj)(*items) if hasattr(obj, "_fields") else tuple(items)
     raise TracingError(f"cannot trace a parameter of type {type(obj).__name__}")
 
@@ -359,7 +368,7 @@ def parameters_and_structure(lp, pl):
     """
     desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
     values = _parameter_values((lp, _plant_without_signals(pl)), desc)
-    tables = [np.hstack(prof[1:5]).ravel() for prof in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s)]
+    tables = [np.concatenate(prof[1:5], axis=1).ravel() for prof in (pl.fr_h, pl.fr_e, pl.d_m, pl.d_s)]
     desc.append(f"|signals{_signal_sizes(pl)}")
     return np.concatenate([np.array(values, dtype=float)] + tables), "".join(desc)
 
@@ -416,10 +425,7 @@ def _parameter_values(obj, desc: list):
     """The floats of ``obj`` in walk order (the numbers behind :func:`_symbolic_parameters`); fills ``desc``."""
     values: list[float] = []
 
-    def leaf(v):
-        values.append(v)
-        return v
-    _walk(obj, leaf, desc)
+    _walk(obj, values.append, desc, copy=False)
     return values
 
 

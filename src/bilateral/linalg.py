@@ -111,8 +111,7 @@ if HAVE_NUMBA:  # pragma: no cover - compiled path
             return _gauss(np.ascontiguousarray(A), np.ascontiguousarray(B))
         return impl2
 
-    # vectors are read by index: ``a.flat`` of a view (layout "A") goes through numba's generic
-    # iterator, about 10 ns per element, which made these two checks most of a row's cost
+    # vectors are read by index (``a.flat`` of a view of layout "A" goes through numba's generic iterator)
     @overload(all_finite)
     def _all_finite_overload(a):
         if a.ndim == 1:

@@ -147,7 +147,7 @@ def test_borrowed_views_read_the_same_data_and_are_never_returned(paper):
     y = np.concatenate([y, ctl.init(meas, tm, ts)])
     from bilateral.simulate import _compiled_loop, _engine_for
     used, models = _engine_for(paper.system, ctl, "generated")
-    used, run, lp, lpl = _compiled_loop(used, paper.system, options, ctl, models, pl)
+    used, run, lp, lpl = _compiled_loop(used, paper.system, ctl, models, pl)
     assert used == "generated"
     width = sum(signal_layout(paper.system, ctl).values())
     T, D, info = np.zeros(11), np.zeros((11, width)), np.zeros(7)

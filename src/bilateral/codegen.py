@@ -467,8 +467,7 @@ def trace_kernels(lp, pl, state_size: int):
     t = tape.input("t", 0)
     y = _vector(tape, "y", n_plant + state_size)
     row, cdot, tau_m, tau_s, J_m, J_s = row_values(lp_s, pl_s, t, 0.0, y)
-    sizes = {"row": len(row), "cdot": len(cdot), "tau_m": n_m, "tau_s": n_s, "J_m": J_m.shape, "J_s": J_s.shape,
-             "th": n_th, "y": n_plant + state_size}
+    sizes = {"th": n_th, "y": n_plant + state_size}
     kernels["k_row"] = (tape, ("th", "t", "y") + _SIGNAL_ARGS, _flat((row, cdot, tau_m, tau_s, J_m, J_s)))
     # one RK4 step of the closed loop
     tape = Tape()
@@ -682,14 +681,7 @@ from bilateral.simulate import DP_P
 jitable = register_jitable
 N_TH = {sizes["th"]}
 N_Y = {sizes["y"]}
-N_ROW = {sizes["row"]}
 K0, K1, K2, K3 = {_signal_sizes(pl)}
-N_CDOT = {sizes["cdot"]}
-N_M = {sizes["tau_m"]}
-N_S = {sizes["tau_s"]}
-R = {sizes["J_m"][0]}
-N_STATE = {state_size}
-N_ROW_OUT = N_ROW + N_CDOT + N_M + N_S + R * (N_M + N_S)
 '''
     parts = [head]
     for name, (tape, args, outputs) in kernels.items():

@@ -111,37 +111,22 @@ if HAVE_NUMBA:  # pragma: no cover - compiled path
             return _gauss(np.ascontiguousarray(A), np.ascontiguousarray(B))
         return impl2
 
-    # vectors are read by index (``a.flat`` of a view of layout "A" goes through numba's generic iterator)
     @overload(all_finite)
     def _all_finite_overload(a):
-        if a.ndim == 1:
-            def impl(a):
-                for i in range(a.shape[0]):
-                    if not np.isfinite(a[i]):
-                        return False
-                return True
-        else:
-            def impl(a):
-                for v in a.flat:
-                    if not np.isfinite(v):
-                        return False
-                return True
+        def impl(a):
+            for v in a.flat:
+                if not np.isfinite(v):
+                    return False
+            return True
         return impl
 
     @overload(max_abs)
     def _max_abs_overload(a):
-        if a.ndim == 1:
-            def impl(a):
-                m = 0.0
-                for i in range(a.shape[0]):
-                    m = max(m, abs(a[i]))
-                return m
-        else:
-            def impl(a):
-                m = 0.0
-                for v in a.flat:
-                    m = max(m, abs(v))
-                return m
+        def impl(a):
+            m = 0.0
+            for v in a.flat:
+                m = max(m, abs(v))
+            return m
         return impl
 
     @overload(det_sign)

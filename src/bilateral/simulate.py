@@ -602,7 +602,7 @@ def _engine_for(system, controller, engine):
     return ("generated" if engine == "auto" else engine), models
 
 
-def _compiled_loop(used, system, options, controller, models, pl):
+def _compiled_loop(used, system, controller, models, pl):
     """The loop, its law argument and its plant for the ``generated`` or ``compiled`` engine.
 
     With compiled robot models, ``generated`` runs the whole loop on generated
@@ -683,7 +683,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             pl = build_plant(system, options)
             tm, ts, meas = measure(pl, 0.0, 0.0, y)
             if used != "python":
-                used, run, lp, pl = _compiled_loop(used, system, options, controller, models, pl)
+                used, run, lp, pl = _compiled_loop(used, system, controller, models, pl)
             else:
                 run, lp = run_rows, _reference_params(system, controller)
             y = np.concatenate([y, np.asarray(controller.init(meas, tm, ts), dtype=float)])

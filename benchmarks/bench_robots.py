@@ -23,17 +23,19 @@ import time
 
 import numpy as np
 
-from bilateral.controllers import build_controller
-from bilateral.interaction import Contact
-from bilateral.scenario import load_scenario, parse_scenario, read_scenario_data
-from bilateral.signals import Piecewise
+from bilateral.control import build_controller
+from bilateral.models.interaction import Contact
+from bilateral.studies.scenario import load_scenario, parse_scenario, read_scenario_data
+from bilateral.models.signals import Piecewise
 from bilateral.dispatch import call_law
-from bilateral.simulate import SimulationOptions, _reference_params, build_plant, measure, simulate
-from bilateral.system import TeleoperationSystem
+from bilateral.sim.engine import reference_params, build_plant, simulate
+from bilateral.sim.options import SimulationOptions
+from bilateral.sim.loop import measure
+from bilateral.models.system import TeleoperationSystem
 
 
 def arm7_system():
-    from bilateral.robots.urdf import URDFRobot
+    from bilateral.models.robots.urdf import URDFRobot
     m = URDFRobot("arm7", "ee", "xyz", name="master")
     s = URDFRobot("arm7", "ee", "xyz", name="slave")
     q0 = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 45.0, 0.0])
@@ -68,7 +70,7 @@ def tick_cost(system, controller, calls):
     """Reference-path (plain Python) cost of one tick: both robots' terms + the law."""
     y = np.concatenate([system.q_m0, system.qd_m0 + 0.1, system.q_s0, system.qd_s0 - 0.1])
     _, _, meas = measure(build_plant(system, SimulationOptions()), 0.0, 0.0, y)
-    lp = _reference_params(system, controller)
+    lp = reference_params(system, controller)
     state = controller.init(meas, *(r.terms(q, qd) for r, q, qd in ((system.master, meas.q_m, meas.qd_m),
                                                                       (system.slave, meas.q_s, meas.qd_s))))
     times = []

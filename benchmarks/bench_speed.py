@@ -49,8 +49,10 @@ def _ivp_run(sc, ctl, rtol, atol):
     """The straightforward implementation: solve_ivp on a numpy right-hand side, stopping at switching times."""
     from scipy.integrate import solve_ivp
 
-    from bilateral.simulate import _reference_params, build_plant, derivative, measure
-    pl, lp = build_plant(sc.system, sc.options), _reference_params(sc.system, ctl)
+    from bilateral.sim.engine import reference_params, build_plant
+
+    from bilateral.sim.loop import derivative, measure
+    pl, lp = build_plant(sc.system, sc.options), reference_params(sc.system, ctl)
     y0 = np.concatenate([sc.system.q_m0, sc.system.qd_m0, sc.system.q_s0, sc.system.qd_s0])
     tm, ts, meas = measure(pl, 0.0, 0.0, y0)
     y = np.concatenate([y0, ctl.init(meas, tm, ts)])
@@ -77,8 +79,8 @@ def _positions(sc, rows):
 
 
 def p1(repeats):
-    from bilateral.scenario import load_scenario
-    from bilateral.simulate import simulate
+    from bilateral.studies.scenario import load_scenario
+    from bilateral.sim.engine import simulate
     sc = load_scenario("paper")
     print("P1: one 6 s paper run, continuous mode; generated engine vs scipy solve_ivp (RK45)")
     ladder = [(1e-4, 1e-6), (1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
@@ -156,7 +158,7 @@ MC_VARY = ["master.masses_kg=scale(0.8,1.2)", "slave.masses_kg=scale(0.8,1.2)",
 
 
 def p3(runs):
-    from bilateral.sweep import SweepSpec, parse_vary, run_sweep
+    from bilateral.studies.sweep import SweepSpec, parse_vary, run_sweep
     workers = os.cpu_count() or 1
     print(f"P3: Monte Carlo through the sweep, {runs} runs of the paper scenario (proposed, sampled 1 kHz), "
           f"{workers} processes")
@@ -186,9 +188,9 @@ def _latency(f, calls):
 
 def p4(calls):
     from bilateral import codegen
-    from bilateral.controllers.base import Measurement
+    from bilateral.control.base import Measurement
     from bilateral.fast import controller_step_compiled
-    from bilateral.scenario import load_scenario
+    from bilateral.studies.scenario import load_scenario
     print(f"P4: controller step latency over {calls} ticks (p50 / p99 / max)")
     sc = load_scenario("paper")
     ctl, s = sc.controller("proposed"), sc.system
@@ -219,7 +221,7 @@ def p4(calls):
     print(f"  2-DOF closed form, compiled step:         {_latency(comp_tick, calls)}")
     try:
         from bench_robots import arm7_system
-        from bilateral.controllers import build_controller
+        from bilateral.control import build_controller
         sys7 = arm7_system()
     except ImportError as err:
         print(f"  URDF: skipped ({err})")
@@ -248,9 +250,9 @@ def p4(calls):
     print(f"    of which both robots' Pinocchio terms: {_latency(terms_only, calls)}")
     print(f"    of which the generated law:            {_latency(law_only, calls)}")
     # the same pair with the URDF read by robots/chain.py and the whole tick generated
-    from bilateral.robots.chain import chain_from_urdf
-    from bilateral.robots.urdf import resolve_urdf
-    from bilateral.simulate import controller_step
+    from bilateral.models.robots.chain import chain_from_urdf
+    from bilateral.models.robots.urdf import resolve_urdf
+    from bilateral.sim.loop import controller_step
     chain = chain_from_urdf(resolve_urdf("arm7"), "ee", "xyz")
     t0 = time.perf_counter()
     tick7 = codegen.GeneratedTick(c7.params, chain, chain, c7.state_size)

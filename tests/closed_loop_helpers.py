@@ -2,12 +2,12 @@
 
 import numpy as np
 
-from bilateral.controllers import build_controller
-from bilateral.controllers.base import Measurement, split_signals
-from bilateral.interaction import Contact, contact_force
-from bilateral.robots import Planar2Link
-from bilateral.signals import Piecewise
-from bilateral.system import TeleoperationSystem, joint_acceleration
+from bilateral.control import build_controller
+from bilateral.control.base import Measurement, split_signals
+from bilateral.models.interaction import Contact, contact_force
+from bilateral.models.robots import Planar2Link
+from bilateral.models.signals import Piecewise
+from bilateral.models.system import TeleoperationSystem, joint_acceleration
 
 
 def random_system(rng, sign="paper"):

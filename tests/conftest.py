@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from bilateral.scenario import load_scenario
-from bilateral.study import run_study
+from bilateral.studies.scenario import load_scenario
+from bilateral.studies.study import run_study
 
 
 @pytest.fixture(scope="session")

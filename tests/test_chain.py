@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from bilateral.robots.chain import chain_from_urdf, chain_terms
-from bilateral.robots.urdf import resolve_urdf
+from bilateral.models.robots.chain import chain_from_urdf, chain_terms
+from bilateral.models.robots.urdf import resolve_urdf
 
 MODELS = [("arm7", "ee", "xyz", (0.0, 0.0, -9.81)), ("device3_master", "ee", "xyz", (0.0, 0.0, -9.81)),
           ("planar3link", "ee", "xy", (0.0, -9.81, 0.0)), ("planar2link_master", "ee", "xy", (0.0, -9.81, 0.0))]
@@ -13,7 +13,7 @@ MODELS = [("arm7", "ee", "xyz", (0.0, 0.0, -9.81)), ("device3_master", "ee", "xy
 @pytest.mark.parametrize("name,ee,axes,g", MODELS)
 def test_chain_terms_match_pinocchio(name, ee, axes, g):
     pytest.importorskip("pinocchio", reason='the cross-check needs the optional extra: pip install "bilateral[pinocchio]"')
-    from bilateral.robots.urdf import URDFRobot
+    from bilateral.models.robots.urdf import URDFRobot
     rob = URDFRobot(name, ee, axes, gravity_m_s2=list(g))
     p = chain_from_urdf(resolve_urdf(name), ee, axes, g)
     rng = np.random.default_rng(3)
@@ -54,18 +54,18 @@ def test_chain_from_urdf_reports_what_it_cannot_read(tmp_path):
 
 
 def test_generated_tick_of_a_urdf_pair_matches_the_reference_tick():
-    pytest.importorskip("numba", reason='needs the optional extra: pip install "bilateral[fast]"')
+    pytest.importorskip("casadi", reason='needs the optional extra: pip install "bilateral[fast]"')
     pytest.importorskip("pinocchio", reason="the reference tick uses the Pinocchio model")
-    from bilateral.codegen import GeneratedTick, measurement_vector
-    from bilateral.controllers.base import Measurement
-    from bilateral.scenario import load_scenario
-    from bilateral.simulate import controller_step
+    from bilateral.sim.kernels import TickKernel, measurement_vector
+    from bilateral.control.base import Measurement
+    from bilateral.studies.scenario import load_scenario
+    from bilateral.sim.loop import controller_step
     sc = load_scenario("device3d")
     s, rng = sc.system, np.random.default_rng(5)
     models = [chain_from_urdf(resolve_urdf(f"device3_{side}"), "ee", "xyz") for side in ("master", "slave")]
-    for name in sc.run:
+    for name in ("proposed", "baseline"):
         ctl = sc.controller(name)
-        tick = GeneratedTick(ctl.params, *models, ctl.state_size)
+        tick = TickKernel(ctl.params, *models, ctl.state_size)
         for _ in range(5):
             m = Measurement(0.3, s.q_m0 + rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3), s.q_s0 + rng.normal(0, 0.1, 3),
                             rng.normal(0, 0.5, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3), rng.normal(0, 1, 3),

@@ -1,6 +1,6 @@
 """The paper's qualitative claims (Section 5.3) and Theorems 2-4 on its own scenario."""
 
-from bilateral.claims import check_claims
+from bilateral.studies.claims import check_claims
 
 
 def test_every_claim_holds_in_continuous_mode(paper_study):

@@ -100,7 +100,7 @@ def test_scenarios_lists_and_prints(capsys):
 def test_run_device3d_writes_three_axis_figures(tmp_path):
     pytest.importorskip("pinocchio", reason='needs the optional extra: pip install "bilateral[pinocchio]"')
     from importlib import resources
-    src = resources.files("bilateral").joinpath("scenarios", "device3d.toml").read_text()
+    src = resources.files("bilateral.studies").joinpath("scenarios", "device3d.toml").read_text()
     short = tmp_path / "d.toml"      # 0.3 s, without the phases (which end later)
     short.write_text(src.replace("duration_s = 4.5", "duration_s = 0.3").split("[[phases]]")[0])
     out = tmp_path / "dev"

@@ -8,9 +8,9 @@ the paper's closed-loop equations.
 
 import numpy as np
 
-from bilateral.controllers.modal import modal_inertia_blocks, task_space_inertia
-from bilateral.controllers.nfl import torque_map
-from bilateral.controllers.base import BilateralModel
+from bilateral.control.modal import modal_inertia_blocks, task_space_inertia
+from bilateral.control.nfl import torque_map
+from bilateral.control.base import BilateralModel
 
 from closed_loop_helpers import random_system, snapshots
 
@@ -109,7 +109,7 @@ def test_mdob_closed_loop_is_eq21_with_restored_factors(rng):
 
 def test_ldob_estimate_is_first_order_filter_of_the_disturbance():
     """Nominal plant m ẍ = f − f_d with constant f_d: f̂_d(t) = f_d (1 − e^{−g t}) (eq. (23))."""
-    from bilateral.controllers.ldob import ldob_derivative, ldob_estimate, ldob_init
+    from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
     from helpers import rk4_step
     m, g, fd = 2.5, 40.0, 3.0
 
@@ -130,7 +130,7 @@ def test_ldob_estimate_is_first_order_filter_of_the_disturbance():
 
 
 def test_default_nominal_masses_follow_notes_item2(rng):
-    from bilateral.controllers import build_controller
+    from bilateral.control import build_controller
     system = random_system(rng)
     w = build_controller("wdob", system)
     tm = system.master.terms(system.q_m0, system.qd_m0)
@@ -145,8 +145,8 @@ def test_default_nominal_masses_follow_notes_item2(rng):
 def test_wdob_and_mdob_coincide_with_equal_nominal_masses(rng):
     """Two independent codes, one law: with all nominal masses equal (m̃ = m I, M_2 = 0) and equal
     observer gains, (12) and (20) are the same controller, the MDOB state being J_t times the WDOB's."""
-    from bilateral.controllers import build_controller
-    from bilateral.controllers.modal import to_modal
+    from bilateral.control import build_controller
+    from bilateral.control.modal import to_modal
     for _ in range(20):
         system = random_system(rng, rng.choice(["paper", "applied"]))
         m, g = rng.uniform(0.5, 5), rng.uniform(20, 200)

@@ -1,22 +1,28 @@
-"""The fast engines run the reference equations: all of them must give the same runs.
+"""Every engine runs the reference equations: all of them must give the same runs.
 
-``generated`` (kernels traced from the equation functions), ``compiled`` (the
-equation functions compiled as written) and, for URDF robots, ``generated-law``
-(reference loop, generated law) are compared with the reference ``python``
-engine. Skipped (with the reason) when numba is missing; CI installs the
-``fast`` extra.
+``generated`` (CasADi kernels compiled as C, loop compiled by numba) and
+``casadi`` (the same kernels on CasADi's virtual machine, loop in Python) are
+compared with the reference ``python`` engine, on the paper's scenario in both
+modes, on the URDF pairs, on a model-mismatch case, and on a controller that
+uses every non-smooth operation and an external input. Skipped (with the
+reason) when the fast extra is missing; CI installs it.
 """
 
+import warnings
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-pytest.importorskip("numba", reason='the fast engines need the optional extra: pip install "bilateral[fast]"')
+pytest.importorskip("casadi", reason='the kernel engines need the optional extra: pip install "bilateral[fast]"')
 
-from bilateral import codegen  # noqa: E402
-from bilateral.scenario import load_scenario  # noqa: E402
-from bilateral.simulate import SimulationOptions, simulate  # noqa: E402
+from bilateral.sim.engine import EngineError, EngineWarning, simulate  # noqa: E402
+from bilateral.sim.options import SimulationOptions  # noqa: E402
+from bilateral.studies.scenario import load_scenario  # noqa: E402
+
+HAVE_NUMBA = __import__("importlib").util.find_spec("numba") is not None
+needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason='the generated engine needs numba: pip install "bilateral[fast]"')
+FAST = ["casadi", pytest.param("generated", marks=needs_numba)]
 
 
 def _max_diff(a, b):
@@ -25,6 +31,7 @@ def _max_diff(a, b):
     return max(float(np.abs(a[k] - b[k]).max()) for k in a.signals)
 
 
+@needs_numba
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_generated_and_reference_agree_on_the_paper_scenario(paper, mode):
     options = SimulationOptions(mode=mode, duration_s=6.0 if mode == "continuous" else 3.0)
@@ -37,125 +44,125 @@ def test_generated_and_reference_agree_on_the_paper_scenario(paper, mode):
         assert _max_diff(fast, ref) < 1e-10, (name, mode, _max_diff(fast, ref))
 
 
-def test_compiled_and_reference_agree_on_the_paper_scenario(paper):
-    options = SimulationOptions(duration_s=3.0)
+@needs_numba
+def test_dopri5_runs_alike_on_every_engine(paper):
+    options = SimulationOptions(duration_s=2.5, integrator="dopri5", max_step_s=0.05)
+    ctl = paper.controller("wdob")
+    ref = simulate(paper.system, ctl, options, engine="python")
+    for engine in ("generated", "casadi"):
+        assert _max_diff(simulate(paper.system, ctl, options, engine=engine), ref) < 1e-10, engine
+
+
+def test_the_virtual_machine_agrees_with_the_reference(paper):
+    options = SimulationOptions(duration_s=1.0)
     for name in ("proposed", "mdob"):
         ctl = paper.controller(name)
-        fast = simulate(paper.system, ctl, options, engine="compiled")
-        ref = simulate(paper.system, ctl, options, engine="python")
-        assert fast.metadata["engine"] == "compiled"
-        assert _max_diff(fast, ref) < 1e-10, (name, _max_diff(fast, ref))
+        fast = simulate(paper.system, ctl, options, engine="casadi")
+        assert fast.metadata["engine"] == "casadi"
+        assert _max_diff(fast, simulate(paper.system, ctl, options, engine="python")) < 1e-10
 
 
-def test_fast_engines_stop_alike_at_the_singularity():
+@pytest.mark.parametrize("engine", FAST)
+def test_engines_stop_alike_at_the_singularity(engine):
     sc = load_scenario("paper", {"operator.anchor": "origin", "environment.anchor": "origin"})
-    for name in ("proposed", "wdob"):
-        ctl = sc.controller(name)
-        ref = simulate(sc.system, ctl, sc.options, engine="python")
-        assert "near-singular" in ref.stop_reason
-        for engine in ("generated", "compiled"):
-            fast = simulate(sc.system, ctl, sc.options, engine=engine)
-            assert fast.stop_reason == ref.stop_reason, engine
-            assert _max_diff(fast, ref) < 1e-9
+    options = replace(sc.options, duration_s=1.2)
+    ctl = sc.controller("proposed")
+    ref = simulate(sc.system, ctl, options, engine="python")
+    assert "near-singular" in ref.stop_reason and ref.metadata["stop_code"] == "NEAR_SINGULAR"
+    fast = simulate(sc.system, ctl, options, engine=engine)
+    assert fast.stop_reason == ref.stop_reason
+    assert _max_diff(fast, ref) < 1e-9
 
 
+@needs_numba
 @pytest.mark.parametrize("scenario", ["device3d", "redundant"])
-def test_generated_law_and_reference_agree_on_urdf_scenarios(scenario):
-    pytest.importorskip("pinocchio", reason="needs the URDF robots")
+def test_generated_and_reference_agree_on_urdf_scenarios(scenario):
+    pytest.importorskip("pinocchio", reason="the reference run uses the Pinocchio model")
     sc = load_scenario(scenario)
-    options = replace(sc.options, duration_s=0.6)
+    options = replace(sc.options, duration_s=0.3)
     for name in sc.run:
         ctl = sc.controller(name)
-        fast = simulate(sc.system, ctl, options)              # auto: the law is generated
+        fast = simulate(sc.system, ctl, options)              # auto: generated, through the chain model
         ref = simulate(sc.system, ctl, options, engine="python")
-        assert fast.metadata["engine"] == "generated-law"
+        assert fast.metadata["engine"] == "generated"
         assert fast.completed and ref.completed
         assert _max_diff(fast, ref) < 1e-10, (scenario, name, _max_diff(fast, ref))
 
 
-def test_compiled_engine_refuses_what_it_cannot_run():
+@pytest.mark.parametrize("engine", FAST)
+def test_model_mismatch_runs_on_every_engine(paper, engine):
+    """A controller whose robot models differ from the plant's (here: 20 % heavier arms) on the kernels."""
+    from bilateral.models.robots import Planar2Link
+    m, s = paper.system.master, paper.system.slave
+    heavy_m = Planar2Link(tuple(1.2 * v for v in m.masses_kg), m.lengths_m, m.gravity_m_s2)
+    heavy_s = Planar2Link(tuple(1.2 * v for v in s.masses_kg), s.lengths_m, s.gravity_m_s2)
+    ctl = replace(paper.controller("proposed"), master=heavy_m, slave=heavy_s)
+    options = SimulationOptions(duration_s=1.0, mode="sampled")
+    ref = simulate(paper.system, ctl, options, engine="python")
+    fast = simulate(paper.system, ctl, options, engine=engine)
+    assert fast.metadata["engine"] == engine
+    assert _max_diff(fast, ref) < 1e-10
+    exact = simulate(paper.system, paper.controller("proposed"), options, engine="python")
+    assert _max_diff(ref, exact) > 1e-4        # the mismatch is really there
+
+
+@pytest.mark.parametrize("engine", FAST)
+def test_nonsmooth_operations_and_external_inputs_on_every_engine(paper, engine):
+    """Saturation, dead zone, quantisation, sign, abs and select in a law, fed by a per-row external input."""
+    from nonsmooth_controller import nonsmooth_controller
+    ctl = nonsmooth_controller(paper)
+    options = SimulationOptions(duration_s=1.0, mode="sampled")
+    rng = np.random.default_rng(7)
+    E = rng.normal(0.0, 2.0, (options.row_count, 2))
+    ref = simulate(paper.system, ctl, options, engine="python", external_inputs=E)
+    fast = simulate(paper.system, ctl, options, engine=engine, external_inputs=E)
+    assert fast.stop_reason == ref.stop_reason        # the saturated arms end near a singular pose
+    assert ref.t.size > 100 and _max_diff(fast, ref) < 1e-10
+    # the input reaches the law: another draw changes the run
+    other = simulate(paper.system, ctl, options, engine=engine, external_inputs=rng.normal(0.0, 2.0, E.shape))
+    assert _max_diff(other, fast) > 1e-6
+    # and every branch of every operation was taken somewhere in the run
+    flags = ref["branches"]
+    assert flags.min(axis=0).tolist() == [0.0] * flags.shape[1] and flags.max(axis=0).tolist() == [1.0] * flags.shape[1]
+
+
+def test_named_engines_never_fall_back():
     pytest.importorskip("pinocchio", reason="needs a URDF robot")
     sc = load_scenario("redundant")
-    with pytest.raises(ValueError, match="a robot has no compiled model"):
-        simulate(sc.system, sc.controller("proposed"), sc.options, engine="compiled")
+    ctl = sc.controller("proposed")
+
+    class Opaque:                       # a controller with no registered law
+        name, master, slave = "opaque", ctl.master, ctl.slave
+        signal_names, signal_sizes, state_size = ctl.signal_names, ctl.signal_sizes, ctl.state_size
+        init, evaluate = ctl.init, ctl.evaluate
+    with pytest.raises(EngineError, match="has no registered law"):
+        simulate(sc.system, Opaque(), sc.options, engine="casadi")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(sc.system, Opaque(), replace(sc.options, duration_s=0.01))
+    assert res.metadata["engine"] == "python" and "no registered law" in res.metadata["engine_reason"]
+    assert [w.category for w in caught] == [EngineWarning]
+    with pytest.raises(EngineError, match="must be one of"):
+        simulate(sc.system, ctl, sc.options, engine="fastest")
 
 
-def test_generated_engine_falls_back_when_a_law_cannot_be_traced(paper, monkeypatch):
-    def refuse(*args, **kwargs):
-        raise codegen.TracingError("a traced function branches on or compares a traced value")
-    monkeypatch.setattr(codegen, "load_module", refuse)
-    options = SimulationOptions(duration_s=0.5)
-    ctl = paper.controller("proposed")
-    res = simulate(paper.system, ctl, options)
-    assert res.metadata["engine"] == "compiled"
-    assert _max_diff(res, simulate(paper.system, ctl, options, engine="python")) < 1e-10
-
-
-def test_generated_modules_live_in_the_user_cache(paper):
-    from bilateral.simulate import build_plant, compiled_models
-    ctl = paper.controller("proposed")
-    pl = build_plant(paper.system, SimulationOptions(), compiled_models(paper.system))
-    mod = codegen.load_module(ctl.params, pl, ctl.state_size)
-    path = codegen.generated_dir().resolve()
-    assert path in type(path)(mod.__file__).resolve().parents
-    package = type(path)(codegen.__file__).resolve().parent
-    assert package not in path.parents and path != package
-
-
-def test_generated_engine_by_name_generates_urdf_robots_through_their_chain_model():
-    """engine="generated" on a URDF pair: whole-run kernels from robots/chain.py, equal to the Pinocchio reference."""
-    pytest.importorskip("pinocchio", reason="the reference run uses the Pinocchio model")
-    from bilateral.scenario import parse_scenario, read_scenario_data
-    data, source = read_scenario_data("paper")
-    for side in ("master", "slave"):
-        t = data[side]
-        for key in ("masses_kg", "lengths_m"):
-            t.pop(key)
-        t.update(model="urdf", urdf=f"planar2link_{side}", task_axes="xy", gravity_m_s2=[0.0, -9.81, 0.0])
-    sc = parse_scenario(data, source)
-    options = replace(sc.options, duration_s=2.5)
-    ctl = sc.controller("baseline")
-    fast = simulate(sc.system, ctl, options, engine="generated")
-    ref = simulate(sc.system, ctl, options, engine="python")
-    assert fast.metadata["engine"] == "generated" and simulate(sc.system, ctl, replace(options, duration_s=0.01)
-                                                                ).metadata["engine"] == "generated-law"
-    assert _max_diff(fast, ref) < 1e-10, _max_diff(fast, ref)
-
-
-def test_borrowed_views_read_the_same_data_and_are_never_returned(paper):
-    """The generated loop runs on views without reference counts; what it returns must own its data."""
-    from numba import njit
-
-    from bilateral._borrow import borrowed
-    from bilateral.simulate import build_plant, loop_options, loop_work, measure, signal_layout
-
-    @njit
-    def total(a):
-        b = borrowed(a)
-        b[0] = 5.0                        # the same memory
-        return b.sum()
-
-    a = np.arange(4.0)
-    assert total(a) == 11.0 and a[0] == 5.0
-
-    # a whole generated run from row 0 to 10; the state it returns is not a view of `work`
-    ctl = paper.controller("proposed")
-    options = replace(paper.options, integrator="dopri5")
-    pl = build_plant(paper.system, options)
-    y = np.concatenate([paper.system.q_m0, paper.system.qd_m0, paper.system.q_s0, paper.system.qd_s0])
-    tm, ts, meas = measure(pl, 0.0, 0.0, y)
-    y = np.concatenate([y, ctl.init(meas, tm, ts)])
-    from bilateral.simulate import _compiled_loop, _engine_for
-    used, models = _engine_for(paper.system, ctl, "generated")
-    used, run, lp, lpl = _compiled_loop(used, paper.system, ctl, models, pl)
-    assert used == "generated"
-    width = sum(signal_layout(paper.system, ctl).values())
-    T, D, info = np.zeros(11), np.zeros((11, width)), np.zeros(7)
-    work = loop_work(lpl, y.size, width)
-    work[2] = 1e-3
-    work[3 + y.size:3 + 2 * y.size] = y
-    y10 = run(lp, lpl, loop_options(replace(options, duration_s=0.01)), y, 0, 11, T, D, info, work)
-    assert info[0] == 0 and info[6] == 11
-    before = y10.copy()
-    work[:] = np.nan
-    assert not np.shares_memory(y10, work) and np.array_equal(y10, before)
+def test_kernels_are_cached_by_their_code_outside_the_package(paper, tmp_path, monkeypatch):
+    pytest.importorskip("numba")
+    from bilateral.sim import cache, kernels
+    monkeypatch.setenv("BILATERAL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(kernels, "_LOADED", {})
+    lines = []
+    options = SimulationOptions(duration_s=0.1)
+    simulate(paper.system, paper.controller("baseline"), options, engine="generated", notify=lines.append)
+    assert any("compiling the baseline kernels" in m for m in lines)
+    libs = cache.libraries()
+    assert len(libs) == 1 and tmp_path in libs[0].parents
+    # a new process (here: a cleared memory) finds the library through the index, and compiles nothing
+    monkeypatch.setattr(kernels, "_LOADED", {})
+    lines.clear()
+    simulate(paper.system, paper.controller("baseline"), options, engine="generated", notify=lines.append)
+    assert not any("compil" in m for m in lines) and cache.libraries() == libs
+    assert cache.info()["kernel_libraries"] == 1
+    # bounded: past the limit the least recently used library goes
+    assert cache.evict(limit=0) == libs and cache.libraries() == []
+    assert cache.clear() >= 1 and not tmp_path.joinpath("kernels").exists()

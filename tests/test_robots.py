@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bilateral.robots import Planar2Link, Robot
+from bilateral.models.robots import Planar2Link, Robot
 
 from helpers import christoffel_vector, fd_directional, fd_jacobian, random_state, rk4_step
 

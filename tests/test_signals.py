@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from bilateral.signals import Piecewise
+from bilateral.models.signals import Piecewise
 
 
 def paper_disturbance():

@@ -5,9 +5,10 @@ import copy
 import numpy as np
 import pytest
 
-from bilateral.result import Result
-from bilateral.scenario import load_scenario, parse_scenario, read_scenario_data
-from bilateral.simulate import SimulationOptions, simulate
+from bilateral.sim.result import Result
+from bilateral.studies.scenario import load_scenario, parse_scenario, read_scenario_data
+from bilateral.sim.engine import simulate
+from bilateral.sim.options import SimulationOptions
 
 
 def scenario_with(**overrides):
@@ -85,7 +86,7 @@ def test_integration_is_fourth_order_and_lands_on_switching_times():
 
 
 def test_sampled_mode_holds_torques_and_steps_the_observer_with_forward_euler(paper):
-    from bilateral.controllers.ndob import ndob_derivative
+    from bilateral.control.ndob import ndob_derivative
     ctl = paper.controller("proposed")
     rate = 500.0
     res = simulate(paper.system, ctl, SimulationOptions(mode="sampled", rate_hz=rate, duration_s=3.0))
@@ -177,7 +178,7 @@ def test_dopri5_reaches_the_core_accuracy_and_agrees_with_rk4(paper):
     """Adaptive Dormand-Prince: tightening its tolerances tenfold changes x by < 1e-7 m, and it matches RK4."""
     from dataclasses import replace
 
-    from bilateral.simulate import simulate
+    from bilateral.sim.engine import simulate
     for name in ("proposed", "wdob"):
         ctl = paper.controller(name)
         rk4 = simulate(paper.system, ctl, paper.options)
@@ -194,7 +195,7 @@ def test_dopri5_reference_and_fast_engines_agree(paper):
     pytest.importorskip("numba", reason='the fast engines need the optional extra: pip install "bilateral[fast]"')
     from dataclasses import replace
 
-    from bilateral.simulate import simulate
+    from bilateral.sim.engine import simulate
     opts = replace(paper.options, duration_s=2.5, integrator="dopri5", max_step_s=0.05)
     ctl = paper.controller("proposed")
     fast, ref = simulate(paper.system, ctl, opts), simulate(paper.system, ctl, opts, engine="python")
@@ -206,7 +207,7 @@ def test_dopri5_lands_on_switching_times(paper):
     """A step never crosses a switching time: the row at t = 2 s sees the disturbance-free piece."""
     from dataclasses import replace
 
-    from bilateral.simulate import simulate
+    from bilateral.sim.engine import simulate
     opts = replace(paper.options, duration_s=3.0, integrator="dopri5", max_step_s=0.5, rtol=1e-5, atol=1e-7)
     res = simulate(paper.system, paper.controller("proposed"), opts)
     i2 = int(np.argmin(np.abs(res.t - 2.0)))
@@ -219,19 +220,20 @@ def test_dopri5_lands_on_switching_times(paper):
 
 def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
     """record_row's buffer (what the loop reads) is row, ċ, τ_m, τ_s, J_m, J_s of row_values, at a random state."""
-    from bilateral.simulate import _reference_params, build_plant, loop_work, record_row, row_values, signal_layout
+    from bilateral.sim.engine import reference_params, build_plant, signal_layout
+    from bilateral.sim.loop import loop_work, record_row, row_values
 
     rng = np.random.default_rng(3)
     ctl = paper.controller("proposed")
     pl = build_plant(paper.system, paper.options)
-    lp = _reference_params(paper.system, ctl)
+    lp = reference_params(paper.system, ctl)
     y = np.concatenate([paper.system.q_m0, paper.system.qd_m0, paper.system.q_s0, paper.system.qd_s0,
                         np.zeros(ctl.state_size)]) + 0.1 * rng.standard_normal(8 + ctl.state_size)
     width = sum(signal_layout(paper.system, ctl).values())
     work = loop_work(pl, y.size, width)
     buf = work[3 + 10 * y.size:]
-    record_row(lp, pl, 2.5, y, buf)
-    parts = row_values(lp, pl, 2.5, 2.5, y)
+    record_row(lp, pl, 2.5, y, np.zeros(0), buf)
+    parts = row_values(lp, pl, 2.5, 2.5, y, np.zeros(0))
     assert parts[0].size == width - 2                   # the two singular values are appended by the loop
     expected = np.concatenate([p.ravel() for p in parts])
     assert buf.size == expected.size and np.array_equal(buf, expected)

@@ -7,13 +7,13 @@ from importlib import resources
 
 import pytest
 
-from bilateral.sweep import SweepError, SweepSpec, parse_set, parse_vary, run_sweep
+from bilateral.studies.sweep import SweepError, SweepSpec, parse_set, parse_vary, run_sweep
 
 
 @pytest.fixture
 def short(tmp_path):
     """The paper scenario cut to 0.4 s with one phase."""
-    src = resources.files("bilateral").joinpath("scenarios", "paper.toml").read_text()
+    src = resources.files("bilateral.studies").joinpath("scenarios", "paper.toml").read_text()
     text = src.replace("duration_s = 6.0", "duration_s = 0.4").split("[[phases]]")[0]
     text += '[[phases]]\nname = "all"\nstart_s = 0.0\nend_s = 0.4\n'
     p = tmp_path / "short.toml"

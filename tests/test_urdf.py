@@ -8,12 +8,13 @@ import pytest
 
 pin = pytest.importorskip("pinocchio", reason='URDF robots need the optional extra: pip install "bilateral[pinocchio]"')
 
-from bilateral.claims import closed_loop_deviation, ndob_deviation  # noqa: E402
-from bilateral.controllers.nfl import task_acceleration_torque, task_force_torque  # noqa: E402
-from bilateral.robots import Planar2Link, Robot  # noqa: E402
-from bilateral.robots.urdf import URDFRobot, shipped_models  # noqa: E402
-from bilateral.scenario import load_scenario  # noqa: E402
-from bilateral.simulate import SimulationOptions, simulate  # noqa: E402
+from bilateral.studies.claims import closed_loop_deviation, ndob_deviation  # noqa: E402
+from bilateral.control.nfl import task_acceleration_torque, task_force_torque  # noqa: E402
+from bilateral.models.robots import Planar2Link, Robot  # noqa: E402
+from bilateral.models.robots.urdf import URDFRobot, shipped_models  # noqa: E402
+from bilateral.studies.scenario import load_scenario  # noqa: E402
+from bilateral.sim.engine import simulate  # noqa: E402
+from bilateral.sim.options import SimulationOptions  # noqa: E402
 
 from helpers import christoffel_vector, fd_directional, fd_jacobian, rk4_step  # noqa: E402
 
@@ -89,7 +90,7 @@ def test_free_urdf_robot_conserves_energy(urdf_robot, rng):
 
 
 def test_redundant_torque_map_gives_the_task_acceleration_exactly(rng):
-    from bilateral.controllers.base import NullSpacePosture
+    from bilateral.control.base import NullSpacePosture
     rob = URDFRobot("arm7", "ee", "xyz")
     posture = NullSpacePosture(25.0, 10.0, np.zeros(7))
     for _ in range(20):
@@ -152,9 +153,9 @@ def test_all_four_controllers_run_on_the_redundant_pair():
 
 
 def test_heterogeneous_pair_of_different_dimension_is_refused_when_task_spaces_differ():
-    from bilateral.interaction import Contact
-    from bilateral.signals import Piecewise
-    from bilateral.system import TeleoperationSystem
+    from bilateral.models.interaction import Contact
+    from bilateral.models.signals import Piecewise
+    from bilateral.models.system import TeleoperationSystem
     m, s = Planar2Link(), URDFRobot("device3_slave", "ee", "xyz")
     c = Contact(10.0, 100.0, Piecewise.constant([0.0, 0.0]))
     with pytest.raises(ValueError, match="task spaces differ"):
@@ -165,14 +166,14 @@ def test_heterogeneous_pair_of_different_dimension_is_refused_when_task_spaces_d
 def test_missing_pinocchio_is_a_one_line_scenario_error(monkeypatch):
     import sys
 
-    from bilateral.scenario import ScenarioError
+    from bilateral.studies.scenario import ScenarioError
     monkeypatch.setitem(sys.modules, "pinocchio", None)
     with pytest.raises(ScenarioError, match=r'pip install "bilateral\[pinocchio\]"'):
         load_scenario("device3d")
 
 
 def test_bad_urdf_inputs_name_the_problem(tmp_path):
-    from bilateral.scenario import ScenarioError
+    from bilateral.studies.scenario import ScenarioError
     with pytest.raises(ScenarioError, match="slave.urdf: no URDF file 'nothere.urdf'"):
         load_scenario("redundant", {"slave.urdf": "nothere.urdf"})
     with pytest.raises(ScenarioError, match="no frame 'tool'"):

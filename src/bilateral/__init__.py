@@ -7,13 +7,14 @@ systems with disturbances" and its three peers (baseline NFL, WDOB, MDOB).
 
 __version__ = "0.1.0"
 
-from .controllers import CONTROLLERS, build_controller  # noqa: E402
-from .interaction import Contact  # noqa: E402
-from .result import Result  # noqa: E402
-from .robots import Planar2Link  # noqa: E402
-from .signals import Piecewise  # noqa: E402
-from .simulate import SimulationOptions, simulate  # noqa: E402
-from .system import TeleoperationSystem  # noqa: E402
+from bilateral.control import CONTROLLERS, build_controller  # noqa: E402
+from bilateral.models.interaction import Contact  # noqa: E402
+from bilateral.sim.result import Result  # noqa: E402
+from bilateral.models.robots import Planar2Link  # noqa: E402
+from bilateral.models.signals import Piecewise  # noqa: E402
+from bilateral.sim.engine import simulate  # noqa: E402
+from bilateral.sim.options import SimulationOptions  # noqa: E402
+from bilateral.models.system import TeleoperationSystem  # noqa: E402
 
 __all__ = ["__version__", "CONTROLLERS", "build_controller", "Contact", "Result", "Planar2Link", "Piecewise",
            "SimulationOptions", "simulate", "TeleoperationSystem"]

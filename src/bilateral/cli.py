@@ -7,10 +7,11 @@ import sys
 import time
 from pathlib import Path
 
-from . import __version__
-from .controllers import CONTROLLERS
-from .scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
-from .simulate import ENGINES, MODES, EngineError
+from bilateral import __version__
+from bilateral.control import CONTROLLERS
+from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
+from bilateral.sim.engine import ENGINES, EngineError
+from bilateral.sim.options import MODES
 
 
 def _positive(text):
@@ -36,14 +37,17 @@ def _parser():
 
     def engine(sp):
         sp.add_argument("--engine", choices=ENGINES, default="auto",
-                        help="simulation engine (default auto; 'generated' also generates URDF robots: "
-                             "much faster runs after minutes of compilation per controller, once)")
+                        help="simulation engine (default auto: generated where a C compiler and the fast "
+                             "extra are there, else casadi, else python; a named engine never falls back)")
 
     rp = sub.add_parser("reproduce", help="run the paper's study with all four controllers and check its claims")
     rp.add_argument("--out", default="results", help="output directory (default: results)")
     rp.add_argument("--anchor", choices=("initial", "origin"),
                     help="spring anchor of eq. (3) for operator and environment (NOTES item 1)")
     common(rp)
+
+    cp = sub.add_parser("cache", help="show or empty the kernel cache")
+    cp.add_argument("action", choices=("info", "clear"))
 
     run = sub.add_parser("run", help="run any scenario file")
     run.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
@@ -88,7 +92,7 @@ def _overrides(args):
 
 
 def _report(study, out, claims):
-    from .study import format_metrics_table
+    from bilateral.studies.study import format_metrics_table
     sc = study.scenario
     opt = sc.options
     mode = f"sampled at {opt.rate_hz:g} Hz" if opt.mode == "sampled" else f"continuous (RK4, step ≤ {opt.max_step_s:g} s)"
@@ -107,9 +111,9 @@ def _report(study, out, claims):
 
 
 def _sweep(args) -> int:
-    from .scenario import load_scenario
-    from .study import Progress
-    from .sweep import SweepError, SweepSpec, parse_set, parse_vary, run_sweep
+    from bilateral.studies.scenario import load_scenario
+    from bilateral.studies.study import Progress
+    from bilateral.studies.sweep import SweepError, SweepSpec, parse_set, parse_vary, run_sweep
     t0 = time.perf_counter()
     try:
         sc = load_scenario(args.scenario)
@@ -154,6 +158,8 @@ def _sweep(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    import warnings
+    warnings.showwarning = _one_line_warning       # a fallback of the engine is one line, not a traceback
     try:
         if args.command == "scenarios":
             if args.name:
@@ -165,7 +171,9 @@ def main(argv=None) -> int:
             return 0
         if args.command == "sweep":
             return _sweep(args)
-        from .study import run_study
+        if args.command == "cache":
+            return _cache(args.action)
+        from bilateral.studies.study import run_study
         t0 = time.perf_counter()
         if args.command == "reproduce":
             scenario = load_scenario("paper", _overrides(args))
@@ -188,6 +196,23 @@ def main(argv=None) -> int:
     except OSError as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
+
+
+def _cache(action: str) -> int:
+    from bilateral.sim import cache
+    if action == "clear":
+        print(f"removed {cache.clear()} files from {cache.root()}")
+        return 0
+    i = cache.info()
+    print(f"cache: {i['path']}")
+    print(f"kernel libraries: {i['kernel_libraries']}, {i['kernel_bytes'] / 1e6:.1f} MB "
+          f"(bound {i['max_bytes'] / 1e6:.0f} MB, BILATERAL_CACHE_MAX_MB; least recently used evicted past it)")
+    print(f"compiled loop: {i['loop_files']} files, {i['loop_bytes'] / 1e6:.1f} MB")
+    return 0
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"bilateral: warning: {message}", file=sys.stderr if file is None else file)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,140 @@
+"""Modal-space-DOB composite bilateral controller (peer method): (13), (19), (20), ``τ = Jᵀ f``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from bilateral.models.ops import mv
+from bilateral.models.robots.base import Robot
+from bilateral.control.base import BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
+from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia, to_modal
+from bilateral.control.nfl import task_force_torque, tracking_errors
+
+
+def initial_modal_inertia_diagonals(system):
+    """Default nominal masses of the MDOB (NOTES item 2).
+
+    The diagonals of the modal blocks m̄_11, m̄_22 of (17) at the initial poses.
+    """
+    tm = system.master.terms(system.q_m0, np.zeros(system.master.n))
+    ts = system.slave.terms(system.q_s0, np.zeros(system.slave.n))
+    m11, _, _, m22 = modal_inertia_blocks(system.alpha, system.beta, task_space_inertia(tm), task_space_inertia(ts))
+    return np.diag(m11).copy(), np.diag(m22).copy()
+
+
+def mdob_modal_forces(gains: FeedbackGains, b_h, m_Xn, m_Fn, e_P, ed_P, e_F, fd_hat_X, fd_hat_F):
+    """Modal forces of the MDOB law, eq. (20) with C_P, C_F of eq. (13).
+
+    ``v_X = m̄_Xn C_P(s) x̃_X + f̂_dX``, ``v_F = m̄_Fn B_h⁻¹ K_F f̃_F + f̂_dF``;
+    then ``[f_m; f_s] = J_t⁻¹ [v_X; v_F]``.
+    """
+    v_X = m_Xn * (-gains.k_PP * e_P - gains.k_PD * ed_P) + fd_hat_X
+    v_F = m_Fn * (gains.k_F * e_F) / b_h + fd_hat_F
+    return v_X, v_F
+
+
+class MDOBParams(NamedTuple):
+    """Per-tick parameters of the MDOB law."""
+
+    model: BilateralModel
+    gains: FeedbackGains
+    g: np.ndarray        #: ḡ_1 … ḡ_2r of (19)
+    m_n: np.ndarray      #: diag[m̄_Xn, m̄_Fn] of (19), as a vector
+    r: int
+    posture_master: object
+    posture_slave: object
+
+
+def mdob_law(p: MDOBParams, state, meas, tm, ts):
+    """The MDOB composite controller at one instant: (13), (19), (20), ``τ = Jᵀ f``.
+
+    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dX, f̂_dF]`` (flat).
+    """
+    model, r = p.model, p.r
+    xd_X, xd_F = to_modal(model.alpha, model.beta, mv(tm.J, meas.qd_m), mv(ts.J, meas.qd_s))
+    xd_tilde = np.concatenate((xd_X, xd_F))
+    fd_hat = ldob_estimate(state, p.g, p.m_n, xd_tilde)
+    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+    v_X, v_F = mdob_modal_forces(p.gains, model.b_h, p.m_n[:r], p.m_n[r:], e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
+    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
+    state_dot = ldob_derivative(state, p.g, p.m_n, xd_tilde, np.concatenate((v_X, v_F)))
+    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
+    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
+    return tau_m, tau_s, state_dot, fd_hat
+
+
+@dataclass(frozen=True)
+class MDOBComposite:
+    """MDOB-based composite bilateral controller.
+
+    State: the modal LDOB filter states ``w (2r)`` of (19), X channel first.
+
+    Parameters
+    ----------
+    nominal_masses_X, nominal_masses_F : diagonals of m̄_Xn, m̄_Fn in (18), kg.
+        :meth:`from_system` defaults them to the diagonals of m̄_11, m̄_22 at the
+        initial poses (NOTES item 2).
+    observer_gains : ḡ_1 … ḡ_2r of (19) (Table 2: 100); a scalar is broadcast.
+    initial_estimate : [f̂_dX(0); f̂_dF(0)], N (default 0).
+    """
+
+    master: Robot
+    slave: Robot
+    model: BilateralModel
+    nominal_masses_X: object
+    nominal_masses_F: object
+    gains: FeedbackGains = FeedbackGains()
+    observer_gains: object = 100.0
+    initial_estimate: object = 0.0
+    posture_master: object = None
+    posture_slave: object = None
+    name: str = "mdob"
+    signal_names: tuple = ("f_hat_X", "f_hat_F")
+
+    def __post_init__(self):
+        self.gains.check()
+        r = self.master.r
+        object.__setattr__(self, "nominal_masses_X", positive_vector("nominal_masses_X", self.nominal_masses_X, r))
+        object.__setattr__(self, "nominal_masses_F", positive_vector("nominal_masses_F", self.nominal_masses_F, r))
+        object.__setattr__(self, "observer_gains", positive_vector("observer_gains", self.observer_gains, 2 * r))
+        object.__setattr__(self, "initial_estimate",
+                           np.broadcast_to(np.asarray(self.initial_estimate, float), (2 * r,)).copy())
+
+    @classmethod
+    def from_system(cls, system, nominal_masses_X="initial", nominal_masses_F="initial", **kw):
+        if isinstance(nominal_masses_X, str) or isinstance(nominal_masses_F, str):
+            dX, dF = initial_modal_inertia_diagonals(system)
+            nominal_masses_X = dX if isinstance(nominal_masses_X, str) else nominal_masses_X
+            nominal_masses_F = dF if isinstance(nominal_masses_F, str) else nominal_masses_F
+        return cls(system.master, system.slave, BilateralModel.of(system), nominal_masses_X, nominal_masses_F, **kw)
+
+    @property
+    def state_size(self) -> int:
+        return 2 * self.master.r
+
+    @property
+    def signal_sizes(self) -> tuple:
+        return (self.master.r, self.master.r)
+
+    @property
+    def nominal_masses(self):
+        """m̄_n = diag[m̄_Xn, m̄_Fn] of (19), as a vector."""
+        return np.concatenate([self.nominal_masses_X, self.nominal_masses_F])
+
+    law = staticmethod(mdob_law)
+
+    @property
+    def params(self) -> MDOBParams:
+        return MDOBParams(self.model, self.gains, self.observer_gains, self.nominal_masses, self.master.r,
+                          self.posture_master, self.posture_slave)
+
+    def init(self, meas, tm, ts):
+        xd = np.concatenate(to_modal(self.model.alpha, self.model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s))
+        return ldob_init(self.observer_gains, self.nominal_masses, xd, self.initial_estimate)
+
+    def evaluate(self, state, meas, tm, ts):
+        return mdob_law(self.params, state, meas, tm, ts)

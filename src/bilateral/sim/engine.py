@@ -1,0 +1,344 @@
+"""``simulate``: one run of a controller on a system, on the engine that suits it.
+
+Engines (``simulate(..., engine=...)``; ``result.metadata["engine"]`` says which
+ran and ``metadata["engine_reason"]`` why):
+
+``generated``
+    kernels traced from the equation functions (:mod:`bilateral.sim.trace`),
+    written as C by CasADi and compiled by the system's C compiler, run by the
+    simulation loop compiled with numba (:mod:`bilateral.sim.native`). Needs the
+    ``fast`` extra (casadi, numba) and a C compiler. The fastest; the first run
+    of a structure compiles its kernels (about 1 s for the paper's arms, 10-20 s
+    for a 3-DOF URDF pair), the loop compiles once per version of the package.
+``casadi``
+    the same kernels on CasADi's virtual machine, run by the loop as plain
+    Python: no compiler needed, nothing to wait for.
+``python``
+    the reference path: the loop and the equation functions as written, numpy.
+``auto``
+    ``generated`` where it can run, else ``casadi``, else ``python``; every
+    step down prints one warning line with the reason. An engine named
+    explicitly never falls back: it raises :class:`EngineError` instead.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+
+from bilateral import __version__
+from bilateral.control import LAWS
+from bilateral.models.system import TeleoperationSystem
+from bilateral.sim import loop
+from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure
+from bilateral.sim.options import SimulationOptions, StopCode, stop_message
+from bilateral.sim.result import Result
+
+ENGINES = ("auto", "generated", "casadi", "python")
+
+
+class EngineError(ValueError):
+    """An engine asked for by name cannot run this system; the message says why."""
+
+
+class EngineWarning(UserWarning):
+    """``engine="auto"`` could not use the fastest engine; the message says why and which ran instead."""
+
+
+# -- building the loop's inputs --------------------------------------------------------
+
+def signal_layout(system, controller) -> dict:
+    """Row layout of ``run_rows``: signal name → number of columns, in order."""
+    m, s = system.master, system.slave
+    sizes = {"q_m": m.n, "qd_m": m.n, "q_s": s.n, "qd_s": s.n, "x_m": m.r, "x_s": s.r, "f_h": m.r,
+             "f_e": s.r, "tau_m": m.n, "tau_s": s.n, "e_P": m.r, "e_F": m.r, "d_m": m.n, "d_s": s.n}
+    sizes.update(zip(controller.signal_names, controller.signal_sizes))
+    sizes.update(sv_min_m=1, sv_min_s=1)      # appended by run_rows after row_values
+    return sizes
+
+
+def _own_models(system, controller):
+    """The controller's robot models where they are not the plant's (model mismatch), else None."""
+    cm = getattr(controller, "master", system.master)
+    cs = getattr(controller, "slave", system.slave)
+    return (None if cm is system.master else cm), (None if cs is system.slave else cs)
+
+
+def build_plant(system: TeleoperationSystem, options: SimulationOptions, controller=None, *,
+                traceable: bool = False) -> Plant:
+    """The plant tuple of the loop: robot objects (reference path) or their traceable models (kernels)."""
+    m, s = system.master, system.slave
+    op, env = system.operator, system.environment
+    breaks = np.array([b for b in system.breakpoints if 0 < b < options.duration_s], dtype=float)
+    ctl_m, ctl_s = _own_models(system, controller) if controller is not None else (None, None)
+    if traceable:
+        m, s = _traceable(m, "master"), _traceable(s, "slave")
+        ctl_m = None if ctl_m is None else _traceable(ctl_m, "the controller's master")
+        ctl_s = None if ctl_s is None else _traceable(ctl_s, "the controller's slave")
+    return Plant(m, s, system.master.n, system.slave.n, system.master.r, op.damping_Ns_m, op.stiffness_N_m,
+                 system.anchor_h, env.damping_Ns_m, env.stiffness_N_m, system.anchor_e, system.sigma, system.alpha,
+                 system.beta, op.exogenous_force.arrays, env.exogenous_force.arrays,
+                 system.disturbance_master.arrays, system.disturbance_slave.arrays, breaks,
+                 options.exogenous_force_rate == "analytic", ctl_m, ctl_s)
+
+
+class _NotTraceable(Exception):
+    pass
+
+
+def _traceable(robot, side):
+    fn = getattr(robot, "traceable_model", None)
+    if fn is None:
+        raise _NotTraceable(f"{side} robot ({type(robot).__name__}) has no traceable model")
+    return fn()
+
+
+def loop_options(options: SimulationOptions) -> LoopOptions:
+    return LoopOptions(options.mode == "sampled", float(options.row_rate), options.row_count,
+                       float(options.max_step_s), float(options.min_singular_value),
+                       float(options.max_joint_speed_rad_s),
+                       options.mode != "sampled" and options.integrator == "dopri5",
+                       float(options.rtol), float(options.atol), float(options.duration_s))
+
+
+def reference_params(system, controller):
+    """What ``call_law`` takes for ``controller`` on the reference path: its parameters, or an adapter."""
+    if type(getattr(controller, "params", None)) in LAWS:
+        return controller.params
+    return EvaluateAdapter(controller.evaluate)
+
+
+def loop_plant(pl: Plant, n_par: int) -> LoopPlant:
+    """The plant as the kernels' loop takes it (sizes, switching times, signal pieces; writable copies)."""
+    from bilateral.sim.kernels import SIGNALS, signal_tables
+    starts = tuple(np.array(getattr(pl, s)[0], dtype=float) for s in SIGNALS)
+    return LoopPlant(pl.n_m, pl.n_s, pl.r, np.array(pl.breaks, dtype=float), starts, signal_tables(pl), n_par)
+
+
+# -- choosing the engine ---------------------------------------------------------------------
+
+class EngineChoice(NamedTuple):
+    name: str
+    reason: str
+
+
+def _missing_for(engine: str) -> str | None:
+    """Why ``engine`` cannot run on this installation (None: it can)."""
+    if engine == "python":
+        return None
+    if importlib.util.find_spec("casadi") is None:
+        return 'CasADi is not installed (pip install "bilateral[fast]")'
+    if engine == "generated":
+        from bilateral.sim.kernels import c_compiler
+        if importlib.util.find_spec("numba") is None:
+            return 'numba is not installed (pip install "bilateral[fast]")'
+        if c_compiler() is None:
+            return "no C compiler found (set CC, or install gcc or clang)"
+    return None
+
+
+def _structural_obstacle(system, controller) -> str | None:
+    """Why the kernels cannot be traced for this system and controller (None: they can be tried)."""
+    if type(getattr(controller, "params", None)) not in LAWS:
+        return f"the controller {getattr(controller, 'name', type(controller).__name__)!r} has no registered law"
+    ctl_m, ctl_s = _own_models(system, controller)
+    for robot, side in ((system.master, "master"), (system.slave, "slave"), (ctl_m, "controller's master"),
+                        (ctl_s, "controller's slave")):
+        if robot is not None and not hasattr(robot, "traceable_model"):
+            return f"the {side} robot ({type(robot).__name__}) has no traceable model"
+    return None
+
+
+def choose_engine(system, controller, engine: str) -> EngineChoice:
+    """The engine to run and why (see the module docstring); raises :class:`EngineError` for a named one that cannot."""
+    if engine not in ENGINES:
+        raise EngineError(f"engine must be one of {', '.join(ENGINES)} (got {engine!r})")
+    if engine == "python":
+        return EngineChoice("python", "asked for")
+    obstacle = _structural_obstacle(system, controller)
+    if engine != "auto":
+        why = obstacle or _missing_for(engine)
+        if why:
+            raise EngineError(f"the {engine} engine cannot run this system: {why}")
+        return EngineChoice(engine, "asked for")
+    if obstacle:
+        return _fall_back("python", obstacle)
+    why = _missing_for("generated")
+    if why is None:
+        return EngineChoice("generated", "fastest available")
+    if _missing_for("casadi") is None:
+        return _fall_back("casadi", why)
+    return _fall_back("python", why)
+
+
+def _fall_back(name: str, why: str) -> EngineChoice:
+    warnings.warn(f"{why}: running on the {name} engine", EngineWarning, stacklevel=3)
+    return EngineChoice(name, why)
+
+
+# -- the kernel evaluators ----------------------------------------------------------------
+
+class VirtualMachineKernels:
+    """The kernels on CasADi's virtual machine, for the loop run as Python (the ``casadi`` engine)."""
+
+    def __init__(self, functions):
+        self.f = functions
+        self.cur = loop.piece_cursor()
+
+    def _call(self, name, *args):
+        return np.asarray(self.f[name](*args)).reshape(-1)
+
+    def row(self, lp, pl, t, y, e, out):
+        loop.select_pieces(self.cur, lp, pl, t)
+        out[:] = self._call("row", lp, e, t, y)
+
+    def step(self, lp, pl, t, tp, h, y, e, closed, tau_m, tau_s):
+        loop.select_pieces(self.cur, lp, pl, tp)
+        if closed:
+            return self._call("step_closed", lp, e, t, h, y)
+        return self._call("step_open", lp, e, t, h, y, tau_m, tau_s)
+
+    def derivative(self, lp, pl, t, tp, y, e):
+        loop.select_pieces(self.cur, lp, pl, tp)
+        return self._call("closed", lp, e, t, y)
+
+    def dopri5(self, lp, pl, t, tp, h, y, e, k1):
+        loop.select_pieces(self.cur, lp, pl, tp)
+        return self._call("dopri5", lp, e, t, h, y, k1)
+
+
+def _prepare_kernels(name, system, controller, options, state_size, n_ext, notify):
+    """``(run, ev, lp, pl)`` for the ``generated`` or ``casadi`` engine."""
+    from bilateral.sim import kernels
+    pl_t = build_plant(system, options, controller, traceable=True)
+    lp = controller.params
+    label = f"the {controller.name} kernels ({system.master.n}/{system.slave.n} DOF)"
+    ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, compiled=name == "generated", label=label, notify=notify)
+    th_par, _ = kernels.parameters_and_structure(lp, pl_t)
+    th = np.concatenate([th_par, np.zeros(ks.n_th - ks.n_par)])
+    lpl = loop_plant(pl_t, ks.n_par)
+    if name == "casadi":
+        ks = kernels.ensure_functions(ks, lp, pl_t, state_size, n_ext)
+        return loop.run_rows, VirtualMachineKernels(ks.functions), th, lpl
+    from bilateral.sim import native
+    a = ks.library.addresses
+    ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["dopri5"],
+                              np.zeros(max(ks.library.work, 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
+    if not native.loop_compiled() and notify:
+        notify("compiling the simulation loop (once per version of the package, about 10-20 s) ...")
+    return native.run_rows_marked, ev, th, lpl
+
+
+# -- the run ---------------------------------------------------------------------------------
+
+def simulate(system: TeleoperationSystem, controller, options: SimulationOptions = SimulationOptions(), *,
+             scenario: dict | None = None, progress=None, engine: str = "auto", external_inputs=None,
+             notify=None) -> Result:
+    """Simulate ``controller`` on ``system``; see :mod:`bilateral.sim.loop` for the two modes.
+
+    ``engine``: ``"auto"``, ``"generated"``, ``"casadi"`` or ``"python"`` (module
+    docstring). ``external_inputs``: an array (rows, k) whose row k the
+    controller sees as ``Measurement.ext`` at row k and until the next row
+    (noise samples, remote measurements, a device's readings); not with
+    ``integrator = "dopri5"``, whose steps span rows. ``progress``, if given, is
+    called with the completed fraction (0..1) now and then; ``notify`` with a
+    line of text when kernels or the loop are compiled (default: standard
+    error). A run that stops early returns a :class:`Result` whose
+    ``metadata["status"]`` is ``"stopped"`` and whose ``metadata["stop_reason"]``
+    says when and why.
+    """
+    from bilateral.sim.trace import TracingError
+    choice = choose_engine(system, controller, engine)
+    wall0 = time.perf_counter()
+    layout = signal_layout(system, controller)
+    width = sum(layout.values())
+    rows = options.row_count
+    E = _external_inputs(external_inputs, rows, options)
+    if notify is None:
+        from bilateral.sim.kernels import notify_stderr as notify
+    T = np.empty(rows)              # only the rows written (info[6]) are returned
+    D = np.empty((rows, width))
+    info = np.zeros(7)
+    y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
+    opt = loop_options(options)
+    status, reason, t_stop = "completed", None, None
+    used = choice
+    with np.errstate(all="ignore"):
+        try:
+            pl = build_plant(system, options, controller)
+            tm, ts, meas = measure(pl, 0.0, 0.0, y, E[0])
+            cm, cs = loop.controller_terms(pl, meas, tm, ts)
+            y = np.concatenate([y, np.asarray(controller.init(meas, cm, cs), dtype=float)])
+            run, ev, lp = loop.run_rows, None, reference_params(system, controller)
+            if choice.name != "python":
+                try:
+                    run, ev, lp, pl = _prepare_kernels(choice.name, system, controller, options, y.size - 2 * (
+                        system.master.n + system.slave.n), E.shape[1], notify)
+                except (TracingError, _NotTraceable) as err:
+                    if engine != "auto":
+                        raise EngineError(f"the {choice.name} engine cannot run this system: {err}") from None
+                    used = _fall_back("python", f"the kernels cannot be traced ({err})")
+                except Exception as err:     # a compiler failure: the reference path still runs
+                    from bilateral.sim.kernels import KernelError
+                    if not isinstance(err, KernelError) or engine != "auto":
+                        raise
+                    used = _fall_back("casadi" if choice.name == "generated" else "python", str(err))
+                    if used.name == "casadi":
+                        run, ev, lp, pl = _prepare_kernels("casadi", system, controller, options,
+                                                           y.size - 2 * (system.master.n + system.slave.n),
+                                                           E.shape[1], notify)
+            work = loop_work(pl, y.size, width)            # dopri5: no step yet, the state at t = 0
+            work[2] = min(options.max_step_s, 1.0 / options.row_rate)
+            work[3 + y.size:3 + 2 * y.size] = y
+            chunk = max(1, rows // 20) if progress is not None else rows
+            k = 0
+            while k < rows and info[0] == 0:
+                k1 = min(rows, k + chunk)
+                y = run(ev, lp, pl, opt, y, k, k1, T, D, E, info, work)
+                k = k1
+                if progress is not None:
+                    progress(k / rows)
+        except np.linalg.LinAlgError as err:
+            k_done = int(info[6])
+            t_now = T[k_done - 1] if k_done else 0.0
+            info[0] = float(StopCode.LINALG)
+            status, reason, t_stop = "stopped", f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now
+    code = int(info[0])
+    if code > 0:
+        t_stop = float(info[3])
+        msg = stop_message(code, int(info[1]), float(info[2]), options)
+        if options.mode != "sampled" and code in (StopCode.RUNAWAY, StopCode.NON_FINITE):
+            msg += f" (if the loop should be stable, a smaller max_step_s than {options.max_step_s:g} s may help)"
+        status, reason = "stopped", f"t = {t_stop:.4f} s: {msg}"
+    k_done = int(info[6])
+    signals, col = {}, 0
+    for name, size in layout.items():
+        signals[name] = D[:k_done, col:col + size]     # views of one fresh array: no copies
+        col += size
+    meta = {"controller": controller.name, "mode": options.mode, "status": status, "stop_reason": reason,
+            "stop_code": StopCode(code).name if code in StopCode._value2member_map_ else str(code),
+            "stop_time_s": t_stop, "max_step_s": options.max_step_s,
+            "rate_hz": options.rate_hz if options.mode == "sampled" else None,
+            "output_rate_hz": None if options.mode == "sampled" else options.output_rate_hz,
+            "options": vars(options).copy(),      # scalar fields: what asdict gives, 10x faster
+            "engine": used.name, "engine_reason": used.reason, "version": __version__,
+            "wall_time_s": time.perf_counter() - wall0}
+    return Result(T[:k_done], signals, scenario, meta)
+
+
+def _external_inputs(external_inputs, rows: int, options: SimulationOptions) -> np.ndarray:
+    if external_inputs is None:
+        return np.zeros((rows, 0))
+    E = np.ascontiguousarray(np.asarray(external_inputs, dtype=float))
+    if E.ndim != 2 or E.shape[0] != rows:
+        raise ValueError(f"external_inputs must have one row per output row: shape ({rows}, k) "
+                         f"(got {np.shape(external_inputs)})")
+    if E.shape[1] and options.mode != "sampled" and options.integrator == "dopri5":
+        raise ValueError("external_inputs need integrator = \"rk4\" or sampled mode (dopri5 steps span rows)")
+    if not np.all(np.isfinite(E)):
+        raise ValueError("external_inputs must be finite")
+    return E

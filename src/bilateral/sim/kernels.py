@@ -1,0 +1,379 @@
+"""Kernels of the simulation loop: traced with CasADi, compiled as C, cached.
+
+The loop (:func:`bilateral.sim.loop.run_rows`) needs five functions of the
+closed loop per controller and pair of robots; each is traced from the very
+function the reference path runs (:mod:`bilateral.sim.trace`):
+
+============ ============================== ===================================================
+kernel       traced from                    inputs → output
+============ ============================== ===================================================
+row          ``simulate.row_values``        th, e, t, y → row, ċ, τ_m, τ_s, J_m, J_s (flat)
+closed       ``simulate.derivative``        th, e, t, y → ẏ of the closed loop
+step_closed  ``simulate.rk4_step``          th, e, t, h, y → y(t + h), closed loop
+step_open    ``simulate.rk4_step``          th, e, t, h, y_plant, τ_m, τ_s → y_plant(t + h)
+dopri5       ``simulate.dopri5_step``       th, e, t, h, y, k1 → y(t + h), error, k2 … k7
+============ ============================== ===================================================
+
+``th`` holds the floats of the law's and the plant's parameters (walk order of
+:func:`bilateral.sim.trace.walk`) and then, per signal (f_h^r, f_e^r, d_m, d_s),
+the offset, amplitude, ω and φ of the piece that holds (``4 k`` slots, filled in
+by the loop). ``e`` is the row's external input vector (``Measurement.ext``).
+
+Every kernel has one C signature, CasADi's
+``int f(const double** arg, double** res, long long* iw, double* w, int mem)``:
+the compiled loop calls them by address (:mod:`bilateral.sim.native`). Without a C
+compiler the same ``casadi.Function`` objects run on CasADi's virtual machine.
+
+The C code of a structure is compiled once into the kernel cache
+(:mod:`bilateral.sim.cache`), named by the hash of the code itself.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from bilateral.sim import cache
+from bilateral.sim.trace import Traced, expression, flat, parameter_values, require_casadi, symbolic_copy, symbols
+
+KERNELS = ("row", "closed", "step_closed", "step_open", "dopri5")
+SIGNALS = ("fr_h", "fr_e", "d_m", "d_s")
+
+#: C compiler optimisation for kernels up to / above this many characters of C (large kernels compile
+#: several times faster at -O1 for a few per cent of speed)
+LARGE_KERNEL_CHARS = 400_000
+
+#: further compiler flags for the kernels (``$BILATERAL_CFLAGS``, split on spaces)
+EXTRA_CFLAGS = tuple(__import__("os").environ.get("BILATERAL_CFLAGS", "").split())
+
+
+class KernelError(RuntimeError):
+    """Kernels could not be built (no C compiler, a compiler error, ...); the message says why."""
+
+
+def c_compiler() -> str | None:
+    """The C compiler used for kernels: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH (None: none)."""
+    import os
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+# -- parameters and structure ------------------------------------------------------
+
+def _plant_without_signals(pl):
+    """The plant tuple without what ``th`` does not carry as parameters (signals, switching times)."""
+    return pl._replace(fr_h=None, fr_e=None, d_m=None, d_s=None, breaks=None)
+
+
+def signal_sizes(pl) -> tuple:
+    """Components k of each signal (f_h^r, f_e^r, d_m, d_s)."""
+    return tuple(int(getattr(pl, s)[1].shape[1]) for s in SIGNALS)
+
+
+def signal_tables(pl) -> tuple:
+    """Per signal, its pieces as rows ``[offset | amplitude | ω | φ]`` (P, 4k): what the loop copies into ``th``."""
+    return tuple(np.ascontiguousarray(np.concatenate(getattr(pl, s)[1:5], axis=1)) for s in SIGNALS)
+
+
+def parameters_and_structure(lp, pl):
+    """The parameter part of ``th`` and the structure key of (law, plant), from one walk.
+
+    The key names the law's class, the integers, booleans, ``None``, strings
+    and shapes of the parameters, and the signal sizes: what the code depends on.
+    """
+    desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
+    values = parameter_values((lp, _plant_without_signals(pl)), desc)
+    desc.append(f"|signals{signal_sizes(pl)}")
+    return np.array(values, dtype=float), "".join(desc)
+
+
+# -- tracing -------------------------------------------------------------------------
+
+def _symbolic_plant(lp, pl, n_par):
+    """Symbolic law and plant: ``th`` (parameters then signal slots) as CasADi input and as copies."""
+    sizes = signal_sizes(pl)
+    th, th_entries = symbols("th", n_par + 4 * sum(sizes))
+    (lp_s, pl_s), used = symbolic_copy((lp, _plant_without_signals(pl)), th_entries)
+    assert used == n_par
+    o = n_par
+    pieces = {}
+    for name, k in zip(SIGNALS, sizes):    # one piece starting at 0 with the slots' coefficients
+        arrays = [th_entries[o + a * k:o + (a + 1) * k].reshape(1, k) for a in range(4)]
+        pieces[name] = (np.zeros(1),) + tuple(arrays)
+        o += 4 * k
+    return th, lp_s, pl_s._replace(breaks=np.zeros(0), **pieces)
+
+
+def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int) -> dict:
+    """Trace the loop's functions (see the module docstring) into :class:`~bilateral.sim.trace.Traced` records."""
+    from bilateral.sim.loop import derivative, dopri5_step, rk4_step, row_values
+
+    n_m, n_s = pl.n_m, pl.n_s
+    n_plant = 2 * (n_m + n_s)
+    N = n_plant + state_size
+    out = {}
+
+    def common():
+        th, lp_s, pl_s = _symbolic_plant(lp, pl, n_par)
+        e, e_s = symbols("e", n_ext)
+        t, t_s = symbols("t", 1)
+        return th, lp_s, pl_s, e, e_s, t, t_s[0]
+
+    th, lp_s, pl_s, e, e_s, t, t_s = common()
+    y, y_s = symbols("y", N)
+    zero_m, zero_s = np.zeros(n_m), np.zeros(n_s)
+    out["row"] = Traced([th, e, t, y], ("th", "e", "t", "y"),
+                        expression(flat(row_values(lp_s, pl_s, t_s, 0.0, y_s, e_s))))
+    out["closed"] = Traced([th, e, t, y], ("th", "e", "t", "y"),
+                           expression(flat((derivative(lp_s, pl_s, t_s, 0.0, y_s, e_s, n_plant, True,
+                                                       zero_m, zero_s),))))
+    th, lp_s, pl_s, e, e_s, t, t_s = common()
+    h, h_s = symbols("h", 1)
+    y, y_s = symbols("y", N)
+    out["step_closed"] = Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
+                                expression(flat((rk4_step(lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, True,
+                                                          zero_m, zero_s),))))
+    th, lp_s, pl_s, e, e_s, t, t_s = common()
+    h, h_s = symbols("h", 1)
+    y, y_s = symbols("y", n_plant)
+    tau_m, tau_m_s = symbols("tau_m", n_m)
+    tau_s, tau_s_s = symbols("tau_s", n_s)
+    out["step_open"] = Traced([th, e, t, h, y, tau_m, tau_s], ("th", "e", "t", "h", "y", "tau_m", "tau_s"),
+                              expression(flat((rk4_step(lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, False,
+                                                        tau_m_s, tau_s_s),))))
+    th, lp_s, pl_s, e, e_s, t, t_s = common()
+    h, h_s = symbols("h", 1)
+    y, y_s = symbols("y", N)
+    k1, k1_s = symbols("k1", N)
+    out["dopri5"] = Traced([th, e, t, h, y, k1], ("th", "e", "t", "h", "y", "k1"),
+                           expression(flat((dopri5_step(lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, k1_s, n_plant),))))
+    return out
+
+
+# -- C code, compiled and loaded -----------------------------------------------------
+
+def c_source(functions: dict) -> str:
+    """C code of the ``casadi.Function`` objects ``functions`` (name → Function), in one translation unit."""
+    ca = require_casadi()
+    with tempfile.TemporaryDirectory() as d:
+        cg = ca.CodeGenerator("kernels.c", {"with_header": False, "casadi_int": "long long int"})
+        for f in functions.values():
+            cg.add(f)
+        path = cg.generate(str(Path(d)) + "/")
+        return Path(path).read_text()
+
+
+class CompiledLibrary:
+    """A loaded kernel library: the address and work size of each function."""
+
+    def __init__(self, path: Path, names):
+        self.path = path
+        self._lib = ctypes.CDLL(str(path))
+        self.addresses = {}
+        self.work = 0
+        for name in names:
+            fn = getattr(self._lib, name)
+            self.addresses[name] = ctypes.cast(fn, ctypes.c_void_p).value
+            work = getattr(self._lib, f"{name}_work")
+            work.argtypes = [ctypes.POINTER(ctypes.c_longlong)] * 4
+            sz = [ctypes.c_longlong(0) for _ in range(4)]
+            work(*[ctypes.byref(s) for s in sz])
+            if sz[2].value:
+                raise KernelError(f"kernel {name} needs integer work space, which the loop does not provide")
+            self.work = max(self.work, int(sz[3].value))
+
+
+def compile_c(source: str, label: str, notify=None) -> Path:
+    """The shared library of ``source`` in the kernel cache: found, or compiled once (under a file lock)."""
+    cc = c_compiler()
+    if cc is None:
+        raise KernelError("no C compiler found (set CC, or install gcc or clang)")
+    opt = "-O1" if len(source) > LARGE_KERNEL_CHARS else "-O2"
+    digest = hashlib.sha256("\0".join((source, opt, *EXTRA_CFLAGS)).encode()).hexdigest()[:24]
+    path = cache.kernel_path(digest)
+    if path.exists():
+        cache.touch(path)
+        return path
+    with cache.lock(digest):
+        if path.exists():                # another process compiled it while this one waited
+            cache.touch(path)
+            return path
+        t0 = time.perf_counter()
+        if notify:
+            notify(f"compiling {label} ({len(source) // 1000} kB of C, {opt}) ...")
+        tmp_dir = Path(tempfile.mkdtemp(dir=path.parent, prefix=".build-"))
+        try:
+            src = tmp_dir / "kernels.c"
+            src.write_text(source)
+            lib = tmp_dir / path.name
+            proc = subprocess.run([cc, opt, *EXTRA_CFLAGS, "-fPIC", "-shared", "-fno-math-errno", "-o", str(lib), str(src), "-lm"],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
+                raise KernelError(f"the C compiler failed on {label}: {first}")
+            lib.replace(path)             # atomic: other processes never see half a library
+        finally:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+        if notify:
+            notify(f"compiled {label} in {time.perf_counter() - t0:.1f} s")
+        cache.evict()
+    return path
+
+
+# -- a kernel set for one run --------------------------------------------------------
+
+class KernelSet(NamedTuple):
+    """The kernels of one structure: CasADi functions (virtual machine) and, where compiled, the C library."""
+
+    functions: dict            #: name → casadi.Function
+    library: CompiledLibrary | None
+    n_par: int
+    n_th: int
+    signal_offset: int         #: index of the first signal slot in th
+
+
+_LOADED: dict = {}
+
+
+def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: str, notify=None) -> KernelSet:
+    """The kernels for (law, plant): from this process, from the cache, or traced and compiled now.
+
+    ``compiled=False`` skips the C compiler (CasADi's virtual machine runs them).
+    Raises :class:`~bilateral.sim.trace.TracingError` when the law or a model cannot
+    be traced, :class:`KernelError` when compilation fails.
+    """
+    th_par, key = parameters_and_structure(lp, pl)
+    key = f"{key}|state{state_size}|ext{n_ext}"
+    n_par = th_par.size
+    mem_key = (key, compiled)
+    ks = _LOADED.get(mem_key)
+    if ks is not None:
+        return ks
+    digest = hashlib.sha256(f"{key}|{cache.equations_hash()}".encode()).hexdigest()[:24]
+    known = cache.index_get(digest)           # C library already built for this structure and these equations?
+    functions = None
+    library = None
+    n_sig = 4 * sum(signal_sizes(pl))
+    if compiled and known is not None and cache.kernel_path(known).exists():
+        path = cache.kernel_path(known)
+        cache.touch(path)
+        library = CompiledLibrary(path, KERNELS)
+    else:
+        t0 = time.perf_counter()
+        if notify and compiled:
+            notify(f"tracing {label} ...")
+        traced = trace_loop(lp, pl, state_size, n_ext, n_par)
+        functions = {name: tr.function(name) for name, tr in traced.items()}
+        if compiled:
+            src = c_source(functions)
+            if notify:
+                notify(f"traced {label} in {time.perf_counter() - t0:.1f} s")
+            path = compile_c(src, label, notify)
+            cache.index_put(digest, path.stem)
+            library = CompiledLibrary(path, KERNELS)
+    ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par)
+    _LOADED[mem_key] = ks
+    return ks
+
+
+def ensure_functions(ks: KernelSet, lp, pl, state_size: int, n_ext: int) -> KernelSet:
+    """``ks`` with its CasADi functions (traced now if it came from the cache as a library only)."""
+    if ks.functions is not None:
+        return ks
+    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par)
+    return ks._replace(functions={name: tr.function(name) for name, tr in traced.items()})
+
+
+def notify_stderr(message: str) -> None:
+    """How compilation reports itself: one line on standard error."""
+    print(f"bilateral: {message}", file=sys.stderr, flush=True)
+
+
+
+# -- one controller tick of a real loop ------------------------------------------------
+
+def measurement_vector(meas) -> np.ndarray:
+    """A :class:`~bilateral.control.base.Measurement` as the flat input ``u`` of :class:`TickKernel`:
+    ``[t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r, ext]``."""
+    return np.concatenate(([meas.t], meas.q_m, meas.qd_m, meas.q_s, meas.qd_s, meas.f_h, meas.f_e,
+                           meas.dfr_h, meas.dfr_e, meas.ext))
+
+
+def _symbolic_measurement(u_s, n_m, n_s, r, n_ext):
+    from bilateral.control.base import Measurement
+    sizes = (n_m, n_m, n_s, n_s, r, r, r, r, n_ext)
+    parts, o = [], 1
+    for k in sizes:
+        parts.append(u_s[o:o + k])
+        o += k
+    return Measurement(u_s[0], *parts)
+
+
+class TickKernel:
+    """One controller tick of a real loop as one compiled kernel: measurements in, torques and next state out.
+
+    ``TickKernel(lp, model_m, model_s, state_size)`` traces
+    :func:`~bilateral.sim.loop.controller_step` with the controller's traceable
+    robot models (``robot.traceable_model()``). Calling it with
+    ``(state, u, period)``, ``u`` = :func:`measurement_vector`, returns
+    ``τ_m, τ_s`` and the next controller state. The call goes through the
+    compiled loop's kernel call when numba is installed, else through ctypes.
+    """
+
+    def __init__(self, lp, model_m, model_s, state_size: int, n_ext: int = 0, notify=None):
+        from bilateral.models.robots.base import model_terms
+        from bilateral.sim.loop import controller_step
+        desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
+        values = parameter_values((lp, model_m, model_s), desc)
+        n_m, n_s = model_m.n, model_s.n
+        r = len(model_terms(model_m, np.zeros(n_m), np.zeros(n_m)).x)
+        th, th_entries = symbols("th", len(values))
+        (lp_s, mm_s, ms_s), _ = symbolic_copy((lp, model_m, model_s), th_entries)
+        state, state_s = symbols("state", state_size)
+        u, u_s = symbols("u", 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext)
+        period, period_s = symbols("period", 1)
+        meas = _symbolic_measurement(u_s, n_m, n_s, r, n_ext)
+        tau_m, tau_s, nxt = controller_step(lp_s, mm_s, ms_s, state_s, meas, period_s[0])
+        fn = Traced([th, state, u, period], ("th", "state", "u", "period"),
+                    expression(flat((tau_m, tau_s, nxt)))).function("tick")
+        path = compile_c(c_source({"tick": fn}), f"the {type(lp).__name__} tick ({n_m}/{n_s} DOF)", notify)
+        self.library = CompiledLibrary(path, ("tick",))
+        self.th = np.array(values, dtype=float)
+        self.sizes = (n_m, n_s, state_size)
+        self._out = np.empty(n_m + n_s + state_size)
+        self._w = np.zeros(max(self.library.work, 1))
+        try:
+            from bilateral.sim import native
+            self._tick = native.tick
+        except ImportError:
+            self._tick = None
+
+    def __call__(self, state, u, period):
+        n_m, n_s, _ = self.sizes
+        state = np.ascontiguousarray(state, dtype=float)
+        u = np.ascontiguousarray(u, dtype=float)
+        if self._tick is not None:
+            out = self._tick(self.library.addresses["tick"], self.th, state, u, float(period), self._out, self._w)
+        else:
+            out = self._call_ctypes(state, u, float(period))
+        return out[:n_m].copy(), out[n_m:n_m + n_s].copy(), out[n_m + n_s:].copy()
+
+    def _call_ctypes(self, state, u, period):
+        p = np.array([period])
+        args = (ctypes.c_void_p * 4)(*(a.ctypes.data for a in (self.th, state, u, p)))
+        res = (ctypes.c_void_p * 1)(self._out.ctypes.data)
+        fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                              ctypes.c_int)(self.library.addresses["tick"])
+        fn(args, res, None, self._w.ctypes.data, 0)
+        return self._out

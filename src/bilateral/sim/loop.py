@@ -1,0 +1,538 @@
+"""One simulator, two modes.
+
+``continuous``
+    Controller and observers are evaluated inside the integration, as in the
+    paper's analysis. ``integrator = "rk4"`` (default): fixed-step classical
+    Runge-Kutta with the step bounded by ``max_step_s``; the integration is split
+    at every output row and at every switching time of the signals, so it lands
+    on them exactly (NOTES item 8). ``integrator = "dopri5"``: adaptive
+    Dormand-Prince 5(4) under ``rtol``/``atol``, steps that may span several
+    rows (read from its continuous extension) but end on every switching time.
+    Rows are written at ``output_rate_hz``.
+``sampled``
+    The controller runs at ``rate_hz``: at each tick it measures the state,
+    computes torques that are held until the next tick (zero-order hold) and
+    advances its observer states by one forward-Euler step of their continuous
+    dynamics with that tick's measurements. The plant is integrated between
+    ticks with the same RK4 scheme. Rows are written at every tick.
+
+Both modes stop a run early, keeping everything computed so far, when a
+Jacobian is near-singular (its smallest singular value falls below
+``min_singular_value``, or det J changes sign between two rows), when the state
+becomes non-finite, or when a joint speed exceeds ``max_joint_speed_rad_s``.
+
+The loop (:func:`run_rows`) is written once. It runs as plain Python, calling
+the equation functions of this module (the reference path, ``engine="python"``)
+or kernels traced from them (:mod:`bilateral.sim.kernels`), and it is compiled
+as written by numba for the generated engine (:mod:`bilateral.sim.native`).
+How a run picks its engine is :mod:`bilateral.sim.engine`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from bilateral.control import LAWS
+from bilateral.control.base import Measurement
+from bilateral.models.interaction import contact_force
+from bilateral.models.ops import mv
+from bilateral.models.robots.base import model_terms, smallest_singular_value
+from bilateral.models.signals import piece_index, piecewise_rate, piecewise_value
+from bilateral.models.system import joint_acceleration
+from bilateral.sim.numeric import all_finite, det_sign, max_abs
+from bilateral.sim.options import StopCode
+
+
+# -- what the loop sees ----------------------------------------------------------------
+
+class Plant(NamedTuple):
+    """The plant of eqs. (1)-(3) as numbers, arrays and the two robot models.
+
+    ``model_m``/``model_s`` are what ``terms(model, q, qd)`` takes: the robot object
+    on the reference path, the parameter tuple of the compiled model otherwise.
+    """
+
+    model_m: object
+    model_s: object
+    n_m: int
+    n_s: int
+    r: int
+    b_h: float
+    k_h: float
+    anchor_h: np.ndarray
+    b_e: float
+    k_e: float
+    anchor_e: np.ndarray
+    sigma: float
+    alpha: float
+    beta: float
+    fr_h: tuple          #: piecewise arrays (starts, offset, amplitude, ω, φ) of f_h^r
+    fr_e: tuple
+    d_m: tuple           #: piecewise arrays of d_m
+    d_s: tuple
+    breaks: np.ndarray   #: switching times strictly inside (0, duration)
+    force_rate: bool     #: feed the analytic ḟ^r (else zero)
+    ctl_m: object = None  #: the controller's own master model where it differs from the plant's (model mismatch)
+    ctl_s: object = None  #: likewise for the slave
+
+
+class LoopOptions(NamedTuple):
+    sampled: bool
+    rate: float
+    rows: int
+    max_step: float
+    min_sv: float
+    max_speed: float
+    adaptive: bool      #: dopri5 (continuous mode)
+    rtol: float
+    atol: float
+    end: float          #: duration_s
+
+
+# the codes as the loop writes them into its float buffer (module constants: compiled as literals)
+STOP_NEAR_SINGULAR = float(StopCode.NEAR_SINGULAR)
+STOP_DET_SIGN = float(StopCode.DET_SIGN)
+STOP_RUNAWAY = float(StopCode.RUNAWAY)
+STOP_NON_FINITE = float(StopCode.NON_FINITE)
+
+
+def call_law(params, state, meas, tm, ts):
+    """The controller law of ``params`` at one instant (``params`` may also be an :class:`EvaluateAdapter`)."""
+    if type(params) is EvaluateAdapter:
+        return params.evaluate(state, meas, tm, ts)
+    return LAWS[type(params)](params, state, meas, tm, ts)
+
+
+class EvaluateAdapter:
+    """Runs any object with ``evaluate(state, meas, tm, ts)`` on the reference path."""
+
+    def __init__(self, evaluate):
+        self.evaluate = evaluate
+
+
+# -- the loop: one source for both engines --------------------------------------------------
+
+def measure(pl, t, tp, y, e):
+    """Plant model terms, contact forces (3) and the controller's measurement at time t.
+
+    ``e`` is the row's external input vector, passed on as ``Measurement.ext``.
+    """
+    n_m, n_s = pl.n_m, pl.n_s
+    q_m, qd_m = y[0:n_m], y[n_m:2 * n_m]
+    q_s, qd_s = y[2 * n_m:2 * n_m + n_s], y[2 * n_m + n_s:2 * n_m + 2 * n_s]
+    tm = model_terms(pl.model_m, q_m, qd_m)
+    ts = model_terms(pl.model_s, q_s, qd_s)
+    f_h = contact_force(piecewise_value(pl.fr_h[0], pl.fr_h[1], pl.fr_h[2], pl.fr_h[3], pl.fr_h[4], t, tp),
+                        tm.x, mv(tm.J, qd_m), pl.b_h, pl.k_h, pl.anchor_h)
+    f_e = contact_force(piecewise_value(pl.fr_e[0], pl.fr_e[1], pl.fr_e[2], pl.fr_e[3], pl.fr_e[4], t, tp),
+                        ts.x, mv(ts.J, qd_s), pl.b_e, pl.k_e, pl.anchor_e)
+    if pl.force_rate:
+        dfr_h = piecewise_rate(pl.fr_h[0], pl.fr_h[1], pl.fr_h[2], pl.fr_h[3], pl.fr_h[4], t, tp)
+        dfr_e = piecewise_rate(pl.fr_e[0], pl.fr_e[1], pl.fr_e[2], pl.fr_e[3], pl.fr_e[4], t, tp)
+    else:
+        dfr_h = np.zeros(pl.r)
+        dfr_e = np.zeros(pl.r)
+    return tm, ts, Measurement(t, q_m, qd_m, q_s, qd_s, f_h, f_e, dfr_h, dfr_e, e)
+
+
+def disturbances(pl, t, tp):
+    d_m = piecewise_value(pl.d_m[0], pl.d_m[1], pl.d_m[2], pl.d_m[3], pl.d_m[4], t, tp)
+    d_s = piecewise_value(pl.d_s[0], pl.d_s[1], pl.d_s[2], pl.d_s[3], pl.d_s[4], t, tp)
+    return d_m, d_s
+
+
+def plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s):
+    """[q̇_m, q̈_m, q̇_s, q̈_s] from eq. (1)."""
+    d_m, d_s = disturbances(pl, t, tp)
+    qdd_m = joint_acceleration(tm, tau_m, d_m, meas.f_h, pl.sigma)
+    qdd_s = joint_acceleration(ts, tau_s, d_s, meas.f_e, pl.sigma)
+    return np.concatenate((meas.qd_m, qdd_m, meas.qd_s, qdd_s))
+
+
+def controller_terms(pl, meas, tm, ts):
+    """The robot terms the controller sees: the plant's, or its own models' at the measured state (model mismatch)."""
+    cm = tm if pl.ctl_m is None else model_terms(pl.ctl_m, meas.q_m, meas.qd_m)
+    cs = ts if pl.ctl_s is None else model_terms(pl.ctl_s, meas.q_s, meas.qd_s)
+    return cm, cs
+
+
+def derivative(lp, pl, t, tp, y, e, n_plant, closed, tau_m, tau_s):
+    """ẏ of plant and controller together (``closed``), or of the plant under held torques."""
+    tm, ts, meas = measure(pl, t, tp, y, e)
+    if closed:
+        cm, cs = controller_terms(pl, meas, tm, ts)
+        tau_m, tau_s, cdot, _ = call_law(lp, y[n_plant:], meas, cm, cs)
+        return np.concatenate((plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s), cdot))
+    return plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s)
+
+
+def rk4_step(lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
+    """One classical Runge-Kutta step of length h from (t, y), signals of the piece holding at tp."""
+    k1 = derivative(lp, pl, t, tp, y, e, n_plant, closed, tau_m, tau_s)
+    k2 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k1, e, n_plant, closed, tau_m, tau_s)
+    k3 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k2, e, n_plant, closed, tau_m, tau_s)
+    k4 = derivative(lp, pl, t + h, tp, y + h * k3, e, n_plant, closed, tau_m, tau_s)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def integrate(ev, lp, pl, y, e, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
+    """Fixed-step RK4 from ta to tb, split at every switching time in between (NOTES item 8)."""
+    s0 = ta
+    nb = pl.breaks.shape[0]
+    for ib in range(nb + 1):
+        s1 = pl.breaks[ib] if ib < nb else tb
+        if ib < nb and not (ta < s1 < tb):
+            continue
+        tp = 0.5 * (s0 + s1)
+        n = max(1, int(math.ceil((s1 - s0) / max_step - 1e-9)))
+        h = (s1 - s0) / n
+        for i in range(n):
+            y = eval_step(ev, lp, pl, s0 + i * h, tp, h, y, e, n_plant, closed, tau_m, tau_s)
+        s0 = s1
+    return y
+
+
+# Dormand-Prince 5(4) (Dormand & Prince 1980): the tableau is written out in dopri5_step; DP_P holds
+# the coefficients of its 4th-order continuous extension (Shampine 1986), y(t + θh) = y + h Σ_i k_i p_i(θ)
+DP_P = ((1.0, -8048581381.0 / 2820520608.0, 8663915743.0 / 2820520608.0, -12715105075.0 / 11282082432.0),
+        (0.0, 0.0, 0.0, 0.0),
+        (0.0, 131558114200.0 / 32700410799.0, -68118460800.0 / 10900136933.0, 87487479700.0 / 32700410799.0),
+        (0.0, -1754552775.0 / 470086768.0, 14199869525.0 / 1410260304.0, -10690763975.0 / 1880347072.0),
+        (0.0, 127303824393.0 / 49829197408.0, -318862633887.0 / 49829197408.0, 701980252875.0 / 199316789632.0),
+        (0.0, -282668133.0 / 205662961.0, 2019193451.0 / 616988883.0, -1453857185.0 / 822651844.0),
+        (0.0, 40617522.0 / 29380423.0, -110615467.0 / 29380423.0, 69997945.0 / 29380423.0))
+
+
+def dopri5_step(lp, pl, t, tp, h, y, e, k1, n_plant):
+    """One Dormand-Prince 5(4) step of the closed loop from (t, y), with ``k1 = ẏ(t)`` given.
+
+    Returns the 5th-order ``y(t + h)``, the error estimate (5th − 4th order) and
+    the stages ``k2 … k7`` (``k7 = ẏ(t + h)``, the next step's k1) as one array.
+    """
+    z = np.zeros(0)                   # no held torques: the closed loop
+    k2 = derivative(lp, pl, t + 0.2 * h, tp, y + (0.2 * h) * k1, e, n_plant, True, z, z)
+    k3 = derivative(lp, pl, t + 0.3 * h, tp, y + h * ((3.0 / 40.0) * k1 + (9.0 / 40.0) * k2), e, n_plant, True, z, z)
+    k4 = derivative(lp, pl, t + 0.8 * h, tp,
+                    y + h * ((44.0 / 45.0) * k1 - (56.0 / 15.0) * k2 + (32.0 / 9.0) * k3), e, n_plant, True, z, z)
+    k5 = derivative(lp, pl, t + (8.0 / 9.0) * h, tp,
+                    y + h * ((19372.0 / 6561.0) * k1 - (25360.0 / 2187.0) * k2 + (64448.0 / 6561.0) * k3
+                             - (212.0 / 729.0) * k4), e, n_plant, True, z, z)
+    k6 = derivative(lp, pl, t + h, tp,
+                    y + h * ((9017.0 / 3168.0) * k1 - (355.0 / 33.0) * k2 + (46732.0 / 5247.0) * k3
+                             + (49.0 / 176.0) * k4 - (5103.0 / 18656.0) * k5), e, n_plant, True, z, z)
+    y1 = y + h * ((35.0 / 384.0) * k1 + (500.0 / 1113.0) * k3 + (125.0 / 192.0) * k4
+                  - (2187.0 / 6784.0) * k5 + (11.0 / 84.0) * k6)
+    k7 = derivative(lp, pl, t + h, tp, y1, e, n_plant, True, z, z)
+    err = h * ((71.0 / 57600.0) * k1 - (71.0 / 16695.0) * k3 + (71.0 / 1920.0) * k4
+               - (17253.0 / 339200.0) * k5 + (22.0 / 525.0) * k6 - (1.0 / 40.0) * k7)
+    return np.concatenate((y1, err, k2, k3, k4, k5, k6, k7))
+
+
+def dopri5_covers(t_a, h, t):
+    """True when the last accepted Dormand-Prince step, ``[t_a, t_a + h]`` (:func:`dopri5_advance`), reaches time t."""
+    return t_a + h >= t - 1e-12 * max(1.0, t)
+
+
+def dopri5_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
+    """Adaptive Dormand-Prince steps of the closed loop until the last accepted one covers ``t_target``.
+
+    ``work`` (:func:`loop_work`) holds the last accepted step across calls:
+    ``[t_a, h, h_next, y_a, y_b, k1 … k7, …]``, with ``N`` entries per vector
+    (``h = 0``: none yet; then ``y_b`` is the state at ``t_a``). Steps are taken
+    from ``t_a + h``; a step never crosses a switching time (it ends on it) nor
+    the end of the run. The state at a time the step covers is then read from
+    its continuous extension (:func:`dopri5_dense`). Returns False if the step
+    size collapsed.
+    """
+    ya, yb, K = work[3:3 + N], work[3 + N:3 + 2 * N], work[3 + 2 * N:3 + 9 * N].reshape((7, N))
+    while not dopri5_covers(work[0], work[1], t_target):
+        t0 = work[0] + work[1]
+        y0 = yb.copy()
+        switched = False                     # a step that starts on a switching time needs ẏ of the new piece
+        for b in pl.breaks:
+            if abs(t0 - b) <= 1e-12 * max(1.0, b):
+                switched = True
+        if work[1] > 0 and not switched:
+            k1 = K[6].copy()                 # first same as last
+        else:
+            k1 = eval_derivative(ev, lp, pl, t0, t0 + 1e-9, y0, e, n_plant)
+        t_stop = opt.end
+        for b in pl.breaks:
+            if t0 + 1e-12 < b < t_stop:
+                t_stop = b
+        h = min(work[2], opt.max_step, t_stop - t0)
+        if t_stop - t0 - h < 1e-9 * h:      # land on the switching time instead of stopping just before it
+            h = t_stop - t0
+        while True:
+            out = eval_dopri5(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant)
+            err = dopri5_error(out, y0, N, opt.rtol, opt.atol)
+            if err <= 1.0:
+                break
+            h = h * max(0.2, 0.9 * err ** -0.2) if math.isfinite(err) else 0.2 * h
+            if h < 1e-12 * max(1.0, t0):
+                return False
+        work[0], work[1] = t0, h
+        work[2] = h * (5.0 if err == 0.0 else min(5.0, 0.9 * err ** -0.2))
+        ya[:] = y0
+        yb[:] = out[:N]
+        K[0] = k1
+        K[1:] = out[2 * N:].reshape((6, N))
+    return True
+
+
+def dopri5_error(out, y0, N, rtol, atol):
+    """RMS of the error estimate ``out[N:2N]`` scaled by ``atol + rtol·max(|y0|, |y1|)`` (inf if non-finite)."""
+    s = 0.0
+    for j in range(N):
+        y1 = out[j]
+        sc = atol + rtol * max(abs(y0[j]), abs(y1))
+        s += (out[N + j] / sc) ** 2
+    e = math.sqrt(s / N)
+    return e if math.isfinite(e) else math.inf
+
+
+def dopri5_dense(ya, K, h, th, out):
+    """The continuous extension at ``t_a + θh`` into ``out``: ``y_a + h Σ_i k_i p_i(θ)`` (coefficients DP_P; p_2 = 0)."""
+    w0 = th * (DP_P[0][0] + th * (DP_P[0][1] + th * (DP_P[0][2] + th * DP_P[0][3])))
+    w2 = th * (DP_P[2][0] + th * (DP_P[2][1] + th * (DP_P[2][2] + th * DP_P[2][3])))
+    w3 = th * (DP_P[3][0] + th * (DP_P[3][1] + th * (DP_P[3][2] + th * DP_P[3][3])))
+    w4 = th * (DP_P[4][0] + th * (DP_P[4][1] + th * (DP_P[4][2] + th * DP_P[4][3])))
+    w5 = th * (DP_P[5][0] + th * (DP_P[5][1] + th * (DP_P[5][2] + th * DP_P[5][3])))
+    w6 = th * (DP_P[6][0] + th * (DP_P[6][1] + th * (DP_P[6][2] + th * DP_P[6][3])))
+    for j in range(ya.shape[0]):
+        out[j] = ya[j] + h * (w0 * K[0, j] + w2 * K[2, j] + w3 * K[3, j] + w4 * K[4, j] + w5 * K[5, j]
+                              + w6 * K[6, j])
+
+
+def row_values(lp, pl, t, tp, y, e):
+    """What the loop records at a row time t (signals of the piece holding at tp = t), and what its checks need.
+
+    Returns ``row`` (every signal of :func:`signal_layout` but the two smallest
+    singular values, which the loop appends), the controller state derivative
+    ``ċ``, the torques ``τ_m, τ_s`` to hold in sampled mode and the Jacobians
+    ``J_m, J_s``.
+    """
+    n_plant = 2 * pl.n_m + 2 * pl.n_s
+    tm, ts, meas = measure(pl, t, tp, y, e)
+    cm, cs = controller_terms(pl, meas, tm, ts)
+    tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, cm, cs)
+    d_m, d_s = disturbances(pl, t, tp)
+    row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
+                          tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s, sig))
+    return row, cdot, tau_m, tau_s, tm.J, ts.J
+
+
+def record_row(lp, pl, t, y, e, out):
+    """:func:`row_values` at row time t written into ``out``, flat: row, ċ, τ_m, τ_s, J_m, J_s (row-major).
+
+    The loop reads everything from this one buffer, so a compiled loop allocates
+    nothing per row (the generated engine writes it with one kernel).
+    """
+    row, cdot, tau_m, tau_s, J_m, J_s = row_values(lp, pl, t, t, y, e)
+    a = row.shape[0]
+    b = a + cdot.shape[0]
+    c = b + pl.n_m
+    d = c + pl.n_s
+    e = d + pl.r * pl.n_m
+    out[:a] = row
+    out[a:b] = cdot
+    out[b:c] = tau_m
+    out[c:d] = tau_s
+    out[d:e] = J_m.ravel()
+    out[e:] = J_s.ravel()
+
+
+def loop_work(pl, n_state: int, width: int) -> np.ndarray:
+    """The scratch array of :func:`run_rows` for a state of ``n_state`` and rows of ``width`` columns.
+
+    Layout: ``[t_a, h, h_next | y_a | y_b | k1 … k7 | y_row]`` (the integrator,
+    :func:`dopri5_advance`, ``n_state`` each) then the buffer of
+    :func:`record_row`. All zero: no step taken yet.
+    """
+    n_plant = 2 * (pl.n_m + pl.n_s)
+    row_buffer = width - 2 + (n_state - n_plant) + pl.n_m + pl.n_s + pl.r * (pl.n_m + pl.n_s)
+    return np.zeros(3 + 10 * n_state + row_buffer)
+
+
+def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
+    """Advance the run from row k0 to row k1 (exclusive), writing rows into ``T``, ``D``.
+
+    ``ev`` says how the loop's functions are evaluated: None for the reference
+    path (the equation functions themselves, with ``lp`` and ``pl`` their
+    parameters), or the kernels of :mod:`bilateral.sim.kernels` (``lp`` is then their
+    parameter vector ``th`` and ``pl`` a :class:`LoopPlant`). ``y`` is the state
+    at row k0 (plant then controller state); ``E[k]`` the external input vector
+    of row k, held until the next row. ``info`` carries what outlives a call:
+    ``[stop code, robot, value, stop time, det sign master, det sign slave,
+    rows written]`` (stop codes: :class:`StopCode`); ``work``
+    (:func:`loop_work`), the integrator's state and the row buffer. Returns the
+    state at the last row reached.
+
+    Every view of ``work`` is taken once, before the rows, and nothing is
+    allocated per row.
+    """
+    N = y.shape[0]
+    n_plant = 2 * pl.n_m + 2 * pl.n_s
+    last = opt.rows - 1
+    a = D.shape[1] - 2                       # the row's layout in the buffer (record_row)
+    b = a + N - n_plant
+    c = b + pl.n_m
+    d = c + pl.n_s
+    j = d + pl.r * pl.n_m
+    ya, K, y_row = work[3:3 + N], work[3 + 2 * N:3 + 9 * N].reshape((7, N)), work[3 + 9 * N:3 + 10 * N]
+    yb = work[3 + N:3 + 2 * N]
+    buf = work[3 + 10 * N:]
+    row, cdot, tau_m, tau_s = buf[:a], buf[a:b], buf[b:c], buf[c:d]
+    J_m, J_s = buf[d:j].reshape((pl.r, pl.n_m)), buf[j:].reshape((pl.r, pl.n_s))
+    qd_m, qd_s = row[pl.n_m:2 * pl.n_m], row[2 * pl.n_m + pl.n_s:n_plant]     # a row starts with the plant state
+    for k in range(k0, k1):
+        t = k / opt.rate
+        e = E[k]
+        eval_row(ev, lp, pl, t, y, e, buf)
+        sv_m = smallest_singular_value(J_m)
+        sv_s = smallest_singular_value(J_s)
+        if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
+            info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t
+            return y
+        T[k] = t
+        D[k, :a] = row
+        D[k, a] = sv_m
+        D[k, a + 1] = sv_s
+        info[6] = k + 1
+        # checks after recording: the offending row is kept, so the report can be seen
+        for i in range(2):
+            sv = sv_m if i == 0 else sv_s
+            if sv < opt.min_sv:
+                info[0], info[1], info[2], info[3] = STOP_NEAR_SINGULAR, i, sv, t
+                return y
+            if pl.r == (pl.n_m if i == 0 else pl.n_s):
+                sign = det_sign(J_m) if i == 0 else det_sign(J_s)
+                if info[4 + i] != 0.0 and sign != info[4 + i]:
+                    info[0], info[1], info[2], info[3] = STOP_DET_SIGN, i, 0.0, t
+                    return y
+                info[4 + i] = sign
+            speed = max_abs(qd_m) if i == 0 else max_abs(qd_s)
+            if speed > opt.max_speed:
+                info[0], info[1], info[2], info[3] = STOP_RUNAWAY, i, speed, t
+                return y
+        if k == last:
+            return y
+        t_next = (k + 1) / opt.rate
+        if opt.sampled:
+            c_next = y[n_plant:] + cdot / opt.rate          # forward Euler, once per tick
+            yp = integrate(ev, lp, pl, y[:n_plant], e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s)
+            y = np.concatenate((yp, c_next))
+        elif opt.adaptive:
+            if not (dopri5_covers(work[0], work[1], t_next)
+                    or dopri5_advance(ev, lp, pl, opt, t_next, e, work, n_plant, N)):
+                y_row[:] = np.nan
+            elif work[1] == 0.0:
+                y_row[:] = yb
+            else:
+                dopri5_dense(ya, K, work[1], (t_next - work[0]) / work[1], y_row)
+            y = y_row
+        else:
+            y = integrate(ev, lp, pl, y, e, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
+        if not all_finite(y):
+            info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t_next
+            return y
+    return y
+
+
+# -- how the loop evaluates its functions: the reference path, or kernels ------------------
+# The compiled loop gets its own implementations of these four (bilateral.sim.native): kernel calls.
+
+def eval_row(ev, lp, pl, t, y, e, out):
+    """:func:`record_row` at row time t into ``out`` (reference path), or the ``row`` kernel."""
+    if ev is None:
+        record_row(lp, pl, t, y, e, out)
+    else:
+        ev.row(lp, pl, t, y, e, out)
+
+
+def eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
+    """One RK4 step (:func:`rk4_step`), or the ``step_closed`` / ``step_open`` kernel."""
+    if ev is None:
+        return rk4_step(lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s)
+    return ev.step(lp, pl, t, tp, h, y, e, closed, tau_m, tau_s)
+
+
+def eval_derivative(ev, lp, pl, t, tp, y, e, n_plant):
+    """ẏ of the closed loop (:func:`derivative`), or the ``closed`` kernel."""
+    if ev is None:
+        return derivative(lp, pl, t, tp, y, e, n_plant, True, np.zeros(0), np.zeros(0))
+    return ev.derivative(lp, pl, t, tp, y, e)
+
+
+def eval_dopri5(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
+    """One Dormand-Prince step (:func:`dopri5_step`), or the ``dopri5`` kernel."""
+    if ev is None:
+        return dopri5_step(lp, pl, t, tp, h, y, e, k1, n_plant)
+    return ev.dopri5(lp, pl, t, tp, h, y, e, k1)
+
+
+class LoopPlant(NamedTuple):
+    """What the loop needs of the plant when kernels evaluate it: sizes, switching times, signal pieces.
+
+    ``tables[s]`` holds the pieces of signal s (f_h^r, f_e^r, d_m, d_s) as rows
+    ``[offset | amplitude | ω | φ]``; :func:`select_pieces` copies the row of the
+    piece that holds into the kernels' parameter vector, from ``slot`` on.
+    """
+
+    n_m: int
+    n_s: int
+    r: int
+    breaks: np.ndarray
+    starts: tuple
+    tables: tuple
+    slot: int
+
+
+def select_pieces(cur, th, pl, tp):
+    """Put the coefficients of the pieces holding at ``tp`` into ``th``, where they changed.
+
+    ``cur`` = ``[i_0, i_1, i_2, i_3, lo, hi]``: the piece index of each signal
+    now in ``th`` and the interval (lo, hi] on which this combination holds (a
+    piece holds on (start, next start]), so that most calls return at once.
+    """
+    if cur[4] < tp <= cur[5]:
+        return
+    o = pl.slot
+    lo, hi = -math.inf, math.inf
+    for s in range(4):
+        starts = pl.starts[s]
+        i = piece_index(starts, tp)
+        tab = pl.tables[s]
+        w = tab.shape[1]
+        if cur[s] != i:
+            cur[s] = i
+            th[o:o + w] = tab[i]
+        if i > 0:
+            lo = max(lo, starts[i])
+        if i + 1 < starts.shape[0]:
+            hi = min(hi, starts[i + 1])
+        o += w
+    cur[4], cur[5] = lo, hi
+
+
+def piece_cursor():
+    """A fresh ``cur`` of :func:`select_pieces`: nothing selected yet."""
+    return np.array([-1.0, -1.0, -1.0, -1.0, 0.0, -1.0])
+
+
+def controller_step(lp, model_m, model_s, state, meas, period):
+    """One tick of a sampled-data controller, as in a real loop: measurements in, torques out.
+
+    Evaluates the controller's robot models at the measured joint states, the law
+    of ``lp``, and advances the observer state by one forward-Euler step of length
+    ``period``. Returns ``τ_m, τ_s`` (to hold until the next tick) and the next state.
+    """
+    tm = model_terms(model_m, meas.q_m, meas.qd_m)
+    ts = model_terms(model_s, meas.q_s, meas.qd_s)
+    tau_m, tau_s, state_dot, _ = call_law(lp, state, meas, tm, ts)
+    return tau_m, tau_s, state + period * state_dot
+
+

@@ -1,0 +1,104 @@
+"""Settings of a run and the reasons a run stops."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+MODES = ("continuous", "sampled")
+
+INTEGRATORS = ("rk4", "dopri5")
+FORCE_RATE_SOURCES = ("analytic", "zero")
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Settings of one run (the paper gives none of them, NOTES item 9).
+
+    Parameters
+    ----------
+    duration_s : simulated time.
+    mode : ``"continuous"`` or ``"sampled"``.
+    rate_hz : controller rate in sampled mode.
+    max_step_s : largest step: the RK4 step (continuous mode; the plant between
+        ticks in sampled mode), or the largest adaptive step of ``dopri5``.
+    output_rate_hz : rows per second in continuous mode.
+    integrator : continuous mode only. ``"rk4"``: classical Runge-Kutta, fixed
+        step, split at every row and switching time (the default). ``"dopri5"``:
+        Dormand-Prince 5(4) with adaptive steps (``rtol``, ``atol``) that may span
+        several rows, rows read from its 4th-order continuous extension; steps
+        still end on every switching time.
+    rtol, atol : error tolerances of ``dopri5`` (per state component:
+        ``atol + rtol·|y|``).
+    min_singular_value : a Jacobian whose smallest singular value falls below this
+        stops the run (m/rad for the planar arms).
+    max_joint_speed_rad_s : a faster joint stops the run as a runaway.
+    exogenous_force_rate : ``"analytic"`` feeds the exact ḟ^r into F_F of (26) (the
+        paper's implicit assumption); ``"zero"`` feeds zero, as a real loop that
+        cannot measure it would (NOTES item 4).
+    """
+
+    duration_s: float = 6.0
+    mode: str = "continuous"
+    rate_hz: float = 1000.0
+    max_step_s: float = 1e-3
+    output_rate_hz: float = 1000.0
+    min_singular_value: float = 1e-2
+    max_joint_speed_rad_s: float = 100.0
+    exogenous_force_rate: str = "analytic"
+    integrator: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES} (got {self.mode!r})")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS} (got {self.integrator!r})")
+        if self.exogenous_force_rate not in FORCE_RATE_SOURCES:
+            raise ValueError(f"exogenous_force_rate must be one of {FORCE_RATE_SOURCES} "
+                             f"(got {self.exogenous_force_rate!r})")
+        for key in ("duration_s", "rate_hz", "max_step_s", "output_rate_hz", "min_singular_value",
+                    "max_joint_speed_rad_s", "rtol", "atol"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{key} must be > 0 (got {v})")
+        n = self.duration_s * self.row_rate
+        if abs(n - round(n)) > 1e-9 * max(1.0, n):
+            key = "rate_hz" if self.mode == "sampled" else "output_rate_hz"
+            raise ValueError(f"duration_s × {key} must be a whole number of ticks (got {n:g})")
+
+    @property
+    def row_rate(self) -> float:
+        """Rows per second: the control rate in sampled mode, the output rate in continuous mode."""
+        return self.rate_hz if self.mode == "sampled" else self.output_rate_hz
+
+    @property
+    def row_count(self) -> int:
+        return int(round(self.duration_s * self.row_rate)) + 1
+
+
+class StopCode(IntEnum):
+    """Why :func:`run_rows` stopped a run (``info[0]``)."""
+
+    NONE = 0
+    NEAR_SINGULAR = 1      #: a Jacobian's smallest singular value fell below min_singular_value
+    DET_SIGN = 2           #: det J changed sign between two rows (passed through a singular pose)
+    RUNAWAY = 3            #: a joint speed exceeded max_joint_speed_rad_s
+    NON_FINITE = 4         #: the state, a recorded signal or a torque became non-finite
+    LINALG = -1            #: a linear solve failed on the reference path
+
+
+def stop_message(code, robot, value, options: SimulationOptions) -> str:
+    """Text of a stop report (without the time), shared by every engine."""
+    side = ("master", "slave")[int(robot)] if robot >= 0 else "state"
+    if code == 1:
+        return (f"{side} Jacobian near-singular (smallest singular value {value:.3g} "
+                f"< min_singular_value {options.min_singular_value:g})")
+    if code == 2:
+        return f"{side} Jacobian passed through a singular pose (det J changed sign)"
+    if code == 3:
+        return (f"{side} joint speed {value:.3g} rad/s exceeds max_joint_speed_rad_s "
+                f"{options.max_joint_speed_rad_s:g} (runaway)")
+    return "the state or the torques became non-finite"

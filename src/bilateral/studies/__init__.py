@@ -1,0 +1,1 @@
+"""Studies built on simulations: scenario files, sweeps, metrics, the paper's claims, figures."""

@@ -1,0 +1,392 @@
+"""Scenario files: TOML → a validated :class:`Scenario` (SI units, typed).
+
+Every key is checked: an unknown key, a wrong type or an out-of-range value is
+a :class:`ScenarioError` whose one-line message names the key path, e.g.
+``slave.masses_kg[1] must be > 0 (got -1)``. See ``scenarios/paper.toml`` for
+a complete, commented example.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, FeedbackGains, build_controller
+from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS, Contact
+from bilateral.models.robots import Planar2Link, smallest_singular_value
+from bilateral.models.signals import Piecewise
+from bilateral.sim.options import FORCE_RATE_SOURCES, INTEGRATORS, MODES, SimulationOptions
+from bilateral.models.system import TeleoperationSystem
+
+_MISSING = object()
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; the message names the offending key."""
+
+
+@dataclass(frozen=True)
+class Phase:
+    """A named time window ``(start_s, end_s]`` (the first phase includes its start)."""
+
+    name: str
+    start_s: float
+    end_s: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario, ready to simulate."""
+
+    name: str
+    description: str
+    system: TeleoperationSystem
+    options: SimulationOptions
+    controller_options: dict
+    run: tuple
+    phases: tuple
+    data: dict
+    source: str = "<dict>"
+
+    def controller(self, name: str):
+        """Build controller ``name`` with this scenario's settings for it."""
+        if name not in CONTROLLERS:
+            raise ScenarioError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}")
+        try:
+            return build_controller(name, self.system, **self.controller_options.get(name, {}))
+        except (ValueError, np.linalg.LinAlgError) as err:
+            raise ScenarioError(f"controllers.{name}: {err}") from None
+
+
+# -- a small validating reader -------------------------------------------------
+
+class _Table:
+    def __init__(self, data, path):
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path or 'scenario'} must be a table")
+        self.d, self.path, self.used = data, path, set()
+
+    def key(self, k):
+        return f"{self.path}.{k}" if self.path else k
+
+    def has(self, k):
+        return k in self.d
+
+    def raw(self, k, default=_MISSING):
+        self.used.add(k)
+        if k not in self.d:
+            if default is _MISSING:
+                raise ScenarioError(f"{self.key(k)} is required")
+            return default
+        return self.d[k]
+
+    def _num(self, v, where, gt=None, ge=None, integer=False):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ScenarioError(f"{where} must be a number (got {_show(v)})")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ScenarioError(f"{where} must be finite (got {v})")
+        if gt is not None and not v > gt:
+            raise ScenarioError(f"{where} must be > {gt:g} (got {v:g})")
+        if ge is not None and not v >= ge:
+            raise ScenarioError(f"{where} must be >= {ge:g} (got {v:g})")
+        return v
+
+    def number(self, k, default=_MISSING, gt=None, ge=None):
+        v = self.raw(k, default)
+        return v if v is default and default is not _MISSING else self._num(v, self.key(k), gt, ge)
+
+    def vector(self, k, default=_MISSING, length=None, gt=None, ge=None):
+        v = self.raw(k, default)
+        if v is default and default is not _MISSING:
+            return default
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            v = [v] * (length or 1)
+        if not isinstance(v, list):
+            raise ScenarioError(f"{self.key(k)} must be a list of numbers (got {_show(v)})")
+        if length is not None and len(v) != length:
+            raise ScenarioError(f"{self.key(k)} must have {length} values (got {len(v)})")
+        return [self._num(x, f"{self.key(k)}[{i}]", gt, ge) for i, x in enumerate(v)]
+
+    def string(self, k, default=_MISSING, choices=None):
+        v = self.raw(k, default)
+        if not isinstance(v, str):
+            raise ScenarioError(f"{self.key(k)} must be a string (got {_show(v)})")
+        if choices is not None and v not in choices:
+            raise ScenarioError(f"{self.key(k)} must be one of {', '.join(map(repr, choices))} (got {v!r})")
+        return v
+
+    def table(self, k, required=False):
+        v = self.raw(k, _MISSING if required else {})
+        if not isinstance(v, dict):
+            raise ScenarioError(f"{self.key(k)} must be a table (got {_show(v)})")
+        return _Table(v, self.key(k))
+
+    def tables(self, k):
+        v = self.raw(k, [])
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise ScenarioError(f"{self.key(k)} must be an array of tables ([[{self.key(k)}]])")
+        return [_Table(x, f"{self.key(k)}[{i}]") for i, x in enumerate(v)]
+
+    def finish(self):
+        unknown = [k for k in self.d if k not in self.used]
+        if unknown:
+            known = sorted(self.used)
+            raise ScenarioError(f"unknown key {self.key(unknown[0])}" +
+                                (f" (known here: {', '.join(known)})" if known else ""))
+
+
+def _show(v):
+    s = repr(v)
+    return (s[:40] + "…") if len(s) > 40 else s
+
+
+# -- sections -------------------------------------------------------------------
+
+def _profile(tables, size, where, default_zero=True):
+    """Piecewise profile from ``[[...]]`` pieces (``kind = "constant"`` or ``"sinusoid"``)."""
+    if not tables:
+        if default_zero:
+            return Piecewise.constant(np.zeros(size))
+        raise ScenarioError(f"{where} needs at least one piece")
+    pieces, last = [], None
+    for i, t in enumerate(tables):
+        start = t.number("start_s", 0.0 if i == 0 else _MISSING, ge=0)
+        if i == 0 and start != 0:
+            raise ScenarioError(f"{t.key('start_s')} must be 0 for the first piece (got {start:g})")
+        if last is not None and start <= last:
+            raise ScenarioError(f"{t.key('start_s')} must be > the previous piece's start ({last:g})")
+        last = start
+        kind = t.string("kind", "constant", ("constant", "sinusoid"))
+        zero = [0.0] * size
+        if kind == "constant":
+            value = t.vector("value", length=size)
+            pieces.append((start, value, zero, zero, zero))
+        else:
+            offset = t.vector("offset", zero, length=size)
+            amp = t.vector("amplitude", length=size)
+            if t.has("frequency_hz") and t.has("angular_frequency_rad_s"):
+                raise ScenarioError(f"{t.path}: give frequency_hz or angular_frequency_rad_s, not both")
+            if t.has("frequency_hz"):
+                omega = [2 * math.pi * f for f in t.vector("frequency_hz", length=size, ge=0)]
+            else:
+                omega = t.vector("angular_frequency_rad_s", length=size, ge=0)
+            phase = [math.radians(p) for p in t.vector("phase_deg", zero, length=size)]
+            pieces.append((start, offset, amp, omega, phase))
+        t.finish()
+    return Piecewise.from_pieces(pieces)
+
+
+ROBOT_MODELS = ("planar2link", "urdf")
+
+
+def _robot(t: _Table, side, base_dir):
+    model = t.string("model", "planar2link", ROBOT_MODELS)
+    if model == "planar2link":
+        robot = Planar2Link(tuple(t.vector("masses_kg", length=2, gt=0)),
+                            tuple(t.vector("lengths_m", length=2, gt=0)),
+                            t.number("gravity_m_s2", 9.81, ge=0), name=side)
+    else:
+        from bilateral.models.robots.urdf import TASK_AXES, MissingExtra, URDFRobot, resolve_urdf
+        urdf = t.string("urdf")
+        frame = t.string("end_effector_frame", "ee")
+        axes = t.string("task_axes", "xyz", TASK_AXES)
+        gravity = t.vector("gravity_m_s2", [0.0, 0.0, -9.81], length=3)
+        try:
+            path = resolve_urdf(urdf, base_dir)
+        except FileNotFoundError as err:
+            raise ScenarioError(f"{t.key('urdf')}: {err}") from None
+        try:
+            robot = URDFRobot(path, frame, axes, gravity, name=side)
+        except MissingExtra as err:
+            raise ScenarioError(f"{t.path}: {err}") from None
+        except ValueError as err:
+            raise ScenarioError(f"{t.path}: {err}") from None
+    q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n))
+    qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n))
+    return robot, q0, qd0
+
+
+def _contact(t: _Table, r):
+    force = _profile(t.tables("exogenous_force"), r, t.key("exogenous_force"))
+    return Contact(t.number("damping_Ns_m", gt=0), t.number("stiffness_N_m", gt=0), force,
+                   t.string("anchor", "initial", ANCHORS))
+
+
+def _gains(t: _Table):
+    d = FeedbackGains()
+    return FeedbackGains(t.number("k_PD", d.k_PD, gt=0), t.number("k_PP", d.k_PP, gt=0), t.number("k_F", d.k_F, gt=0))
+
+
+def _masses(t: _Table, k, r):
+    v = t.raw(k, "initial")
+    if isinstance(v, str):
+        if v != "initial":
+            raise ScenarioError(f"{t.key(k)} must be \"initial\" or a list of {r} masses (got {v!r})")
+        return "initial"
+    return t.vector(k, length=r, gt=0)
+
+
+def _controller_options(name, t: _Table, n_m, n_s, r):
+    o = {"gains": _gains(t)}
+    if name == "proposed":
+        o["observer_gains_master"] = t.vector("observer_gains_master", [100.0] * n_m, length=n_m, gt=0)
+        o["observer_gains_slave"] = t.vector("observer_gains_slave", [100.0] * n_s, length=n_s, gt=0)
+        o["initial_estimate_master"] = t.vector("initial_estimate_master_Nm", [0.0] * n_m, length=n_m)
+        o["initial_estimate_slave"] = t.vector("initial_estimate_slave_Nm", [0.0] * n_s, length=n_s)
+    elif name == "wdob":
+        o["observer_gains_master"] = t.vector("observer_gains_master", [100.0] * r, length=r, gt=0)
+        o["observer_gains_slave"] = t.vector("observer_gains_slave", [100.0] * r, length=r, gt=0)
+        o["nominal_masses_master"] = _masses(t, "nominal_masses_master_kg", r)
+        o["nominal_masses_slave"] = _masses(t, "nominal_masses_slave_kg", r)
+        o["initial_estimate_master"] = t.vector("initial_estimate_master_N", [0.0] * r, length=r)
+        o["initial_estimate_slave"] = t.vector("initial_estimate_slave_N", [0.0] * r, length=r)
+    elif name == "mdob":
+        o["observer_gains"] = t.vector("observer_gains", [100.0] * (2 * r), length=2 * r, gt=0)
+        o["nominal_masses_X"] = _masses(t, "nominal_masses_X_kg", r)
+        o["nominal_masses_F"] = _masses(t, "nominal_masses_F_kg", r)
+        o["initial_estimate"] = t.vector("initial_estimate_N", [0.0] * (2 * r), length=2 * r)
+    t.finish()
+    return o
+
+
+def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
+    """Validate a scenario given as a dict (the parsed TOML) and build it."""
+    top = _Table(data, "")
+    base_dir = Path(source).parent if source != "<dict>" else None
+    name = top.string("name", Path(source).stem if source != "<dict>" else "scenario")
+    description = top.string("description", "")
+
+    sim = top.table("simulation")
+    options_kw = dict(
+        duration_s=sim.number("duration_s", gt=0),
+        mode=sim.string("mode", "continuous", MODES),
+        rate_hz=sim.number("rate_hz", 1000.0, gt=0),
+        max_step_s=sim.number("max_step_s", 1e-3, gt=0),
+        output_rate_hz=sim.number("output_rate_hz", 1000.0, gt=0),
+        min_singular_value=sim.number("min_singular_value", 1e-2, gt=0),
+        max_joint_speed_rad_s=sim.number("max_joint_speed_rad_s", 100.0, gt=0),
+        exogenous_force_rate=sim.string("exogenous_force_rate", "analytic", FORCE_RATE_SOURCES),
+        integrator=sim.string("integrator", "rk4", INTEGRATORS),
+        rtol=sim.number("rtol", 1e-6, gt=0),
+        atol=sim.number("atol", 1e-8, gt=0))
+    sim.finish()
+    try:
+        options = SimulationOptions(**options_kw)
+    except ValueError as err:
+        raise ScenarioError(f"simulation: {err}") from None
+
+    st = top.table("system")
+    alpha = st.number("alpha", 1.0, gt=0)
+    beta = st.number("beta", 1.0, gt=0)
+    sign = st.string("contact_sign", "paper", tuple(CONTACT_SIGNS))
+    st.finish()
+
+    robots = {}
+    for side in ("master", "slave"):
+        t = top.table(side, required=True)
+        robot, q0, qd0 = _robot(t, side, base_dir)
+        dist = _profile(t.tables("disturbance"), robot.n, t.key("disturbance"))
+        t.finish()
+        robots[side] = (robot, q0, qd0, dist)
+    (m, q_m0, qd_m0, d_m), (s, q_s0, qd_s0, d_s) = robots["master"], robots["slave"]
+    for side, (robot, q0, _, _) in robots.items():
+        sv = smallest_singular_value(robot.J(q0))
+        if sv < options.min_singular_value:
+            raise ScenarioError(f"{side}.initial_joint_angles_deg is a singular pose (smallest singular value of J "
+                                f"{sv:.3g} < simulation.min_singular_value {options.min_singular_value:g})")
+    if m.r != s.r:
+        raise ScenarioError(f"master and slave task spaces differ (r = {m.r} and {s.r})")
+    contacts = {}
+    for side, robot in (("operator", m), ("environment", s)):
+        t = top.table(side, required=True)
+        contacts[side] = _contact(t, robot.r)
+        t.finish()
+
+    ct = top.table("controllers")
+    run = ct.raw("run", list(CONTROLLERS))
+    if not isinstance(run, list) or not all(isinstance(x, str) for x in run) or not run:
+        raise ScenarioError("controllers.run must be a non-empty list of controller names")
+    for i, x in enumerate(run):
+        if x not in CONTROLLERS:
+            raise ScenarioError(f"controllers.run[{i}] must be one of {', '.join(CONTROLLERS)} (got {x!r})")
+    null_space = dict(null_space_kp=ct.number("null_space_kp_1_s2", NULL_SPACE_KP, ge=0),
+                      null_space_kd=ct.number("null_space_kd_1_s", NULL_SPACE_KD, ge=0))
+    controller_options = {name: dict(_controller_options(name, ct.table(name), m.n, s.n, m.r), **null_space)
+                          for name in CONTROLLERS}
+    ct.finish()
+
+    phases = []
+    for t in top.tables("phases"):
+        ph = Phase(t.string("name"), t.number("start_s", ge=0), t.number("end_s", gt=0))
+        if ph.end_s <= ph.start_s or ph.end_s > options.duration_s + 1e-12:
+            raise ScenarioError(f"{t.key('end_s')} must be in ({ph.start_s:g}, duration_s = {options.duration_s:g}]")
+        t.finish()
+        phases.append(ph)
+    if not phases:
+        phases = [Phase("whole run", 0.0, options.duration_s)]
+    top.finish()
+
+    try:
+        system = TeleoperationSystem(m, s, contacts["operator"], contacts["environment"], d_m, d_s,
+                                     q_m0=q_m0, q_s0=q_s0, qd_m0=qd_m0, qd_s0=qd_s0,
+                                     alpha=alpha, beta=beta, contact_sign=sign)
+    except ValueError as err:
+        raise ScenarioError(str(err)) from None
+    return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
+                    _copy_data(data), source)
+
+
+def _copy_data(x):
+    """A copy of nested tables and lists (what TOML gives), faster than ``copy.deepcopy``."""
+    if isinstance(x, dict):
+        return {k: _copy_data(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_copy_data(v) for v in x]
+    return x
+
+
+def set_key(data: dict, path: str, value):
+    """Set a dotted key (``simulation.mode``) in a scenario dict, creating tables on the way."""
+    *parents, last = path.split(".")
+    d = data
+    for p in parents:
+        d = d.setdefault(p, {})
+        if not isinstance(d, dict):
+            raise ScenarioError(f"cannot set {path}: {p} is not a table")
+    d[last] = value
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios installed with the package."""
+    return sorted(p.name[:-5] for p in resources.files("bilateral.studies").joinpath("scenarios").iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def read_scenario_data(path_or_name) -> tuple[dict, str]:
+    """Parse a scenario file (or the name of a shipped scenario) into a dict."""
+    p = Path(path_or_name)
+    if not p.exists() and not p.suffix and str(path_or_name) in shipped_scenarios():
+        p = Path(str(resources.files("bilateral.studies").joinpath("scenarios", f"{path_or_name}.toml")))
+    if not p.exists():
+        raise ScenarioError(f"no scenario file {str(path_or_name)!r} (shipped scenarios: "
+                            f"{', '.join(shipped_scenarios())})")
+    try:
+        return tomllib.loads(p.read_text()), str(p)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{p}: invalid TOML: {err}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ScenarioError(f"{p}: cannot read: {err}") from None
+
+
+def load_scenario(path_or_name, overrides: dict | None = None) -> Scenario:
+    """Read, override (dotted keys) and validate a scenario."""
+    data, source = read_scenario_data(path_or_name)
+    for k, v in (overrides or {}).items():
+        set_key(data, k, v)
+    return parse_scenario(data, source)

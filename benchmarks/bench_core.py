@@ -18,8 +18,8 @@ import sys
 import tempfile
 import time
 
-from bilateral.studies.scenario import load_scenario
 from bilateral.sim.engine import simulate
+from bilateral.studies.scenario import load_scenario
 
 
 def main():

@@ -8,7 +8,7 @@ the null-space posture controller). For each: the cost of one controller tick
 of the proposed controller (both robots' model terms + the control law +
 observer derivative; median of many calls) and the wall time of a 6 s
 continuous-mode run (RK4, 1 ms step) on the default engine (with numba:
-``generated`` for the closed form, ``generated-law`` for URDF robots; reference
+``generated`` (CasADi kernels, URDF robots through their chain model); reference
 Python otherwise), after a warm-up run. Needs the pinocchio extra. The fast
 controller step is measured by bench_speed.py (P4).
 """
@@ -25,13 +25,12 @@ import numpy as np
 
 from bilateral.control import build_controller
 from bilateral.models.interaction import Contact
-from bilateral.studies.scenario import load_scenario, parse_scenario, read_scenario_data
 from bilateral.models.signals import Piecewise
-from bilateral.dispatch import call_law
-from bilateral.sim.engine import reference_params, build_plant, simulate
-from bilateral.sim.options import SimulationOptions
-from bilateral.sim.loop import measure
 from bilateral.models.system import TeleoperationSystem
+from bilateral.sim.engine import build_plant, reference_params, simulate
+from bilateral.sim.loop import call_law, measure
+from bilateral.sim.options import SimulationOptions
+from bilateral.studies.scenario import load_scenario, parse_scenario, read_scenario_data
 
 
 def arm7_system():

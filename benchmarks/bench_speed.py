@@ -49,8 +49,7 @@ def _ivp_run(sc, ctl, rtol, atol):
     """The straightforward implementation: solve_ivp on a numpy right-hand side, stopping at switching times."""
     from scipy.integrate import solve_ivp
 
-    from bilateral.sim.engine import reference_params, build_plant
-
+    from bilateral.sim.engine import build_plant, reference_params
     from bilateral.sim.loop import derivative, measure
     pl, lp = build_plant(sc.system, sc.options), reference_params(sc.system, ctl)
     y0 = np.concatenate([sc.system.q_m0, sc.system.qd_m0, sc.system.q_s0, sc.system.qd_s0])
@@ -79,8 +78,8 @@ def _positions(sc, rows):
 
 
 def p1(repeats):
-    from bilateral.studies.scenario import load_scenario
     from bilateral.sim.engine import simulate
+    from bilateral.studies.scenario import load_scenario
     sc = load_scenario("paper")
     print("P1: one 6 s paper run, continuous mode; generated engine vs scipy solve_ivp (RK45)")
     ladder = [(1e-4, 1e-6), (1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
@@ -97,7 +96,7 @@ def p1(repeats):
         comp = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            simulate(sc.system, ctl, sc.options, engine="compiled")
+            simulate(sc.system, ctl, sc.options, engine="casadi")
             comp.append(time.perf_counter() - t0)
         x = np.hstack([res["x_m"], res["x_s"]])
         for a_rtol, a_atol in ladder:                # the same rule for the package's adaptive run
@@ -131,7 +130,7 @@ def p1(repeats):
               f"  (first call, loading or compiling the kernels: {first:.2f} s)")
         print(f"  {'':<9s} {res_a.metadata['engine']}, dopri5 rtol {a_rtol:g} (max |x - x_rk4| {dev_a:.1e} m): "
               f"{stats(dp)} s -> {ratio(dp)}")
-        print(f"  {'':<9s} compiled (equations compiled as written), RK4: median {statistics.median(comp):.3f} s"
+        print(f"  {'':<9s} casadi (the kernels on CasADi's virtual machine), RK4: median {statistics.median(comp):.3f} s"
               f" -> {ivp / statistics.median(comp):.1f}x")
 
 
@@ -187,9 +186,9 @@ def _latency(f, calls):
 
 
 def p4(calls):
-    from bilateral import codegen
     from bilateral.control.base import Measurement
-    from bilateral.fast import controller_step_compiled
+    from bilateral.sim.kernels import TickKernel, measurement_vector
+    from bilateral.sim.loop import controller_step
     from bilateral.studies.scenario import load_scenario
     print(f"P4: controller step latency over {calls} ticks (p50 / p99 / max)")
     sc = load_scenario("paper")
@@ -200,25 +199,27 @@ def p4(calls):
         return Measurement(0.1, q_m + rng.normal(0, 1e-3, n_m), rng.normal(0, 0.1, n_m),
                            q_s + rng.normal(0, 1e-3, n_s), rng.normal(0, 0.1, n_s),
                            rng.normal(0, 5, r), rng.normal(0, 5, r), np.zeros(r), np.zeros(r))
-    ms = [meas_at(2, 2, 2, s.q_m0, s.q_s0) for _ in range(calls)]
-    it = iter(ms * 2)
-    # generated tick: measurements as one vector (codegen.measurement_vector)
-    tick = codegen.GeneratedTick(ctl.params, s.master.params, s.slave.params, ctl.state_size)
-    us = [codegen.measurement_vector(m) for m in ms]
-    state = [np.zeros(ctl.state_size)]
-    ui = iter(us * 2)
 
-    def gen_tick():
-        tau_m, tau_s, state[0] = tick(state[0], next(ui), 1e-3)
-    gen_tick()
-    print(f"  2-DOF closed form, generated tick kernel: {_latency(gen_tick, calls)}")
-    lp, mm_, ms_ = ctl.params, s.master.params, s.slave.params
-    state = [np.zeros(ctl.state_size)]
+    def bench(label, c, model_m, model_s, system, ms):
+        t0 = time.perf_counter()
+        tick = TickKernel(c.params, model_m, model_s, c.state_size)
+        first = time.perf_counter() - t0
+        us = [measurement_vector(m) for m in ms]
+        dev = 0.0
+        for m, u in list(zip(ms, us))[:20]:
+            st = rng.normal(0, 1, c.state_size)
+            want = controller_step(c.params, system.master, system.slave, st, m, 1e-3)
+            dev = max(dev, max(float(np.abs(a - b).max()) for a, b in zip(tick(st, u, 1e-3), want) if b.size))
+        ui = iter(us * 2)
+        state = [np.zeros(c.state_size)]
 
-    def comp_tick():
-        tau_m, tau_s, state[0] = controller_step_compiled(lp, mm_, ms_, state[0], next(it), 1e-3)
-    comp_tick()
-    print(f"  2-DOF closed form, compiled step:         {_latency(comp_tick, calls)}")
+        def one():
+            tau_m, tau_s, state[0] = tick(state[0], next(ui), 1e-3)
+        one()
+        print(f"  {label}: {_latency(one, calls)}")
+        print(f"    agrees with the reference tick to {dev:.1e}; trace + compile (or load) {first:.1f} s")
+    bench("2-DOF closed form, generated tick", ctl, s.master.params, s.slave.params, s,
+          [meas_at(2, 2, 2, s.q_m0, s.q_s0) for _ in range(calls)])
     try:
         from bench_robots import arm7_system
         from bilateral.control import build_controller
@@ -227,50 +228,8 @@ def p4(calls):
         print(f"  URDF: skipped ({err})")
         return
     c7 = build_controller("proposed", sys7)
-    law = codegen.GeneratedLaw(c7.params, 7, 7, 3, c7.state_size)
-    ms7 = [meas_at(7, 7, 3, sys7.q_m0, sys7.q_s0) for _ in range(calls)]
-    it7 = iter(ms7 * 2)
-    state = [np.zeros(c7.state_size)]
-
-    def urdf_tick():
-        meas = next(it7)
-        tm, ts = sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
-        tau_m, tau_s, sd, _ = law(state[0], meas, tm, ts)
-        state[0] = state[0] + 1e-3 * sd
-    urdf_tick()
-    print(f"  7-DOF URDF arm pair, Pinocchio terms + generated law: {_latency(urdf_tick, calls)}")
-    meas = ms7[0]
-
-    def terms_only():
-        sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
-
-    def law_only():
-        law(state[0], meas, tm7, ts7)
-    tm7, ts7 = sys7.master.terms(meas.q_m, meas.qd_m), sys7.slave.terms(meas.q_s, meas.qd_s)
-    print(f"    of which both robots' Pinocchio terms: {_latency(terms_only, calls)}")
-    print(f"    of which the generated law:            {_latency(law_only, calls)}")
-    # the same pair with the URDF read by robots/chain.py and the whole tick generated
-    from bilateral.models.robots.chain import chain_from_urdf
-    from bilateral.models.robots.urdf import resolve_urdf
-    from bilateral.sim.loop import controller_step
-    chain = chain_from_urdf(resolve_urdf("arm7"), "ee", "xyz")
-    t0 = time.perf_counter()
-    tick7 = codegen.GeneratedTick(c7.params, chain, chain, c7.state_size)
-    u7 = [codegen.measurement_vector(m) for m in ms7]
-    dev = 0.0
-    for m, u in list(zip(ms7, u7))[:20]:
-        st = rng.normal(0, 1, c7.state_size)
-        dev = max(dev, max(float(np.abs(a - b).max()) for a, b in zip(tick7(st, u, 1e-3),
-                                                                        controller_step(c7.params, sys7.master,
-                                                                                        sys7.slave, st, m, 1e-3))))
-    first = time.perf_counter() - t0
-    ui7 = iter(u7 * 2)
-    state = [np.zeros(c7.state_size)]
-
-    def gen7_tick():
-        tau_m, tau_s, state[0] = tick7(state[0], next(ui7), 1e-3)
-    print(f"  7-DOF URDF arm pair, generated tick (URDF chain model): {_latency(gen7_tick, calls)}")
-    print(f"    agrees with the Pinocchio-based reference tick to {dev:.1e}; trace + compile (or load) {first:.1f} s")
+    bench("7-DOF URDF arm pair, generated tick (URDF chain model)", c7, sys7.master.traceable_model(),
+          sys7.slave.traceable_model(), sys7, [meas_at(7, 7, 3, sys7.q_m0, sys7.q_s0) for _ in range(calls)])
 
 
 def main():

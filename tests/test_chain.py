@@ -56,10 +56,10 @@ def test_chain_from_urdf_reports_what_it_cannot_read(tmp_path):
 def test_generated_tick_of_a_urdf_pair_matches_the_reference_tick():
     pytest.importorskip("casadi", reason='needs the optional extra: pip install "bilateral[fast]"')
     pytest.importorskip("pinocchio", reason="the reference tick uses the Pinocchio model")
-    from bilateral.sim.kernels import TickKernel, measurement_vector
     from bilateral.control.base import Measurement
-    from bilateral.studies.scenario import load_scenario
+    from bilateral.sim.kernels import TickKernel, measurement_vector
     from bilateral.sim.loop import controller_step
+    from bilateral.studies.scenario import load_scenario
     sc = load_scenario("device3d")
     s, rng = sc.system, np.random.default_rng(5)
     models = [chain_from_urdf(resolve_urdf(f"device3_{side}"), "ee", "xyz") for side in ("master", "slave")]

@@ -8,10 +8,9 @@ the paper's closed-loop equations.
 
 import numpy as np
 
+from bilateral.control.base import BilateralModel
 from bilateral.control.modal import modal_inertia_blocks, task_space_inertia
 from bilateral.control.nfl import torque_map
-from bilateral.control.base import BilateralModel
-
 from closed_loop_helpers import random_system, snapshots
 
 TOL = dict(rtol=1e-8, atol=1e-8)

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from bilateral.models.robots import Planar2Link, Robot
-
 from helpers import christoffel_vector, fd_directional, fd_jacobian, random_state, rk4_step
 
 ARMS = [Planar2Link((2.0, 1.0), (1.0, 1.0)), Planar2Link((4.6, 2.3), (1.0, 1.0)),

@@ -5,7 +5,13 @@ import copy
 import numpy as np
 import pytest
 
-from bilateral.studies.scenario import ScenarioError, load_scenario, parse_scenario, read_scenario_data, shipped_scenarios
+from bilateral.studies.scenario import (
+    ScenarioError,
+    load_scenario,
+    parse_scenario,
+    read_scenario_data,
+    shipped_scenarios,
+)
 
 
 @pytest.fixture

@@ -5,10 +5,10 @@ import copy
 import numpy as np
 import pytest
 
-from bilateral.sim.result import Result
-from bilateral.studies.scenario import load_scenario, parse_scenario, read_scenario_data
 from bilateral.sim.engine import simulate
 from bilateral.sim.options import SimulationOptions
+from bilateral.sim.result import Result
+from bilateral.studies.scenario import load_scenario, parse_scenario, read_scenario_data
 
 
 def scenario_with(**overrides):
@@ -220,7 +220,7 @@ def test_dopri5_lands_on_switching_times(paper):
 
 def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
     """record_row's buffer (what the loop reads) is row, ċ, τ_m, τ_s, J_m, J_s of row_values, at a random state."""
-    from bilateral.sim.engine import reference_params, build_plant, signal_layout
+    from bilateral.sim.engine import build_plant, reference_params, signal_layout
     from bilateral.sim.loop import loop_work, record_row, row_values
 
     rng = np.random.default_rng(3)

@@ -8,14 +8,13 @@ import pytest
 
 pin = pytest.importorskip("pinocchio", reason='URDF robots need the optional extra: pip install "bilateral[pinocchio]"')
 
-from bilateral.studies.claims import closed_loop_deviation, ndob_deviation  # noqa: E402
 from bilateral.control.nfl import task_acceleration_torque, task_force_torque  # noqa: E402
 from bilateral.models.robots import Planar2Link, Robot  # noqa: E402
 from bilateral.models.robots.urdf import URDFRobot, shipped_models  # noqa: E402
-from bilateral.studies.scenario import load_scenario  # noqa: E402
 from bilateral.sim.engine import simulate  # noqa: E402
 from bilateral.sim.options import SimulationOptions  # noqa: E402
-
+from bilateral.studies.claims import closed_loop_deviation, ndob_deviation  # noqa: E402
+from bilateral.studies.scenario import load_scenario  # noqa: E402
 from helpers import christoffel_vector, fd_directional, fd_jacobian, rk4_step  # noqa: E402
 
 TASK = {"planar2link_master.urdf": ("xy", (0, -9.81, 0)), "planar2link_slave.urdf": ("xy", (0, -9.81, 0)),

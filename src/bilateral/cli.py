@@ -7,11 +7,11 @@ import sys
 import time
 from pathlib import Path
 
-from bilateral import __version__
+from bilateral._version import __version__
 from bilateral.control import CONTROLLERS
-from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
 from bilateral.sim.engine import ENGINES, EngineError
 from bilateral.sim.options import MODES
+from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
 
 
 def _positive(text):

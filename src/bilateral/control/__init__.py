@@ -12,8 +12,16 @@ wdob       workspace linear DOB composite                       (9), (12), (13)
 
 from __future__ import annotations
 
-from bilateral.control.base import (NULL_SPACE_KD, NULL_SPACE_KP, BilateralModel, Controller, FeedbackGains,
-                   Measurement, NullSpacePosture, default_postures)
+from bilateral.control.base import (
+    NULL_SPACE_KD,
+    NULL_SPACE_KP,
+    BilateralModel,
+    Controller,
+    FeedbackGains,
+    Measurement,
+    NullSpacePosture,
+    default_postures,
+)
 from bilateral.control.mdob import MDOBComposite, MDOBParams, mdob_law
 from bilateral.control.nfl import BaselineNFL, BaselineParams, baseline_law
 from bilateral.control.proposed import ProposedNDOB, ProposedParams, proposed_law

@@ -51,7 +51,7 @@ class BilateralModel(NamedTuple):
     sigma: float   #: contact sign of eq. (1), shared with the plant
 
     @classmethod
-    def of(cls, system) -> "BilateralModel":
+    def of(cls, system) -> BilateralModel:
         return cls(system.alpha, system.beta, system.operator.damping_Ns_m, system.operator.stiffness_N_m,
                    system.environment.damping_Ns_m, system.environment.stiffness_N_m, system.sigma)
 
@@ -63,7 +63,7 @@ class FeedbackGains(NamedTuple):
     k_PP: float = 400.0
     k_F: float = 20.0
 
-    def check(self) -> "FeedbackGains":
+    def check(self) -> FeedbackGains:
         for key, v in self._asdict().items():
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be > 0 (got {v})")

@@ -15,7 +15,6 @@ NOTES item 10). All arguments are per-axis vectors.
 from __future__ import annotations
 
 
-
 def ldob_estimate(w, g, m_n, xd):
     """Disturbance estimate f̂_d of eq. (9) / (19) from the filter state."""
     return w - g * m_n * xd

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 
 
-
 def to_modal(alpha, beta, a_m, a_s):
     """``[a_X; a_F] = J_t [a_m; a_s]``, eq. (10)."""
     return a_m - alpha * a_s, a_m + beta * a_s

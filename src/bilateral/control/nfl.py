@@ -7,14 +7,13 @@ proposed (NDOB composite) controller.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from typing import NamedTuple
-
+from bilateral.control.base import BilateralModel, FeedbackGains, Measurement, posture_torque
 from bilateral.models.ops import mm, mv, solve
 from bilateral.models.robots.base import Robot
-from bilateral.control.base import BilateralModel, FeedbackGains, Measurement, posture_torque
 
 
 def tracking_errors(model: BilateralModel, meas: Measurement, tm, ts):

@@ -7,12 +7,17 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.models.ops import mv
-from bilateral.models.robots.base import Robot
 from bilateral.control.base import BilateralModel, FeedbackGains, positive_vector
 from bilateral.control.ndob import ndob_derivative, ndob_estimate, ndob_init
-from bilateral.control.nfl import (baseline_virtual_controls, error_dynamics_terms, inverse_inertia_maps,
-                  torque_map, tracking_errors)
+from bilateral.control.nfl import (
+    baseline_virtual_controls,
+    error_dynamics_terms,
+    inverse_inertia_maps,
+    torque_map,
+    tracking_errors,
+)
+from bilateral.models.ops import mv
+from bilateral.models.robots.base import Robot
 
 
 def lumped_disturbance_estimates(model: BilateralModel, f1, f2, d_hat_m, d_hat_s):

@@ -7,12 +7,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.models.ops import mv
-from bilateral.models.robots.base import Robot
 from bilateral.control.base import BilateralModel, FeedbackGains, positive_vector
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia
 from bilateral.control.nfl import task_force_torque, tracking_errors
+from bilateral.models.ops import mv
+from bilateral.models.robots.base import Robot
 
 
 def initial_task_inertia_diagonal(robot: Robot, q0) -> np.ndarray:

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
 def piece_index(starts_s, t):
     """Index of the piece holding at t: pieces hold on (start, next start] (left-continuous)."""
     return max(int(np.searchsorted(starts_s, t, side="left")) - 1, 0)
@@ -76,14 +75,14 @@ class Piecewise:
     # -- constructors -----------------------------------------------------
 
     @classmethod
-    def constant(cls, value) -> "Piecewise":
+    def constant(cls, value) -> Piecewise:
         """A profile that is ``value`` at all times."""
         v = np.atleast_1d(np.asarray(value, dtype=float))
         z = np.zeros_like(v)
         return cls([0.0], [v], [z], [z], [z])
 
     @classmethod
-    def from_pieces(cls, pieces) -> "Piecewise":
+    def from_pieces(cls, pieces) -> Piecewise:
         """From a list of ``(start_s, offset, amplitude, omega_rad_s, phase_rad)``."""
         cols = list(zip(*pieces))
         return cls(*(np.array(c, dtype=float) for c in cols))

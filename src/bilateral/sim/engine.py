@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral import __version__
+from bilateral._version import __version__
 from bilateral.control import LAWS
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop

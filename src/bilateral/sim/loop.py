@@ -38,13 +38,12 @@ import numpy as np
 from bilateral.control import LAWS
 from bilateral.control.base import Measurement
 from bilateral.models.interaction import contact_force
+from bilateral.models.numeric import all_finite, det_sign, max_abs
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms, smallest_singular_value
 from bilateral.models.signals import piece_index, piecewise_rate, piecewise_value
 from bilateral.models.system import joint_acceleration
-from bilateral.sim.numeric import all_finite, det_sign, max_abs
 from bilateral.sim.options import StopCode
-
 
 # -- what the loop sees ----------------------------------------------------------------
 

@@ -28,11 +28,11 @@ from numba.core import cgutils
 from numba.core.errors import TypingError
 from numba.extending import intrinsic, overload, register_jitable
 
-from bilateral.models import signals
+from bilateral.models import numeric, signals
 from bilateral.models.robots import base as robot_base
-from bilateral.sim import cache, numeric
-from bilateral.sim._borrow import borrowed
+from bilateral.sim import cache
 from bilateral.sim import loop as simulate
+from bilateral.sim._borrow import borrowed
 
 
 class NativeKernels(NamedTuple):
@@ -261,7 +261,7 @@ def _install_locator() -> bool:
     """Cache the package's compiled functions in the kernel cache, stamped with :func:`loop_stamp`."""
     try:
         from numba.core import caching
-        impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
         base = caching._CacheLocator
     except (ImportError, AttributeError):  # pragma: no cover - a numba without this interface: no caching
         return False

@@ -49,6 +49,14 @@ class Result:
         """All signals side by side, (T, 1 + Σk), in :meth:`columns` order."""
         return np.column_stack([self.t] + list(self.signals.values()))
 
+    def to_pandas(self):
+        """The trajectory as a ``pandas.DataFrame`` indexed by time (columns as in ``trajectory.csv``)."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Result.to_pandas needs pandas (pip install pandas)") from None
+        return pd.DataFrame(self.table()[:, 1:], index=pd.Index(self.t, name="t"), columns=self.columns()[1:])
+
     def save(self, directory) -> Path:
         """Write ``trajectory.csv`` and ``result.json`` into ``directory``."""
         d = Path(directory)
@@ -61,7 +69,7 @@ class Result:
         return d
 
     @classmethod
-    def load(cls, directory) -> "Result":
+    def load(cls, directory) -> Result:
         """Read a result written by :meth:`save`."""
         d = Path(directory)
         meta = json.loads((d / META_FILE).read_text())

@@ -210,7 +210,7 @@ def symbols(name: str, n: int):
     return v, arr
 
 
-def expression(values) -> "ca.SX":
+def expression(values) -> ca.SX:
     """A column of the traced (or constant) values, in order."""
     out = []
     for x in values:

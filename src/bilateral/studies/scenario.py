@@ -20,8 +20,8 @@ from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, Feedbac
 from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS, Contact
 from bilateral.models.robots import Planar2Link, smallest_singular_value
 from bilateral.models.signals import Piecewise
-from bilateral.sim.options import FORCE_RATE_SOURCES, INTEGRATORS, MODES, SimulationOptions
 from bilateral.models.system import TeleoperationSystem
+from bilateral.sim.options import FORCE_RATE_SOURCES, INTEGRATORS, MODES, SimulationOptions
 
 _MISSING = object()
 

@@ -12,8 +12,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bilateral.studies.metrics import run_metrics
 from bilateral.sim.engine import simulate
+from bilateral.studies.metrics import run_metrics
 
 
 class Progress:

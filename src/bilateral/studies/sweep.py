@@ -350,7 +350,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=N
             for i in todo:
                 finished(i, run_chunk(args[i]))
         else:
-            from concurrent.futures import ProcessPoolExecutor, as_completed as done_
+            from concurrent.futures import ProcessPoolExecutor
+            from concurrent.futures import as_completed as done_
             with ProcessPoolExecutor(min(n, len(todo))) as ex:
                 futs = {ex.submit(run_chunk, args[i]): i for i in todo}
                 for fut in done_(futs):

@@ -12,7 +12,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from bilateral.sim.numeric import symmetric_min_eigenvalue
+from bilateral.models.numeric import symmetric_min_eigenvalue
 
 
 class RobotTerms(NamedTuple):

@@ -1,0 +1,39 @@
+"""The team's habits, checked with the tests: lint and import order (ruff), types of the public API (mypy),
+no import cycles, and nothing that restates a function's signature or copies a function's source."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_ruff_is_clean():
+    if shutil.which("ruff") is None:
+        pytest.skip("ruff is in the test extra: pip install -e \".[test]\"")
+    run = subprocess.run(["ruff", "check", "src", "tests", "benchmarks"], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-3000:]
+
+
+def test_mypy_is_clean_on_the_public_api():
+    pytest.importorskip("mypy", reason="mypy is in the test extra: pip install -e \".[test]\"")
+    run = subprocess.run([sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-3000:]
+
+
+def test_no_import_cycles_among_the_package_modules():
+    tool = ROOT.parent / "shared" / "tools" / "import_cycles.py"
+    if not tool.exists():
+        pytest.skip("the import-cycle tool is not beside this checkout")
+    run = subprocess.run([sys.executable, str(tool), "src", "bilateral"], cwd=ROOT, capture_output=True, text=True)
+    assert "0 import cycle(s)" in run.stdout, run.stdout
+
+
+def test_no_source_copies_or_signature_strings():
+    for p in (ROOT / "src" / "bilateral").rglob("*.py"):
+        text = p.read_text()
+        assert "getsource" not in text, p               # no copied function source
+        assert "exec(" not in text, p                   # no Python source generated and run

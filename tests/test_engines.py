@@ -106,24 +106,51 @@ def test_model_mismatch_runs_on_every_engine(paper, engine):
     assert _max_diff(ref, exact) > 1e-4        # the mismatch is really there
 
 
+@pytest.fixture
+def nonsmooth_scenario(monkeypatch):
+    """The paper's scenario with a controller added as a user would: one module, one registry line."""
+    from nonsmooth_controller import NonsmoothController
+
+    from bilateral.control import CONTROLLERS
+    from bilateral.studies.scenario import parse_scenario, read_scenario_data
+    monkeypatch.setitem(CONTROLLERS, "nonsmooth", NonsmoothController)
+    data, source = read_scenario_data("paper")
+    data["controllers"]["run"] = ["nonsmooth"]
+    data["controllers"]["nonsmooth"] = {"torque_limit_Nm": 25.0, "dead_band_Nm": 3.0, "quantum_Nm": 0.5}
+    return parse_scenario(data, source)
+
+
 @pytest.mark.parametrize("engine", FAST)
-def test_nonsmooth_operations_and_external_inputs_on_every_engine(paper, engine):
+def test_nonsmooth_operations_and_external_inputs_on_every_engine(nonsmooth_scenario, engine):
     """Saturation, dead zone, quantisation, sign, abs and select in a law, fed by a per-row external input."""
-    from nonsmooth_controller import nonsmooth_controller
-    ctl = nonsmooth_controller(paper)
+    sc = nonsmooth_scenario
+    ctl = sc.controller("nonsmooth")
     options = SimulationOptions(duration_s=1.0, mode="sampled")
     rng = np.random.default_rng(7)
     E = rng.normal(0.0, 2.0, (options.row_count, 2))
-    ref = simulate(paper.system, ctl, options, engine="python", external_inputs=E)
-    fast = simulate(paper.system, ctl, options, engine=engine, external_inputs=E)
+    ref = simulate(sc.system, ctl, options, engine="python", external_inputs=E)
+    fast = simulate(sc.system, ctl, options, engine=engine, external_inputs=E)
+    assert fast.metadata["engine"] == engine
     assert fast.stop_reason == ref.stop_reason        # the saturated arms end near a singular pose
     assert ref.t.size > 100 and _max_diff(fast, ref) < 1e-10
     # the input reaches the law: another draw changes the run
-    other = simulate(paper.system, ctl, options, engine=engine, external_inputs=rng.normal(0.0, 2.0, E.shape))
+    other = simulate(sc.system, ctl, options, engine=engine, external_inputs=rng.normal(0.0, 2.0, E.shape))
     assert _max_diff(other, fast) > 1e-6
     # and every branch of every operation was taken somewhere in the run
     flags = ref["branches"]
-    assert flags.min(axis=0).tolist() == [0.0] * flags.shape[1] and flags.max(axis=0).tolist() == [1.0] * flags.shape[1]
+    assert flags.min(axis=0).tolist() == [0.0] * 6 and flags.max(axis=0).tolist() == [1.0] * 6
+
+
+def test_an_added_controller_gets_its_scenario_keys_from_its_declaration(nonsmooth_scenario):
+    from bilateral.studies.scenario import ScenarioError, parse_scenario, read_scenario_data
+    assert nonsmooth_scenario.controller("nonsmooth").params.limit == 25.0
+    data, source = read_scenario_data("paper")
+    data["controllers"]["nonsmooth"] = {"torque_limit_Nm": -1.0}
+    with pytest.raises(ScenarioError, match=r"controllers.nonsmooth.torque_limit_Nm must be > 0 \(got -1\)"):
+        parse_scenario(data, source)
+    data["controllers"]["nonsmooth"] = {"torque_limit": 30.0}
+    with pytest.raises(ScenarioError, match="unknown key controllers.nonsmooth.torque_limit"):
+        parse_scenario(data, source)
 
 
 def test_named_engines_never_fall_back():

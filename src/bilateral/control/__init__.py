@@ -22,16 +22,29 @@ from bilateral.control.base import (
     NullSpacePosture,
     default_postures,
 )
-from bilateral.control.mdob import MDOBComposite, MDOBParams, mdob_law
-from bilateral.control.nfl import BaselineNFL, BaselineParams, baseline_law
-from bilateral.control.proposed import ProposedNDOB, ProposedParams, proposed_law
-from bilateral.control.wdob import WDOBComposite, WDOBParams, wdob_law
+from bilateral.control.mdob import MDOBComposite
+from bilateral.control.nfl import BaselineNFL
+from bilateral.control.proposed import ProposedNDOB
+from bilateral.control.wdob import WDOBComposite
 
-#: Controller laws by the class of their parameters: ``law(params, state, meas, tm, ts)``.
-LAWS = {ProposedParams: proposed_law, BaselineParams: baseline_law, MDOBParams: mdob_law, WDOBParams: wdob_law}
-
-#: Registry: controller name → class. The order is the paper's (Figs. 5-8).
+#: Registry: controller name → class. The order is the paper's (Figs. 5-8). A controller class declares
+#: ``Params`` (the NamedTuple its law takes), ``law``, ``settings`` (its scenario keys,
+#: :mod:`bilateral.control.settings`) and ``style`` (its line style in the figures).
 CONTROLLERS = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}
+
+#: Controller laws by the class of their parameters: ``law(params, state, meas, tm, ts)`` (see :func:`law_for`).
+LAWS = {cls.Params: cls.law for cls in CONTROLLERS.values()}
+
+
+def law_for(params):
+    """The law that takes ``params`` (None if no registered controller has that parameter type)."""
+    t = type(params)
+    law = LAWS.get(t)
+    if law is None:
+        for cls in CONTROLLERS.values():          # a controller registered after import
+            if getattr(cls, "Params", None) is t:
+                law = LAWS[t] = cls.law
+    return law
 
 
 def build_controller(name: str, system, *, null_space_kp=NULL_SPACE_KP, null_space_kd=NULL_SPACE_KD,
@@ -54,5 +67,5 @@ def build_controller(name: str, system, *, null_space_kp=NULL_SPACE_KP, null_spa
     return cls(system.master, system.slave, BilateralModel.of(system), **options)
 
 
-__all__ = ["CONTROLLERS", "build_controller", "BilateralModel", "Controller", "FeedbackGains", "Measurement", "NullSpacePosture",
+__all__ = ["CONTROLLERS", "LAWS", "law_for", "build_controller", "BilateralModel", "Controller", "FeedbackGains", "Measurement", "NullSpacePosture",
            "ProposedNDOB", "BaselineNFL", "MDOBComposite", "WDOBComposite"]

@@ -11,6 +11,7 @@ from bilateral.control.base import BilateralModel, FeedbackGains, positive_vecto
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia, to_modal
 from bilateral.control.nfl import task_force_torque, tracking_errors
+from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import Robot
 
@@ -65,6 +66,20 @@ def mdob_law(p: MDOBParams, state, meas, tm, ts):
     tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
     tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
     return tau_m, tau_s, state_dot, fd_hat
+
+
+@dataclass(frozen=True)
+class MDOBSettings(FeedbackSettings):
+    """Keys of ``[controllers.mdob]``."""
+
+    observer_gains: object = setting(100.0, size="2r", gt=0, unit="1/s", doc="ḡ_1 … ḡ_2r of (19) (Table 2: 100)")
+    nominal_masses_X: object = setting("initial", size="r", gt=0, key="nominal_masses_X_kg", initial=True, unit="kg",
+                                       doc="m̄_Xn of (19); \"initial\": the diagonal of m̄_11 at the initial pose "
+                                           "(NOTES item 2)")
+    nominal_masses_F: object = setting("initial", size="r", gt=0, key="nominal_masses_F_kg", initial=True, unit="kg",
+                                       doc="m̄_Fn of (19); \"initial\": the diagonal of m̄_22 there")
+    initial_estimate: object = setting(0.0, size="2r", key="initial_estimate_N", unit="N",
+                                       doc="[f̂_dX(0), f̂_dF(0)] (NOTES item 10)")
 
 
 @dataclass(frozen=True)
@@ -126,6 +141,9 @@ class MDOBComposite:
         return np.concatenate([self.nominal_masses_X, self.nominal_masses_F])
 
     law = staticmethod(mdob_law)
+    Params = MDOBParams
+    settings = MDOBSettings
+    style = {"ls": "--", "color": "C0", "label": "MDOB"}         #: line style in the figures (the paper's)
 
     @property
     def params(self) -> MDOBParams:

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bilateral.control.base import BilateralModel, FeedbackGains, Measurement, posture_torque
+from bilateral.control.settings import FeedbackSettings  # noqa: I001
 from bilateral.models.ops import mm, mv, solve
 from bilateral.models.robots.base import Robot
 
@@ -159,6 +160,9 @@ class BaselineNFL:
     state_size = 0
     signal_sizes = ()
     law = staticmethod(baseline_law)
+    Params = BaselineParams
+    settings = FeedbackSettings
+    style = {"ls": "-.", "color": "k", "label": "baseline NFL"}  #: line style in the figures (the paper's)
 
     @property
     def params(self) -> BaselineParams:

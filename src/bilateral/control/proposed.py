@@ -16,6 +16,7 @@ from bilateral.control.nfl import (
     torque_map,
     tracking_errors,
 )
+from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import Robot
 
@@ -69,6 +70,19 @@ def proposed_law(p: ProposedParams, state, meas, tm, ts):
     state_dot = np.concatenate((ndob_derivative(d_hat_m, p.L_m, tm, tau_m, meas.f_h, model.sigma),
                                 ndob_derivative(d_hat_s, p.L_s, ts, tau_s, meas.f_e, model.sigma)))
     return tau_m, tau_s, state_dot, np.concatenate((d_hat_m, d_hat_s))
+
+
+@dataclass(frozen=True)
+class ProposedSettings(FeedbackSettings):
+    """Keys of ``[controllers.proposed]``."""
+
+    observer_gains_master: object = setting(100.0, size="n_m", gt=0, unit="1/s",
+                                            doc="diagonal of L_mc, eq. (30) (Table 2: 100)")
+    observer_gains_slave: object = setting(100.0, size="n_s", gt=0, unit="1/s", doc="diagonal of L_sc")
+    initial_estimate_master: object = setting(0.0, size="n_m", key="initial_estimate_master_Nm", unit="N·m",
+                                              doc="d̂_m(0) (NOTES item 10)")
+    initial_estimate_slave: object = setting(0.0, size="n_s", key="initial_estimate_slave_Nm", unit="N·m",
+                                             doc="d̂_s(0)")
 
 
 @dataclass(frozen=True)
@@ -132,6 +146,9 @@ class ProposedNDOB:
             ndob_init(self.observer_gains_slave, ts, meas.qd_s, self.initial_estimate_slave)))
 
     law = staticmethod(proposed_law)
+    Params = ProposedParams
+    settings = ProposedSettings
+    style = {"ls": "-", "color": "C3", "label": "proposed"}      #: line style in the figures (the paper's)
 
     @property
     def params(self) -> ProposedParams:

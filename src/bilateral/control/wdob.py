@@ -11,6 +11,7 @@ from bilateral.control.base import BilateralModel, FeedbackGains, positive_vecto
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia
 from bilateral.control.nfl import task_force_torque, tracking_errors
+from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import Robot
 
@@ -68,6 +69,22 @@ def wdob_law(p: WDOBParams, state, meas, tm, ts):
     tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
     tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
     return tau_m, tau_s, state_dot, np.concatenate((fd_hat_m, fd_hat_s))
+
+
+@dataclass(frozen=True)
+class WDOBSettings(FeedbackSettings):
+    """Keys of ``[controllers.wdob]``."""
+
+    observer_gains_master: object = setting(100.0, size="r", gt=0, unit="1/s", doc="g_m^i of (9) (Table 2: 100)")
+    observer_gains_slave: object = setting(100.0, size="r", gt=0, unit="1/s", doc="g_s^i of (9)")
+    nominal_masses_master: object = setting("initial", size="r", gt=0, key="nominal_masses_master_kg", initial=True,
+                                            unit="kg", doc="diagonal of m_mn in (8); \"initial\": "
+                                                           "diag(J⁻ᵀ M J⁻¹) at the initial pose (NOTES item 2)")
+    nominal_masses_slave: object = setting("initial", size="r", gt=0, key="nominal_masses_slave_kg", initial=True,
+                                           unit="kg", doc="diagonal of m_sn in (8)")
+    initial_estimate_master: object = setting(0.0, size="r", key="initial_estimate_master_N", unit="N",
+                                              doc="f̂_dm(0) (NOTES item 10)")
+    initial_estimate_slave: object = setting(0.0, size="r", key="initial_estimate_slave_N", unit="N", doc="f̂_ds(0)")
 
 
 @dataclass(frozen=True)
@@ -139,6 +156,9 @@ class WDOBComposite:
                       self.initial_estimate_slave)))
 
     law = staticmethod(wdob_law)
+    Params = WDOBParams
+    settings = WDOBSettings
+    style = {"ls": ":", "color": "C2", "label": "WDOB"}          #: line style in the figures (the paper's)
 
     @property
     def params(self) -> WDOBParams:

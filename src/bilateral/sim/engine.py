@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bilateral._version import __version__
-from bilateral.control import LAWS
+from bilateral.control import law_for
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop
 from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure
@@ -107,7 +107,7 @@ def loop_options(options: SimulationOptions) -> LoopOptions:
 
 def reference_params(system, controller):
     """What ``call_law`` takes for ``controller`` on the reference path: its parameters, or an adapter."""
-    if type(getattr(controller, "params", None)) in LAWS:
+    if law_for(getattr(controller, "params", None)) is not None:
         return controller.params
     return EvaluateAdapter(controller.evaluate)
 
@@ -143,7 +143,7 @@ def _missing_for(engine: str) -> str | None:
 
 def _structural_obstacle(system, controller) -> str | None:
     """Why the kernels cannot be traced for this system and controller (None: they can be tried)."""
-    if type(getattr(controller, "params", None)) not in LAWS:
+    if law_for(getattr(controller, "params", None)) is None:
         return f"the controller {getattr(controller, 'name', type(controller).__name__)!r} has no registered law"
     ctl_m, ctl_s = _own_models(system, controller)
     for robot, side in ((system.master, "master"), (system.slave, "slave"), (ctl_m, "controller's master"),

@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control import LAWS
+from bilateral.control import law_for
 from bilateral.control.base import Measurement
 from bilateral.models.interaction import contact_force
 from bilateral.models.numeric import all_finite, det_sign, max_abs
@@ -102,7 +102,7 @@ def call_law(params, state, meas, tm, ts):
     """The controller law of ``params`` at one instant (``params`` may also be an :class:`EvaluateAdapter`)."""
     if type(params) is EvaluateAdapter:
         return params.evaluate(state, meas, tm, ts)
-    return LAWS[type(params)](params, state, meas, tm, ts)
+    return law_for(params)(params, state, meas, tm, ts)
 
 
 class EvaluateAdapter:

@@ -16,15 +16,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-STYLES = {"proposed": dict(ls="-", color="C3", label="proposed"),
-          "mdob": dict(ls="--", color="C0", label="MDOB"),
-          "wdob": dict(ls=":", color="C2", label="WDOB"),
-          "baseline": dict(ls="-.", color="k", label="baseline NFL")}
+from bilateral.control import CONTROLLERS  # noqa: E402
+
 AXES = "xyz"
 
 
 def _style(name):
-    return STYLES.get(name, dict(ls="-", label=name))
+    """A controller's line style: what its class declares (``style``), or a solid line labelled by its name."""
+    style = getattr(CONTROLLERS.get(name), "style", None)
+    return dict(style) if style else dict(ls="-", label=name)
 
 
 def _phase_lines(ax, phases):

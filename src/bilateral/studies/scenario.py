@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, FeedbackGains, build_controller
+from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_controller
+from bilateral.control.settings import declared
 from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS, Contact
 from bilateral.models.robots import Planar2Link, smallest_singular_value
 from bilateral.models.signals import Piecewise
@@ -218,41 +219,24 @@ def _contact(t: _Table, r):
                    t.string("anchor", "initial", ANCHORS))
 
 
-def _gains(t: _Table):
-    d = FeedbackGains()
-    return FeedbackGains(t.number("k_PD", d.k_PD, gt=0), t.number("k_PP", d.k_PP, gt=0), t.number("k_F", d.k_F, gt=0))
-
-
-def _masses(t: _Table, k, r):
-    v = t.raw(k, "initial")
-    if isinstance(v, str):
-        if v != "initial":
-            raise ScenarioError(f"{t.key(k)} must be \"initial\" or a list of {r} masses (got {v!r})")
-        return "initial"
-    return t.vector(k, length=r, gt=0)
-
-
-def _controller_options(name, t: _Table, n_m, n_s, r):
-    o = {"gains": _gains(t)}
-    if name == "proposed":
-        o["observer_gains_master"] = t.vector("observer_gains_master", [100.0] * n_m, length=n_m, gt=0)
-        o["observer_gains_slave"] = t.vector("observer_gains_slave", [100.0] * n_s, length=n_s, gt=0)
-        o["initial_estimate_master"] = t.vector("initial_estimate_master_Nm", [0.0] * n_m, length=n_m)
-        o["initial_estimate_slave"] = t.vector("initial_estimate_slave_Nm", [0.0] * n_s, length=n_s)
-    elif name == "wdob":
-        o["observer_gains_master"] = t.vector("observer_gains_master", [100.0] * r, length=r, gt=0)
-        o["observer_gains_slave"] = t.vector("observer_gains_slave", [100.0] * r, length=r, gt=0)
-        o["nominal_masses_master"] = _masses(t, "nominal_masses_master_kg", r)
-        o["nominal_masses_slave"] = _masses(t, "nominal_masses_slave_kg", r)
-        o["initial_estimate_master"] = t.vector("initial_estimate_master_N", [0.0] * r, length=r)
-        o["initial_estimate_slave"] = t.vector("initial_estimate_slave_N", [0.0] * r, length=r)
-    elif name == "mdob":
-        o["observer_gains"] = t.vector("observer_gains", [100.0] * (2 * r), length=2 * r, gt=0)
-        o["nominal_masses_X"] = _masses(t, "nominal_masses_X_kg", r)
-        o["nominal_masses_F"] = _masses(t, "nominal_masses_F_kg", r)
-        o["initial_estimate"] = t.vector("initial_estimate_N", [0.0] * (2 * r), length=2 * r)
+def _controller_options(cls, t: _Table, sizes: dict) -> dict:
+    """The constructor options of controller class ``cls`` from its table, as its ``settings`` declare them."""
+    kw = {}
+    for name, default, spec in declared(cls.settings):
+        key = spec.key or name
+        n = sizes[spec.size] if spec.size else None
+        v = t.raw(key, default)
+        if spec.initial and isinstance(v, str):
+            if v != "initial":
+                raise ScenarioError(f"{t.key(key)} must be \"initial\" or a list of {n} values (got {v!r})")
+            kw[name] = v
+        elif n is None:
+            kw[name] = t.number(key, default, gt=spec.gt, ge=spec.ge)
+        else:
+            kw[name] = t.vector(key, default if isinstance(default, list) else [default] * n, length=n,
+                                gt=spec.gt, ge=spec.ge)
     t.finish()
-    return o
+    return cls.settings(**kw).options()
 
 
 def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
@@ -317,8 +301,9 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
             raise ScenarioError(f"controllers.run[{i}] must be one of {', '.join(CONTROLLERS)} (got {x!r})")
     null_space = dict(null_space_kp=ct.number("null_space_kp_1_s2", NULL_SPACE_KP, ge=0),
                       null_space_kd=ct.number("null_space_kd_1_s", NULL_SPACE_KD, ge=0))
-    controller_options = {name: dict(_controller_options(name, ct.table(name), m.n, s.n, m.r), **null_space)
-                          for name in CONTROLLERS}
+    sizes = {"n_m": m.n, "n_s": s.n, "r": m.r, "2r": 2 * m.r}
+    controller_options = {name: dict(_controller_options(cls, ct.table(name), sizes), **null_space)
+                          for name, cls in CONTROLLERS.items()}
     ct.finish()
 
     phases = []

@@ -109,10 +109,9 @@ def test_model_mismatch_runs_on_every_engine(paper, engine):
 @pytest.fixture
 def nonsmooth_scenario(monkeypatch):
     """The paper's scenario with a controller added as a user would: one module, one registry line."""
-    from nonsmooth_controller import NonsmoothController
-
     from bilateral.control import CONTROLLERS
     from bilateral.studies.scenario import parse_scenario, read_scenario_data
+    from nonsmooth_controller import NonsmoothController
     monkeypatch.setitem(CONTROLLERS, "nonsmooth", NonsmoothController)
     data, source = read_scenario_data("paper")
     data["controllers"]["run"] = ["nonsmooth"]

@@ -67,5 +67,5 @@ def build_controller(name: str, system, *, null_space_kp=NULL_SPACE_KP, null_spa
     return cls(system.master, system.slave, BilateralModel.of(system), **options)
 
 
-__all__ = ["CONTROLLERS", "LAWS", "law_for", "build_controller", "BilateralModel", "Controller", "FeedbackGains", "Measurement", "NullSpacePosture",
-           "ProposedNDOB", "BaselineNFL", "MDOBComposite", "WDOBComposite"]
+__all__ = ["CONTROLLERS", "LAWS", "law_for", "build_controller", "BilateralModel", "Controller", "FeedbackGains",
+           "Measurement", "NullSpacePosture", "ProposedNDOB", "BaselineNFL", "MDOBComposite", "WDOBComposite"]

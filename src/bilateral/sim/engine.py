@@ -130,15 +130,24 @@ def _missing_for(engine: str) -> str | None:
     """Why ``engine`` cannot run on this installation (None: it can)."""
     if engine == "python":
         return None
-    if importlib.util.find_spec("casadi") is None:
+    if not _have("casadi"):
         return 'CasADi is not installed (pip install "bilateral[fast]")'
     if engine == "generated":
         from bilateral.sim.kernels import c_compiler
-        if importlib.util.find_spec("numba") is None:
+        if not _have("numba"):
             return 'numba is not installed (pip install "bilateral[fast]")'
         if c_compiler() is None:
             return "no C compiler found (set CC, or install gcc or clang)"
     return None
+
+
+_FOUND: dict = {}
+
+
+def _have(module: str) -> bool:
+    if module not in _FOUND:
+        _FOUND[module] = importlib.util.find_spec(module) is not None
+    return _FOUND[module]
 
 
 def _structural_obstacle(system, controller) -> str | None:
@@ -218,8 +227,7 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
     lp = controller.params
     label = f"the {controller.name} kernels ({system.master.n}/{system.slave.n} DOF)"
     ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, compiled=name == "generated", label=label, notify=notify)
-    th_par, _ = kernels.parameters_and_structure(lp, pl_t)
-    th = np.concatenate([th_par, np.zeros(ks.n_th - ks.n_par)])
+    th = np.concatenate([ks.th_par, np.zeros(ks.n_th - ks.n_par)])
     lpl = loop_plant(pl_t, ks.n_par)
     if name == "casadi":
         ks = kernels.ensure_functions(ks, lp, pl_t, state_size, n_ext)

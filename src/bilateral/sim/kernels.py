@@ -63,10 +63,18 @@ class KernelError(RuntimeError):
 def c_compiler() -> str | None:
     """The C compiler used for kernels: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH (None: none)."""
     import os
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    return None
+    key = (os.environ.get("CC"), os.environ.get("PATH"))
+    if key not in _COMPILERS:
+        found = None
+        for name in (key[0], "cc", "gcc", "clang"):
+            if name and shutil.which(name):
+                found = shutil.which(name)
+                break
+        _COMPILERS[key] = found
+    return _COMPILERS[key]
+
+
+_COMPILERS: dict = {}
 
 
 # -- parameters and structure ------------------------------------------------------
@@ -241,6 +249,7 @@ class KernelSet(NamedTuple):
     n_par: int
     n_th: int
     signal_offset: int         #: index of the first signal slot in th
+    th_par: np.ndarray | None = None   #: the parameter part of th for the run that asked (set per call)
 
 
 _LOADED: dict = {}
@@ -259,7 +268,7 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
     mem_key = (key, compiled)
     ks = _LOADED.get(mem_key)
     if ks is not None:
-        return ks
+        return ks._replace(th_par=th_par)
     digest = hashlib.sha256(f"{key}|{cache.equations_hash()}".encode()).hexdigest()[:24]
     known = cache.index_get(digest)           # C library already built for this structure and these equations?
     functions = None
@@ -284,7 +293,7 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
             library = CompiledLibrary(path, KERNELS)
     ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par)
     _LOADED[mem_key] = ks
-    return ks
+    return ks._replace(th_par=th_par)
 
 
 def ensure_functions(ks: KernelSet, lp, pl, state_size: int, n_ext: int) -> KernelSet:

@@ -334,15 +334,20 @@ def _marker():
     return cache.loop_dir() / f"compiled-{_STAMP[:16]}"
 
 
+_CALLED = [False]
+
+
 def loop_compiled() -> bool:
     """True when this version of the loop is compiled (in this process, or in the cache)."""
-    return bool(run_rows.signatures) or _marker().exists()
+    return _CALLED[0] or _marker().exists()
 
 
 def run_rows_marked(*args):
     """:data:`run_rows`, leaving a marker in the cache once this version of the loop has compiled."""
-    fresh = not run_rows.signatures
+    if _CALLED[0]:
+        return run_rows(*args)
     y = run_rows(*args)
-    if fresh and CACHED and not _marker().exists():
+    _CALLED[0] = True
+    if CACHED and not _marker().exists():
         _marker().touch()
     return y

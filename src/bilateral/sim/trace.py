@@ -298,5 +298,5 @@ class Traced(NamedTuple):
     output: object
 
     def function(self, name: str):
-        """The ``casadi.Function`` of this trace."""
-        return ca.Function(name, self.inputs, [self.output], list(self.names), ["out"])
+        """The ``casadi.Function`` of this trace, equal sub-expressions merged (``casadi.cse``)."""
+        return ca.Function(name, self.inputs, [ca.cse(self.output)], list(self.names), ["out"])

@@ -10,7 +10,7 @@ P1  one 6 s paper run per controller, continuous mode, on the default engine
     agrees with the package's RK4 run to 1e-7 m (the core issue's accuracy); the
     package's adaptive run (dopri5) is chosen by the same rule. Both agreements
     are printed.
-    The ``compiled`` engine (the equation functions compiled as written) is
+    The ``casadi`` engine (the same kernels on CasADi's virtual machine) is
     timed too.
 P2  ``bilateral reproduce`` from the shell (four controllers, metrics, figures).
 P3  Monte Carlo throughput through ``bilateral sweep`` (the Python API it calls):
@@ -18,9 +18,11 @@ P3  Monte Carlo throughput through ``bilateral sweep`` (the Python API it calls)
     plant masses (±20 %), disturbance amplitudes (±50 %) and initial slave pose
     (±5°), on all local cores; per-phase metrics and the results table included.
 P4  controller step latency (measurements in, torques out, observer update):
-    2-DOF closed form (generated tick kernel, and the compiled step) and the
-    largest shipped URDF model, arm7: Pinocchio terms + generated law, and the
-    whole tick generated with the URDF read by robots/chain.py; p50 / p99 / max.
+    2-DOF closed form and the largest shipped URDF model, arm7 (read by
+    models/robots/chain.py), each as one generated tick kernel; p50 / p99 / max.
+P5  one 6 s device3d run (3-DOF URDF pair) on the default engine, warm and
+    with a cold kernel cache, against the fastest of solve_ivp's RK45 and LSODA
+    on the reference right-hand side (Pinocchio terms) with every row signal.
 
 Times are min / median / max over repeats after a warm-up; compile time (a
 cold cache) is reported separately, as the first call.
@@ -45,43 +47,114 @@ def stats(xs):
     return f"min {min(xs):.4g}  median {statistics.median(xs):.4g}  max {max(xs):.4g}"
 
 
-def _ivp_run(sc, ctl, rtol, atol):
-    """The straightforward implementation: solve_ivp on a numpy right-hand side, stopping at switching times."""
+def _ivp_run(sc, ctl, rtol, atol, method="RK45", signals=False):
+    """The straightforward implementation: solve_ivp on a numpy right-hand side, stopping at switching times.
+
+    The right-hand side is the package's reference ``derivative`` (robot terms from the robot objects:
+    the closed form, or Pinocchio for URDF robots). Rows at the scenario's output rate; with ``signals``,
+    every recorded signal is then evaluated at every row (what a run of the package records).
+    """
     from scipy.integrate import solve_ivp
 
     from bilateral.sim.engine import build_plant, reference_params
-    from bilateral.sim.loop import derivative, measure
-    pl, lp = build_plant(sc.system, sc.options), reference_params(sc.system, ctl)
+    from bilateral.sim.loop import derivative, measure, record_row
+    opt = sc.options
+    pl, lp = build_plant(sc.system, opt, ctl), reference_params(sc.system, ctl)
+    e = np.zeros(0)
     y0 = np.concatenate([sc.system.q_m0, sc.system.qd_m0, sc.system.q_s0, sc.system.qd_s0])
-    tm, ts, meas = measure(pl, 0.0, 0.0, y0)
+    tm, ts, meas = measure(pl, 0.0, 0.0, y0, e)
     y = np.concatenate([y0, ctl.init(meas, tm, ts)])
     n_plant = 2 * (sc.system.master.n + sc.system.slave.n)
-    zero = np.zeros(sc.system.master.n)
+    zero = np.zeros(0)
     out, nfev = [], 0
-    edges = [0.0, *[b for b in sc.system.breakpoints if 0 < b < 6.0], 6.0]
+    T, rate = opt.duration_s, opt.output_rate_hz
+    edges = [0.0, *[b for b in sc.system.breakpoints if 0 < b < T], T]
     for a, b in zip(edges[:-1], edges[1:]):
         tp = 0.5 * (a + b)
-        te = np.arange(round(a * 1000), round(b * 1000) + 1) / 1000.0
-        sol = solve_ivp(lambda t, yy: derivative(lp, pl, t, tp, yy, n_plant, True, zero, zero),
-                        (a, b), y, method="RK45", rtol=rtol, atol=atol, t_eval=te)
+        te = np.arange(round(a * rate), round(b * rate) + 1) / rate
+        sol = solve_ivp(lambda t, yy: derivative(lp, pl, t, tp, yy, e, n_plant, True, zero, zero),
+                        (a, b), y, method=method, rtol=rtol, atol=atol, t_eval=te)
         y = sol.y[:, -1]
         nfev += sol.nfev
-        out.append(sol.y[:, :-1] if b < 6.0 else sol.y)
-    return np.hstack(out).T, nfev
+        out.append(sol.y[:, :-1] if b < T else sol.y)
+    rows = np.hstack(out).T
+    if signals:
+        from bilateral.sim.engine import signal_layout
+        width = sum(signal_layout(sc.system, ctl).values()) - 2 + (rows.shape[1] - n_plant) + pl.n_m + pl.n_s \
+            + pl.r * (pl.n_m + pl.n_s)
+        buf = np.empty(width)
+        for k, row in enumerate(rows):
+            record_row(lp, pl, k / rate, row, e, buf)
+    return rows, nfev
+
+
+def _fastest_ivp(sc, ctl, x_ref, positions, repeats, signals=False):
+    """The fastest of RK45 and LSODA at the loosest tolerance of a ladder that agrees with ``x_ref`` to 1e-7 m."""
+    ladder = [(1e-4, 1e-6), (1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
+    best = None
+    for method in ("RK45", "LSODA"):
+        for rtol, atol in ladder:
+            rows, nfev = _ivp_run(sc, ctl, rtol, atol, method)
+            dev = float(np.abs(positions(sc, rows) - x_ref).max())
+            if dev < 1e-7:
+                break
+        times = []
+        for _ in range(max(3, repeats)):
+            t0 = time.perf_counter()
+            _ivp_run(sc, ctl, rtol, atol, method, signals)
+            times.append(time.perf_counter() - t0)
+        print(f"    solve_ivp {method} rtol {rtol:g} ({nfev} evaluations, max |x - x_ours| {dev:.1e} m): "
+              f"{stats(times)} s")
+        if best is None or statistics.median(times) < statistics.median(best[1]):
+            best = (method, times)
+    return best
 
 
 def _positions(sc, rows):
     m, s = sc.system.master, sc.system.slave
-    xm = np.array([m.h(r[0:2]) for r in rows])
-    xs = np.array([s.h(r[4:6]) for r in rows])
+    xm = np.array([m.h(r[0:m.n]) for r in rows])
+    xs = np.array([s.h(r[2 * m.n:2 * m.n + s.n]) for r in rows])
     return np.hstack([xm, xs])
+
+
+def p5(repeats):
+    """device3d (3-DOF URDF pair) on the default engine against Pinocchio + solve_ivp."""
+    from bilateral.sim import kernels
+    from bilateral.sim.engine import simulate
+    from bilateral.studies.scenario import load_scenario
+    sc = load_scenario("device3d")
+    print("P5: one 6 s device3d run (3-DOF URDF pair), default engine vs Pinocchio + solve_ivp with every row signal")
+    for name in sc.run:
+        ctl = sc.controller(name)
+        with tempfile.TemporaryDirectory() as d:            # a cold kernel cache (the loop itself stays compiled)
+            old = os.environ.get("BILATERAL_CACHE_DIR")
+            os.environ["BILATERAL_CACHE_DIR"] = d
+            kernels._LOADED.clear()
+            t0 = time.perf_counter()
+            res = simulate(sc.system, ctl, sc.options, notify=lambda m: None)
+            cold = time.perf_counter() - t0
+            warm = []
+            for _ in range(max(3, repeats)):
+                t0 = time.perf_counter()
+                res = simulate(sc.system, ctl, sc.options)
+                warm.append(time.perf_counter() - t0)
+            if old is None:
+                del os.environ["BILATERAL_CACHE_DIR"]
+            else:
+                os.environ["BILATERAL_CACHE_DIR"] = old
+            kernels._LOADED.clear()
+        x = np.hstack([res["x_m"], res["x_s"]])
+        print(f"  {name:<9s} {res.metadata['engine']}: {stats(warm)} s; first run with a cold kernel cache {cold:.1f} s")
+        method, slow = _fastest_ivp(sc, ctl, x, _positions, 1, signals=True)
+        print(f"  {'':<9s} -> {statistics.median(slow) / statistics.median(warm):.0f}x the fastest "
+              f"(solve_ivp {method}, median over median)")
 
 
 def p1(repeats):
     from bilateral.sim.engine import simulate
     from bilateral.studies.scenario import load_scenario
     sc = load_scenario("paper")
-    print("P1: one 6 s paper run, continuous mode; generated engine vs scipy solve_ivp (RK45)")
+    print("P1: one 6 s paper run, continuous mode; generated engine vs scipy solve_ivp (the faster of RK45, LSODA)")
     ladder = [(1e-4, 1e-6), (1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]
     for name in sc.run:
         ctl = sc.controller(name)
@@ -109,23 +182,13 @@ def p1(repeats):
             t0 = time.perf_counter()
             res_a = simulate(sc.system, ctl, adaptive)
             dp.append(time.perf_counter() - t0)
-        for rtol, atol in ladder:                    # the loosest tolerance that reaches 1e-7 m
-            rows, nfev = _ivp_run(sc, ctl, rtol, atol)
-            dev = float(np.abs(_positions(sc, rows) - x).max())
-            if dev < 1e-7:
-                break
-        slow = []
-        for _ in range(max(3, repeats)):             # each side timed in a block after its warm-up
-            t0 = time.perf_counter()
-            _ivp_run(sc, ctl, rtol, atol)
-            slow.append(time.perf_counter() - t0)
+        method, slow = _fastest_ivp(sc, ctl, x, _positions, repeats)
         dev_a = float(np.abs(np.hstack([res_a["x_m"], res_a["x_s"]]) - x).max())
         ivp = statistics.median(slow)
 
         def ratio(ours):       # median over median, and min over min (less sensitive to a busy machine)
             return f"{ivp / statistics.median(ours):.0f}x (min/min {min(slow) / min(ours):.0f}x)"
-        print(f"  {name:<9s} solve_ivp rtol {rtol:g} atol {atol:g} ({nfev} evaluations, max |x - x_rk4| "
-              f"{dev:.1e} m): {stats(slow)} s")
+        print(f"  {name:<9s} the fastest straightforward run: solve_ivp {method}")
         print(f"  {'':<9s} {res.metadata['engine']}, RK4 1 ms: {stats(fast)} s -> {ratio(fast)}"
               f"  (first call, loading or compiling the kernels: {first:.2f} s)")
         print(f"  {'':<9s} {res_a.metadata['engine']}, dopri5 rtol {a_rtol:g} (max |x - x_rk4| {dev_a:.1e} m): "
@@ -237,7 +300,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--mc-runs", type=int, default=2000)
     ap.add_argument("--calls", type=int, default=20000)
-    ap.add_argument("--only", default="P1,P2,P3,P4")
+    ap.add_argument("--only", default="P1,P2,P3,P4,P5")
     args = ap.parse_args()
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
@@ -250,6 +313,8 @@ def main():
         p3(args.mc_runs)
     if "P4" in todo:
         p4(args.calls)
+    if "P5" in todo:
+        p5(args.repeats)
 
 
 if __name__ == "__main__":

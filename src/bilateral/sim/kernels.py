@@ -360,7 +360,7 @@ class TickKernel:
         self.library = CompiledLibrary(path, ("tick",))
         self.th = np.array(values, dtype=float)
         self.sizes = (n_m, n_s, state_size)
-        self._out = np.empty(n_m + n_s + state_size)
+        self._address = self.library.addresses["tick"]
         self._w = np.zeros(max(self.library.work, 1))
         try:
             from bilateral.sim import native
@@ -369,20 +369,21 @@ class TickKernel:
             self._tick = None
 
     def __call__(self, state, u, period):
-        n_m, n_s, _ = self.sizes
+        n_m, n_s, n_c = self.sizes
         state = np.ascontiguousarray(state, dtype=float)
         u = np.ascontiguousarray(u, dtype=float)
+        out = np.empty(n_m + n_s + n_c)          # fresh per call: the three results are views of it
         if self._tick is not None:
-            out = self._tick(self.library.addresses["tick"], self.th, state, u, float(period), self._out, self._w)
+            self._tick(self._address, self.th, state, u, float(period), out, self._w)
         else:
-            out = self._call_ctypes(state, u, float(period))
-        return out[:n_m].copy(), out[n_m:n_m + n_s].copy(), out[n_m + n_s:].copy()
+            self._call_ctypes(state, u, float(period), out)
+        return out[:n_m], out[n_m:n_m + n_s], out[n_m + n_s:]
 
-    def _call_ctypes(self, state, u, period):
+    def _call_ctypes(self, state, u, period, out):
         p = np.array([period])
         args = (ctypes.c_void_p * 4)(*(a.ctypes.data for a in (self.th, state, u, p)))
-        res = (ctypes.c_void_p * 1)(self._out.ctypes.data)
+        res = (ctypes.c_void_p * 1)(out.ctypes.data)
         fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
                               ctypes.c_int)(self.library.addresses["tick"])
         fn(args, res, None, self._w.ctypes.data, 0)
-        return self._out
+        return out

@@ -361,6 +361,8 @@ class TickKernel:
         self.th = np.array(values, dtype=float)
         self.sizes = (n_m, n_s, state_size)
         self._address = self.library.addresses["tick"]
+        self._n_out, self._n_u = n_m + n_s + state_size, 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext
+        self._split = (n_m, n_m + n_s)
         self._w = np.zeros(max(self.library.work, 1))
         try:
             from bilateral.sim import native
@@ -369,15 +371,24 @@ class TickKernel:
             self._tick = None
 
     def __call__(self, state, u, period):
-        n_m, n_s, n_c = self.sizes
+        out = np.empty(self._n_out)               # fresh per call: the three results are views of it
+        a, b = self._split
+        if self._tick is not None and len(state) == self.sizes[2] and len(u) == self._n_u:
+            try:
+                self._tick(self._address, self.th, state, u, period, out, self._w)
+                return out[:a], out[a:b], out[b:]
+            except Exception:                     # not contiguous float64 arrays: converted below
+                pass
         state = np.ascontiguousarray(state, dtype=float)
         u = np.ascontiguousarray(u, dtype=float)
-        out = np.empty(n_m + n_s + n_c)          # fresh per call: the three results are views of it
+        for name, v, n in (("state", state, self.sizes[2]), ("u", u, self._n_u)):
+            if v.shape != (n,):
+                raise ValueError(f"TickKernel: {name} must hold {n} values (got shape {v.shape})")
         if self._tick is not None:
             self._tick(self._address, self.th, state, u, float(period), out, self._w)
         else:
             self._call_ctypes(state, u, float(period), out)
-        return out[:n_m], out[n_m:n_m + n_s], out[n_m + n_s:]
+        return out[:a], out[a:b], out[b:]
 
     def _call_ctypes(self, state, u, period, out):
         p = np.array([period])

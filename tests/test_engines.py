@@ -192,3 +192,29 @@ def test_kernels_are_cached_by_their_code_outside_the_package(paper, tmp_path, m
     # bounded: past the limit the least recently used library goes
     assert cache.evict(limit=0) == libs and cache.libraries() == []
     assert cache.clear() >= 1 and not tmp_path.joinpath("kernels").exists()
+
+
+def test_processes_that_start_cold_at_once_compile_a_kernel_once(tmp_path):
+    """Two processes asking for the same kernels in an empty cache: one compiles, the other waits and loads."""
+    import subprocess
+    import sys
+
+    from bilateral.sim.kernels import c_compiler
+    if c_compiler() is None:
+        pytest.skip("no C compiler")
+    script = (
+        "import sys\n"
+        "from bilateral.studies.scenario import load_scenario\n"
+        "from bilateral.sim import kernels, engine\n"
+        "sc = load_scenario('paper'); ctl = sc.controller('baseline')\n"
+        "pl = engine.build_plant(sc.system, sc.options, ctl, traceable=True)\n"
+        "ks = kernels.kernel_set(ctl.params, pl, ctl.state_size, 0, compiled=True, label='k', notify=print)\n"
+        "print('library', ks.library.path.name)\n")
+    env = dict(__import__("os").environ, BILATERAL_CACHE_DIR=str(tmp_path))
+    procs = [subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert sum(o.count("compiled k in") for o in outs) == 1, outs
+    libs = {line for o in outs for line in o.splitlines() if line.startswith("library")}
+    assert len(libs) == 1

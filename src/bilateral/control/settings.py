@@ -1,42 +1,20 @@
-"""Scenario settings declared by the controllers themselves.
+"""Scenario settings of the controllers (:mod:`bilateral.models.settings`), and the gains they share.
 
 Each controller class carries ``settings``: a frozen dataclass whose fields are
-its keys in a scenario's ``[controllers.<name>]`` table, declared with
-:func:`setting` (default, size, bounds, unit, the TOML key, a description).
-The scenario reader (:mod:`bilateral.studies.scenario`) validates any
-controller's table from this declaration alone, so adding a controller needs
-no change there. ``settings(...).options()`` gives the keyword arguments of the
-controller's constructor.
+its keys in a scenario's ``[controllers.<name>]`` table. The scenario reader
+validates any controller's table from this declaration alone, so adding a
+controller needs no change there. ``settings(...).options()`` gives the keyword
+arguments of the controller's constructor.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
-from typing import Any, NamedTuple
+from dataclasses import dataclass
 
 from bilateral.control.base import FeedbackGains
+from bilateral.models.settings import declared, setting
 
-
-class Setting(NamedTuple):
-    """What the scenario reader needs to know of one setting."""
-
-    size: str | None        #: None (a number), or the length of a vector: "n_m", "n_s", "r" or "2r"
-    gt: float | None        #: exclusive lower bound
-    ge: float | None        #: inclusive lower bound
-    key: str | None         #: the TOML key, where it differs from the field name
-    initial: bool           #: the string "initial" is accepted (computed from the initial pose)
-    unit: str
-    doc: str
-
-
-def setting(default, *, size=None, gt=None, ge=None, key=None, initial=False, unit="", doc="") -> Any:
-    """A dataclass field that is a scenario key (see :class:`Setting`)."""
-    return field(default=default, metadata={"setting": Setting(size, gt, ge, key, initial, unit, doc)})
-
-
-def declared(settings_cls):
-    """``(field name, default, Setting)`` of each setting of a settings dataclass, in order."""
-    return [(f.name, f.default, f.metadata["setting"]) for f in fields(settings_cls) if "setting" in f.metadata]
+__all__ = ["FeedbackSettings", "declared", "setting"]
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,10 @@ SIGNALS = ("fr_h", "fr_e", "d_m", "d_s")
 #: several times faster at -O1 for a few per cent of speed)
 LARGE_KERNEL_CHARS = 400_000
 
+#: compile speed used for the estimate printed before a compilation (measured: 150-210 kB at -O2 in 1.5-2.2 s,
+#: 1.5 MB at -O1 in 13-18 s on the 2-core reference machine)
+C_BYTES_PER_SECOND = 95_000
+
 #: further compiler flags for the kernels (``$BILATERAL_CFLAGS``, split on spaces)
 EXTRA_CFLAGS = tuple(__import__("os").environ.get("BILATERAL_CFLAGS", "").split())
 
@@ -219,7 +223,8 @@ def compile_c(source: str, label: str, notify=None) -> Path:
             return path
         t0 = time.perf_counter()
         if notify:
-            notify(f"compiling {label} ({len(source) // 1000} kB of C, {opt}) ...")
+            notify(f"compiling {label} ({len(source) // 1000} kB of C, {opt}; about "
+                   f"{max(1, round(len(source) / C_BYTES_PER_SECOND))} s on a 2-core machine) ...")
         tmp_dir = Path(tempfile.mkdtemp(dir=path.parent, prefix=".build-"))
         try:
             src = tmp_dir / "kernels.c"
@@ -281,7 +286,7 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
     else:
         t0 = time.perf_counter()
         if notify and compiled:
-            notify(f"tracing {label} ...")
+            notify(f"tracing {label} (the first run of this structure; compiled kernels are cached) ...")
         traced = trace_loop(lp, pl, state_size, n_ext, n_par)
         functions = {name: tr.function(name) for name, tr in traced.items()}
         if compiled:

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_controller
-from bilateral.control.settings import declared
 from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS, Contact
-from bilateral.models.robots import Planar2Link, smallest_singular_value
+from bilateral.models.robots import ROBOT_MODELS, smallest_singular_value
+from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim.options import FORCE_RATE_SOURCES, INTEGRATORS, MODES, SimulationOptions
@@ -183,31 +183,39 @@ def _profile(tables, size, where, default_zero=True):
     return Piecewise.from_pieces(pieces)
 
 
-ROBOT_MODELS = ("planar2link", "urdf")
+def _read_settings(settings_cls, t: _Table, sizes: dict) -> dict:
+    """The values of a settings dataclass (:mod:`bilateral.models.settings`) from table ``t``, validated."""
+    kw = {}
+    for name, default, spec in declared(settings_cls):
+        key = spec.key or name
+        n = sizes[spec.size] if isinstance(spec.size, str) else spec.size
+        d = _MISSING if default is REQUIRED else default
+        if spec.choices is not None:
+            kw[name] = t.string(key, d, spec.choices or None)
+            continue
+        v = t.raw(key, d)
+        if spec.initial and isinstance(v, str):
+            if v != "initial":
+                raise ScenarioError(f"{t.key(key)} must be \"initial\" or a list of {n} values (got {v!r})")
+            kw[name] = v
+        elif n is None:
+            kw[name] = t.number(key, d, gt=spec.gt, ge=spec.ge)
+        else:
+            fallback = d if d is _MISSING else list(d) if isinstance(d, (list, tuple)) else [d] * n
+            kw[name] = t.vector(key, fallback, length=n, gt=spec.gt, ge=spec.ge)
+    return kw
 
 
 def _robot(t: _Table, side, base_dir):
-    model = t.string("model", "planar2link", ROBOT_MODELS)
-    if model == "planar2link":
-        robot = Planar2Link(tuple(t.vector("masses_kg", length=2, gt=0)),
-                            tuple(t.vector("lengths_m", length=2, gt=0)),
-                            t.number("gravity_m_s2", 9.81, ge=0), name=side)
-    else:
-        from bilateral.models.robots.urdf import TASK_AXES, MissingExtra, URDFRobot, resolve_urdf
-        urdf = t.string("urdf")
-        frame = t.string("end_effector_frame", "ee")
-        axes = t.string("task_axes", "xyz", TASK_AXES)
-        gravity = t.vector("gravity_m_s2", [0.0, 0.0, -9.81], length=3)
-        try:
-            path = resolve_urdf(urdf, base_dir)
-        except FileNotFoundError as err:
-            raise ScenarioError(f"{t.key('urdf')}: {err}") from None
-        try:
-            robot = URDFRobot(path, frame, axes, gravity, name=side)
-        except MissingExtra as err:
-            raise ScenarioError(f"{t.path}: {err}") from None
-        except ValueError as err:
-            raise ScenarioError(f"{t.path}: {err}") from None
+    model = t.string("model", "planar2link", tuple(ROBOT_MODELS))
+    cls = ROBOT_MODELS[model]
+    values = _read_settings(cls.settings, t, {})
+    try:
+        robot = cls.from_settings(side, base_dir, **values)
+    except SettingError as err:
+        raise ScenarioError(f"{t.key(err.key)}: {err}" if err.key else f"{t.path}: {err}") from None
+    except (ImportError, ValueError) as err:
+        raise ScenarioError(f"{t.path}: {err}") from None
     q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n))
     qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n))
     return robot, q0, qd0
@@ -221,22 +229,9 @@ def _contact(t: _Table, r):
 
 def _controller_options(cls, t: _Table, sizes: dict) -> dict:
     """The constructor options of controller class ``cls`` from its table, as its ``settings`` declare them."""
-    kw = {}
-    for name, default, spec in declared(cls.settings):
-        key = spec.key or name
-        n = sizes[spec.size] if spec.size else None
-        v = t.raw(key, default)
-        if spec.initial and isinstance(v, str):
-            if v != "initial":
-                raise ScenarioError(f"{t.key(key)} must be \"initial\" or a list of {n} values (got {v!r})")
-            kw[name] = v
-        elif n is None:
-            kw[name] = t.number(key, default, gt=spec.gt, ge=spec.ge)
-        else:
-            kw[name] = t.vector(key, default if isinstance(default, list) else [default] * n, length=n,
-                                gt=spec.gt, ge=spec.ge)
+    values = _read_settings(cls.settings, t, sizes)
     t.finish()
-    return cls.settings(**kw).options()
+    return cls.settings(**values).options()
 
 
 def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bilateral.models.robots.base import TRACEABLE_MODELS, RobotTerms
+from bilateral.models.settings import setting
 
 
 class Planar2LinkParams(NamedTuple):
@@ -57,6 +58,15 @@ def planar2link_terms(p, q, qd):
 
 
 @dataclass(frozen=True)
+class Planar2LinkSettings:
+    """Keys of a ``[master]`` / ``[slave]`` table with ``model = "planar2link"``."""
+
+    masses_kg: list = setting(size=2, gt=0, unit="kg", doc="point masses m1, m2 at the link ends")
+    lengths_m: list = setting(size=2, gt=0, unit="m", doc="link lengths l1, l2")
+    gravity_m_s2: float = setting(9.81, ge=0, unit="m/s²", doc="magnitude of gravity, along −y")
+
+
+@dataclass(frozen=True)
 class Planar2Link:
     """Planar 2-link arm with point masses at the link ends (paper, Section 5.1).
 
@@ -92,6 +102,12 @@ class Planar2Link:
 
     n = 2
     r = 2
+    settings = Planar2LinkSettings
+
+    @classmethod
+    def from_settings(cls, name, base_dir, masses_kg, lengths_m, gravity_m_s2):
+        """The arm of a scenario table (:class:`Planar2LinkSettings`)."""
+        return cls(tuple(masses_kg), tuple(lengths_m), gravity_m_s2, name=name)
 
     # -- the closed-form model of Section 5.1 ---------------------------------
 

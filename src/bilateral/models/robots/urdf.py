@@ -18,15 +18,27 @@ The task space is the end-effector position along ``task_axes``: ``"xyz"``
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from bilateral.models.robots.base import RobotTerms
+from bilateral.models.settings import SettingError, setting
 
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
 TASK_AXES = ("xy", "xz", "yz", "xyz")
+
+
+@dataclass(frozen=True)
+class URDFSettings:
+    """Keys of a ``[master]`` / ``[slave]`` table with ``model = "urdf"``."""
+
+    urdf: str = setting(text=True, doc="a URDF file (relative to the scenario file) or a shipped model's name")
+    end_effector_frame: str = setting("ee", text=True, doc="a link or joint frame of the file: the task point")
+    task_axes: str = setting("xyz", choices=TASK_AXES, doc="world axes of the task space (r = 2 or 3)")
+    gravity_m_s2: tuple = setting((0.0, 0.0, -9.81), size=3, unit="m/s²", doc="gravity vector, world frame")
 
 
 class MissingExtra(ImportError):
@@ -109,6 +121,17 @@ class URDFRobot:
         self._rf = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._zero = np.zeros(model.nv)
         self._lower = np.tril_indices(model.nv, -1)
+
+    settings = URDFSettings
+
+    @classmethod
+    def from_settings(cls, name, base_dir, urdf, end_effector_frame, task_axes, gravity_m_s2):
+        """The robot of a scenario table (:class:`URDFSettings`)."""
+        try:
+            path = resolve_urdf(urdf, base_dir)
+        except FileNotFoundError as err:
+            raise SettingError("urdf", str(err)) from None
+        return cls(path, end_effector_frame, task_axes, gravity_m_s2, name=name)
 
     def __repr__(self):
         return (f"URDFRobot({Path(self.urdf).name!r}, end_effector_frame={self.end_effector_frame!r}, "

@@ -89,8 +89,7 @@ def lock(digest: str):
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
-    with contextlib.suppress(OSError):
-        path.unlink()
+    # the lock file stays: removing it would let a process that opens a new one run beside one still waiting
 
 
 def index_get(key: str) -> str | None:

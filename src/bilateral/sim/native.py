@@ -343,11 +343,20 @@ def loop_compiled() -> bool:
 
 
 def run_rows_marked(*args):
-    """:data:`run_rows`, leaving a marker in the cache once this version of the loop has compiled."""
+    """:data:`run_rows`; its first call holds a lock, so that processes starting cold compile the loop once.
+
+    The first process compiles and saves the loop in the cache; the others wait
+    for the lock and then load it. A marker in the cache says that this version
+    of the loop is compiled.
+    """
     if _CALLED[0]:
         return run_rows(*args)
-    y = run_rows(*args)
+    if not CACHED:
+        y = run_rows(*args)
+    else:
+        with cache.lock(f"loop-{_STAMP[:16]}"):
+            y = run_rows(*args)
+            if not _marker().exists():
+                _marker().touch()
     _CALLED[0] = True
-    if CACHED and not _marker().exists():
-        _marker().touch()
     return y

@@ -230,10 +230,38 @@ def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
     y = np.concatenate([paper.system.q_m0, paper.system.qd_m0, paper.system.q_s0, paper.system.qd_s0,
                         np.zeros(ctl.state_size)]) + 0.1 * rng.standard_normal(8 + ctl.state_size)
     width = sum(signal_layout(paper.system, ctl).values())
-    work = loop_work(pl, y.size, width)
-    buf = work[3 + 10 * y.size:]
+    work = loop_work(pl, y.size, width, 7)
+    buf = work[3 + 10 * y.size + 7:]
     record_row(lp, pl, 2.5, y, np.zeros(0), buf)
     parts = row_values(lp, pl, 2.5, 2.5, y, np.zeros(0))
     assert parts[0].size == width - 2                   # the two singular values are appended by the loop
     expected = np.concatenate([p.ravel() for p in parts])
     assert buf.size == expected.size and np.array_equal(buf, expected)
+
+
+def test_an_integrator_is_one_tableau(paper):
+    """A third integrator given only as a tableau (Heun's second-order method) runs on every engine and
+    converges at its order: halving the step divides the error by about 4."""
+    from dataclasses import replace
+
+    from bilateral.sim import integrators
+    from bilateral.sim.engine import simulate
+    heun = integrators.Tableau("heun", c=(0.0, 1.0), A=((), (1.0,)), b=(0.5, 0.5), order=2)
+    integrators.INTEGRATORS["heun"] = heun
+    try:
+        ctl = paper.controller("baseline")
+        base = replace(paper.options, duration_s=1.0, integrator="heun")
+        ref = simulate(paper.system, ctl, replace(base, integrator="rk4", max_step_s=1e-4), engine="python")
+        errs = []
+        for h in (1e-3, 5e-4):
+            run = simulate(paper.system, ctl, replace(base, max_step_s=h), engine="python")
+            errs.append(np.abs(run["x_m"] - ref["x_m"]).max())
+        assert 3.0 < errs[0] / errs[1] < 5.0, errs
+        for engine in ("casadi", "generated"):
+            if __import__("importlib").util.find_spec("casadi" if engine == "casadi" else "numba") is None:
+                continue
+            fast = simulate(paper.system, ctl, replace(base, max_step_s=1e-3), engine=engine)
+            slow = simulate(paper.system, ctl, replace(base, max_step_s=1e-3), engine="python")
+            assert max(np.abs(fast[k] - slow[k]).max() for k in slow.signals) < 1e-10, engine
+    finally:
+        del integrators.INTEGRATORS["heun"]

@@ -97,12 +97,33 @@ def _traceable(robot, side):
     return fn()
 
 
+def tableaus_of(options: SimulationOptions):
+    """The run's fixed-step tableau and embedded pair (:mod:`bilateral.sim.integrators`).
+
+    ``integrator`` names either kind: a fixed-step method is used for every
+    step (continuous mode, and the plant between ticks in sampled mode) with
+    Dormand-Prince 5(4) as the (unused) pair; an embedded pair runs continuous
+    mode with error control, RK4 stepping the plant between ticks in sampled mode.
+    """
+    from bilateral.sim.integrators import INTEGRATORS
+    tab = INTEGRATORS[options.integrator]
+    return (INTEGRATORS["rk4"], tab) if tab.adaptive else (tab, INTEGRATORS["dopri5"])
+
+
 def loop_options(options: SimulationOptions) -> LoopOptions:
+    adaptive = tableaus_of(options)[1]
     return LoopOptions(options.mode == "sampled", float(options.row_rate), options.row_count,
                        float(options.max_step_s), float(options.min_singular_value),
                        float(options.max_joint_speed_rad_s),
-                       options.mode != "sampled" and options.integrator == "dopri5",
-                       float(options.rtol), float(options.atol), float(options.duration_s))
+                       options.mode != "sampled" and loop_is_adaptive(options),
+                       float(options.rtol), float(options.atol), float(options.duration_s),
+                       adaptive.stages, np.array(adaptive.dense, dtype=float), bool(adaptive.fsal),
+                       -1.0 / (adaptive.order + 1))
+
+
+def loop_is_adaptive(options: SimulationOptions) -> bool:
+    from bilateral.sim.integrators import INTEGRATORS
+    return INTEGRATORS[options.integrator].adaptive
 
 
 def reference_params(system, controller):
@@ -215,9 +236,9 @@ class VirtualMachineKernels:
         loop.select_pieces(self.cur, lp, pl, tp)
         return self._call("closed", lp, e, t, y)
 
-    def dopri5(self, lp, pl, t, tp, h, y, e, k1):
+    def adaptive(self, lp, pl, t, tp, h, y, e, k1):
         loop.select_pieces(self.cur, lp, pl, tp)
-        return self._call("dopri5", lp, e, t, h, y, k1)
+        return self._call("adaptive", lp, e, t, h, y, k1)
 
 
 def _prepare_kernels(name, system, controller, options, state_size, n_ext, notify):
@@ -226,7 +247,9 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
     pl_t = build_plant(system, options, controller, traceable=True)
     lp = controller.params
     label = f"the {controller.name} kernels ({system.master.n}/{system.slave.n} DOF)"
-    ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, compiled=name == "generated", label=label, notify=notify)
+    tableaus = tableaus_of(options)
+    ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, compiled=name == "generated", label=label, notify=notify,
+                            fixed=tableaus[0], adaptive=tableaus[1])
     th = np.concatenate([ks.th_par, np.zeros(ks.n_th - ks.n_par)])
     lpl = loop_plant(pl_t, ks.n_par)
     if name == "casadi":
@@ -234,8 +257,10 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
         return loop.run_rows, VirtualMachineKernels(ks.functions), th, lpl
     from bilateral.sim import native
     a = ks.library.addresses
-    ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["dopri5"],
-                              np.zeros(max(ks.library.work, 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
+    n_state = 2 * (system.master.n + system.slave.n) + state_size
+    ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"],
+                              (tableaus[1].stages + 1) * n_state, np.zeros(max(ks.library.work, 1)),
+                              loop.piece_cursor(), np.zeros(1), np.zeros(1))
     if not native.loop_compiled() and notify:
         notify("compiling the simulation loop (once per version of the package, about 10-20 s) ...")
     return native.run_rows_marked, ev, th, lpl
@@ -252,7 +277,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     docstring). ``external_inputs``: an array (rows, k) whose row k the
     controller sees as ``Measurement.ext`` at row k and until the next row
     (noise samples, remote measurements, a device's readings); not with
-    ``integrator = "dopri5"``, whose steps span rows. ``progress``, if given, is
+    an adaptive integrator, whose steps span rows. ``progress``, if given, is
     called with the completed fraction (0..1) now and then; ``notify`` with a
     line of text when kernels or the loop are compiled (default: standard
     error). A run that stops early returns a :class:`Result` whose
@@ -281,7 +306,8 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             tm, ts, meas = measure(pl, 0.0, 0.0, y, E[0])
             cm, cs = loop.controller_terms(pl, meas, tm, ts)
             y = np.concatenate([y, np.asarray(controller.init(meas, cm, cs), dtype=float)])
-            run, ev, lp = loop.run_rows, None, reference_params(system, controller)
+            run, lp = loop.run_rows, reference_params(system, controller)
+            ev = loop.ReferenceSteps(*tableaus_of(options))
             if choice.name != "python":
                 try:
                     run, ev, lp, pl = _prepare_kernels(choice.name, system, controller, options, y.size - 2 * (
@@ -299,7 +325,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                         run, ev, lp, pl = _prepare_kernels("casadi", system, controller, options,
                                                            y.size - 2 * (system.master.n + system.slave.n),
                                                            E.shape[1], notify)
-            work = loop_work(pl, y.size, width)            # dopri5: no step yet, the state at t = 0
+            work = loop_work(pl, y.size, width, opt.stages)   # adaptive: no step yet, the state at t = 0
             work[2] = min(options.max_step_s, 1.0 / options.row_rate)
             work[3 + y.size:3 + 2 * y.size] = y
             chunk = max(1, rows // 20) if progress is not None else rows
@@ -345,8 +371,8 @@ def _external_inputs(external_inputs, rows: int, options: SimulationOptions) -> 
     if E.ndim != 2 or E.shape[0] != rows:
         raise ValueError(f"external_inputs must have one row per output row: shape ({rows}, k) "
                          f"(got {np.shape(external_inputs)})")
-    if E.shape[1] and options.mode != "sampled" and options.integrator == "dopri5":
-        raise ValueError("external_inputs need integrator = \"rk4\" or sampled mode (dopri5 steps span rows)")
+    if E.shape[1] and options.mode != "sampled" and loop_is_adaptive(options):
+        raise ValueError("external_inputs need a fixed-step integrator or sampled mode (adaptive steps span rows)")
     if not np.all(np.isfinite(E)):
         raise ValueError("external_inputs must be finite")
     return E

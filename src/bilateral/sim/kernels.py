@@ -5,14 +5,17 @@ closed loop per controller and pair of robots; each is traced from the very
 function the reference path runs (:mod:`bilateral.sim.trace`):
 
 ============ ============================== ===================================================
-kernel       traced from                    inputs → output
+kernel       traced from (``sim/loop.py``)  inputs → output
 ============ ============================== ===================================================
-row          ``simulate.row_values``        th, e, t, y → row, ċ, τ_m, τ_s, J_m, J_s (flat)
-closed       ``simulate.derivative``        th, e, t, y → ẏ of the closed loop
-step_closed  ``simulate.rk4_step``          th, e, t, h, y → y(t + h), closed loop
-step_open    ``simulate.rk4_step``          th, e, t, h, y_plant, τ_m, τ_s → y_plant(t + h)
-dopri5       ``simulate.dopri5_step``       th, e, t, h, y, k1 → y(t + h), error, k2 … k7
+row          ``row_values``                 th, e, t, y → row, ċ, τ_m, τ_s, J_m, J_s (flat)
+closed       ``derivative``                 th, e, t, y → ẏ of the closed loop
+step_closed  ``fixed_step``                 th, e, t, h, y → y(t + h), closed loop
+step_open    ``fixed_step``                 th, e, t, h, y_plant, τ_m, τ_s → y_plant(t + h)
+adaptive     ``adaptive_step``              th, e, t, h, y, k1 → y(t + h), error, k_2 … k_s
 ============ ============================== ===================================================
+
+The two steps are those of the run's tableaus (:mod:`bilateral.sim.integrators`):
+the fixed-step one and the embedded pair, both part of the structure.
 
 ``th`` holds the floats of the law's and the plant's parameters (walk order of
 :func:`bilateral.sim.trace.walk`) and then, per signal (f_h^r, f_e^r, d_m, d_s),
@@ -45,7 +48,7 @@ import numpy as np
 from bilateral.sim import cache
 from bilateral.sim.trace import Traced, expression, flat, parameter_values, require_casadi, symbolic_copy, symbols
 
-KERNELS = ("row", "closed", "step_closed", "step_open", "dopri5")
+KERNELS = ("row", "closed", "step_closed", "step_open", "adaptive")
 SIGNALS = ("fr_h", "fr_e", "d_m", "d_s")
 
 #: C compiler optimisation for kernels up to / above this many characters of C (large kernels compile
@@ -127,9 +130,9 @@ def _symbolic_plant(lp, pl, n_par):
     return th, lp_s, pl_s._replace(breaks=np.zeros(0), **pieces)
 
 
-def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int) -> dict:
+def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int, fixed, adaptive) -> dict:
     """Trace the loop's functions (see the module docstring) into :class:`~bilateral.sim.trace.Traced` records."""
-    from bilateral.sim.loop import derivative, dopri5_step, rk4_step, row_values
+    from bilateral.sim.loop import adaptive_step, derivative, fixed_step, row_values
 
     n_m, n_s = pl.n_m, pl.n_s
     n_plant = 2 * (n_m + n_s)
@@ -154,7 +157,7 @@ def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int) -> dict:
     h, h_s = symbols("h", 1)
     y, y_s = symbols("y", N)
     out["step_closed"] = Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
-                                expression(flat((rk4_step(lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, True,
+                                expression(flat((fixed_step(fixed, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, True,
                                                           zero_m, zero_s),))))
     th, lp_s, pl_s, e, e_s, t, t_s = common()
     h, h_s = symbols("h", 1)
@@ -162,14 +165,15 @@ def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int) -> dict:
     tau_m, tau_m_s = symbols("tau_m", n_m)
     tau_s, tau_s_s = symbols("tau_s", n_s)
     out["step_open"] = Traced([th, e, t, h, y, tau_m, tau_s], ("th", "e", "t", "h", "y", "tau_m", "tau_s"),
-                              expression(flat((rk4_step(lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, False,
+                              expression(flat((fixed_step(fixed, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, False,
                                                         tau_m_s, tau_s_s),))))
     th, lp_s, pl_s, e, e_s, t, t_s = common()
     h, h_s = symbols("h", 1)
     y, y_s = symbols("y", N)
     k1, k1_s = symbols("k1", N)
-    out["dopri5"] = Traced([th, e, t, h, y, k1], ("th", "e", "t", "h", "y", "k1"),
-                           expression(flat((dopri5_step(lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, k1_s, n_plant),))))
+    out["adaptive"] = Traced([th, e, t, h, y, k1], ("th", "e", "t", "h", "y", "k1"),
+                             expression(flat((adaptive_step(adaptive, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, k1_s,
+                                                            n_plant),))))
     return out
 
 
@@ -255,20 +259,25 @@ class KernelSet(NamedTuple):
     n_th: int
     signal_offset: int         #: index of the first signal slot in th
     th_par: np.ndarray | None = None   #: the parameter part of th for the run that asked (set per call)
+    tableaus: tuple = ()               #: the fixed-step and the adaptive tableau the steps were traced with
 
 
 _LOADED: dict = {}
 
 
-def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: str, notify=None) -> KernelSet:
+def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: str, notify=None,
+               fixed=None, adaptive=None) -> KernelSet:
     """The kernels for (law, plant): from this process, from the cache, or traced and compiled now.
 
     ``compiled=False`` skips the C compiler (CasADi's virtual machine runs them).
     Raises :class:`~bilateral.sim.trace.TracingError` when the law or a model cannot
     be traced, :class:`KernelError` when compilation fails.
     """
+    from bilateral.sim.integrators import INTEGRATORS
+    fixed = INTEGRATORS["rk4"] if fixed is None else fixed
+    adaptive = INTEGRATORS["dopri5"] if adaptive is None else adaptive
     th_par, key = parameters_and_structure(lp, pl)
-    key = f"{key}|state{state_size}|ext{n_ext}"
+    key = f"{key}|state{state_size}|ext{n_ext}|{fixed.name},{adaptive.name}"
     n_par = th_par.size
     mem_key = (key, compiled)
     ks = _LOADED.get(mem_key)
@@ -287,7 +296,7 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
         t0 = time.perf_counter()
         if notify and compiled:
             notify(f"tracing {label} (the first run of this structure; compiled kernels are cached) ...")
-        traced = trace_loop(lp, pl, state_size, n_ext, n_par)
+        traced = trace_loop(lp, pl, state_size, n_ext, n_par, fixed, adaptive)
         functions = {name: tr.function(name) for name, tr in traced.items()}
         if compiled:
             src = c_source(functions)
@@ -296,7 +305,7 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
             path = compile_c(src, label, notify)
             cache.index_put(digest, path.stem)
             library = CompiledLibrary(path, KERNELS)
-    ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par)
+    ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par, None, (fixed, adaptive))
     _LOADED[mem_key] = ks
     return ks._replace(th_par=th_par)
 
@@ -305,7 +314,7 @@ def ensure_functions(ks: KernelSet, lp, pl, state_size: int, n_ext: int) -> Kern
     """``ks`` with its CasADi functions (traced now if it came from the cache as a library only)."""
     if ks.functions is not None:
         return ks
-    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par)
+    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par, *ks.tableaus)
     return ks._replace(functions={name: tr.function(name) for name, tr in traced.items()})
 
 

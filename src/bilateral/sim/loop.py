@@ -43,6 +43,7 @@ from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms, smallest_singular_value
 from bilateral.models.signals import piece_index, piecewise_rate, piecewise_value
 from bilateral.models.system import joint_acceleration
+from bilateral.sim.integrators import rk_step
 from bilateral.sim.options import StopCode
 
 # -- what the loop sees ----------------------------------------------------------------
@@ -85,10 +86,14 @@ class LoopOptions(NamedTuple):
     max_step: float
     min_sv: float
     max_speed: float
-    adaptive: bool      #: dopri5 (continuous mode)
+    adaptive: bool      #: an embedded pair with error control (continuous mode)
     rtol: float
     atol: float
     end: float          #: duration_s
+    stages: int         #: stages of the embedded pair
+    dense: np.ndarray   #: (stages, 4) coefficients of its continuous extension
+    fsal: bool          #: its last stage is the next step's first
+    err_exponent: float  #: −1 / (order + 1), the step-size controller's exponent
 
 
 # the codes as the loop writes them into its float buffer (module constants: compiled as literals)
@@ -168,17 +173,19 @@ def derivative(lp, pl, t, tp, y, e, n_plant, closed, tau_m, tau_s):
     return plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s)
 
 
-def rk4_step(lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
-    """One classical Runge-Kutta step of length h from (t, y), signals of the piece holding at tp."""
-    k1 = derivative(lp, pl, t, tp, y, e, n_plant, closed, tau_m, tau_s)
-    k2 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k1, e, n_plant, closed, tau_m, tau_s)
-    k3 = derivative(lp, pl, t + 0.5 * h, tp, y + 0.5 * h * k2, e, n_plant, closed, tau_m, tau_s)
-    k4 = derivative(lp, pl, t + h, tp, y + h * k3, e, n_plant, closed, tau_m, tau_s)
-    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+def fixed_step(tab, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
+    """One step of length h of the fixed-step method ``tab`` (:mod:`bilateral.sim.integrators`) from (t, y).
+
+    Signals of the piece holding at tp; the closed loop (``closed``) or the
+    plant under held torques.
+    """
+    def f(s, x):
+        return derivative(lp, pl, s, tp, x, e, n_plant, closed, tau_m, tau_s)
+    return rk_step(tab, f, t, h, y)[0]
 
 
 def integrate(ev, lp, pl, y, e, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
-    """Fixed-step RK4 from ta to tb, split at every switching time in between (NOTES item 8)."""
+    """Fixed steps (at most ``max_step``) from ta to tb, split at every switching time in between (NOTES item 8)."""
     s0 = ta
     nb = pl.breaks.shape[0]
     for ib in range(nb + 1):
@@ -194,68 +201,48 @@ def integrate(ev, lp, pl, y, e, ta, tb, max_step, n_plant, closed, tau_m, tau_s)
     return y
 
 
-# Dormand-Prince 5(4) (Dormand & Prince 1980): the tableau is written out in dopri5_step; DP_P holds
-# the coefficients of its 4th-order continuous extension (Shampine 1986), y(t + θh) = y + h Σ_i k_i p_i(θ)
-DP_P = ((1.0, -8048581381.0 / 2820520608.0, 8663915743.0 / 2820520608.0, -12715105075.0 / 11282082432.0),
-        (0.0, 0.0, 0.0, 0.0),
-        (0.0, 131558114200.0 / 32700410799.0, -68118460800.0 / 10900136933.0, 87487479700.0 / 32700410799.0),
-        (0.0, -1754552775.0 / 470086768.0, 14199869525.0 / 1410260304.0, -10690763975.0 / 1880347072.0),
-        (0.0, 127303824393.0 / 49829197408.0, -318862633887.0 / 49829197408.0, 701980252875.0 / 199316789632.0),
-        (0.0, -282668133.0 / 205662961.0, 2019193451.0 / 616988883.0, -1453857185.0 / 822651844.0),
-        (0.0, 40617522.0 / 29380423.0, -110615467.0 / 29380423.0, 69997945.0 / 29380423.0))
+def adaptive_step(tab, lp, pl, t, tp, h, y, e, k1, n_plant):
+    """One step of the embedded pair ``tab`` of the closed loop from (t, y), with ``k1 = ẏ(t)`` given.
 
-
-def dopri5_step(lp, pl, t, tp, h, y, e, k1, n_plant):
-    """One Dormand-Prince 5(4) step of the closed loop from (t, y), with ``k1 = ẏ(t)`` given.
-
-    Returns the 5th-order ``y(t + h)``, the error estimate (5th − 4th order) and
-    the stages ``k2 … k7`` (``k7 = ẏ(t + h)``, the next step's k1) as one array.
+    Returns the new state ``y(t + h)``, the error estimate and the stages
+    ``k_2 … k_s`` as one array (for a first-same-as-last pair ``k_s = ẏ(t + h)``,
+    the next step's k1).
     """
     z = np.zeros(0)                   # no held torques: the closed loop
-    k2 = derivative(lp, pl, t + 0.2 * h, tp, y + (0.2 * h) * k1, e, n_plant, True, z, z)
-    k3 = derivative(lp, pl, t + 0.3 * h, tp, y + h * ((3.0 / 40.0) * k1 + (9.0 / 40.0) * k2), e, n_plant, True, z, z)
-    k4 = derivative(lp, pl, t + 0.8 * h, tp,
-                    y + h * ((44.0 / 45.0) * k1 - (56.0 / 15.0) * k2 + (32.0 / 9.0) * k3), e, n_plant, True, z, z)
-    k5 = derivative(lp, pl, t + (8.0 / 9.0) * h, tp,
-                    y + h * ((19372.0 / 6561.0) * k1 - (25360.0 / 2187.0) * k2 + (64448.0 / 6561.0) * k3
-                             - (212.0 / 729.0) * k4), e, n_plant, True, z, z)
-    k6 = derivative(lp, pl, t + h, tp,
-                    y + h * ((9017.0 / 3168.0) * k1 - (355.0 / 33.0) * k2 + (46732.0 / 5247.0) * k3
-                             + (49.0 / 176.0) * k4 - (5103.0 / 18656.0) * k5), e, n_plant, True, z, z)
-    y1 = y + h * ((35.0 / 384.0) * k1 + (500.0 / 1113.0) * k3 + (125.0 / 192.0) * k4
-                  - (2187.0 / 6784.0) * k5 + (11.0 / 84.0) * k6)
-    k7 = derivative(lp, pl, t + h, tp, y1, e, n_plant, True, z, z)
-    err = h * ((71.0 / 57600.0) * k1 - (71.0 / 16695.0) * k3 + (71.0 / 1920.0) * k4
-               - (17253.0 / 339200.0) * k5 + (22.0 / 525.0) * k6 - (1.0 / 40.0) * k7)
-    return np.concatenate((y1, err, k2, k3, k4, k5, k6, k7))
+
+    def f(s, x):
+        return derivative(lp, pl, s, tp, x, e, n_plant, True, z, z)
+    y1, err, ks = rk_step(tab, f, t, h, y, k1)
+    return np.concatenate([y1, err] + ks[1:])
 
 
-def dopri5_covers(t_a, h, t):
-    """True when the last accepted Dormand-Prince step, ``[t_a, t_a + h]`` (:func:`dopri5_advance`), reaches time t."""
+def step_covers(t_a, h, t):
+    """True when the last accepted adaptive step, ``[t_a, t_a + h]`` (:func:`adaptive_advance`), reaches time t."""
     return t_a + h >= t - 1e-12 * max(1.0, t)
 
 
-def dopri5_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
-    """Adaptive Dormand-Prince steps of the closed loop until the last accepted one covers ``t_target``.
+def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
+    """Adaptive steps of the closed loop (the embedded pair of ``opt``) until the last accepted one covers ``t_target``.
 
     ``work`` (:func:`loop_work`) holds the last accepted step across calls:
-    ``[t_a, h, h_next, y_a, y_b, k1 … k7, …]``, with ``N`` entries per vector
+    ``[t_a, h, h_next, y_a, y_b, k_1 … k_s, …]``, with ``N`` entries per vector
     (``h = 0``: none yet; then ``y_b`` is the state at ``t_a``). Steps are taken
     from ``t_a + h``; a step never crosses a switching time (it ends on it) nor
     the end of the run. The state at a time the step covers is then read from
-    its continuous extension (:func:`dopri5_dense`). Returns False if the step
+    its continuous extension (:func:`dense_output`). Returns False if the step
     size collapsed.
     """
-    ya, yb, K = work[3:3 + N], work[3 + N:3 + 2 * N], work[3 + 2 * N:3 + 9 * N].reshape((7, N))
-    while not dopri5_covers(work[0], work[1], t_target):
+    S = opt.stages
+    ya, yb, K = work[3:3 + N], work[3 + N:3 + 2 * N], work[3 + 2 * N:3 + (2 + S) * N].reshape((S, N))
+    while not step_covers(work[0], work[1], t_target):
         t0 = work[0] + work[1]
         y0 = yb.copy()
         switched = False                     # a step that starts on a switching time needs ẏ of the new piece
         for b in pl.breaks:
             if abs(t0 - b) <= 1e-12 * max(1.0, b):
                 switched = True
-        if work[1] > 0 and not switched:
-            k1 = K[6].copy()                 # first same as last
+        if opt.fsal and work[1] > 0 and not switched:
+            k1 = K[S - 1].copy()             # first same as last
         else:
             k1 = eval_derivative(ev, lp, pl, t0, t0 + 1e-9, y0, e, n_plant)
         t_stop = opt.end
@@ -266,23 +253,23 @@ def dopri5_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
         if t_stop - t0 - h < 1e-9 * h:      # land on the switching time instead of stopping just before it
             h = t_stop - t0
         while True:
-            out = eval_dopri5(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant)
-            err = dopri5_error(out, y0, N, opt.rtol, opt.atol)
+            out = eval_adaptive(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant)
+            err = step_error(out, y0, N, opt.rtol, opt.atol)
             if err <= 1.0:
                 break
-            h = h * max(0.2, 0.9 * err ** -0.2) if math.isfinite(err) else 0.2 * h
+            h = h * max(0.2, 0.9 * err ** opt.err_exponent) if math.isfinite(err) else 0.2 * h
             if h < 1e-12 * max(1.0, t0):
                 return False
         work[0], work[1] = t0, h
-        work[2] = h * (5.0 if err == 0.0 else min(5.0, 0.9 * err ** -0.2))
+        work[2] = h * (5.0 if err == 0.0 else min(5.0, 0.9 * err ** opt.err_exponent))
         ya[:] = y0
         yb[:] = out[:N]
         K[0] = k1
-        K[1:] = out[2 * N:].reshape((6, N))
+        K[1:] = out[2 * N:].reshape((S - 1, N))
     return True
 
 
-def dopri5_error(out, y0, N, rtol, atol):
+def step_error(out, y0, N, rtol, atol):
     """RMS of the error estimate ``out[N:2N]`` scaled by ``atol + rtol·max(|y0|, |y1|)`` (inf if non-finite)."""
     s = 0.0
     for j in range(N):
@@ -293,17 +280,21 @@ def dopri5_error(out, y0, N, rtol, atol):
     return e if math.isfinite(e) else math.inf
 
 
-def dopri5_dense(ya, K, h, th, out):
-    """The continuous extension at ``t_a + θh`` into ``out``: ``y_a + h Σ_i k_i p_i(θ)`` (coefficients DP_P; p_2 = 0)."""
-    w0 = th * (DP_P[0][0] + th * (DP_P[0][1] + th * (DP_P[0][2] + th * DP_P[0][3])))
-    w2 = th * (DP_P[2][0] + th * (DP_P[2][1] + th * (DP_P[2][2] + th * DP_P[2][3])))
-    w3 = th * (DP_P[3][0] + th * (DP_P[3][1] + th * (DP_P[3][2] + th * DP_P[3][3])))
-    w4 = th * (DP_P[4][0] + th * (DP_P[4][1] + th * (DP_P[4][2] + th * DP_P[4][3])))
-    w5 = th * (DP_P[5][0] + th * (DP_P[5][1] + th * (DP_P[5][2] + th * DP_P[5][3])))
-    w6 = th * (DP_P[6][0] + th * (DP_P[6][1] + th * (DP_P[6][2] + th * DP_P[6][3])))
+def dense_output(ya, K, h, th, P, wts, out):
+    """The continuous extension at ``t_a + θh`` into ``out``: ``y_a + h Σ_i k_i p_i(θ)``.
+
+    ``P[i]`` holds the coefficients of θ … θ⁴ of ``p_i`` (the tableau's ``dense``);
+    ``wts`` is scratch for the s weights.
+    """
+    S = P.shape[0]
+    for i in range(S):
+        wts[i] = th * (P[i, 0] + th * (P[i, 1] + th * (P[i, 2] + th * P[i, 3])))
     for j in range(ya.shape[0]):
-        out[j] = ya[j] + h * (w0 * K[0, j] + w2 * K[2, j] + w3 * K[3, j] + w4 * K[4, j] + w5 * K[5, j]
-                              + w6 * K[6, j])
+        acc = wts[0] * K[0, j]
+        for i in range(1, S):
+            if P[i, 0] != 0.0 or P[i, 1] != 0.0 or P[i, 2] != 0.0 or P[i, 3] != 0.0:
+                acc += wts[i] * K[i, j]
+        out[j] = ya[j] + h * acc
 
 
 def row_values(lp, pl, t, tp, y, e):
@@ -344,16 +335,17 @@ def record_row(lp, pl, t, y, e, out):
     out[e:] = J_s.ravel()
 
 
-def loop_work(pl, n_state: int, width: int) -> np.ndarray:
-    """The scratch array of :func:`run_rows` for a state of ``n_state`` and rows of ``width`` columns.
+def loop_work(pl, n_state: int, width: int, stages: int) -> np.ndarray:
+    """The scratch array of :func:`run_rows` for a state of ``n_state``, rows of ``width`` columns and an
+    adaptive pair of ``stages`` stages.
 
-    Layout: ``[t_a, h, h_next | y_a | y_b | k1 … k7 | y_row]`` (the integrator,
-    :func:`dopri5_advance`, ``n_state`` each) then the buffer of
-    :func:`record_row`. All zero: no step taken yet.
+    Layout: ``[t_a, h, h_next | y_a | y_b | k_1 … k_s | y_row | s weights]``
+    (the integrator, :func:`adaptive_advance`; ``n_state`` entries per vector)
+    then the buffer of :func:`record_row`. All zero: no step taken yet.
     """
     n_plant = 2 * (pl.n_m + pl.n_s)
     row_buffer = width - 2 + (n_state - n_plant) + pl.n_m + pl.n_s + pl.r * (pl.n_m + pl.n_s)
-    return np.zeros(3 + 10 * n_state + row_buffer)
+    return np.zeros(3 + (3 + stages) * n_state + stages + row_buffer)
 
 
 def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
@@ -381,9 +373,11 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
     c = b + pl.n_m
     d = c + pl.n_s
     j = d + pl.r * pl.n_m
-    ya, K, y_row = work[3:3 + N], work[3 + 2 * N:3 + 9 * N].reshape((7, N)), work[3 + 9 * N:3 + 10 * N]
+    S = opt.stages
+    ya, K = work[3:3 + N], work[3 + 2 * N:3 + (2 + S) * N].reshape((S, N))
+    y_row, wts = work[3 + (2 + S) * N:3 + (3 + S) * N], work[3 + (3 + S) * N:3 + (3 + S) * N + S]
     yb = work[3 + N:3 + 2 * N]
-    buf = work[3 + 10 * N:]
+    buf = work[3 + (3 + S) * N + S:]
     row, cdot, tau_m, tau_s = buf[:a], buf[a:b], buf[b:c], buf[c:d]
     J_m, J_s = buf[d:j].reshape((pl.r, pl.n_m)), buf[j:].reshape((pl.r, pl.n_s))
     qd_m, qd_s = row[pl.n_m:2 * pl.n_m], row[2 * pl.n_m + pl.n_s:n_plant]     # a row starts with the plant state
@@ -425,13 +419,13 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
             yp = integrate(ev, lp, pl, y[:n_plant], e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s)
             y = np.concatenate((yp, c_next))
         elif opt.adaptive:
-            if not (dopri5_covers(work[0], work[1], t_next)
-                    or dopri5_advance(ev, lp, pl, opt, t_next, e, work, n_plant, N)):
+            if not (step_covers(work[0], work[1], t_next)
+                    or adaptive_advance(ev, lp, pl, opt, t_next, e, work, n_plant, N)):
                 y_row[:] = np.nan
             elif work[1] == 0.0:
                 y_row[:] = yb
             else:
-                dopri5_dense(ya, K, work[1], (t_next - work[0]) / work[1], y_row)
+                dense_output(ya, K, work[1], (t_next - work[0]) / work[1], opt.dense, wts, y_row)
             y = y_row
         else:
             y = integrate(ev, lp, pl, y, e, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
@@ -444,33 +438,40 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
 # -- how the loop evaluates its functions: the reference path, or kernels ------------------
 # The compiled loop gets its own implementations of these four (bilateral.sim.native): kernel calls.
 
+class ReferenceSteps(NamedTuple):
+    """The reference path's evaluator: the equation functions, with the fixed-step and adaptive tableaus."""
+
+    fixed: object
+    adaptive: object
+
+
 def eval_row(ev, lp, pl, t, y, e, out):
     """:func:`record_row` at row time t into ``out`` (reference path), or the ``row`` kernel."""
-    if ev is None:
+    if type(ev) is ReferenceSteps:
         record_row(lp, pl, t, y, e, out)
     else:
         ev.row(lp, pl, t, y, e, out)
 
 
 def eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
-    """One RK4 step (:func:`rk4_step`), or the ``step_closed`` / ``step_open`` kernel."""
-    if ev is None:
-        return rk4_step(lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s)
+    """One fixed step (:func:`fixed_step`), or the ``step_closed`` / ``step_open`` kernel."""
+    if type(ev) is ReferenceSteps:
+        return fixed_step(ev.fixed, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s)
     return ev.step(lp, pl, t, tp, h, y, e, closed, tau_m, tau_s)
 
 
 def eval_derivative(ev, lp, pl, t, tp, y, e, n_plant):
     """ẏ of the closed loop (:func:`derivative`), or the ``closed`` kernel."""
-    if ev is None:
+    if type(ev) is ReferenceSteps:
         return derivative(lp, pl, t, tp, y, e, n_plant, True, np.zeros(0), np.zeros(0))
     return ev.derivative(lp, pl, t, tp, y, e)
 
 
-def eval_dopri5(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
-    """One Dormand-Prince step (:func:`dopri5_step`), or the ``dopri5`` kernel."""
-    if ev is None:
-        return dopri5_step(lp, pl, t, tp, h, y, e, k1, n_plant)
-    return ev.dopri5(lp, pl, t, tp, h, y, e, k1)
+def eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
+    """One step of the embedded pair (:func:`adaptive_step`), or the ``adaptive`` kernel."""
+    if type(ev) is ReferenceSteps:
+        return adaptive_step(ev.adaptive, lp, pl, t, tp, h, y, e, k1, n_plant)
+    return ev.adaptive(lp, pl, t, tp, h, y, e, k1)
 
 
 class LoopPlant(NamedTuple):

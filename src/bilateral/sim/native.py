@@ -42,7 +42,8 @@ class NativeKernels(NamedTuple):
     closed: int
     step_closed: int
     step_open: int
-    dopri5: int
+    adaptive: int
+    adaptive_size: int   #: length of the adaptive kernel's output: (stages + 1) × state size
     w: np.ndarray        #: CasADi work vector (the largest any kernel needs)
     cur: np.ndarray      #: index of the piece whose coefficients are in th, per signal (−1: none yet)
     t1: np.ndarray       #: scratch for the scalar inputs t and h
@@ -85,8 +86,8 @@ def call_kernel(typingctx, addr, inputs, out, w):
 
 # -- the loop's helpers, compiled as written -------------------------------------------
 
-for _f in (simulate.run_rows, simulate.integrate, simulate.dopri5_advance, simulate.dopri5_error,
-           simulate.dopri5_dense, simulate.dopri5_covers, simulate.select_pieces, signals.piece_index,
+for _f in (simulate.run_rows, simulate.integrate, simulate.adaptive_advance, simulate.step_error,
+           simulate.dense_output, simulate.step_covers, simulate.select_pieces, signals.piece_index,
            robot_base.smallest_singular_value):
     register_jitable(_f)
 
@@ -229,8 +230,8 @@ def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
     return impl
 
 
-@overload(simulate.eval_dopri5)
-def _eval_dopri5(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
+@overload(simulate.eval_adaptive)
+def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
     if not _is_native(ev):
         return None
 
@@ -238,8 +239,8 @@ def _eval_dopri5(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
         simulate.select_pieces(ev.cur, lp, pl, tp)
         ev.t1[0] = t
         ev.h1[0] = h
-        out = np.empty(8 * y.shape[0])
-        call_kernel(ev.dopri5, (lp, e, ev.t1, ev.h1, y, k1), out, ev.w)
+        out = np.empty(ev.adaptive_size)
+        call_kernel(ev.adaptive, (lp, e, ev.t1, ev.h1, y, k1), out, ev.w)
         return out
     return impl
 
@@ -309,7 +310,7 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
     passes on (an atomic operation each time); borrowed views skip that. They
     live only during this call, and the state returned is a copy.
     """
-    evb = NativeKernels(ev.row, ev.closed, ev.step_closed, ev.step_open, ev.dopri5, borrowed(ev.w),
+    evb = NativeKernels(ev.row, ev.closed, ev.step_closed, ev.step_open, ev.adaptive, ev.adaptive_size, borrowed(ev.w),
                         borrowed(ev.cur), borrowed(ev.t1), borrowed(ev.h1))
     plb = simulate.LoopPlant(pl.n_m, pl.n_s, pl.r, borrowed(pl.breaks),
                              (borrowed(pl.starts[0]), borrowed(pl.starts[1]), borrowed(pl.starts[2]),

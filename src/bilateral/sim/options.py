@@ -8,7 +8,10 @@ from enum import IntEnum
 
 MODES = ("continuous", "sampled")
 
-INTEGRATORS = ("rk4", "dopri5")
+from bilateral.sim.integrators import INTEGRATORS as _REGISTRY  # noqa: E402
+
+#: names of the integrators (:mod:`bilateral.sim.integrators`)
+INTEGRATORS = tuple(_REGISTRY)
 FORCE_RATE_SOURCES = ("analytic", "zero")
 
 
@@ -24,12 +27,15 @@ class SimulationOptions:
     max_step_s : largest step: the RK4 step (continuous mode; the plant between
         ticks in sampled mode), or the largest adaptive step of ``dopri5``.
     output_rate_hz : rows per second in continuous mode.
-    integrator : continuous mode only. ``"rk4"``: classical Runge-Kutta, fixed
-        step, split at every row and switching time (the default). ``"dopri5"``:
-        Dormand-Prince 5(4) with adaptive steps (``rtol``, ``atol``) that may span
-        several rows, rows read from its 4th-order continuous extension; steps
-        still end on every switching time.
-    rtol, atol : error tolerances of ``dopri5`` (per state component:
+    integrator : a name of :data:`bilateral.sim.integrators.INTEGRATORS`. A
+        fixed-step method (``"rk4"``, classical Runge-Kutta, the default) steps
+        at most ``max_step_s``, split at every row and switching time; an
+        embedded pair (``"dopri5"``, Dormand-Prince 5(4)) takes adaptive steps
+        (``rtol``, ``atol``) in continuous mode that may span several rows, rows
+        read from its continuous extension, steps still ending on every
+        switching time. Sampled mode steps the plant between ticks with the
+        fixed-step method (RK4 when an embedded pair is named).
+    rtol, atol : error tolerances of an embedded pair (per state component:
         ``atol + rtol·|y|``).
     min_singular_value : a Jacobian whose smallest singular value falls below this
         stops the run (m/rad for the planar arms).
@@ -54,8 +60,8 @@ class SimulationOptions:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES} (got {self.mode!r})")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {INTEGRATORS} (got {self.integrator!r})")
+        if self.integrator not in _REGISTRY:
+            raise ValueError(f"integrator must be one of {tuple(_REGISTRY)} (got {self.integrator!r})")
         if self.exogenous_force_rate not in FORCE_RATE_SOURCES:
             raise ValueError(f"exogenous_force_rate must be one of {FORCE_RATE_SOURCES} "
                              f"(got {self.exogenous_force_rate!r})")

@@ -22,7 +22,8 @@ from bilateral.models.robots import ROBOT_MODELS, smallest_singular_value
 from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem
-from bilateral.sim.options import FORCE_RATE_SOURCES, INTEGRATORS, MODES, SimulationOptions
+from bilateral.sim.integrators import INTEGRATORS
+from bilateral.sim.options import FORCE_RATE_SOURCES, MODES, SimulationOptions
 
 _MISSING = object()
 
@@ -251,7 +252,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         min_singular_value=sim.number("min_singular_value", 1e-2, gt=0),
         max_joint_speed_rad_s=sim.number("max_joint_speed_rad_s", 100.0, gt=0),
         exogenous_force_rate=sim.string("exogenous_force_rate", "analytic", FORCE_RATE_SOURCES),
-        integrator=sim.string("integrator", "rk4", INTEGRATORS),
+        integrator=sim.string("integrator", "rk4", tuple(INTEGRATORS)),
         rtol=sim.number("rtol", 1e-6, gt=0),
         atol=sim.number("atol", 1e-8, gt=0))
     sim.finish()

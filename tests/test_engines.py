@@ -218,3 +218,24 @@ def test_processes_that_start_cold_at_once_compile_a_kernel_once(tmp_path):
     assert sum(o.count("compiled k in") for o in outs) == 1, outs
     libs = {line for o in outs for line in o.splitlines() if line.startswith("library")}
     assert len(libs) == 1
+
+
+def test_auto_steps_down_with_one_warning_and_a_named_engine_fails_in_one_line(paper, monkeypatch):
+    """No C compiler: auto runs the casadi engine and says why; engine="generated" refuses with the reason."""
+    from bilateral.sim import engine, kernels
+    monkeypatch.setattr(kernels, "c_compiler", lambda: None)
+    options = SimulationOptions(duration_s=0.05)
+    ctl = paper.controller("baseline")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(paper.system, ctl, options)
+    assert res.metadata["engine"] == "casadi" and "no C compiler" in res.metadata["engine_reason"]
+    assert len(caught) == 1 and "running on the casadi engine" in str(caught[0].message)
+    with pytest.raises(EngineError, match="generated engine cannot run this system: no C compiler"):
+        simulate(paper.system, ctl, options, engine="generated")
+    # and without CasADi at all: the reference path, again with the reason
+    monkeypatch.setitem(engine._FOUND, "casadi", False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(paper.system, ctl, options)
+    assert res.metadata["engine"] == "python" and "CasADi is not installed" in res.metadata["engine_reason"]

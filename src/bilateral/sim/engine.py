@@ -316,11 +316,14 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                     if engine != "auto":
                         raise EngineError(f"the {choice.name} engine cannot run this system: {err}") from None
                     used = _fall_back("python", f"the kernels cannot be traced ({err})")
-                except Exception as err:     # a compiler failure: the reference path still runs
+                except (RuntimeError, ImportError) as err:  # no compiler, a compiler error, a broken extra
                     from bilateral.sim.kernels import KernelError
-                    if not isinstance(err, KernelError) or engine != "auto":
+                    if not isinstance(err, (KernelError, ImportError)):
                         raise
-                    used = _fall_back("casadi" if choice.name == "generated" else "python", str(err))
+                    if engine != "auto":
+                        raise EngineError(f"the {choice.name} engine cannot run this system: {err}") from None
+                    step_down = "casadi" if choice.name == "generated" and isinstance(err, KernelError) else "python"
+                    used = _fall_back(step_down, str(err))
                     if used.name == "casadi":
                         run, ev, lp, pl = _prepare_kernels("casadi", system, controller, options,
                                                            y.size - 2 * (system.master.n + system.slave.n),

@@ -291,9 +291,8 @@ def dense_output(ya, K, h, th, P, wts, out):
         wts[i] = th * (P[i, 0] + th * (P[i, 1] + th * (P[i, 2] + th * P[i, 3])))
     for j in range(ya.shape[0]):
         acc = wts[0] * K[0, j]
-        for i in range(1, S):
-            if P[i, 0] != 0.0 or P[i, 1] != 0.0 or P[i, 2] != 0.0 or P[i, 3] != 0.0:
-                acc += wts[i] * K[i, j]
+        for i in range(1, S):            # a stage without a term (weight 0) adds an exact zero
+            acc += wts[i] * K[i, j]
         out[j] = ya[j] + h * acc
 
 

@@ -265,3 +265,14 @@ def test_an_integrator_is_one_tableau(paper):
             assert max(np.abs(fast[k] - slow[k]).max() for k in slow.signals) < 1e-10, engine
     finally:
         del integrators.INTEGRATORS["heun"]
+
+
+def test_result_to_pandas_has_the_csv_columns(paper):
+    pd = pytest.importorskip("pandas", reason="Result.to_pandas needs pandas")
+    from dataclasses import replace
+
+    from bilateral.sim.engine import simulate
+    res = simulate(paper.system, paper.controller("baseline"), replace(paper.options, duration_s=0.01), engine="python")
+    df = res.to_pandas()
+    assert isinstance(df, pd.DataFrame) and list(df.columns) == res.columns()[1:]
+    assert np.array_equal(df.index.to_numpy(), res.t) and np.array_equal(df.to_numpy(), res.table()[:, 1:])

@@ -12,6 +12,8 @@ wdob       workspace linear DOB composite                       (9), (12), (13)
 
 from __future__ import annotations
 
+from typing import Any
+
 from bilateral.control.base import (
     NULL_SPACE_KD,
     NULL_SPACE_KP,
@@ -30,7 +32,7 @@ from bilateral.control.wdob import WDOBComposite
 #: Registry: controller name → class. The order is the paper's (Figs. 5-8). A controller class declares
 #: ``Params`` (the NamedTuple its law takes), ``law``, ``settings`` (its scenario keys,
 #: :mod:`bilateral.control.settings`) and ``style`` (its line style in the figures).
-CONTROLLERS = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}
+CONTROLLERS: dict[str, Any] = {"proposed": ProposedNDOB, "mdob": MDOBComposite, "wdob": WDOBComposite, "baseline": BaselineNFL}
 
 #: Controller laws by the class of their parameters: ``law(params, state, meas, tm, ts)`` (see :func:`law_for`).
 LAWS = {cls.Params: cls.law for cls in CONTROLLERS.values()}

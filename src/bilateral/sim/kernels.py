@@ -41,7 +41,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -253,7 +253,7 @@ def compile_c(source: str, label: str, notify=None) -> Path:
 class KernelSet(NamedTuple):
     """The kernels of one structure: CasADi functions (virtual machine) and, where compiled, the C library."""
 
-    functions: dict            #: name → casadi.Function
+    functions: dict | None     #: name → casadi.Function (None: loaded from the cache as a library only)
     library: CompiledLibrary | None
     n_par: int
     n_th: int
@@ -378,11 +378,12 @@ class TickKernel:
         self._n_out, self._n_u = n_m + n_s + state_size, 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext
         self._split = (n_m, n_m + n_s)
         self._w = np.zeros(max(self.library.work, 1))
+        self._tick: Any = None
         try:
             from bilateral.sim import native
             self._tick = native.tick
         except ImportError:
-            self._tick = None
+            pass
 
     def __call__(self, state, u, period):
         out = np.empty(self._n_out)               # fresh per call: the three results are views of it

@@ -185,7 +185,7 @@ def _is_native(ev):
     return getattr(ev, "instance_class", None) is NativeKernels
 
 
-@overload(simulate.eval_row)
+@overload(simulate.eval_row, inline="always")
 def _eval_row(ev, lp, pl, t, y, e, out):
     if not _is_native(ev):
         return None
@@ -197,7 +197,7 @@ def _eval_row(ev, lp, pl, t, y, e, out):
     return impl
 
 
-@overload(simulate.eval_derivative)
+@overload(simulate.eval_derivative, inline="always")
 def _eval_derivative(ev, lp, pl, t, tp, y, e, n_plant):
     if not _is_native(ev):
         return None
@@ -211,7 +211,7 @@ def _eval_derivative(ev, lp, pl, t, tp, y, e, n_plant):
     return impl
 
 
-@overload(simulate.eval_step)
+@overload(simulate.eval_step, inline="always")
 def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
     if not _is_native(ev):
         return None
@@ -230,7 +230,7 @@ def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
     return impl
 
 
-@overload(simulate.eval_adaptive)
+@overload(simulate.eval_adaptive, inline="always")
 def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
     if not _is_native(ev):
         return None

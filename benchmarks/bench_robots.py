@@ -68,7 +68,7 @@ def pairs():
 def tick_cost(system, controller, calls):
     """Reference-path (plain Python) cost of one tick: both robots' terms + the law."""
     y = np.concatenate([system.q_m0, system.qd_m0 + 0.1, system.q_s0, system.qd_s0 - 0.1])
-    _, _, meas = measure(build_plant(system, SimulationOptions()), 0.0, 0.0, y)
+    _, _, meas = measure(build_plant(system, SimulationOptions()), 0.0, 0.0, y, np.zeros(0))
     lp = reference_params(system, controller)
     state = controller.init(meas, *(r.terms(q, qd) for r, q, qd in ((system.master, meas.q_m, meas.qd_m),
                                                                       (system.slave, meas.q_s, meas.qd_s))))

@@ -115,7 +115,7 @@ def loop_options(options: SimulationOptions) -> LoopOptions:
     return LoopOptions(options.mode == "sampled", float(options.row_rate), options.row_count,
                        float(options.max_step_s), float(options.min_singular_value),
                        float(options.max_joint_speed_rad_s),
-                       options.mode != "sampled" and loop_is_adaptive(options),
+                       options.mode != "sampled" and adaptive.name == options.integrator,
                        float(options.rtol), float(options.atol), float(options.duration_s),
                        adaptive.stages, np.array(adaptive.dense, dtype=float), bool(adaptive.fsal),
                        -1.0 / (adaptive.order + 1))
@@ -257,7 +257,7 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
         return loop.run_rows, VirtualMachineKernels(ks.functions), th, lpl
     from bilateral.sim import native
     a = ks.library.addresses
-    n_state = 2 * (system.master.n + system.slave.n) + state_size
+    n_state = 2 * (system.master.n + system.slave.n) + state_size        # plant then controller state
     ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"],
                               (tableaus[1].stages + 1) * n_state, np.zeros(max(ks.library.work, 1)),
                               loop.piece_cursor(), np.zeros(1), np.zeros(1))
@@ -308,10 +308,11 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             y = np.concatenate([y, np.asarray(controller.init(meas, cm, cs), dtype=float)])
             run, lp = loop.run_rows, reference_params(system, controller)
             ev = loop.ReferenceSteps(*tableaus_of(options))
+            state_size = y.size - 2 * (system.master.n + system.slave.n)
             if choice.name != "python":
                 try:
-                    run, ev, lp, pl = _prepare_kernels(choice.name, system, controller, options, y.size - 2 * (
-                        system.master.n + system.slave.n), E.shape[1], notify)
+                    run, ev, lp, pl = _prepare_kernels(choice.name, system, controller, options, state_size,
+                                                       E.shape[1], notify)
                 except (TracingError, _NotTraceable) as err:
                     if engine != "auto":
                         raise EngineError(f"the {choice.name} engine cannot run this system: {err}") from None
@@ -325,8 +326,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                     step_down = "casadi" if choice.name == "generated" and isinstance(err, KernelError) else "python"
                     used = _fall_back(step_down, str(err))
                     if used.name == "casadi":
-                        run, ev, lp, pl = _prepare_kernels("casadi", system, controller, options,
-                                                           y.size - 2 * (system.master.n + system.slave.n),
+                        run, ev, lp, pl = _prepare_kernels("casadi", system, controller, options, state_size,
                                                            E.shape[1], notify)
             work = loop_work(pl, y.size, width, opt.stages)   # adaptive: no step yet, the state at t = 0
             work[2] = min(options.max_step_s, 1.0 / options.row_rate)

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import os
 import shutil
 import subprocess
 import sys
@@ -60,7 +61,7 @@ LARGE_KERNEL_CHARS = 400_000
 C_BYTES_PER_SECOND = 95_000
 
 #: further compiler flags for the kernels (``$BILATERAL_CFLAGS``, split on spaces)
-EXTRA_CFLAGS = tuple(__import__("os").environ.get("BILATERAL_CFLAGS", "").split())
+EXTRA_CFLAGS = tuple(os.environ.get("BILATERAL_CFLAGS", "").split())
 
 
 class KernelError(RuntimeError):
@@ -69,7 +70,6 @@ class KernelError(RuntimeError):
 
 def c_compiler() -> str | None:
     """The C compiler used for kernels: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH (None: none)."""
-    import os
     key = (os.environ.get("CC"), os.environ.get("PATH"))
     if key not in _COMPILERS:
         found = None

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import sys
 from pathlib import Path
 from typing import NamedTuple
 
@@ -30,7 +31,7 @@ from numba.extending import intrinsic, overload, register_jitable
 
 from bilateral.models import numeric, signals
 from bilateral.models.robots import base as robot_base
-from bilateral.sim import cache
+from bilateral.sim import _borrow, cache
 from bilateral.sim import loop as simulate
 from bilateral.sim._borrow import borrowed
 
@@ -247,13 +248,13 @@ def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
 
 # -- where the compiled loop is cached ---------------------------------------------------
 
-#: modules whose source the compiled loop depends on
-LOOP_MODULES = (simulate, numeric, signals, robot_base)
+#: modules whose source the compiled loop depends on (this one too)
+LOOP_MODULES = (simulate, numeric, signals, robot_base, _borrow)
 
 
 def loop_stamp() -> str:
     h = hashlib.sha256()
-    for m in LOOP_MODULES + (__import__(__name__, fromlist=["_"]),):
+    for m in LOOP_MODULES + (sys.modules[__name__],):
         h.update(Path(m.__file__).read_bytes())
     return h.hexdigest()
 

@@ -221,7 +221,7 @@ def test_dopri5_lands_on_switching_times(paper):
 def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
     """record_row's buffer (what the loop reads) is row, ċ, τ_m, τ_s, J_m, J_s of row_values, at a random state."""
     from bilateral.sim.engine import build_plant, reference_params, signal_layout
-    from bilateral.sim.loop import loop_work, record_row, row_values
+    from bilateral.sim.loop import loop_work, record_row, row_values, work_views
 
     rng = np.random.default_rng(3)
     ctl = paper.controller("proposed")
@@ -231,7 +231,7 @@ def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
                         np.zeros(ctl.state_size)]) + 0.1 * rng.standard_normal(8 + ctl.state_size)
     width = sum(signal_layout(paper.system, ctl).values())
     work = loop_work(pl, y.size, width, 7)
-    buf = work[3 + 10 * y.size + 7:]
+    buf = work_views(work, y.size, 7, pl.r)[-2]
     record_row(lp, pl, 2.5, y, np.zeros(0), buf)
     parts = row_values(lp, pl, 2.5, 2.5, y, np.zeros(0))
     assert parts[0].size == width - 2                   # the two singular values are appended by the loop

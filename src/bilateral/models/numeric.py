@@ -2,7 +2,8 @@
 
 numpy implementations; the compiled loop (:mod:`bilateral.sim.native`) gets
 loop-based implementations of the same functions, which compute the same
-quantities (results agree to rounding).
+quantities (results agree to rounding) and allocate nothing: they work in the
+``scratch`` array the loop passes (numpy ignores it).
 """
 
 from __future__ import annotations
@@ -10,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def det_sign(A):
-    """Sign of det A (+1.0 or −1.0; 0.0 for an exactly singular A)."""
+def det_sign(A, scratch=None):
+    """Sign of det A (+1.0 or −1.0; 0.0 for an exactly singular A); ``scratch``: as large as A."""
     return float(np.sign(np.linalg.det(A)))
 
 

@@ -34,7 +34,7 @@ from bilateral._version import __version__
 from bilateral.control import law_for
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop
-from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure
+from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure, work_views
 from bilateral.sim.options import SimulationOptions, StopCode, stop_message
 from bilateral.sim.result import Result
 
@@ -226,19 +226,20 @@ class VirtualMachineKernels:
         loop.select_pieces(self.cur, lp, pl, t)
         out[:] = self._call("row", lp, e, t, y)
 
-    def step(self, lp, pl, t, tp, h, y, e, closed, tau_m, tau_s):
+    def step(self, lp, pl, t, tp, h, y, e, closed, tau_m, tau_s, out):
         loop.select_pieces(self.cur, lp, pl, tp)
         if closed:
-            return self._call("step_closed", lp, e, t, h, y)
-        return self._call("step_open", lp, e, t, h, y, tau_m, tau_s)
+            out[:] = self._call("step_closed", lp, e, t, h, y)
+        else:
+            out[:] = self._call("step_open", lp, e, t, h, y, tau_m, tau_s)
 
-    def derivative(self, lp, pl, t, tp, y, e):
+    def derivative(self, lp, pl, t, tp, y, e, out):
         loop.select_pieces(self.cur, lp, pl, tp)
-        return self._call("closed", lp, e, t, y)
+        out[:] = self._call("closed", lp, e, t, y)
 
-    def adaptive(self, lp, pl, t, tp, h, y, e, k1):
+    def adaptive(self, lp, pl, t, tp, h, y, e, k1, out):
         loop.select_pieces(self.cur, lp, pl, tp)
-        return self._call("adaptive", lp, e, t, h, y, k1)
+        out[:] = self._call("adaptive", lp, e, t, h, y, k1)
 
 
 def _prepare_kernels(name, system, controller, options, state_size, n_ext, notify):
@@ -257,10 +258,8 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
         return loop.run_rows, VirtualMachineKernels(ks.functions), th, lpl
     from bilateral.sim import native
     a = ks.library.addresses
-    n_state = 2 * (system.master.n + system.slave.n) + state_size        # plant then controller state
     ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"],
-                              (tableaus[1].stages + 1) * n_state, np.zeros(max(ks.library.work, 1)),
-                              loop.piece_cursor(), np.zeros(1), np.zeros(1))
+                              np.zeros(max(ks.library.work, 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
     if not native.loop_compiled() and notify:
         notify("compiling the simulation loop (once per version of the package, about 20 s on a 2-core machine) ...")
     return native.run_rows_marked, ev, th, lpl
@@ -330,12 +329,14 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                                                            E.shape[1], notify)
             work = loop_work(pl, y.size, width, opt.stages)   # adaptive: no step yet, the state at t = 0
             work[2] = min(options.max_step_s, 1.0 / options.row_rate)
-            work[3 + y.size:3 + 2 * y.size] = y
+            views = work_views(work, y.size, opt.stages, pl.r)
+            views[1][:] = y                                   # y_b of the adaptive pair
+            views[3][:] = y                                   # the loop's state
             chunk = max(1, rows // 20) if progress is not None else rows
             k = 0
             while k < rows and info[0] == 0:
                 k1 = min(rows, k + chunk)
-                y = run(ev, lp, pl, opt, y, k, k1, T, D, E, info, work)
+                run(ev, lp, pl, opt, y.size, k, k1, T, D, E, info, work)
                 k = k1
                 if progress is not None:
                     progress(k / rows)

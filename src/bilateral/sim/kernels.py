@@ -377,7 +377,8 @@ class TickKernel:
         self._address = self.library.addresses["tick"]
         self._n_out, self._n_u = n_m + n_s + state_size, 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext
         self._split = (n_m, n_m + n_s)
-        self._w = np.zeros(max(self.library.work, 1))
+        self._state_shape, self._u_shape = (state_size,), (self._n_u,)
+        self._w = np.zeros(self.library.work + 1)   # CasADi's work vector, then the period's slot (native.tick)
         self._tick: Any = None
         try:
             from bilateral.sim import native
@@ -388,11 +389,12 @@ class TickKernel:
     def __call__(self, state, u, period):
         out = np.empty(self._n_out)               # fresh per call: the three results are views of it
         a, b = self._split
-        if self._tick is not None and len(state) == self.sizes[2] and len(u) == self._n_u:
+        if self._tick is not None:
             try:
-                self._tick(self._address, self.th, state, u, period, out, self._w)
-                return out[:a], out[a:b], out[b:]
-            except Exception:                     # not contiguous float64 arrays: converted below
+                if state.shape == self._state_shape and u.shape == self._u_shape:
+                    self._tick(self._address, self.th, state, u, period, out, self._w)
+                    return out[:a], out[a:b], out[b:]
+            except Exception:                     # not float64 arrays of the right sizes: converted below
                 pass
         state = np.ascontiguousarray(state, dtype=float)
         u = np.ascontiguousarray(u, dtype=float)

@@ -184,8 +184,16 @@ def fixed_step(tab, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
     return rk_step(tab, f, t, h, y)[0]
 
 
-def integrate(ev, lp, pl, y, e, ta, tb, max_step, n_plant, closed, tau_m, tau_s):
-    """Fixed steps (at most ``max_step``) from ta to tb, split at every switching time in between (NOTES item 8)."""
+def copy_into(dst, src):
+    """``dst[:] = src`` for 1-D arrays, element by element: an array assignment in compiled code needs
+    numba's runtime (for overlapping arrays), which the compiled loop runs without."""
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
+def integrate(ev, lp, pl, y, e, ta, tb, max_step, n_plant, closed, tau_m, tau_s, tmp):
+    """Fixed steps (at most ``max_step``) of ``y`` in place from ta to tb, split at every switching time in
+    between (NOTES item 8); ``tmp`` (as long as y) is scratch."""
     s0 = ta
     nb = pl.breaks.shape[0]
     for ib in range(nb + 1):
@@ -196,9 +204,9 @@ def integrate(ev, lp, pl, y, e, ta, tb, max_step, n_plant, closed, tau_m, tau_s)
         n = max(1, int(math.ceil((s1 - s0) / max_step - 1e-9)))
         h = (s1 - s0) / n
         for i in range(n):
-            y = eval_step(ev, lp, pl, s0 + i * h, tp, h, y, e, n_plant, closed, tau_m, tau_s)
+            eval_step(ev, lp, pl, s0 + i * h, tp, h, y, e, n_plant, closed, tau_m, tau_s, tmp)
+            copy_into(y, tmp)
         s0 = s1
-    return y
 
 
 def adaptive_step(tab, lp, pl, t, tp, h, y, e, k1, n_plant):
@@ -225,26 +233,26 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
     """Adaptive steps of the closed loop (the embedded pair of ``opt``) until the last accepted one covers ``t_target``.
 
     ``work`` (:func:`loop_work`) holds the last accepted step across calls:
-    ``[t_a, h, h_next, y_a, y_b, k_1 … k_s, …]``, with ``N`` entries per vector
-    (``h = 0``: none yet; then ``y_b`` is the state at ``t_a``). Steps are taken
-    from ``t_a + h``; a step never crosses a switching time (it ends on it) nor
-    the end of the run. The state at a time the step covers is then read from
-    its continuous extension (:func:`dense_output`). Returns False if the step
-    size collapsed.
+    ``t_a, h, h_next``, ``y_a``, ``y_b`` and the stages ``k_1 … k_s``
+    (``h = 0``: none yet; then ``y_b`` is the state at ``t_a``), and the
+    scratch of a step. Steps are taken from ``t_a + h``; a step never crosses a
+    switching time (it ends on it) nor the end of the run. The state at a time
+    the step covers is then read from its continuous extension
+    (:func:`dense_output`). Returns False if the step size collapsed.
     """
     S = opt.stages
-    ya, yb, K = work[3:3 + N], work[3 + N:3 + 2 * N], work[3 + 2 * N:3 + (2 + S) * N].reshape((S, N))
+    ya, yb, K, _, _, y0, k1, out, _, _, _ = work_views(work, N, S, pl.r)
     while not step_covers(work[0], work[1], t_target):
         t0 = work[0] + work[1]
-        y0 = yb.copy()
+        copy_into(y0, yb)
         switched = False                     # a step that starts on a switching time needs ẏ of the new piece
         for b in pl.breaks:
             if abs(t0 - b) <= 1e-12 * max(1.0, b):
                 switched = True
         if opt.fsal and work[1] > 0 and not switched:
-            k1 = K[S - 1].copy()             # first same as last
+            copy_into(k1, K[S - 1])          # first same as last
         else:
-            k1 = eval_derivative(ev, lp, pl, t0, t0 + 1e-9, y0, e, n_plant)
+            eval_derivative(ev, lp, pl, t0, t0 + 1e-9, y0, e, n_plant, k1)
         t_stop = opt.end
         for b in pl.breaks:
             if t0 + 1e-12 < b < t_stop:
@@ -253,7 +261,7 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
         if t_stop - t0 - h < 1e-9 * h:      # land on the switching time instead of stopping just before it
             h = t_stop - t0
         while True:
-            out = eval_adaptive(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant)
+            eval_adaptive(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant, out)
             err = step_error(out, y0, N, opt.rtol, opt.atol)
             if err <= 1.0:
                 break
@@ -262,10 +270,11 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
                 return False
         work[0], work[1] = t0, h
         work[2] = h * (5.0 if err == 0.0 else min(5.0, 0.9 * err ** opt.err_exponent))
-        ya[:] = y0
-        yb[:] = out[:N]
-        K[0] = k1
-        K[1:] = out[2 * N:].reshape((S - 1, N))
+        copy_into(ya, y0)
+        copy_into(yb, out[:N])
+        copy_into(K[0], k1)
+        for i in range(1, S):
+            copy_into(K[i], out[(i + 1) * N:(i + 2) * N])
     return True
 
 
@@ -336,35 +345,59 @@ def record_row(lp, pl, t, y, e, out):
 
 def loop_work(pl, n_state: int, width: int, stages: int) -> np.ndarray:
     """The scratch array of :func:`run_rows` for a state of ``n_state``, rows of ``width`` columns and an
-    adaptive pair of ``stages`` stages.
-
-    Layout: ``[t_a, h, h_next | y_a | y_b | k_1 … k_s | y_row | s weights]``
-    (the integrator, :func:`adaptive_advance`; ``n_state`` entries per vector)
-    then the buffer of :func:`record_row`. All zero: no step taken yet.
+    adaptive pair of ``stages`` stages; its parts are the views of :func:`work_views`. All zero: no step
+    taken yet.
     """
     n_plant = 2 * (pl.n_m + pl.n_s)
     row_buffer = width - 2 + (n_state - n_plant) + pl.n_m + pl.n_s + pl.r * (pl.n_m + pl.n_s)
-    return np.zeros(3 + (3 + stages) * n_state + stages + row_buffer)
+    return np.zeros(3 + (7 + 2 * stages) * n_state + stages + row_buffer + pl.r * pl.r)
 
 
-def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
+def work_views(work, N, S, r):
+    """The parts of the loop's scratch array (:func:`loop_work`), ``N`` entries per state vector:
+
+    ``[t_a, h, h_next]`` then ``y_a``, ``y_b``, ``K`` (S × N: the last accepted
+    adaptive step, :func:`adaptive_advance`), ``y`` (the state at the current
+    row), ``tmp`` (a fixed step's result), ``y0``, ``k1`` and ``out`` ((S + 1) ×
+    N: an adaptive step's input and output), ``wts`` (S weights of the dense
+    output), the row buffer of :func:`record_row` and ``sq``, r × r scratch for
+    the Jacobian checks.
+    """
+    o = 3
+    ya, yb = work[o:o + N], work[o + N:o + 2 * N]
+    o += 2 * N
+    K = work[o:o + S * N].reshape((S, N))
+    o += S * N
+    y, tmp, y0, k1 = work[o:o + N], work[o + N:o + 2 * N], work[o + 2 * N:o + 3 * N], work[o + 3 * N:o + 4 * N]
+    o += 4 * N
+    out = work[o:o + (S + 1) * N]
+    o += (S + 1) * N
+    wts = work[o:o + S]
+    o += S
+    end = work.shape[0] - r * r
+    return ya, yb, K, y, tmp, y0, k1, out, wts, work[o:end], work[end:].reshape((r, r))
+
+
+def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
     """Advance the run from row k0 to row k1 (exclusive), writing rows into ``T``, ``D``.
 
     ``ev`` says how the loop's functions are evaluated: None for the reference
     path (the equation functions themselves, with ``lp`` and ``pl`` their
     parameters), or the kernels of :mod:`bilateral.sim.kernels` (``lp`` is then their
-    parameter vector ``th`` and ``pl`` a :class:`LoopPlant`). ``y`` is the state
-    at row k0 (plant then controller state); ``E[k]`` the external input vector
-    of row k, held until the next row. ``info`` carries what outlives a call:
-    ``[stop code, robot, value, stop time, det sign master, det sign slave,
-    rows written]`` (stop codes: :class:`StopCode`); ``work``
-    (:func:`loop_work`), the integrator's state and the row buffer. Returns the
-    state at the last row reached.
+    parameter vector ``th`` and ``pl`` a :class:`LoopPlant`). The state (plant
+    then controller state, ``N`` values) is the ``y`` of ``work``
+    (:func:`work_views`): at row k0 when called, at the last row reached on
+    return. ``E[k]`` is the external input vector of row k, held until the next
+    row. ``info`` carries what outlives a call: ``[stop code, robot, value, stop
+    time, det sign master, det sign slave, rows written]`` (stop codes:
+    :class:`StopCode`); ``work`` (:func:`loop_work`), the integrator's state and
+    the loop's buffers.
 
-    Every view of ``work`` is taken once, before the rows, and nothing is
-    allocated per row.
+    Nothing is allocated: the kernels write into views of ``work``, taken once
+    before the rows, and arrays are copied element by element
+    (:func:`copy_into`). The compiled loop therefore runs without numba's
+    runtime, with no reference counting (:mod:`bilateral.sim.native`).
     """
-    N = y.shape[0]
     n_plant = 2 * pl.n_m + 2 * pl.n_s
     last = opt.rows - 1
     a = D.shape[1] - 2                       # the row's layout in the buffer (record_row)
@@ -373,10 +406,8 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
     d = c + pl.n_s
     j = d + pl.r * pl.n_m
     S = opt.stages
-    ya, K = work[3:3 + N], work[3 + 2 * N:3 + (2 + S) * N].reshape((S, N))
-    y_row, wts = work[3 + (2 + S) * N:3 + (3 + S) * N], work[3 + (3 + S) * N:3 + (3 + S) * N + S]
-    yb = work[3 + N:3 + 2 * N]
-    buf = work[3 + (3 + S) * N + S:]
+    ya, yb, K, y, tmp, _, _, _, wts, buf, sq = work_views(work, N, S, pl.r)
+    y_p, tmp_p = y[:n_plant], tmp[:n_plant]
     row, cdot, tau_m, tau_s = buf[:a], buf[a:b], buf[b:c], buf[c:d]
     J_m, J_s = buf[d:j].reshape((pl.r, pl.n_m)), buf[j:].reshape((pl.r, pl.n_s))
     qd_m, qd_s = row[pl.n_m:2 * pl.n_m], row[2 * pl.n_m + pl.n_s:n_plant]     # a row starts with the plant state
@@ -384,13 +415,13 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
         t = k / opt.rate
         e = E[k]
         eval_row(ev, lp, pl, t, y, e, buf)
-        sv_m = smallest_singular_value(J_m)
-        sv_s = smallest_singular_value(J_s)
+        sv_m = smallest_singular_value(J_m, sq)
+        sv_s = smallest_singular_value(J_s, sq)
         if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
             info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t
-            return y
+            return
         T[k] = t
-        D[k, :a] = row
+        copy_into(D[k, :a], row)
         D[k, a] = sv_m
         D[k, a + 1] = sv_s
         info[6] = k + 1
@@ -399,39 +430,37 @@ def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
             sv = sv_m if i == 0 else sv_s
             if sv < opt.min_sv:
                 info[0], info[1], info[2], info[3] = STOP_NEAR_SINGULAR, i, sv, t
-                return y
+                return
             if pl.r == (pl.n_m if i == 0 else pl.n_s):
-                sign = det_sign(J_m) if i == 0 else det_sign(J_s)
+                sign = det_sign(J_m, sq) if i == 0 else det_sign(J_s, sq)
                 if info[4 + i] != 0.0 and sign != info[4 + i]:
                     info[0], info[1], info[2], info[3] = STOP_DET_SIGN, i, 0.0, t
-                    return y
+                    return
                 info[4 + i] = sign
             speed = max_abs(qd_m) if i == 0 else max_abs(qd_s)
             if speed > opt.max_speed:
                 info[0], info[1], info[2], info[3] = STOP_RUNAWAY, i, speed, t
-                return y
+                return
         if k == last:
-            return y
+            return
         t_next = (k + 1) / opt.rate
         if opt.sampled:
-            c_next = y[n_plant:] + cdot / opt.rate          # forward Euler, once per tick
-            yp = integrate(ev, lp, pl, y[:n_plant], e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s)
-            y = np.concatenate((yp, c_next))
+            for i in range(N - n_plant):                    # forward Euler, once per tick
+                y[n_plant + i] += cdot[i] / opt.rate
+            integrate(ev, lp, pl, y_p, e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s, tmp_p)
         elif opt.adaptive:
             if not (step_covers(work[0], work[1], t_next)
                     or adaptive_advance(ev, lp, pl, opt, t_next, e, work, n_plant, N)):
-                y_row[:] = np.nan
+                y[:] = np.nan
             elif work[1] == 0.0:
-                y_row[:] = yb
+                copy_into(y, yb)
             else:
-                dense_output(ya, K, work[1], (t_next - work[0]) / work[1], opt.dense, wts, y_row)
-            y = y_row
+                dense_output(ya, K, work[1], (t_next - work[0]) / work[1], opt.dense, wts, y)
         else:
-            y = integrate(ev, lp, pl, y, e, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s)
+            integrate(ev, lp, pl, y, e, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s, tmp)
         if not all_finite(y):
             info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t_next
-            return y
-    return y
+            return
 
 
 # -- how the loop evaluates its functions: the reference path, or kernels ------------------
@@ -452,25 +481,28 @@ def eval_row(ev, lp, pl, t, y, e, out):
         ev.row(lp, pl, t, y, e, out)
 
 
-def eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
-    """One fixed step (:func:`fixed_step`), or the ``step_closed`` / ``step_open`` kernel."""
+def eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):
+    """One fixed step (:func:`fixed_step`) into ``out``, or the ``step_closed`` / ``step_open`` kernel."""
     if type(ev) is ReferenceSteps:
-        return fixed_step(ev.fixed, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s)
-    return ev.step(lp, pl, t, tp, h, y, e, closed, tau_m, tau_s)
+        out[:] = fixed_step(ev.fixed, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s)
+    else:
+        ev.step(lp, pl, t, tp, h, y, e, closed, tau_m, tau_s, out)
 
 
-def eval_derivative(ev, lp, pl, t, tp, y, e, n_plant):
-    """ẏ of the closed loop (:func:`derivative`), or the ``closed`` kernel."""
+def eval_derivative(ev, lp, pl, t, tp, y, e, n_plant, out):
+    """ẏ of the closed loop (:func:`derivative`) into ``out``, or the ``closed`` kernel."""
     if type(ev) is ReferenceSteps:
-        return derivative(lp, pl, t, tp, y, e, n_plant, True, np.zeros(0), np.zeros(0))
-    return ev.derivative(lp, pl, t, tp, y, e)
+        out[:] = derivative(lp, pl, t, tp, y, e, n_plant, True, np.zeros(0), np.zeros(0))
+    else:
+        ev.derivative(lp, pl, t, tp, y, e, out)
 
 
-def eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
-    """One step of the embedded pair (:func:`adaptive_step`), or the ``adaptive`` kernel."""
+def eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant, out):
+    """One step of the embedded pair (:func:`adaptive_step`) into ``out``, or the ``adaptive`` kernel."""
     if type(ev) is ReferenceSteps:
-        return adaptive_step(ev.adaptive, lp, pl, t, tp, h, y, e, k1, n_plant)
-    return ev.adaptive(lp, pl, t, tp, h, y, e, k1)
+        out[:] = adaptive_step(ev.adaptive, lp, pl, t, tp, h, y, e, k1, n_plant)
+    else:
+        ev.adaptive(lp, pl, t, tp, h, y, e, k1, out)
 
 
 class LoopPlant(NamedTuple):
@@ -508,7 +540,7 @@ def select_pieces(cur, th, pl, tp):
         w = tab.shape[1]
         if cur[s] != i:
             cur[s] = i
-            th[o:o + w] = tab[i]
+            copy_into(th[o:o + w], tab[i])
         if i > 0:
             lo = max(lo, starts[i])
         if i + 1 < starts.shape[0]:

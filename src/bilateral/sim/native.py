@@ -31,9 +31,8 @@ from numba.extending import intrinsic, overload, register_jitable
 
 from bilateral.models import numeric, signals
 from bilateral.models.robots import base as robot_base
-from bilateral.sim import _borrow, cache
+from bilateral.sim import cache
 from bilateral.sim import loop as simulate
-from bilateral.sim._borrow import borrowed
 
 
 class NativeKernels(NamedTuple):
@@ -44,7 +43,6 @@ class NativeKernels(NamedTuple):
     step_closed: int
     step_open: int
     adaptive: int
-    adaptive_size: int   #: length of the adaptive kernel's output: (stages + 1) × state size
     w: np.ndarray        #: CasADi work vector (the largest any kernel needs)
     cur: np.ndarray      #: index of the piece whose coefficients are in th, per signal (−1: none yet)
     t1: np.ndarray       #: scratch for the scalar inputs t and h
@@ -88,8 +86,8 @@ def call_kernel(typingctx, addr, inputs, out, w):
 # -- the loop's helpers, compiled as written -------------------------------------------
 
 for _f in (simulate.run_rows, simulate.integrate, simulate.adaptive_advance, simulate.step_error,
-           simulate.dense_output, simulate.step_covers, simulate.select_pieces, signals.piece_index,
-           robot_base.smallest_singular_value):
+           simulate.dense_output, simulate.step_covers, simulate.work_views, simulate.copy_into, simulate.select_pieces,
+           signals.piece_index):
     register_jitable(_f)
 
 
@@ -114,13 +112,16 @@ def _max_abs(a):
 
 
 @overload(numeric.det_sign)
-def _det_sign(A):
-    def impl(A):
+def _det_sign(A, scratch):
+    def impl(A, scratch):   # Gaussian elimination with partial pivoting, in scratch
         n = A.shape[0]
         if n == 2:
             d = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
             return 1.0 if d > 0 else -1.0 if d < 0 else 0.0
-        M = A.copy()
+        M = scratch
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = A[i, j]
         sign = 1.0
         for k in range(n):
             p = k
@@ -145,38 +146,60 @@ def _det_sign(A):
     return impl
 
 
-@overload(numeric.symmetric_min_eigenvalue)
-def _sym_min(A):
-    def impl(A):   # cyclic Jacobi rotations until the off-diagonal part vanishes
-        n = A.shape[0]
-        M = A.copy()
-        for _sweep in range(50):
-            off = 0.0
-            for i in range(n):
-                for j in range(i + 1, n):
-                    off += M[i, j] * M[i, j]
-            if off < 1e-30:
-                break
-            for p in range(n):
-                for q in range(p + 1, n):
-                    if M[p, q] == 0.0:
-                        continue
-                    theta = 0.5 * (M[q, q] - M[p, p]) / M[p, q]
-                    t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                    c = 1.0 / math.sqrt(t * t + 1.0)
-                    s = t * c
-                    for k in range(n):
-                        mkp, mkq = M[k, p], M[k, q]
-                        M[k, p] = c * mkp - s * mkq
-                        M[k, q] = s * mkp + c * mkq
-                    for k in range(n):
-                        mpk, mqk = M[p, k], M[q, k]
-                        M[p, k] = c * mpk - s * mqk
-                        M[q, k] = s * mpk + c * mqk
-        lam = M[0, 0]
-        for i in range(1, n):
-            lam = min(lam, M[i, i])
-        return lam
+@register_jitable
+def _min_eigenvalue_in_place(M):
+    """Smallest eigenvalue of the symmetric matrix M by cyclic Jacobi rotations (overwrites M)."""
+    n = M.shape[0]
+    for _sweep in range(50):
+        off = 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                off += M[i, j] * M[i, j]
+        if off < 1e-30:
+            break
+        for p in range(n):
+            for q in range(p + 1, n):
+                if M[p, q] == 0.0:
+                    continue
+                theta = 0.5 * (M[q, q] - M[p, p]) / M[p, q]
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    mkp, mkq = M[k, p], M[k, q]
+                    M[k, p] = c * mkp - s * mkq
+                    M[k, q] = s * mkp + c * mkq
+                for k in range(n):
+                    mpk, mqk = M[p, k], M[q, k]
+                    M[p, k] = c * mpk - s * mqk
+                    M[q, k] = s * mpk + c * mqk
+    lam = M[0, 0]
+    for i in range(1, n):
+        lam = min(lam, M[i, i])
+    return lam
+
+
+@overload(robot_base.smallest_singular_value)
+def _smallest_singular_value(J, scratch):
+    def impl(J, scratch):   # the entries of A = J Jᵀ summed in place; closed form for r = 2, else Jacobi in scratch
+        r, n = J.shape
+        if r == 2:
+            a00 = a11 = a01 = 0.0
+            for j in range(n):
+                a00 += J[0, j] * J[0, j]
+                a11 += J[1, j] * J[1, j]
+                a01 += J[0, j] * J[1, j]
+            h = 0.5 * (a00 - a11)
+            lam = 0.5 * (a00 + a11) - math.sqrt(h * h + a01 * a01)
+        else:
+            for i in range(r):
+                for k in range(r):
+                    s = 0.0
+                    for j in range(n):
+                        s += J[i, j] * J[k, j]
+                    scratch[i, k] = s
+            lam = _min_eigenvalue_in_place(scratch)
+        return math.sqrt(max(lam, 0.0))
     return impl
 
 
@@ -186,70 +209,70 @@ def _is_native(ev):
     return getattr(ev, "instance_class", None) is NativeKernels
 
 
+@register_jitable(inline="always")
+def _select(ev, lp, pl, tp):
+    """:func:`~bilateral.sim.loop.select_pieces`, called only when ``tp`` leaves the interval of the pieces in ``lp``."""
+    if not (ev.cur[4] < tp <= ev.cur[5]):
+        simulate.select_pieces(ev.cur, lp, pl, tp)
+
+
 @overload(simulate.eval_row, inline="always")
 def _eval_row(ev, lp, pl, t, y, e, out):
     if not _is_native(ev):
         return None
 
     def impl(ev, lp, pl, t, y, e, out):
-        simulate.select_pieces(ev.cur, lp, pl, t)
+        _select(ev, lp, pl, t)
         ev.t1[0] = t
         call_kernel(ev.row, (lp, e, ev.t1, y), out, ev.w)
     return impl
 
 
 @overload(simulate.eval_derivative, inline="always")
-def _eval_derivative(ev, lp, pl, t, tp, y, e, n_plant):
+def _eval_derivative(ev, lp, pl, t, tp, y, e, n_plant, out):
     if not _is_native(ev):
         return None
 
-    def impl(ev, lp, pl, t, tp, y, e, n_plant):
-        simulate.select_pieces(ev.cur, lp, pl, tp)
+    def impl(ev, lp, pl, t, tp, y, e, n_plant, out):
+        _select(ev, lp, pl, tp)
         ev.t1[0] = t
-        out = np.empty(y.shape[0])
         call_kernel(ev.closed, (lp, e, ev.t1, y), out, ev.w)
-        return out
     return impl
 
 
 @overload(simulate.eval_step, inline="always")
-def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
+def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):
     if not _is_native(ev):
         return None
 
-    def impl(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s):
-        simulate.select_pieces(ev.cur, lp, pl, tp)
+    def impl(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):
+        _select(ev, lp, pl, tp)
         ev.t1[0] = t
         ev.h1[0] = h
         if closed:
-            out = np.empty(y.shape[0])
             call_kernel(ev.step_closed, (lp, e, ev.t1, ev.h1, y), out, ev.w)
         else:
-            out = np.empty(n_plant)
             call_kernel(ev.step_open, (lp, e, ev.t1, ev.h1, y, tau_m, tau_s), out, ev.w)
-        return out
     return impl
 
 
 @overload(simulate.eval_adaptive, inline="always")
-def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
+def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant, out):
     if not _is_native(ev):
         return None
 
-    def impl(ev, lp, pl, t, tp, h, y, e, k1, n_plant):
-        simulate.select_pieces(ev.cur, lp, pl, tp)
+    def impl(ev, lp, pl, t, tp, h, y, e, k1, n_plant, out):
+        _select(ev, lp, pl, tp)
         ev.t1[0] = t
         ev.h1[0] = h
-        out = np.empty(ev.adaptive_size)
         call_kernel(ev.adaptive, (lp, e, ev.t1, ev.h1, y, k1), out, ev.w)
-        return out
     return impl
 
 
 # -- where the compiled loop is cached ---------------------------------------------------
 
 #: modules whose source the compiled loop depends on (this one too)
-LOOP_MODULES = (simulate, numeric, signals, robot_base, _borrow)
+LOOP_MODULES = (simulate, numeric, signals, robot_base)
 
 
 def loop_stamp() -> str:
@@ -300,36 +323,21 @@ def _install_locator() -> bool:
 _STAMP = loop_stamp()
 CACHED = _install_locator()
 
-_run_rows = njit(cache=CACHED)(simulate.run_rows)
-
-
-@njit(cache=CACHED)
-def run_rows(ev, lp, pl, opt, y, k0, k1, T, D, E, info, work):
-    """:func:`bilateral.sim.loop.run_rows` on borrowed views of its arrays (:mod:`bilateral.sim._borrow`).
-
-    Inside the loop numba would update the reference count of every array it
-    passes on (an atomic operation each time); borrowed views skip that. They
-    live only during this call, and the state returned is a copy.
-    """
-    evb = NativeKernels(ev.row, ev.closed, ev.step_closed, ev.step_open, ev.adaptive, ev.adaptive_size, borrowed(ev.w),
-                        borrowed(ev.cur), borrowed(ev.t1), borrowed(ev.h1))
-    plb = simulate.LoopPlant(pl.n_m, pl.n_s, pl.r, borrowed(pl.breaks),
-                             (borrowed(pl.starts[0]), borrowed(pl.starts[1]), borrowed(pl.starts[2]),
-                              borrowed(pl.starts[3])),
-                             (borrowed(pl.tables[0]), borrowed(pl.tables[1]), borrowed(pl.tables[2]),
-                              borrowed(pl.tables[3])), pl.slot)
-    y_end = _run_rows(evb, borrowed(lp), plb, opt, borrowed(y), k0, k1, borrowed(T), borrowed(D), borrowed(E),
-                      borrowed(info), borrowed(work))
-    return y_end.copy()
+#: :func:`bilateral.sim.loop.run_rows`, compiled without numba's runtime (``_nrt=False``): the loop
+#: allocates nothing, so no array carries a reference count and none is updated (an atomic operation
+#: each time an array is passed on, dozens per step otherwise). Allocating code in the loop is a
+#: compile error ("NRT required but not enabled"), which keeps it allocation-free.
+run_rows = njit(cache=CACHED, _nrt=False)(simulate.run_rows)
 
 
 @njit(cache=CACHED)
 def tick(addr, th, state, u, period, out, w):
-    """One generated controller tick (:class:`bilateral.sim.kernels.TickKernel`): ``out = [τ_m, τ_s, next state]``."""
-    p = np.empty(1)
+    """One generated controller tick (:class:`bilateral.sim.kernels.TickKernel`) into ``out``: ``[τ_m, τ_s, next
+    state]``. Returns nothing: handing an array back to Python would double the cost of the call. The last
+    entry of ``w`` (beyond what the kernel uses) holds the period."""
+    p = w[w.shape[0] - 1:]
     p[0] = period
     call_kernel(addr, (th, state, u, p), out, w)
-    return out
 
 
 def _marker():
@@ -352,13 +360,13 @@ def run_rows_marked(*args):
     of the loop is compiled.
     """
     if _CALLED[0]:
-        return run_rows(*args)
+        run_rows(*args)
+        return
     if not CACHED:
-        y = run_rows(*args)
+        run_rows(*args)
     else:
         with cache.lock(f"loop-{_STAMP[:16]}"):
-            y = run_rows(*args)
+            run_rows(*args)
             if not _marker().exists():
                 _marker().touch()
     _CALLED[0] = True
-    return y

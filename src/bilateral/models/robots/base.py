@@ -73,30 +73,21 @@ class Robot(Protocol):
         """All of the above at once (shares the trigonometry)."""
 
 
-def smallest_singular_value(J):
+def smallest_singular_value(J, scratch=None):
     """Smallest singular value of a task Jacobian: the distance to a singular pose.
 
-    ``sqrt(λ_min(J Jᵀ))``, in closed form for r = 2.
+    ``sqrt(λ_min(J Jᵀ))``, in closed form for r = 2. ``scratch`` (r × r) is
+    for the compiled loop, which gets its own implementation of this function
+    (:mod:`bilateral.sim.native`); numpy ignores it.
     """
-    if J.shape[0] == 2:          # the entries of A = J Jᵀ, summed in place (called at every row)
-        a00 = a11 = a01 = 0.0
-        for j in range(J.shape[1]):
-            a00 += J[0, j] * J[0, j]
-            a11 += J[1, j] * J[1, j]
-            a01 += J[0, j] * J[1, j]
+    J = np.asarray(J, dtype=float)
+    if J.shape[0] == 2:
+        a00, a11, a01 = J[0] @ J[0], J[1] @ J[1], J[0] @ J[1]
         h = 0.5 * (a00 - a11)
         lam = 0.5 * (a00 + a11) - np.sqrt(h * h + a01 * a01)
     else:
-        r, n = J.shape
-        A = np.empty((r, r))
-        for i in range(r):
-            for k in range(r):
-                s = 0.0
-                for j in range(n):
-                    s += J[i, j] * J[k, j]
-                A[i, k] = s
-        lam = symmetric_min_eigenvalue(A)
-    return np.sqrt(max(lam, 0.0))
+        lam = symmetric_min_eigenvalue(J @ J.T)
+    return float(np.sqrt(max(lam, 0.0)))
 
 
 #: Traceable robot models: parameter NamedTuple class → terms function (filled in by the model modules).

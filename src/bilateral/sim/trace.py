@@ -30,25 +30,35 @@ What the tracer cannot follow
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-try:
-    import casadi as ca
-except ImportError:  # pragma: no cover - the fast extra is missing
-    ca = None
 
 
 class TracingError(TypeError):
     """A traced function did something the tracer cannot record (a branch on a traced value, ...)."""
 
 
+class _Casadi:
+    """CasADi, imported on first use: a warm run loads its compiled kernels without it (0.1 s saved)."""
+
+    def __getattr__(self, name):
+        global ca
+        ca = require_casadi()
+        return getattr(ca, name)
+
+
+ca: Any = _Casadi()
+
+
 def require_casadi():
     """CasADi, or a one-line error naming the extra that brings it."""
-    if ca is None:
-        raise TracingError('CasADi is not installed (pip install "bilateral[fast]")')
-    return ca
+    try:
+        import casadi
+    except ImportError:  # the fast extra is missing
+        raise TracingError('CasADi is not installed (pip install "bilateral[fast]")') from None
+    return casadi
 
 
 def _operand(x):

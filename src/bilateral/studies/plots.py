@@ -7,7 +7,9 @@ baseline dash-dot.
 
 from __future__ import annotations
 
+import os
 import re
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -20,11 +22,24 @@ from bilateral.control import CONTROLLERS  # noqa: E402
 
 AXES = "xyz"
 
+#: how figures are written: 110 dpi PNG, fast zlib level (a third of the encoding time, files ~10 % larger)
+SAVE = dict(dpi=110, pil_kwargs={"compress_level": 1})
+
 
 def _style(name):
     """A controller's line style: what its class declares (``style``), or a solid line labelled by its name."""
     style = getattr(CONTROLLERS.get(name), "style", None)
     return dict(style) if style else dict(ls="-", label=name)
+
+
+def _margins(fig, rows, cols, *, left=0.85, right=0.2, bottom=0.55, top=0.6, wspace=0.9, hspace=0.3):
+    """Fixed margins and gaps between subplots, in inches (what ``tight_layout`` would find, for these
+    figures, at a third of a figure's drawing time: it lays every text out once more)."""
+    w, h = fig.get_size_inches()
+    aw = (w - left - right - (cols - 1) * wspace) / cols
+    ah = (h - top - bottom - (rows - 1) * hspace) / rows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace / aw, hspace=hspace / ah)
 
 
 def _phase_lines(ax, phases):
@@ -49,8 +64,8 @@ def _grid(results, rows, phases, path, title):
         ax.set_xlabel("t [s]")
     axs[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _margins(fig, len(rows), ncol)
+    fig.savefig(path, **SAVE)
     plt.close(fig)
     return path
 
@@ -117,8 +132,9 @@ def plot_trajectories(results, phases, path):
             if i == 0 and j == 0:
                 ax.legend(fontsize=8)
     fig.suptitle("Master and slave end-effector paths (cf. Fig. 6)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _margins(fig, len(phases), len(names), left=0.8, bottom=0.6, top=0.75, wspace=0.75 if three_d else 0.6,
+             hspace=0.75 if three_d else 0.55)
+    fig.savefig(path, **SAVE)
     plt.close(fig)
     return path
 
@@ -143,8 +159,8 @@ def plot_error_norms(results, phases, path):
         ax.legend(fontsize=8, loc="upper right")
     axs[-1].set_xlabel("t [s]")
     fig.suptitle("Tracking and estimation errors (log scale)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _margins(fig, 3, 1, hspace=0.2)
+    fig.savefig(path, **SAVE)
     plt.close(fig)
     return path
 
@@ -154,11 +170,48 @@ FIGURES = {"fig5_positions.png": plot_positions, "fig6_trajectories.png": plot_t
            "error_norms.png": plot_error_norms}
 
 
-def plot_all(results: dict, phases, directory) -> list[Path]:
-    """Write every figure of :data:`FIGURES` into ``directory``."""
+#: figures drawn by a second process in :func:`plot_all` (about half of the drawing time)
+SECOND_PROCESS = ("fig6_trajectories.png", "fig8_torques.png")
+
+
+def plot_all(results: dict, phases, directory, *, processes: int | None = None) -> list[Path]:
+    """Write every figure of :data:`FIGURES` into ``directory``.
+
+    With ``processes`` = 2 (the default where the system can fork and has two
+    cores or more) a forked child draws the figures of :data:`SECOND_PROCESS`
+    while this process draws the others; whatever the child did not write
+    (it failed, or was killed) is drawn here afterwards.
+    """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    return [fn(results, list(phases), d / fname) for fname, fn in FIGURES.items()]
+    phases = list(phases)
+    if processes is None:
+        processes = 2 if hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1 else 1
+    theirs = [f for f in FIGURES if f in SECOND_PROCESS] if processes > 1 else []
+    pid = _fork_drawing(results, phases, d, theirs) if theirs else None
+    paths = {f: fn(results, phases, d / f) for f, fn in FIGURES.items() if pid is None or f not in theirs}
+    if pid is not None:
+        _, status = os.waitpid(pid, 0)
+        for f in theirs:                  # the child's figures, redrawn here if it did not finish them
+            paths[f] = d / f if status == 0 and (d / f).exists() else FIGURES[f](results, phases, d / f)
+    return [paths[f] for f in FIGURES]
+
+
+def _fork_drawing(results, phases, d: Path, names) -> int | None:
+    """Fork a child that draws ``names`` and exits (status 0 when all are written); None if fork fails."""
+    try:
+        pid = os.fork()
+    except OSError:
+        return None
+    if pid == 0:                          # the child: draw, then leave without running the parent's exit code
+        code = 1
+        try:
+            for f in names:
+                FIGURES[f](results, phases, d / f)
+            code = 0
+        finally:
+            os._exit(code)
+    return pid
 
 
 def _phases_of(rows, metric):
@@ -191,7 +244,7 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
     fig.suptitle(f"Sweep: {len(rows)} runs — metric distributions per controller")
     fig.tight_layout()
     p = d / "sweep_distributions.png"
-    fig.savefig(p, dpi=110)
+    fig.savefig(p, **SAVE)
     plt.close(fig)
     paths.append(p)
     for key, values in spec.grid:
@@ -218,7 +271,7 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
         fig.suptitle(f"Sweep: metrics against {key}" + (" (mean over draws)" if spec.monte_carlo else ""))
         fig.tight_layout()
         p = d / ("sweep_vs_" + re.sub(r"[^A-Za-z0-9_]+", "_", key) + ".png")
-        fig.savefig(p, dpi=110)
+        fig.savefig(p, **SAVE)
         plt.close(fig)
         paths.append(p)
     return paths

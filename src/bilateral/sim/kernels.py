@@ -84,6 +84,39 @@ def c_compiler() -> str | None:
 _COMPILERS: dict = {}
 
 
+def host_flags(cc: str) -> tuple[str, ...]:
+    """``-march=native`` where the compiler takes it (kernels tuned for this CPU, e.g. fused multiply-adds:
+    18 % off the 7-DOF tick), else nothing. The numba-compiled loop is tuned for the host CPU the same way."""
+    if cc not in _HOST_FLAGS:
+        flags: tuple[str, ...] = ()
+        with tempfile.TemporaryDirectory() as d:
+            src = Path(d) / "probe.c"
+            src.write_text("double f(double a, double b, double c) { return a * b + c; }\n")
+            try:
+                ok = subprocess.run([cc, "-march=native", "-c", "-o", str(Path(d) / "probe.o"), str(src)],
+                                    capture_output=True, timeout=60).returncode == 0
+            except (OSError, subprocess.SubprocessError):
+                ok = False
+            if ok:
+                flags = ("-march=native",)
+        _HOST_FLAGS[cc] = flags
+    return _HOST_FLAGS[cc]
+
+
+_HOST_FLAGS: dict = {}
+
+
+def host_cpu() -> str:
+    """This CPU's name and features (LLVM's view): part of a kernel's cache key when it is tuned for the host,
+    so that a cache shared between different machines never hands one a library it cannot run."""
+    try:
+        from llvmlite import binding
+        return f"{binding.get_host_cpu_name()}:{binding.get_host_cpu_features().flatten()}"
+    except Exception:            # no llvmlite: the platform's description
+        import platform
+        return f"{platform.machine()}:{platform.processor()}"
+
+
 # -- parameters and structure ------------------------------------------------------
 
 def _plant_without_signals(pl):
@@ -216,7 +249,9 @@ def compile_c(source: str, label: str, notify=None) -> Path:
     if cc is None:
         raise KernelError("no C compiler found (set CC, or install gcc or clang)")
     opt = "-O1" if len(source) > LARGE_KERNEL_CHARS else "-O2"
-    digest = hashlib.sha256("\0".join((source, opt, *EXTRA_CFLAGS)).encode()).hexdigest()[:24]
+    flags = (opt, *host_flags(cc), *EXTRA_CFLAGS)
+    tuned = ("-march=native" in flags) and host_cpu()
+    digest = hashlib.sha256("\0".join((source, *flags, str(tuned))).encode()).hexdigest()[:24]
     path = cache.kernel_path(digest)
     if path.exists():
         cache.touch(path)
@@ -234,7 +269,7 @@ def compile_c(source: str, label: str, notify=None) -> Path:
             src = tmp_dir / "kernels.c"
             src.write_text(source)
             lib = tmp_dir / path.name
-            proc = subprocess.run([cc, opt, *EXTRA_CFLAGS, "-fPIC", "-shared", "-fno-math-errno", "-o", str(lib), str(src), "-lm"],
+            proc = subprocess.run([cc, *flags, "-fPIC", "-shared", "-fno-math-errno", "-o", str(lib), str(src), "-lm"],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]

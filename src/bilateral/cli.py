@@ -10,7 +10,7 @@ from pathlib import Path
 from bilateral._version import __version__
 from bilateral.control import CONTROLLERS
 from bilateral.sim.engine import ENGINES, EngineError
-from bilateral.sim.options import MODES
+from bilateral.sim.options import MODES, SimulationError
 from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
 
 
@@ -96,7 +96,7 @@ def _report(study, out, claims):
     sc = study.scenario
     opt = sc.options
     mode = f"sampled at {opt.rate_hz:g} Hz" if opt.mode == "sampled" else f"continuous (RK4, step ≤ {opt.max_step_s:g} s)"
-    print(f"\nscenario {sc.name}: {mode}")
+    print(f"\nscenario {sc.name} ({sc.source}): {mode}")
     print(format_metrics_table(study))
     if claims:
         print("\nclaims of the paper (Section 5.3, Theorems 2-4):")
@@ -119,6 +119,8 @@ def _sweep(args) -> int:
         sc = load_scenario(args.scenario)
         if args.chunk_size < 1 or (args.workers is not None and args.workers < 1) or args.monte_carlo < 0:
             raise SweepError("--chunk-size and --workers must be >= 1, --monte-carlo >= 0")
+        if args.seed < 0:
+            raise SweepError(f"--seed must be >= 0 (got {args.seed})")
         spec = SweepSpec(args.scenario, tuple(args.controller or sc.run),
                          tuple((k, tuple(v)) for k, v in map(parse_set, args.set)), args.monte_carlo, args.seed,
                          tuple(parse_vary(v) for v in args.vary), args.chunk_size)
@@ -177,17 +179,19 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         if args.command == "reproduce":
             scenario = load_scenario("paper", _overrides(args))
+            _check_writable(args.out)
             study = run_study(scenario, None, args.out, figures=not args.no_figures, claims=True,
                               engine=args.engine)
             code = _report(study, args.out, True)
         else:
             scenario = load_scenario(args.scenario, _overrides(args))
             out = args.out or str(Path("results") / scenario.name)
+            _check_writable(out)
             study = run_study(scenario, args.controller, out, figures=not args.no_figures, engine=args.engine)
             code = _report(study, out, False)
         print(f"total wall time {time.perf_counter() - t0:.1f} s")
         return code
-    except (ScenarioError, EngineError) as err:
+    except (ScenarioError, EngineError, SimulationError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -196,6 +200,17 @@ def main(argv=None) -> int:
     except OSError as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
+
+
+def _check_writable(out) -> None:
+    """Fail before computing anything when the output folder cannot be written (one line, the reason)."""
+    import tempfile
+    try:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as err:
+        raise ScenarioError(f"cannot write to the output folder {out}: {err.strerror or err}") from None
 
 
 def _cache(action: str) -> int:

@@ -35,7 +35,7 @@ from bilateral.control import law_for
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop
 from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure, work_views
-from bilateral.sim.options import SimulationOptions, StopCode, stop_message
+from bilateral.sim.options import SimulationError, SimulationOptions, StopCode, stop_message
 from bilateral.sim.result import Result
 
 ENGINES = ("auto", "generated", "casadi", "python")
@@ -292,8 +292,13 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     E = _external_inputs(external_inputs, rows, options)
     if notify is None:
         from bilateral.sim.kernels import notify_stderr as notify
-    T = np.empty(rows)              # only the rows written (info[6]) are returned
-    D = np.empty((rows, width))
+    try:
+        T = np.empty(rows)              # only the rows written (info[6]) are returned
+        D = np.empty((rows, width))
+    except MemoryError:
+        raise SimulationError(f"a run of {rows:,} rows × {width + 1} columns needs {rows * (width + 1) * 8 / 1e9:.3g} GB, "
+                              "more memory than this machine gives; lower the duration or the rate of the rows "
+                              "(simulation.output_rate_hz, or rate_hz in sampled mode)") from None
     info = np.zeros(7)
     y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
     opt = loop_options(options)

@@ -14,6 +14,15 @@ from bilateral.sim.integrators import INTEGRATORS as _REGISTRY  # noqa: E402
 INTEGRATORS = tuple(_REGISTRY)
 FORCE_RATE_SOURCES = ("analytic", "zero")
 
+#: default bounds on the work one run may ask for (not the paper's; NOTES item 9): a scenario that asks
+#: for more is refused before it starts, with the key to raise to confirm it
+MAX_ROWS = 5_000_000
+MAX_STEPS = 100_000_000
+
+
+class SimulationError(ValueError):
+    """A run that cannot be made as asked (too large for memory); the message says which key to change."""
+
 
 @dataclass(frozen=True)
 class SimulationOptions:
@@ -43,6 +52,10 @@ class SimulationOptions:
     exogenous_force_rate : ``"analytic"`` feeds the exact ḟ^r into F_F of (26) (the
         paper's implicit assumption); ``"zero"`` feeds zero, as a real loop that
         cannot measure it would (NOTES item 4).
+    max_rows, max_steps : bounds on the rows (``duration_s × output_rate_hz``, or
+        ``× rate_hz`` in sampled mode) and the integration steps a run may ask for
+        (:data:`MAX_ROWS`, :data:`MAX_STEPS`); a larger run is refused before it
+        starts, so raising them is the explicit confirmation.
     """
 
     duration_s: float = 6.0
@@ -56,6 +69,8 @@ class SimulationOptions:
     integrator: str = "rk4"
     rtol: float = 1e-6
     atol: float = 1e-8
+    max_rows: float = MAX_ROWS
+    max_steps: float = MAX_STEPS
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -66,14 +81,38 @@ class SimulationOptions:
             raise ValueError(f"exogenous_force_rate must be one of {FORCE_RATE_SOURCES} "
                              f"(got {self.exogenous_force_rate!r})")
         for key in ("duration_s", "rate_hz", "max_step_s", "output_rate_hz", "min_singular_value",
-                    "max_joint_speed_rad_s", "rtol", "atol"):
+                    "max_joint_speed_rad_s", "rtol", "atol", "max_rows", "max_steps"):
             v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{key} must be > 0 (got {v})")
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{key} must be a finite number > 0 (got {v!r})")
+        key = "rate_hz" if self.mode == "sampled" else "output_rate_hz"
         n = self.duration_s * self.row_rate
+        if not n < 10 * self.max_rows:          # also inf: decided before any rounding
+            raise ValueError(f"duration_s × {key} asks for {n:.3g} rows, more than max_rows = {self.max_rows:g} "
+                             f"(raise max_rows to confirm, or lower {key})")
+        if n < 1 - 1e-9:
+            raise ValueError(f"duration_s × {key} must be at least 1 (got {n:.3g}): the run would be a single row")
         if abs(n - round(n)) > 1e-9 * max(1.0, n):
-            key = "rate_hz" if self.mode == "sampled" else "output_rate_hz"
             raise ValueError(f"duration_s × {key} must be a whole number of ticks (got {n:g})")
+        if self.row_count > self.max_rows:
+            raise ValueError(f"duration_s × {key} asks for {self.row_count:,} rows, more than max_rows = "
+                             f"{self.max_rows:,.0f} (raise max_rows to confirm, or lower {key})")
+        steps = self.step_count
+        if steps > self.max_steps:
+            raise ValueError(f"max_step_s = {self.max_step_s:g} s over duration_s = {self.duration_s:g} s asks for "
+                             f"{steps:.3g} integration steps, more than max_steps = {self.max_steps:.3g} (raise "
+                             f"max_steps to confirm, or take a larger max_step_s)")
+
+    @property
+    def step_count(self) -> float:
+        """The integration steps the run asks for at least: per row (tick) ⌈1 / (rate · max_step_s)⌉ fixed
+        steps, or ``duration_s / max_step_s`` for an adaptive pair (which may take more)."""
+        if self.mode != "sampled" and _REGISTRY[self.integrator].adaptive:
+            span, intervals = self.duration_s, 1.0
+        else:
+            span, intervals = 1.0 / self.row_rate, float(self.row_count - 1)
+        x = span / self.max_step_s                # may overflow to inf: a step count no bound admits
+        return intervals * max(1.0, float(math.ceil(x - 1e-9))) if math.isfinite(x) else math.inf
 
     @property
     def row_rate(self) -> float:

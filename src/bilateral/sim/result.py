@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,14 +60,22 @@ class Result:
         return pd.DataFrame(self.table()[:, 1:], index=pd.Index(self.t, name="t"), columns=self.columns()[1:])
 
     def save(self, directory) -> Path:
-        """Write ``trajectory.csv`` and ``result.json`` into ``directory``."""
+        """Write ``trajectory.csv`` and ``result.json`` into ``directory``.
+
+        Each file is written to a temporary name and then renamed: a run killed
+        while writing leaves the previous file or none, never a truncated one.
+        ``result.json`` is replaced last, so a folder whose ``result.json`` is
+        new also holds the matching trajectory.
+        """
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        np.savetxt(d / TRAJECTORY_FILE, self.table(), delimiter=",", header=",".join(self.columns()),
-                   comments="", fmt="%.17g")
+        with atomic_path(d / TRAJECTORY_FILE) as tmp:
+            np.savetxt(tmp, self.table(), delimiter=",", header=",".join(self.columns()), comments="", fmt="%.17g")
         meta = {"metadata": self.metadata, "scenario": self.scenario,
                 "signals": {k: int(v.shape[1]) for k, v in self.signals.items()}}
-        (d / META_FILE).write_text(json.dumps(meta, indent=2, default=_jsonable))
+        text = json.dumps(meta, indent=2, default=_jsonable)
+        with atomic_path(d / META_FILE) as tmp:
+            tmp.write_text(text)
         return d
 
     @classmethod
@@ -79,6 +89,20 @@ class Result:
             signals[name] = data[:, col:col + k]
             col += k
         return cls(data[:, 0], signals, meta.get("scenario"), meta.get("metadata", {}))
+
+
+@contextmanager
+def atomic_path(path: Path):
+    """A temporary path next to ``path`` to write to; renamed to ``path`` when the block ends without error
+    (removed otherwise). The rename is atomic: readers see the old file or the new one, never a part."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")    # keeps the suffix (format)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def _jsonable(o):

@@ -35,7 +35,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 
-
 class TracingError(TypeError):
     """A traced function did something the tracer cannot record (a branch on a traced value, ...)."""
 

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bilateral.control import CONTROLLERS  # noqa: E402
+from bilateral.sim.result import atomic_path  # noqa: E402
 
 AXES = "xyz"
 
@@ -30,6 +31,12 @@ def _style(name):
     """A controller's line style: what its class declares (``style``), or a solid line labelled by its name."""
     style = getattr(CONTROLLERS.get(name), "style", None)
     return dict(style) if style else dict(ls="-", label=name)
+
+
+def _save(fig, path):
+    """Write ``fig`` to ``path`` atomically (a temporary file, then a rename: never a half-written PNG)."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, **SAVE)
 
 
 def _margins(fig, rows, cols, *, left=0.85, right=0.2, bottom=0.55, top=0.6, wspace=0.9, hspace=0.3):
@@ -65,7 +72,7 @@ def _grid(results, rows, phases, path, title):
     axs[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(title)
     _margins(fig, len(rows), ncol)
-    fig.savefig(path, **SAVE)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -134,7 +141,7 @@ def plot_trajectories(results, phases, path):
     fig.suptitle("Master and slave end-effector paths (cf. Fig. 6)")
     _margins(fig, len(phases), len(names), left=0.8, bottom=0.6, top=0.75, wspace=0.75 if three_d else 0.6,
              hspace=0.75 if three_d else 0.55)
-    fig.savefig(path, **SAVE)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -160,7 +167,7 @@ def plot_error_norms(results, phases, path):
     axs[-1].set_xlabel("t [s]")
     fig.suptitle("Tracking and estimation errors (log scale)")
     _margins(fig, 3, 1, hspace=0.2)
-    fig.savefig(path, **SAVE)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -244,7 +251,7 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
     fig.suptitle(f"Sweep: {len(rows)} runs — metric distributions per controller")
     fig.tight_layout()
     p = d / "sweep_distributions.png"
-    fig.savefig(p, **SAVE)
+    _save(fig, p)
     plt.close(fig)
     paths.append(p)
     for key, values in spec.grid:
@@ -271,7 +278,7 @@ def plot_sweep(rows, spec, directory) -> list[Path]:
         fig.suptitle(f"Sweep: metrics against {key}" + (" (mean over draws)" if spec.monte_carlo else ""))
         fig.tight_layout()
         p = d / ("sweep_vs_" + re.sub(r"[^A-Za-z0-9_]+", "_", key) + ".png")
-        fig.savefig(p, **SAVE)
+        _save(fig, p)
         plt.close(fig)
         paths.append(p)
     return paths

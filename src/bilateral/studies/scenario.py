@@ -23,13 +23,17 @@ from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim.integrators import INTEGRATORS
-from bilateral.sim.options import FORCE_RATE_SOURCES, MODES, SimulationOptions
+from bilateral.sim.options import FORCE_RATE_SOURCES, MAX_ROWS, MAX_STEPS, MODES, SimulationOptions
 
 _MISSING = object()
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot be used; the message names the offending key."""
+
+
+class UnknownKeyError(ScenarioError):
+    """A key the scenario format does not have (a typo, or a key of another section)."""
 
 
 @dataclass(frozen=True)
@@ -60,9 +64,24 @@ class Scenario:
         if name not in CONTROLLERS:
             raise ScenarioError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}")
         try:
-            return build_controller(name, self.system, **self.controller_options.get(name, {}))
-        except (ValueError, np.linalg.LinAlgError) as err:
+            with np.errstate(all="ignore"):
+                ctl = build_controller(name, self.system, **self.controller_options.get(name, {}))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
             raise ScenarioError(f"controllers.{name}: {err}") from None
+        if not _finite_parameters(getattr(ctl, "params", None)):
+            raise ScenarioError(f"controllers.{name}: the parameters it derives from this scenario are not finite "
+                                f"(masses, lengths or gains too large?)")
+        return ctl
+
+
+def _finite_parameters(params) -> bool:
+    """True unless a float of ``params`` (the numbers the kernels would take) is NaN or infinite."""
+    from bilateral.sim.trace import TracingError, parameter_values
+    try:
+        values = parameter_values(params, [])
+    except (TracingError, TypeError, ValueError):     # not walkable: nothing to check here
+        return True
+    return all(math.isfinite(v) for v in values)
 
 
 # -- a small validating reader -------------------------------------------------
@@ -139,7 +158,7 @@ class _Table:
         unknown = [k for k in self.d if k not in self.used]
         if unknown:
             known = sorted(self.used)
-            raise ScenarioError(f"unknown key {self.key(unknown[0])}" +
+            raise UnknownKeyError(f"unknown key {self.key(unknown[0])}" +
                                 (f" (known here: {', '.join(known)})" if known else ""))
 
 
@@ -176,12 +195,18 @@ def _profile(tables, size, where, default_zero=True):
                 raise ScenarioError(f"{t.path}: give frequency_hz or angular_frequency_rad_s, not both")
             if t.has("frequency_hz"):
                 omega = [2 * math.pi * f for f in t.vector("frequency_hz", length=size, ge=0)]
+                for j, w in enumerate(omega):
+                    if not math.isfinite(w):
+                        raise ScenarioError(f"{t.key('frequency_hz')}[{j}] is too large (2π f overflows)")
             else:
                 omega = t.vector("angular_frequency_rad_s", length=size, ge=0)
             phase = [math.radians(p) for p in t.vector("phase_deg", zero, length=size)]
             pieces.append((start, offset, amp, omega, phase))
         t.finish()
-    return Piecewise.from_pieces(pieces)
+    try:
+        return Piecewise.from_pieces(pieces)
+    except ValueError as err:
+        raise ScenarioError(f"{where}: {err}") from None
 
 
 def _read_settings(settings_cls, t: _Table, sizes: dict) -> dict:
@@ -236,7 +261,17 @@ def _controller_options(cls, t: _Table, sizes: dict) -> dict:
 
 
 def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
-    """Validate a scenario given as a dict (the parsed TOML) and build it."""
+    """Validate a scenario given as a dict (the parsed TOML) and build it.
+
+    numpy's floating-point warnings are silenced here: what they would report
+    (an overflow at an extreme value) is checked and reported as a
+    :class:`ScenarioError` naming the key instead.
+    """
+    with np.errstate(all="ignore"):
+        return _parse(data, source)
+
+
+def _parse(data: dict, source: str) -> Scenario:
     top = _Table(data, "")
     base_dir = Path(source).parent if source != "<dict>" else None
     name = top.string("name", Path(source).stem if source != "<dict>" else "scenario")
@@ -254,7 +289,9 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         exogenous_force_rate=sim.string("exogenous_force_rate", "analytic", FORCE_RATE_SOURCES),
         integrator=sim.string("integrator", "rk4", tuple(INTEGRATORS)),
         rtol=sim.number("rtol", 1e-6, gt=0),
-        atol=sim.number("atol", 1e-8, gt=0))
+        atol=sim.number("atol", 1e-8, gt=0),
+        max_rows=sim.number("max_rows", MAX_ROWS, gt=0),
+        max_steps=sim.number("max_steps", MAX_STEPS, gt=0))
     sim.finish()
     try:
         options = SimulationOptions(**options_kw)
@@ -277,7 +314,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     (m, q_m0, qd_m0, d_m), (s, q_s0, qd_s0, d_s) = robots["master"], robots["slave"]
     for side, (robot, q0, _, _) in robots.items():
         sv = smallest_singular_value(robot.J(q0))
-        if sv < options.min_singular_value:
+        if not sv >= options.min_singular_value:          # NaN too
             raise ScenarioError(f"{side}.initial_joint_angles_deg is a singular pose (smallest singular value of J "
                                 f"{sv:.3g} < simulation.min_singular_value {options.min_singular_value:g})")
     if m.r != s.r:
@@ -295,6 +332,8 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     for i, x in enumerate(run):
         if x not in CONTROLLERS:
             raise ScenarioError(f"controllers.run[{i}] must be one of {', '.join(CONTROLLERS)} (got {x!r})")
+        if x in run[:i]:
+            raise ScenarioError(f"controllers.run[{i}] names {x!r} a second time")
     null_space = dict(null_space_kp=ct.number("null_space_kp_1_s2", NULL_SPACE_KP, ge=0),
                       null_space_kd=ct.number("null_space_kd_1_s", NULL_SPACE_KD, ge=0))
     sizes = {"n_m": m.n, "n_s": s.n, "r": m.r, "2r": 2 * m.r}
@@ -302,12 +341,14 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
                           for name, cls in CONTROLLERS.items()}
     ct.finish()
 
-    phases = []
+    phases: list[Phase] = []
     for t in top.tables("phases"):
         ph = Phase(t.string("name"), t.number("start_s", ge=0), t.number("end_s", gt=0))
         if ph.end_s <= ph.start_s or ph.end_s > options.duration_s + 1e-12:
             raise ScenarioError(f"{t.key('end_s')} must be in ({ph.start_s:g}, duration_s = {options.duration_s:g}]")
         t.finish()
+        if any(p.name == ph.name for p in phases):
+            raise ScenarioError(f"{t.key('name')} {ph.name!r} is the name of an earlier phase (names must differ)")
         phases.append(ph)
     if not phases:
         phases = [Phase("whole run", 0.0, options.duration_s)]
@@ -350,10 +391,17 @@ def shipped_scenarios() -> list[str]:
 
 
 def read_scenario_data(path_or_name) -> tuple[dict, str]:
-    """Parse a scenario file (or the name of a shipped scenario) into a dict."""
+    """Parse a scenario file (or the name of a shipped scenario) into a dict; also returns the file's path.
+
+    A shipped name (``paper``) is the shipped file unless a *file* of that name
+    exists here (a folder of that name, such as an output folder, does not
+    count); the path returned says which was read.
+    """
     p = Path(path_or_name)
-    if not p.exists() and not p.suffix and str(path_or_name) in shipped_scenarios():
+    if not p.is_file() and not p.suffix and str(path_or_name) in shipped_scenarios():
         p = Path(str(resources.files("bilateral.studies").joinpath("scenarios", f"{path_or_name}.toml")))
+    if p.is_dir():
+        raise ScenarioError(f"{str(path_or_name)!r} is a folder, not a scenario file")
     if not p.exists():
         raise ScenarioError(f"no scenario file {str(path_or_name)!r} (shipped scenarios: "
                             f"{', '.join(shipped_scenarios())})")

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bilateral.sim.engine import simulate
+from bilateral.sim.result import atomic_path
 from bilateral.studies.metrics import run_metrics
 
 
@@ -83,7 +84,8 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
                "controllers": study.metrics,
                "claims": [dict(section=c.section, text=c.text, holds=c.holds, evidence=c.evidence)
                           for c in study.claims]}
-        (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+        with atomic_path(out / "metrics.json") as tmp:
+            tmp.write_text(json.dumps(doc, indent=2))
         if figures and study.results:
             from bilateral.studies.plots import plot_all
             study.figures = plot_all(study.results, scenario.phases, out)

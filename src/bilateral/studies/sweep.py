@@ -26,15 +26,18 @@ import copy
 import csv
 import itertools
 import json
+import math
 import os
 import re
+import signal
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from bilateral.studies.metrics import run_metrics
-from bilateral.studies.scenario import ScenarioError, parse_scenario, read_scenario_data
+from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
 DISTRIBUTIONS = ("uniform", "normal", "scale", "offset")
 _TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
@@ -161,28 +164,54 @@ def draw(value, dist, params, rng):
     return x.tolist() if isinstance(value, list) else float(x)
 
 
-def variants(spec: SweepSpec, base: dict) -> list[dict]:
-    """All variants of ``spec``: ``{key: value}`` dicts (grid × Monte Carlo draws)."""
-    grid = [dict(zip([k for k, _ in spec.grid], combo))
-            for combo in itertools.product(*[vals for _, vals in spec.grid])] if spec.grid else [{}]
+def grid_points(spec: SweepSpec) -> int:
+    """Number of grid points (1 without a grid)."""
+    return math.prod(len(vals) for _, vals in spec.grid) if spec.grid else 1
+
+
+def variant_count(spec: SweepSpec) -> int:
+    """Number of variants: grid points × Monte Carlo draws (each grid point once without draws)."""
+    return grid_points(spec) * max(1, spec.monte_carlo)
+
+
+def grid_point(spec: SweepSpec, g: int) -> dict:
+    """The ``{key: value}`` of grid point ``g`` (the Cartesian product in the order of ``itertools.product``)."""
+    point = {}
+    for key, vals in reversed(spec.grid):
+        g, j = divmod(g, len(vals))
+        point[key] = vals[j]
+    return dict(reversed(list(point.items())))
+
+
+def variant(spec: SweepSpec, base: dict, index: int) -> dict:
+    """Variant ``index`` of ``spec`` as ``{key: value}``, computed on its own: grid point ``index // N``,
+    Monte Carlo draw ``index % N`` from a generator seeded with ``(seed, draw)``."""
+    n = max(1, spec.monte_carlo)
+    g, i = divmod(index, n)
+    var = grid_point(spec, g)
     if spec.monte_carlo <= 0:
-        return grid
-    out = []
-    for g in grid:
-        data = copy.deepcopy(base)
-        for k, v in g.items():
-            set_key(data, k, v)
-        for i in range(spec.monte_carlo):
-            rng = np.random.default_rng([spec.seed, i])
-            var = dict(g)
-            for key, dist, params in spec.vary:
-                try:
-                    base_value = get_key(data, key)
-                except SweepError:
-                    base_value = 0.0             # uniform/normal of a key the file leaves at its default
-                var[key] = draw(base_value, dist, params, rng)
-            out.append(var)
-    return out
+        return var
+    data = with_values(base, var)
+    rng = np.random.default_rng([spec.seed, i])
+    for key, dist, params in spec.vary:
+        try:
+            base_value = get_key(data, key)
+        except SweepError:
+            base_value = 0.0             # uniform/normal of a key the file leaves at its default
+        var[key] = draw(base_value, dist, params, rng)
+    return var
+
+
+def variants(spec: SweepSpec, base: dict) -> list[dict]:
+    """All variants of ``spec`` (a list: for small sweeps and tests; the sweep itself makes them one by one)."""
+    return [variant(spec, base, i) for i in range(variant_count(spec))]
+
+
+def _numeric(value) -> bool:
+    """A number or a non-empty list of numbers (booleans excluded): what a distribution can act on."""
+    if isinstance(value, list):
+        return bool(value) and all(_numeric(v) and not isinstance(v, list) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _flat(prefix, value):
@@ -215,33 +244,38 @@ def with_values(base: dict, var: dict) -> dict:
 
 
 def run_chunk(args) -> list[dict]:
-    """Run one chunk of ``(variant index, variant)`` for every controller; one row per run."""
-    base, source, controllers, items, engine = args
+    """Run one chunk (variant indices ``first … last − 1``) for every controller; one row per run.
+
+    A variant that is not a valid scenario, a controller that cannot be built
+    for it and a run too large to make are recorded as ``invalid`` rows with
+    the one-line reason; the chunk goes on.
+    """
     from bilateral.sim.engine import simulate
+    from bilateral.sim.options import SimulationError
+    base, source, controllers, (first, last), spec, engine = args
     rows = []
-    for index, var in items:
-        data = with_values(base, var)
+    for index in range(first, last):
+        var = variant(spec, base, index)
+        head = {"variant": index}
+        for k, v in var.items():
+            head.update(_flat(k, v))
         try:
-            sc = parse_scenario(data, source)
+            sc = parse_scenario(with_values(base, var), source)
         except ScenarioError as err:       # e.g. a draw that made a mass negative: record it, go on
-            for name in controllers:
-                row = {"variant": index, "controller": name}
-                for k, v in var.items():
-                    row.update(_flat(k, v))
-                rows.append(dict(row, status="invalid", stop_reason=str(err)))
+            rows.extend(dict(head, controller=name, status="invalid", stop_reason=str(err)) for name in controllers)
             continue
         for name in controllers:
-            res = simulate(sc.system, sc.controller(name), sc.options, engine=engine)
-            row = {"variant": index, "controller": name}
-            for k, v in var.items():
-                row.update(_flat(k, v))
-            row["status"] = res.metadata["status"]
-            row["stop_reason"] = res.stop_reason or ""
+            try:
+                res = simulate(sc.system, sc.controller(name), sc.options, engine=engine)
+            except (ScenarioError, SimulationError) as err:
+                rows.append(dict(head, controller=name, status="invalid", stop_reason=str(err)))
+                continue
+            row = dict(head, controller=name, status=res.metadata["status"], stop_reason=res.stop_reason or "")
             for phase, metrics in run_metrics(res, sc.phases).items():
                 for mk, mv in metrics.items():
                     row[f"{phase}.{mk}"] = mv
             rows.append(row)
-    return rows
+    return [{"variant": r["variant"], "controller": r["controller"], **r} for r in rows]
 
 
 # -- running --------------------------------------------------------------------------------
@@ -281,84 +315,222 @@ def _cell(v):
         return v
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep; the message says what was kept and how to resume."""
+
+
 def prepare(spec: SweepSpec, out_dir):
-    """Validate the spec against its scenario and return ``(base data, source, chunks, out path)``."""
+    """Validate the spec against its scenario and return ``(base data, source, chunks, out path)``.
+
+    ``chunks`` are ``(first, last)`` ranges of variant indices; no variant is
+    made here (they are made one by one where they run). The keys of the spec
+    must be keys of the scenario (a typo is an error); a grid value or a draw
+    that makes an invalid scenario becomes an ``invalid`` row, unless every
+    grid point is invalid.
+    """
+    if spec.seed < 0:
+        raise SweepError(f"--seed must be >= 0 (got {spec.seed})")
+    if spec.chunk_size < 1 or spec.monte_carlo < 0:
+        raise SweepError("--chunk-size must be >= 1 and --monte-carlo >= 0")
     base, source = read_scenario_data(spec.scenario)
     parse_scenario(copy.deepcopy(base), source)        # the base scenario itself must be valid
-    for key, dist, _ in spec.vary:
-        if dist in ("scale", "offset"):
-            get_key(base, key)           # these act on the scenario's own value
     if spec.monte_carlo and not spec.vary:
         raise SweepError("--monte-carlo needs at least one --vary KEY=DIST(a,b)")
     if spec.vary and not spec.monte_carlo:
         raise SweepError("--vary needs --monte-carlo N")
-    var = variants(spec, base)
-    first = copy.deepcopy(base)
-    for k, v in var[0].items():
-        set_key(first, k, v)
-    try:
-        parse_scenario(first, source)
-    except ScenarioError as err:
-        raise SweepError(f"the first variant is not a valid scenario: {err}") from None
-    items = list(enumerate(var))
-    chunks = [items[i:i + spec.chunk_size] for i in range(0, len(items), spec.chunk_size)]
-    out = Path(out_dir)
-    manifest = out / "sweep.json"
-    if manifest.exists():
-        old = json.loads(manifest.read_text())
-        if old != spec.to_json():
-            raise SweepError(f"{out} holds a different sweep (see {manifest}); use another --out or remove it")
+    for key, dist, _ in spec.vary:
+        try:
+            value = get_key(base, key)
+        except SweepError:
+            if dist in ("scale", "offset"):      # these act on the scenario's own value
+                raise
+            continue
+        if not _numeric(value):
+            raise SweepError(f"--vary {key}: {dist} draws numbers, but the scenario's value there is "
+                             f"{_short(value)}")
+    _first_valid_grid_point(spec, base, source)
+    return base, source, Chunks(variant_count(spec), spec.chunk_size), Path(out_dir)
+
+
+class Chunks:
+    """The chunks of ``total`` variants, ``size`` per chunk: chunk i is the index range ``(first, last)``.
+
+    Computed on demand, so that a sweep of a billion variants starts at once.
+    """
+
+    def __init__(self, total: int, size: int):
+        self.total, self.size = total, size
+
+    def __len__(self) -> int:
+        return -(-self.total // self.size)
+
+    def __getitem__(self, i: int) -> tuple[int, int]:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return i * self.size, min((i + 1) * self.size, self.total)
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:40] + "…"
+
+
+def _first_valid_grid_point(spec: SweepSpec, base: dict, source: str) -> None:
+    """Raise :class:`SweepError` for a key the scenario format does not have, or when no grid point is valid."""
+    first_error = None
+    for g in range(grid_points(spec)):
+        try:
+            parse_scenario(with_values(base, grid_point(spec, g)), source)
+            return
+        except UnknownKeyError as err:
+            raise SweepError(str(err)) from None
+        except ScenarioError as err:
+            first_error = first_error or err
+    raise SweepError(f"no grid point is a valid scenario: {first_error}")
+
+
+@contextmanager
+def _locked(out: Path):
+    """Hold ``OUT/.sweep.lock`` for the sweep; a second sweep into the same folder is refused at once."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "chunks").mkdir(exist_ok=True)
-    manifest.write_text(json.dumps(spec.to_json(), indent=2))
-    return base, source, chunks, out
+    path = out / ".sweep.lock"
+    try:
+        import fcntl
+    except ImportError:                     # pragma: no cover - not a POSIX system: no lock
+        yield
+        return
+    fh = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            who = fh.read().strip()
+            raise SweepError(f"{out} is in use by another sweep ({who or 'another process'}); "
+                             f"wait for it to end or use another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"process {os.getpid()}")
+        fh.flush()
+        yield
+    finally:
+        fh.close()
+
+
+def _ignore_sigint():
+    """Pool workers leave Ctrl-C to the parent, which stops them (:func:`_run_local`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_local(todo, make_args, n: int, finished) -> None:
+    """Run chunks ``todo`` on ``n`` worker processes, at most ``2 n`` queued at a time; ``finished(i, rows)``
+    as each one ends. Ctrl-C terminates the workers at once (the finished chunks are already written)."""
+    import multiprocessing
+    import queue
+    results: queue.Queue = queue.Queue()
+    pool = multiprocessing.get_context().Pool(n, initializer=_ignore_sigint)
+    try:
+        pending = iter(todo)
+        running = 0
+        for i in itertools.islice(pending, 2 * n):
+            pool.apply_async(run_chunk, (make_args(i),), callback=lambda rows, i=i: results.put((i, rows, None)),
+                             error_callback=lambda err, i=i: results.put((i, None, err)))
+            running += 1
+        while running:
+            i, rows, err = results.get()
+            running -= 1
+            if err is not None:
+                raise err
+            finished(i, rows)
+            for j in itertools.islice(pending, 1):
+                pool.apply_async(run_chunk, (make_args(j),),
+                                 callback=lambda rows, j=j: results.put((j, rows, None)),
+                                 error_callback=lambda err, j=j: results.put((j, None, err)))
+                running += 1
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=None,
               figures=True, engine="auto") -> SweepOutcome:
-    """Run (or resume) a sweep locally on ``workers`` processes, or on a Dask ``client``."""
+    """Run (or resume) a sweep locally on ``workers`` processes, or on a Dask ``client``.
+
+    The output folder is locked for the sweep. Ctrl-C stops it promptly with
+    :class:`SweepInterrupted`; every finished chunk is kept, and the same call
+    again resumes with the missing ones.
+    """
     base, source, chunks, out = prepare(spec, out_dir)
+    with _locked(out):
+        manifest = out / "sweep.json"
+        if manifest.exists():
+            try:
+                old = json.loads(manifest.read_text())
+            except (OSError, ValueError):
+                old = None
+            if old != spec.to_json():
+                raise SweepError(f"{out} holds a different sweep (see {manifest}); use another --out or remove it")
+        (out / "chunks").mkdir(exist_ok=True)
+        manifest.write_text(json.dumps(spec.to_json(), indent=2))
+        return _run(spec, base, source, chunks, out, workers, client, progress, figures, engine)
+
+
+_CHUNK_NAME = re.compile(r"chunk_(\d+)\.csv")
+
+
+def _chunk_file(out: Path, i: int) -> Path:
+    return out / "chunks" / f"chunk_{i:05d}.csv"
+
+
+def _run(spec, base, source, chunks, out, workers, client, progress, figures, engine) -> SweepOutcome:
     outcome = SweepOutcome()
-    todo = []
-    for i, chunk in enumerate(chunks):
-        if (out / "chunks" / f"chunk_{i:05d}.csv").exists():
-            outcome.resumed_chunks += 1
-        else:
-            todo.append(i)
-    total_runs = sum(len(c) for c in chunks) * len(spec.controllers)
-    done_runs = sum(len(chunks[i]) for i in range(len(chunks)) if i not in todo) * len(spec.controllers)
+    done = {int(m.group(1)) for m in map(_CHUNK_NAME.fullmatch, os.listdir(out / "chunks"))
+            if m and int(m.group(1)) < len(chunks)}
+    n_todo = len(chunks) - len(done)
+    todo = (i for i in range(len(chunks)) if i not in done)        # lazily: a huge sweep starts at once
+    outcome.resumed_chunks = len(done)
+    n_ctl = len(spec.controllers)
+    total_runs = variant_count(spec) * n_ctl
+    done_runs = sum(chunks[i][1] - chunks[i][0] for i in done) * n_ctl
     if progress:
         progress(done_runs, total_runs)
-    args = {i: (base, source, spec.controllers, chunks[i], engine) for i in todo}
+
+    def make_args(i):
+        return base, source, spec.controllers, chunks[i], spec, engine
 
     def finished(i, rows):
         nonlocal done_runs
-        _write_rows(out / "chunks" / f"chunk_{i:05d}.csv", rows)
+        _write_rows(_chunk_file(out, i), rows)
         outcome.ran_chunks += 1
         done_runs += len(rows)
         if progress:
             progress(done_runs, total_runs)
 
-    if todo and client is not None:
-        from dask.distributed import as_completed
-        futures = {client.submit(run_chunk, args[i], pure=False): i for i in todo}
-        for fut in as_completed(futures):
-            finished(futures[fut], fut.result())
-    elif todo:
-        n = workers or os.cpu_count() or 1
-        if n == 1 or len(todo) == 1:
-            for i in todo:
-                finished(i, run_chunk(args[i]))
-        else:
-            from concurrent.futures import ProcessPoolExecutor
-            from concurrent.futures import as_completed as done_
-            with ProcessPoolExecutor(min(n, len(todo))) as ex:
-                futs = {ex.submit(run_chunk, args[i]): i for i in todo}
-                for fut in done_(futs):
-                    finished(futs[fut], fut.result())
+    try:
+        if n_todo and client is not None:
+            from dask.distributed import as_completed
+            futures = {client.submit(run_chunk, make_args(i), pure=False): i for i in todo}
+            try:
+                for fut in as_completed(futures):
+                    finished(futures[fut], fut.result())
+            except KeyboardInterrupt:
+                client.cancel(list(futures))
+                raise
+        elif n_todo:
+            n = min(workers or os.cpu_count() or 1, n_todo)
+            if n == 1:
+                for i in todo:
+                    finished(i, run_chunk(make_args(i)))
+            else:
+                _run_local(todo, make_args, n, finished)
+    except KeyboardInterrupt:
+        kept = outcome.resumed_chunks + outcome.ran_chunks
+        raise SweepInterrupted(f"interrupted: {kept} of {len(chunks)} chunks are done and kept in {out / 'chunks'}; "
+                               f"run the same command again to resume") from None
     rows = []
     for i in range(len(chunks)):
-        rows.extend(_read_rows(out / "chunks" / f"chunk_{i:05d}.csv"))
+        rows.extend(_read_rows(_chunk_file(out, i)))
     rows.sort(key=lambda r: (r["variant"], spec.controllers.index(r["controller"])))
     outcome.rows = rows
     outcome.table = out / "runs.csv"

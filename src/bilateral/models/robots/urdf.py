@@ -18,6 +18,10 @@ The task space is the end-effector position along ``task_axes``: ``"xyz"``
 
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -72,6 +76,28 @@ def resolve_urdf(name_or_path, base_dir=None) -> Path:
     raise FileNotFoundError(f"no URDF file {str(name_or_path)!r} (shipped models: {', '.join(shipped_models())})")
 
 
+@contextmanager
+def _captured_stderr():
+    """Collect what C/C++ code writes to file descriptor 2 during the block (a list of lines, filled at the end),
+    instead of letting it reach the terminal."""
+    lines: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:                  # no file descriptor 2: nothing to capture
+        yield lines
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        sys.stderr.flush()
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines.extend(tmp.read().decode(errors="replace").splitlines())
+
+
 class URDFRobot:
     """A serial manipulator loaded from URDF, with an end-effector frame and task axes.
 
@@ -92,10 +118,15 @@ class URDFRobot:
         self._pin = pin
         path = resolve_urdf(urdf)
         self.urdf = str(path)
-        try:
-            model = pin.buildModelFromUrdf(str(path))
-        except Exception as err:    # Pinocchio raises bare exceptions for malformed files
-            raise ValueError(f"cannot read URDF {path}: {err}") from None
+        with _captured_stderr() as said:      # the C++ parser writes its diagnostics to standard error
+            try:
+                model = pin.buildModelFromUrdf(str(path))
+                err = None
+            except Exception as e:    # Pinocchio raises bare exceptions for malformed files
+                err = e
+        if err is not None:
+            detail = next((ln.strip() for ln in said if ln.strip()), "")
+            raise ValueError(f"cannot read URDF {path}: {err}" + (f" (parser: {detail})" if detail else "")) from None
         if model.nq != model.nv:
             raise ValueError(f"{path.name}: only revolute/prismatic joints are supported (nq = {model.nq}, "
                              f"nv = {model.nv}; a 'continuous' joint has nq = 2)")

@@ -194,8 +194,8 @@ def main(argv=None) -> int:
     except (ScenarioError, EngineError, SimulationError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("bilateral: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:       # a sweep says what it kept and how to resume
+        print(f"\nbilateral: {err or 'interrupted'}", file=sys.stderr)
         return 130
     except OSError as err:
         print(f"bilateral: error: {err}", file=sys.stderr)

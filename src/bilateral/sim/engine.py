@@ -9,7 +9,7 @@ ran and ``metadata["engine_reason"]`` why):
     simulation loop compiled with numba (:mod:`bilateral.sim.native`). Needs the
     ``fast`` extra (casadi, numba) and a C compiler. The fastest; the first run
     of a structure compiles its kernels (about 1 s for the paper's arms, 10-20 s
-    for a 3-DOF URDF pair), the loop compiles once per version of the package (about 20 s).
+    for a 3-DOF URDF pair), the loop compiles once per version of the package (about 13 s).
 ``casadi``
     the same kernels on CasADi's virtual machine, run by the loop as plain
     Python: no compiler needed, nothing to wait for.
@@ -261,7 +261,7 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
     ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"],
                               np.zeros(max(ks.library.work, 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
     if not native.loop_compiled() and notify:
-        notify("compiling the simulation loop (once per version of the package, about 20 s on a 2-core machine) ...")
+        notify("compiling the simulation loop (once per version of the package, about 13 s on a 2-core machine) ...")
     return native.run_rows_marked, ev, th, lpl
 
 

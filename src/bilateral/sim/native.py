@@ -11,7 +11,7 @@ implementation here, which calls the kernel through :func:`call_kernel`.
 
 The compiled loop is cached in the kernel cache's ``loop/`` folder, keyed on
 the source of the loop's modules, so it compiles once per version of the
-package (about 20 s on a 2-core machine), not once per controller.
+package (about 13 s on a 2-core machine), not once per controller.
 """
 
 from __future__ import annotations

@@ -67,11 +67,15 @@ class Scenario:
             with np.errstate(all="ignore"):
                 ctl = build_controller(name, self.system, **self.controller_options.get(name, {}))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
-            raise ScenarioError(f"controllers.{name}: {err}") from None
+            raise ScenarioError(f"controllers.{name}: {err} ({_DERIVED})") from None
         if not _finite_parameters(getattr(ctl, "params", None)):
-            raise ScenarioError(f"controllers.{name}: the parameters it derives from this scenario are not finite "
-                                f"(masses, lengths or gains too large?)")
+            raise ScenarioError(f"controllers.{name}: its parameters are not finite ({_DERIVED})")
         return ctl
+
+
+#: where a controller's derived values come from (the tables are validated on their own before)
+_DERIVED = ("values derived from the robots' masses_kg and lengths_m at the initial pose and from system.alpha, "
+            "system.beta: too large or too small?")
 
 
 def _finite_parameters(params) -> bool:
@@ -244,7 +248,28 @@ def _robot(t: _Table, side, base_dir):
         raise ScenarioError(f"{t.path}: {err}") from None
     q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n))
     qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n))
+    why = _unusable_dynamics(robot, q0, qd0)
+    if why:
+        raise ScenarioError(f"{t.path}: {why} at the initial state (masses or lengths too large or too small?)")
     return robot, q0, qd0
+
+
+#: largest condition number of M(q_0) accepted (beyond it the joint accelerations are numerically meaningless)
+MAX_INERTIA_CONDITION = 1e12
+
+
+def _unusable_dynamics(robot, q0, qd0) -> str:
+    """Why the robot's model terms at (q0, q̇0) cannot be simulated ('' when they can)."""
+    try:
+        terms = robot.terms(q0, qd0)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
+        return f"the model cannot be evaluated ({err})"
+    if not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in terms):
+        return "the model terms (M, C q̇, G, h, J) are not finite"
+    eig = np.linalg.eigvalsh(0.5 * (terms.M + terms.M.T))
+    if not eig[0] > 0 or not eig[-1] < MAX_INERTIA_CONDITION * eig[0]:
+        return f"the inertia matrix is singular or ill-conditioned (eigenvalues {eig[0]:.3g} … {eig[-1]:.3g})"
+    return ""
 
 
 def _contact(t: _Table, r):

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_ruff_is_clean():
     if shutil.which("ruff") is None:
         pytest.skip("ruff is in the test extra: pip install -e \".[test]\"")
-    run = subprocess.run(["ruff", "check", "src", "tests", "benchmarks"], cwd=ROOT, capture_output=True, text=True)
+    run = subprocess.run(["ruff", "check", "src", "tests", "benchmarks", "tools"], cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-3000:]
 
 

@@ -7,6 +7,7 @@ gone. The bounded fuzz campaign at the end runs the mutator of
 """
 
 import copy
+import io
 import os
 import signal
 import subprocess
@@ -306,7 +307,7 @@ def test_result_files_are_written_atomically(paper, tmp_path, monkeypatch):
 
 def test_fuzz_a_thousand_mutations_each_accepted_or_refused_with_one_line():
     res = fuzz_scenarios.campaign(1000, 8, seed=20261216, names=["paper", "device3d", "redundant"]
-                                  if _have("pinocchio") else ["paper"], timeout=120, out=open(os.devnull, "w"))
+                                  if _have("pinocchio") else ["paper"], timeout=120, out=io.StringIO())
     assert not res["bad"], "\n".join(map(str, res["bad"][:10]))
     assert res["cases"]["accepted"] > 100 and res["cases"]["refused"] > 300
     assert not res["run_bad"], res["run_bad"]

@@ -159,6 +159,7 @@ def run_case(sc, timeout: float):
     nan (non-finite values in a run reported complete), crash, hang."""
     from bilateral.sim.engine import simulate
     from bilateral.sim.options import SimulationError
+    from bilateral.studies.metrics import run_metrics
     from bilateral.studies.scenario import ScenarioError
 
     def alarm(*_):
@@ -176,6 +177,7 @@ def run_case(sc, timeout: float):
             finally:
                 if old is not None:
                     signal.alarm(0)
+            run_metrics(res, sc.phases)            # what the command line prints: no warning from inside either
             values = np.concatenate([v.ravel() for v in res.signals.values()])
             if res.completed and not np.all(np.isfinite(values)):
                 return "nan", name
@@ -185,7 +187,7 @@ def run_case(sc, timeout: float):
                 outcome = "stopped"
     except TimeoutError:
         return "hang", f"more than {timeout:g} s"
-    except Exception as err:
+    except Exception as err:            # a RuntimeWarning (made an error by the campaign) counts as a crash
         return "crash", f"{type(err).__name__}: {err}"
     finally:
         if old is not None:
@@ -194,10 +196,16 @@ def run_case(sc, timeout: float):
 
 
 def campaign(cases: int, runs: int, seed: int, names, timeout: float, out=sys.stdout) -> dict:
+    """Run ``cases`` mutations (round-robin over the scenarios ``names``) and ``runs`` of the accepted ones;
+    print the counts and the first defects found; numpy warnings count as defects."""
     import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)   # a numpy warning from inside the math is a defect too
+        return _campaign(cases, runs, seed, names, timeout, out)
 
+
+def _campaign(cases, runs, seed, names, timeout, out) -> dict:
     from bilateral.studies.scenario import read_scenario_data
-    warnings.simplefilter("error", RuntimeWarning)      # a numpy warning from inside the math is a defect too
     bases = {n: read_scenario_data(n) for n in names}
     counts: Counter = Counter()
     bad = []
@@ -217,7 +225,6 @@ def campaign(cases: int, runs: int, seed: int, names, timeout: float, out=sys.st
           + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), file=out)
     for c in bad[:20]:
         print(f"  {c}", file=out)
-    warnings.simplefilter("default", RuntimeWarning)
     run_counts: Counter = Counter()
     run_bad = []
     t0 = time.perf_counter()

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bilateral.sim.result import atomic_path
 from bilateral.studies.metrics import run_metrics
 from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
@@ -472,7 +473,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=N
             if old != spec.to_json():
                 raise SweepError(f"{out} holds a different sweep (see {manifest}); use another --out or remove it")
         (out / "chunks").mkdir(exist_ok=True)
-        manifest.write_text(json.dumps(spec.to_json(), indent=2))
+        with atomic_path(manifest) as tmp:
+            tmp.write_text(json.dumps(spec.to_json(), indent=2))
         return _run(spec, base, source, chunks, out, workers, client, progress, figures, engine)
 
 

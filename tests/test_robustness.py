@@ -84,6 +84,11 @@ def test_defect_1_in_a_sweep_grid_a_bad_value_is_one_invalid_row(tmp_path):
     rows = run_sweep(spec, tmp_path / "out", workers=1, figures=False).rows
     assert [r["status"] for r in rows] == ["invalid", "completed"]
     assert "frequency_hz[0] is too large" in rows[0]["stop_reason"]
+    # defect 3 in a sweep: an impossible size in the grid is one invalid row too
+    spec = SweepSpec(str(sc), ("baseline",), (parse_set("simulation.duration_s=1e9,0.2"),))
+    rows = run_sweep(spec, tmp_path / "out3", workers=1, figures=False).rows
+    assert [r["status"] for r in rows] == ["invalid", "completed"]
+    assert "more than max_rows" in rows[0]["stop_reason"]
 
 
 @pytest.mark.parametrize("key, value, match", [

@@ -325,3 +325,22 @@ def _have(module):
         return True
     except ImportError:
         return False
+
+
+@pytest.mark.parametrize("engine", ["python", "generated"])
+def test_an_adaptive_run_that_cannot_go_on_stops_with_its_cause(paper, engine):
+    """Nothing hangs on an adaptive run either: a tolerance float64 cannot meet collapses the step size, and the
+    steps tried are bounded by max_steps; both stop the run with the time and the cause."""
+    from dataclasses import replace
+
+    from bilateral.sim.engine import simulate
+    if engine == "generated":
+        pytest.importorskip("numba")
+    ctl = paper.controller("baseline")
+    base = replace(paper.options, duration_s=0.2, integrator="dopri5")
+    res = simulate(paper.system, ctl, replace(base, rtol=1e-300, atol=1e-300), engine=engine)
+    assert res.metadata["stop_code"] == "STEP_SIZE" and "step size collapsed" in res.stop_reason
+    # max_step_s 0.05 s admits max_steps = 30 beforehand (4 steps at least); rtol 1e-8 needs many more
+    res = simulate(paper.system, ctl, replace(base, max_step_s=0.05, rtol=1e-8, max_steps=30), engine=engine)
+    assert res.metadata["stop_code"] == "WORK" and "more than max_steps = 30 steps" in res.stop_reason
+    assert 0.0 < res.metadata["stop_time_s"] < 0.2

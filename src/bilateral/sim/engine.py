@@ -118,7 +118,7 @@ def loop_options(options: SimulationOptions) -> LoopOptions:
                        options.mode != "sampled" and adaptive.name == options.integrator,
                        float(options.rtol), float(options.atol), float(options.duration_s),
                        adaptive.stages, np.array(adaptive.dense, dtype=float), bool(adaptive.fsal),
-                       -1.0 / (adaptive.order + 1))
+                       -1.0 / (adaptive.order + 1), float(options.max_steps))
 
 
 def loop_is_adaptive(options: SimulationOptions) -> bool:
@@ -299,7 +299,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
         raise SimulationError(f"a run of {rows:,} rows × {width + 1} columns needs {rows * (width + 1) * 8 / 1e9:.3g} GB, "
                               "more memory than this machine gives; lower the duration or the rate of the rows "
                               "(simulation.output_rate_hz, or rate_hz in sampled mode)") from None
-    info = np.zeros(7)
+    info = np.zeros(8)
     y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
     opt = loop_options(options)
     status, reason, t_stop = "completed", None, None

@@ -19,7 +19,9 @@
 Both modes stop a run early, keeping everything computed so far, when a
 Jacobian is near-singular (its smallest singular value falls below
 ``min_singular_value``, or det J changes sign between two rows), when the state
-becomes non-finite, or when a joint speed exceeds ``max_joint_speed_rad_s``.
+becomes non-finite, or when a joint speed exceeds ``max_joint_speed_rad_s``;
+an adaptive run also stops when its step size collapses or it has tried more
+than ``max_steps`` steps (:class:`~bilateral.sim.options.StopCode`).
 
 The loop (:func:`run_rows`) is written once. It runs as plain Python, calling
 the equation functions of this module (the reference path, ``engine="python"``)
@@ -94,6 +96,7 @@ class LoopOptions(NamedTuple):
     dense: np.ndarray   #: (stages, 4) coefficients of its continuous extension
     fsal: bool          #: its last stage is the next step's first
     err_exponent: float  #: −1 / (order + 1), the step-size controller's exponent
+    max_steps: float    #: bound on the adaptive steps tried (accepted or not) in a run
 
 
 # the codes as the loop writes them into its float buffer (module constants: compiled as literals)
@@ -101,6 +104,8 @@ STOP_NEAR_SINGULAR = float(StopCode.NEAR_SINGULAR)
 STOP_DET_SIGN = float(StopCode.DET_SIGN)
 STOP_RUNAWAY = float(StopCode.RUNAWAY)
 STOP_NON_FINITE = float(StopCode.NON_FINITE)
+STOP_STEP_SIZE = float(StopCode.STEP_SIZE)
+STOP_WORK = float(StopCode.WORK)
 
 
 def call_law(params, state, meas, tm, ts):
@@ -229,7 +234,7 @@ def step_covers(t_a, h, t):
     return t_a + h >= t - 1e-12 * max(1.0, t)
 
 
-def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
+def adaptive_advance(ev, lp, pl, opt, t_target, e, work, info, n_plant, N):
     """Adaptive steps of the closed loop (the embedded pair of ``opt``) until the last accepted one covers ``t_target``.
 
     ``work`` (:func:`loop_work`) holds the last accepted step across calls:
@@ -238,7 +243,9 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
     scratch of a step. Steps are taken from ``t_a + h``; a step never crosses a
     switching time (it ends on it) nor the end of the run. The state at a time
     the step covers is then read from its continuous extension
-    (:func:`dense_output`). Returns False if the step size collapsed.
+    (:func:`dense_output`). Returns 0.0, or the stop code: the step size
+    collapsed (``STOP_STEP_SIZE``), or more than ``opt.max_steps`` steps were
+    tried in the run (``STOP_WORK``; ``info[7]`` counts them).
     """
     S = opt.stages
     ya, yb, K, _, _, y0, k1, out, _, _, _ = work_views(work, N, S, pl.r)
@@ -261,13 +268,16 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
         if t_stop - t0 - h < 1e-9 * h:      # land on the switching time instead of stopping just before it
             h = t_stop - t0
         while True:
+            info[7] += 1
+            if info[7] > opt.max_steps:
+                return STOP_WORK
             eval_adaptive(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant, out)
             err = step_error(out, y0, N, opt.rtol, opt.atol)
             if err <= 1.0:
                 break
             h = h * max(0.2, 0.9 * err ** opt.err_exponent) if math.isfinite(err) else 0.2 * h
             if h < 1e-12 * max(1.0, t0):
-                return False
+                return STOP_STEP_SIZE
         work[0], work[1] = t0, h
         work[2] = h * (5.0 if err == 0.0 else min(5.0, 0.9 * err ** opt.err_exponent))
         copy_into(ya, y0)
@@ -275,7 +285,7 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, n_plant, N):
         copy_into(K[0], k1)
         for i in range(1, S):
             copy_into(K[i], out[(i + 1) * N:(i + 2) * N])
-    return True
+    return 0.0
 
 
 def step_error(out, y0, N, rtol, atol):
@@ -389,7 +399,7 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
     (:func:`work_views`): at row k0 when called, at the last row reached on
     return. ``E[k]`` is the external input vector of row k, held until the next
     row. ``info`` carries what outlives a call: ``[stop code, robot, value, stop
-    time, det sign master, det sign slave, rows written]`` (stop codes:
+    time, det sign master, det sign slave, rows written, adaptive steps tried]`` (stop codes:
     :class:`StopCode`); ``work`` (:func:`loop_work`), the integrator's state and
     the loop's buffers.
 
@@ -449,10 +459,12 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
                 y[n_plant + i] += cdot[i] / opt.rate
             integrate(ev, lp, pl, y_p, e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s, tmp_p)
         elif opt.adaptive:
-            if not (step_covers(work[0], work[1], t_next)
-                    or adaptive_advance(ev, lp, pl, opt, t_next, e, work, n_plant, N)):
-                y[:] = np.nan
-            elif work[1] == 0.0:
+            code = 0.0 if step_covers(work[0], work[1], t_next) else \
+                adaptive_advance(ev, lp, pl, opt, t_next, e, work, info, n_plant, N)
+            if code != 0.0:
+                info[0], info[1], info[3] = code, -1.0, work[0] + work[1]
+                return
+            if work[1] == 0.0:
                 copy_into(y, yb)
             else:
                 dense_output(ya, K, work[1], (t_next - work[0]) / work[1], opt.dense, wts, y)

@@ -132,6 +132,8 @@ class StopCode(IntEnum):
     DET_SIGN = 2           #: det J changed sign between two rows (passed through a singular pose)
     RUNAWAY = 3            #: a joint speed exceeded max_joint_speed_rad_s
     NON_FINITE = 4         #: the state, a recorded signal or a torque became non-finite
+    STEP_SIZE = 5          #: the adaptive step size collapsed (the error test failed down to 1e-12 t)
+    WORK = 6               #: the adaptive integrator tried more than max_steps steps
     LINALG = -1            #: a linear solve failed on the reference path
 
 
@@ -146,4 +148,10 @@ def stop_message(code, robot, value, options: SimulationOptions) -> str:
     if code == 3:
         return (f"{side} joint speed {value:.3g} rad/s exceeds max_joint_speed_rad_s "
                 f"{options.max_joint_speed_rad_s:g} (runaway)")
+    if code == 6:
+        return (f"the adaptive integrator tried more than max_steps = {options.max_steps:.3g} steps (raise max_steps "
+                f"to confirm, or loosen rtol {options.rtol:g}, atol {options.atol:g})")
+    if code == 5:
+        return (f"the adaptive step size collapsed (rtol {options.rtol:g}, atol {options.atol:g} cannot be met "
+                f"in float64 here, or the right-hand side is stiff or discontinuous)")
     return "the state or the torques became non-finite"

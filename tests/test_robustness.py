@@ -49,6 +49,14 @@ def cli(*args, cwd=None, timeout=120):
                           cwd=cwd, timeout=timeout)
 
 
+def interruptible(args):
+    """A ``bilateral`` process that takes Ctrl-C as a terminal would send it. (A process started from a
+    non-interactive shell in the background inherits SIGINT ignored, and Python then keeps ignoring it.)"""
+    return subprocess.Popen([sys.executable, "-m", "bilateral.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
 def wait_for(condition, proc, timeout=120):
     """Wait until ``condition()`` holds while ``proc`` runs (fails if it ends first or the time runs out)."""
     t0 = time.perf_counter()
@@ -208,13 +216,13 @@ def test_defect_8_two_sweep_processes_one_refuses(tmp_path):
 
 
 def test_defect_9_ctrl_c_stops_at_once_keeps_chunks_and_resumes_identically(tmp_path):
-    sc = _short_scenario(tmp_path, 1.0)
+    sc = _short_scenario(tmp_path, 3.0)
     args = ["sweep", sc, "--controller", "baseline", "--no-figures", "--monte-carlo", "400", "--seed", "3",
             "--vary", "master.masses_kg=scale(0.9,1.1)", "--chunk-size", "4", "--workers", "2"]
     out = tmp_path / "int"
-    proc = subprocess.Popen([sys.executable, "-m", "bilateral.cli", *args, "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = interruptible([*args, "--out", str(out)])
     wait_for(lambda: len(list((out / "chunks").glob("chunk_*.csv"))) >= 3, proc)
+    assert proc.poll() is None, "the sweep ended before it could be interrupted"
     t0 = time.perf_counter()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
@@ -232,10 +240,9 @@ def test_defect_9_ctrl_c_stops_at_once_keeps_chunks_and_resumes_identically(tmp_
 
 
 def test_defect_10_a_huge_monte_carlo_starts_at_once_with_progress(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "bilateral.cli", "sweep", "paper", "--out", str(tmp_path / "big"),
-                             "--controller", "baseline", "--no-figures", "--monte-carlo", "1000000000",
-                             "--vary", "master.masses_kg=scale(0.9,1.1)", "--workers", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = interruptible(["sweep", "paper", "--out", str(tmp_path / "big"), "--controller", "baseline",
+                          "--no-figures", "--monte-carlo", "1000000000", "--vary", "master.masses_kg=scale(0.9,1.1)",
+                          "--workers", "1"])
     try:
         t0 = time.perf_counter()
         wait_for(lambda: bool(list((tmp_path / "big" / "chunks").glob("chunk_*.csv"))), proc, 60)
@@ -244,6 +251,7 @@ def test_defect_10_a_huge_monte_carlo_starts_at_once_with_progress(tmp_path):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     assert "sweep: 1000000000 runs" in err, err[-500:]
+    assert proc.returncode == 130 and "run the same command again to resume" in err, err[-500:]
     assert started < 30
 
 

@@ -454,6 +454,27 @@ def _run_local(todo, make_args, n: int, finished) -> None:
         pool.join()
 
 
+def _run_dask(client, todo, make_args, finished) -> None:
+    """Run chunks ``todo`` on a Dask cluster, at most two per worker thread queued at a time (a huge sweep
+    never holds all its futures); Ctrl-C cancels what is queued."""
+    from dask.distributed import as_completed
+    window = 2 * max(1, sum(client.nthreads().values()))
+    futures = {}
+    for i in itertools.islice(todo, window):
+        futures[client.submit(run_chunk, make_args(i), pure=False)] = i
+    queue = as_completed(list(futures))
+    try:
+        for fut in queue:
+            finished(futures.pop(fut), fut.result())
+            for j in itertools.islice(todo, 1):
+                nxt = client.submit(run_chunk, make_args(j), pure=False)
+                futures[nxt] = j
+                queue.add(nxt)
+    except KeyboardInterrupt:
+        client.cancel(list(futures))
+        raise
+
+
 def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=None,
               figures=True, engine="auto") -> SweepOutcome:
     """Run (or resume) a sweep locally on ``workers`` processes, or on a Dask ``client``.
@@ -511,14 +532,7 @@ def _run(spec, base, source, chunks, out, workers, client, progress, figures, en
 
     try:
         if n_todo and client is not None:
-            from dask.distributed import as_completed
-            futures = {client.submit(run_chunk, make_args(i), pure=False): i for i in todo}
-            try:
-                for fut in as_completed(futures):
-                    finished(futures[fut], fut.result())
-            except KeyboardInterrupt:
-                client.cancel(list(futures))
-                raise
+            _run_dask(client, todo, make_args, finished)
         elif n_todo:
             n = min(workers or os.cpu_count() or 1, n_todo)
             if n == 1:

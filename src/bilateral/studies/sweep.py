@@ -18,6 +18,13 @@ The work is split into chunks; every finished chunk is written to
 arguments resumes with the missing chunks only. The results table
 (``OUT/runs.csv``, and ``OUT/runs.parquet`` when pyarrow is installed) has one
 row per run: the varied values and the per-phase metrics.
+
+Variant ``i`` is computed on its own where it runs (:func:`variant`), and at
+most two chunks per worker are queued, so a sweep of any size starts at once.
+A variant that is not a valid scenario, or that a controller cannot be built
+for, is an ``invalid`` row with its reason. The output folder is locked for
+the sweep (a second sweep into it is refused), and Ctrl-C stops the workers at
+once, keeping every finished chunk (:class:`SweepInterrupted`).
 """
 
 from __future__ import annotations

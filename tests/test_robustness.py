@@ -201,13 +201,13 @@ def test_defect_8_a_second_sweep_into_a_busy_folder_is_refused(tmp_path):
 
 
 def test_defect_8_two_sweep_processes_one_refuses(tmp_path):
-    sc = _short_scenario(tmp_path, 2.0)
+    sc = _short_scenario(tmp_path, 3.0)
     common = ["sweep", sc, "--out", str(tmp_path / "both"), "--controller", "baseline", "--no-figures",
-              "--monte-carlo", "60", "--vary", "master.masses_kg=scale(0.9,1.1)", "--workers", "1"]
+              "--monte-carlo", "600", "--vary", "master.masses_kg=scale(0.9,1.1)", "--workers", "1"]
     first = subprocess.Popen([sys.executable, "-m", "bilateral.cli", *common, "--seed", "1"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        wait_for(lambda: (tmp_path / "both" / "sweep.json").exists(), first)
+    try:               # the first is running its chunks (seconds of work left) when the second starts
+        wait_for(lambda: bool(list((tmp_path / "both" / "chunks").glob("chunk_*.csv"))), first)
         second = cli(*common, "--seed", "2")
         one_line_error(second, "is in use by another sweep")
     finally:
@@ -352,3 +352,41 @@ def test_an_adaptive_run_that_cannot_go_on_stops_with_its_cause(paper, engine):
     res = simulate(paper.system, ctl, replace(base, max_step_s=0.05, rtol=1e-8, max_steps=30), engine=engine)
     assert res.metadata["stop_code"] == "WORK" and "more than max_steps = 30 steps" in res.stop_reason
     assert 0.0 < res.metadata["stop_time_s"] < 0.2
+
+
+def test_a_misspelt_key_of_a_uniform_draw_is_refused(tmp_path):
+    one_line_error(cli("sweep", "paper", "--out", str(tmp_path / "s"), "--monte-carlo", "3",
+                       "--vary", "master.mass_kg=uniform(1,2)"), "unknown key master.mass_kg")
+
+
+def dying_chunk(args):
+    """A chunk function whose worker dies on the last chunk, after the others (as a crash in compiled code)."""
+    from bilateral.studies import sweep
+    if args[3][0] >= 4:
+        time.sleep(1.0)
+        os._exit(9)
+    return sweep.run_chunk_of_the_package(args)
+
+
+def test_a_worker_that_dies_ends_the_sweep_with_one_line_keeping_chunks(tmp_path, monkeypatch):
+    from bilateral.studies import sweep
+    monkeypatch.setattr(sweep, "run_chunk_of_the_package", sweep.run_chunk, raising=False)
+    monkeypatch.setattr(sweep, "run_chunk", dying_chunk)      # forked workers inherit the patched module
+    spec = sweep.SweepSpec(_short_scenario(tmp_path, 0.2), ("baseline",), (), 6, 1,
+                           (sweep.parse_vary("master.masses_kg=scale(0.9,1.1)"),), chunk_size=2)
+    t0 = time.perf_counter()
+    with pytest.raises(sweep.SweepError, match="a worker process died while running chunk 2"):
+        sweep.run_sweep(spec, tmp_path / "dies", workers=2, figures=False)
+    assert time.perf_counter() - t0 < 60
+    kept = sorted(p.name for p in (tmp_path / "dies" / "chunks").iterdir())
+    assert kept == ["chunk_00000.csv", "chunk_00001.csv"]             # what finished is kept
+
+
+def test_a_plain_interruption_says_interrupted(monkeypatch, capsys):
+    from bilateral import cli as cli_module
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli_module, "load_scenario", interrupted)
+    assert cli_module.main(["run", "paper", "--no-figures"]) == 130
+    assert "bilateral: interrupted" in capsys.readouterr().err

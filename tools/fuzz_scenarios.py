@@ -162,8 +162,11 @@ def run_case(sc, timeout: float):
     from bilateral.studies.metrics import run_metrics
     from bilateral.studies.scenario import ScenarioError
 
+    class Hang(BaseException):            # not an Exception: no handler on the way swallows it
+        pass
+
     def alarm(*_):
-        raise TimeoutError
+        raise Hang
     old = signal.signal(signal.SIGALRM, alarm) if hasattr(signal, "SIGALRM") else None
     outcome = "completed"
     try:
@@ -171,7 +174,9 @@ def run_case(sc, timeout: float):
             if old is not None:
                 signal.alarm(int(math.ceil(timeout)))
             try:
-                res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None)
+                # a progress callback makes the compiled loop return to Python 20 times a run: the alarm can fire
+                res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None,
+                               progress=lambda _: None)
             except (ScenarioError, SimulationError) as err:
                 return "refused", f"{name}: {err}"
             finally:
@@ -185,7 +190,7 @@ def run_case(sc, timeout: float):
                 if not res.stop_reason:
                     return "nan", f"{name}: stopped without a reason"
                 outcome = "stopped"
-    except TimeoutError:
+    except Hang:
         return "hang", f"more than {timeout:g} s"
     except Exception as err:            # a RuntimeWarning (made an error by the campaign) counts as a crash
         return "crash", f"{type(err).__name__}: {err}"

@@ -195,7 +195,7 @@ def main(argv=None) -> int:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:       # a sweep says what it kept and how to resume
-        print(f"\nbilateral: {err or 'interrupted'}", file=sys.stderr)
+        print(f"\nbilateral: {str(err) or 'interrupted'}", file=sys.stderr)
         return 130
     except OSError as err:
         print(f"bilateral: error: {err}", file=sys.stderr)

@@ -31,7 +31,7 @@ from numba.extending import intrinsic, overload, register_jitable
 
 from bilateral.models import numeric, signals
 from bilateral.models.robots import base as robot_base
-from bilateral.sim import cache
+from bilateral.sim import cache, options
 from bilateral.sim import loop as simulate
 
 
@@ -272,7 +272,7 @@ def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant, out):
 # -- where the compiled loop is cached ---------------------------------------------------
 
 #: modules whose source the compiled loop depends on (this one too)
-LOOP_MODULES = (simulate, numeric, signals, robot_base)
+LOOP_MODULES = (simulate, numeric, signals, robot_base, options)   # options: the stop codes
 
 
 def loop_stamp() -> str:

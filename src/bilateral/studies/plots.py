@@ -196,9 +196,13 @@ def plot_all(results: dict, phases, directory, *, processes: int | None = None) 
         processes = 2 if hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1 else 1
     theirs = [f for f in FIGURES if f in SECOND_PROCESS] if processes > 1 else []
     pid = _fork_drawing(results, phases, d, theirs) if theirs else None
-    paths = {f: fn(results, phases, d / f) for f, fn in FIGURES.items() if pid is None or f not in theirs}
+    status = None
+    try:
+        paths = {f: fn(results, phases, d / f) for f, fn in FIGURES.items() if pid is None or f not in theirs}
+    finally:                              # the child is always waited for, even when drawing here failed
+        if pid is not None:
+            status = os.waitpid(pid, 0)[1]
     if pid is not None:
-        _, status = os.waitpid(pid, 0)
         for f in theirs:                  # the child's figures, redrawn here if it did not finish them
             paths[f] = d / f if status == 0 and (d / f).exists() else FIGURES[f](results, phases, d / f)
     return [paths[f] for f in FIGURES]
@@ -208,7 +212,7 @@ def _fork_drawing(results, phases, d: Path, names) -> int | None:
     """Fork a child that draws ``names`` and exits (status 0 when all are written); None if fork fails."""
     try:
         pid = os.fork()
-    except OSError:
+    except (OSError, AttributeError):     # no fork on this platform, or no resources for it: draw here
         return None
     if pid == 0:                          # the child: draw, then leave without running the parent's exit code
         code = 1

@@ -352,6 +352,7 @@ def prepare(spec: SweepSpec, out_dir):
         except SweepError:
             if dist in ("scale", "offset"):      # these act on the scenario's own value
                 raise
+            _known_key(base, source, key)       # a key the file leaves at its default: it must exist
             continue
         if not _numeric(value):
             raise SweepError(f"--vary {key}: {dist} draws numbers, but the scenario's value there is "
@@ -376,6 +377,16 @@ class Chunks:
         if not 0 <= i < len(self):
             raise IndexError(i)
         return i * self.size, min((i + 1) * self.size, self.total)
+
+
+def _known_key(base: dict, source: str, key: str) -> None:
+    """Raise :class:`SweepError` when ``key`` is not a key of the scenario format (a typo)."""
+    try:
+        parse_scenario(with_values(base, {key: 1.0}), source)
+    except UnknownKeyError as err:
+        raise SweepError(str(err)) from None
+    except ScenarioError:                   # known, only this value does not fit: the draws decide
+        pass
 
 
 def _short(value) -> str:
@@ -432,33 +443,34 @@ def _ignore_sigint():
 
 def _run_local(todo, make_args, n: int, finished) -> None:
     """Run chunks ``todo`` on ``n`` worker processes, at most ``2 n`` queued at a time; ``finished(i, rows)``
-    as each one ends. Ctrl-C terminates the workers at once (the finished chunks are already written)."""
-    import multiprocessing
-    import queue
-    results: queue.Queue = queue.Queue()
-    pool = multiprocessing.get_context().Pool(n, initializer=_ignore_sigint)
+    as each one ends. Ctrl-C terminates the workers at once (the finished chunks are already written); a
+    worker that dies (a crash in compiled code, the out-of-memory killer) ends the sweep with one line."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+    ex = ProcessPoolExecutor(n, initializer=_ignore_sigint)
+    running: dict = {}
     try:
-        pending = iter(todo)
-        running = 0
-        for i in itertools.islice(pending, 2 * n):
-            pool.apply_async(run_chunk, (make_args(i),), callback=lambda rows, i=i: results.put((i, rows, None)),
-                             error_callback=lambda err, i=i: results.put((i, None, err)))
-            running += 1
+        for i in itertools.islice(todo, 2 * n):
+            running[ex.submit(run_chunk, make_args(i))] = i
         while running:
-            i, rows, err = results.get()
-            running -= 1
-            if err is not None:
-                raise err
-            finished(i, rows)
-            for j in itertools.islice(pending, 1):
-                pool.apply_async(run_chunk, (make_args(j),),
-                                 callback=lambda rows, j=j: results.put((j, rows, None)),
-                                 error_callback=lambda err, j=j: results.put((j, None, err)))
-                running += 1
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = running.pop(fut)
+                try:
+                    rows = fut.result()
+                except BrokenProcessPool:
+                    raise SweepError(f"a worker process died while running chunk {i} (a crash in compiled code, or "
+                                     f"out of memory?); the finished chunks are kept: run the same command again "
+                                     f"to resume") from None
+                finished(i, rows)
+                for j in itertools.islice(todo, 1):
+                    running[ex.submit(run_chunk, make_args(j))] = j
+    except BaseException:
+        for proc in list(getattr(ex, "_processes", {}).values()):   # stop the workers now, not after their chunk
+            proc.terminate()
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown()
 
 
 def _run_dask(client, todo, make_args, finished) -> None:
@@ -477,7 +489,7 @@ def _run_dask(client, todo, make_args, finished) -> None:
                 nxt = client.submit(run_chunk, make_args(j), pure=False)
                 futures[nxt] = j
                 queue.add(nxt)
-    except KeyboardInterrupt:
+    except BaseException:                  # Ctrl-C or a failed chunk: nothing left running on the cluster
         client.cancel(list(futures))
         raise
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
@@ -76,16 +77,29 @@ def resolve_urdf(name_or_path, base_dir=None) -> Path:
     raise FileNotFoundError(f"no URDF file {str(name_or_path)!r} (shipped models: {', '.join(shipped_models())})")
 
 
+_STDERR = threading.Lock()
+
+
 @contextmanager
 def _captured_stderr():
     """Collect what C/C++ code writes to file descriptor 2 during the block (a list of lines, filled at the end),
-    instead of letting it reach the terminal."""
+    instead of letting it reach the terminal.
+
+    File descriptor 2 belongs to the process: captures are serialised by a lock
+    (threads that parse URDF files at once take turns), and what other threads
+    write to standard error during one (a few milliseconds) is captured too.
+    """
     lines: list[str] = []
-    try:
-        saved = os.dup(2)
-    except OSError:                  # no file descriptor 2: nothing to capture
-        yield lines
-        return
+    with _STDERR:
+        try:
+            saved = os.dup(2)
+        except OSError:                  # no file descriptor 2: nothing to capture
+            yield lines
+            return
+        yield from _redirect_stderr(saved, lines)
+
+
+def _redirect_stderr(saved: int, lines: list):
     with tempfile.TemporaryFile(mode="w+b") as tmp:
         sys.stderr.flush()
         os.dup2(tmp.fileno(), 2)

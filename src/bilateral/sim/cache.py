@@ -28,6 +28,8 @@ import os
 import shutil
 from pathlib import Path
 
+from bilateral._files import atomic_path, file_lock
+
 #: default bound of the kernel libraries, MB
 DEFAULT_MAX_MB = 512
 
@@ -77,19 +79,8 @@ def touch(path: Path) -> None:
 @contextlib.contextmanager
 def lock(digest: str):
     """An exclusive lock named ``digest`` across processes (``fcntl``; none where it is missing)."""
-    path = _dir("kernels") / f".{digest}.lock"
-    with open(path, "a+") as fh:
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - Windows: no lock
-            yield
-            return
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-    # the lock file stays: removing it would let a process that opens a new one run beside one still waiting
+    with file_lock(_dir("kernels") / f".{digest}.lock"):
+        yield
 
 
 def index_get(key: str) -> str | None:
@@ -101,10 +92,8 @@ def index_get(key: str) -> str | None:
 
 
 def index_put(key: str, value: str) -> None:
-    d = _dir("index")
-    tmp = d / f".{key}.{os.getpid()}"
-    tmp.write_text(value)
-    os.replace(tmp, d / key)
+    with atomic_path(_dir("index") / key) as tmp:
+        tmp.write_text(value)
 
 
 _EQ_HASH = None

@@ -334,9 +334,9 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                                                            E.shape[1], notify)
             work = loop_work(pl, y.size, width, opt.stages)   # adaptive: no step yet, the state at t = 0
             work[2] = min(options.max_step_s, 1.0 / options.row_rate)
-            views = work_views(work, y.size, opt.stages, pl.r)
-            views[1][:] = y                                   # y_b of the adaptive pair
-            views[3][:] = y                                   # the loop's state
+            _, y_b, _, y_loop, *_ = work_views(work, y.size, opt.stages, pl.r)
+            y_b[:] = y                                        # the adaptive pair's state at t = 0
+            y_loop[:] = y                                     # the loop's state
             chunk = max(1, rows // 20) if progress is not None else rows
             k = 0
             while k < rows and info[0] == 0:

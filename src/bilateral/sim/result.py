@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from bilateral._files import atomic_path
 
 TRAJECTORY_FILE = "trajectory.csv"
 META_FILE = "result.json"
@@ -89,20 +89,6 @@ class Result:
             signals[name] = data[:, col:col + k]
             col += k
         return cls(data[:, 0], signals, meta.get("scenario"), meta.get("metadata", {}))
-
-
-@contextmanager
-def atomic_path(path: Path):
-    """A temporary path next to ``path`` to write to; renamed to ``path`` when the block ends without error
-    (removed otherwise). The rename is atomic: readers see the old file or the new one, never a part."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")    # keeps the suffix (format)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _jsonable(o):

@@ -18,8 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bilateral._files import atomic_path  # noqa: E402
 from bilateral.control import CONTROLLERS  # noqa: E402
-from bilateral.sim.result import atomic_path  # noqa: E402
 
 AXES = "xyz"
 

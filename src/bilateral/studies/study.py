@@ -12,8 +12,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bilateral._files import atomic_path
 from bilateral.sim.engine import simulate
-from bilateral.sim.result import atomic_path
 from bilateral.studies.metrics import run_metrics
 
 

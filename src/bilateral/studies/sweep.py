@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bilateral.sim.result import atomic_path
+from bilateral._files import LockBusy, atomic_path, file_lock
 from bilateral.studies.metrics import run_metrics
 from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
@@ -210,11 +210,6 @@ def variant(spec: SweepSpec, base: dict, index: int) -> dict:
     return var
 
 
-def variants(spec: SweepSpec, base: dict) -> list[dict]:
-    """All variants of ``spec`` (a list: for small sweeps and tests; the sweep itself makes them one by one)."""
-    return [variant(spec, base, i) for i in range(variant_count(spec))]
-
-
 def _numeric(value) -> bool:
     """A number or a non-empty list of numbers (booleans excluded): what a distribution can act on."""
     if isinstance(value, list):
@@ -264,26 +259,26 @@ def run_chunk(args) -> list[dict]:
     rows = []
     for index in range(first, last):
         var = variant(spec, base, index)
-        head = {"variant": index}
+        values = {}
         for k, v in var.items():
-            head.update(_flat(k, v))
+            values.update(_flat(k, v))
+
+        def row(name, **outcome):          # columns: variant, controller, the varied values, the outcome
+            return {"variant": index, "controller": name, **values, **outcome}
         try:
             sc = parse_scenario(with_values(base, var), source)
         except ScenarioError as err:       # e.g. a draw that made a mass negative: record it, go on
-            rows.extend(dict(head, controller=name, status="invalid", stop_reason=str(err)) for name in controllers)
+            rows.extend(row(name, status="invalid", stop_reason=str(err)) for name in controllers)
             continue
         for name in controllers:
             try:
                 res = simulate(sc.system, sc.controller(name), sc.options, engine=engine)
             except (ScenarioError, SimulationError) as err:
-                rows.append(dict(head, controller=name, status="invalid", stop_reason=str(err)))
+                rows.append(row(name, status="invalid", stop_reason=str(err)))
                 continue
-            row = dict(head, controller=name, status=res.metadata["status"], stop_reason=res.stop_reason or "")
-            for phase, metrics in run_metrics(res, sc.phases).items():
-                for mk, mv in metrics.items():
-                    row[f"{phase}.{mk}"] = mv
-            rows.append(row)
-    return [{"variant": r["variant"], "controller": r["controller"], **r} for r in rows]
+            metrics = {f"{phase}.{mk}": mv for phase, m in run_metrics(res, sc.phases).items() for mk, mv in m.items()}
+            rows.append(row(name, status=res.metadata["status"], stop_reason=res.stop_reason or "", **metrics))
+    return rows
 
 
 # -- running --------------------------------------------------------------------------------
@@ -300,13 +295,11 @@ class SweepOutcome:
 
 def _write_rows(path: Path, rows: list[dict]):
     cols = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")      # unique: concurrent writers never clash
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:    # a chunk file exists only once complete
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
-    os.replace(tmp, path)       # a chunk file exists only once complete
 
 
 def _read_rows(path: Path) -> list[dict]:
@@ -412,28 +405,12 @@ def _first_valid_grid_point(spec: SweepSpec, base: dict, source: str) -> None:
 def _locked(out: Path):
     """Hold ``OUT/.sweep.lock`` for the sweep; a second sweep into the same folder is refused at once."""
     out.mkdir(parents=True, exist_ok=True)
-    path = out / ".sweep.lock"
     try:
-        import fcntl
-    except ImportError:                     # pragma: no cover - not a POSIX system: no lock
-        yield
-        return
-    fh = open(path, "a+")
-    try:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.seek(0)
-            who = fh.read().strip()
-            raise SweepError(f"{out} is in use by another sweep ({who or 'another process'}); "
-                             f"wait for it to end or use another --out") from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"process {os.getpid()}")
-        fh.flush()
-        yield
-    finally:
-        fh.close()
+        with file_lock(out / ".sweep.lock", wait=False, holder=f"process {os.getpid()}"):
+            yield
+    except LockBusy as busy:
+        raise SweepError(f"{out} is in use by another sweep ({str(busy) or 'another process'}); "
+                         f"wait for it to end or use another --out") from None
 
 
 def _ignore_sigint():

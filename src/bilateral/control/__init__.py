@@ -27,6 +27,7 @@ from bilateral.control.base import (
 from bilateral.control.mdob import MDOBComposite
 from bilateral.control.nfl import BaselineNFL
 from bilateral.control.proposed import ProposedNDOB
+from bilateral.control.realistic import RealisticController, RealisticParams, realistic_law
 from bilateral.control.wdob import WDOBComposite
 
 #: Registry: controller name → class. The order is the paper's (Figs. 5-8). A controller class declares
@@ -36,6 +37,7 @@ CONTROLLERS: dict[str, Any] = {"proposed": ProposedNDOB, "mdob": MDOBComposite, 
 
 #: Controller laws by the class of their parameters: ``law(params, state, meas, tm, ts)`` (see :func:`law_for`).
 LAWS = {cls.Params: cls.law for cls in CONTROLLERS.values()}
+LAWS[RealisticParams] = realistic_law       # a registered controller inside sensors, actuators and a network
 
 
 def law_for(params):
@@ -70,4 +72,4 @@ def build_controller(name: str, system, *, null_space_kp=NULL_SPACE_KP, null_spa
 
 
 __all__ = ["CONTROLLERS", "LAWS", "law_for", "build_controller", "BilateralModel", "Controller", "FeedbackGains",
-           "Measurement", "NullSpacePosture", "ProposedNDOB", "BaselineNFL", "MDOBComposite", "WDOBComposite"]
+           "Measurement", "NullSpacePosture", "ProposedNDOB", "RealisticController", "BaselineNFL", "MDOBComposite", "WDOBComposite"]

@@ -114,6 +114,12 @@ def default_postures(system, kp=NULL_SPACE_KP, kd=NULL_SPACE_KD):
     return tuple(out)
 
 
+#: The parts of each registered law, by the class of its parameters: the controller class, whose
+#: ``command``, ``observer_input`` and ``observe`` split its law so that its observers can be fed the
+#: torque actually applied (:mod:`bilateral.control.realistic`). Filled in by the controller modules.
+LAW_PARTS: dict = {}
+
+
 def split_signals(controller, flat) -> tuple:
     """The flat signal array of ``evaluate`` as one array per name in ``signal_names``."""
     edges = np.cumsum((0,) + tuple(controller.signal_sizes))

@@ -7,10 +7,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, positive_vector
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia, to_modal
-from bilateral.control.nfl import task_force_torque, tracking_errors
+from bilateral.control.nfl import task_force, task_force_torque, tracking_errors
 from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import Robot
@@ -50,22 +50,45 @@ class MDOBParams(NamedTuple):
     posture_slave: object
 
 
+def _modal_velocity(p: MDOBParams, meas, tm, ts):
+    """``[ẋ_X; ẋ_F] = J_t [J_m q̇_m; J_s q̇_s]``, eq. (10)."""
+    xd_X, xd_F = to_modal(p.model.alpha, p.model.beta, mv(tm.J, meas.qd_m), mv(ts.J, meas.qd_s))
+    return np.concatenate((xd_X, xd_F))
+
+
+def mdob_command(p: MDOBParams, state, meas, tm, ts):
+    """The torques of the MDOB composite controller at one instant: (13), (19), (20), ``τ = Jᵀ f``.
+
+    Returns ``τ_m, τ_s``, the observer's input as commanded (the modal forces
+    ``[v_X; v_F]``) and the logged estimates ``[f̂_dX, f̂_dF]`` (flat).
+    """
+    model, r = p.model, p.r
+    fd_hat = ldob_estimate(state, p.g, p.m_n, _modal_velocity(p, meas, tm, ts))
+    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+    v_X, v_F = mdob_modal_forces(p.gains, model.b_h, p.m_n[:r], p.m_n[r:], e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
+    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
+    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
+    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
+    return tau_m, tau_s, np.concatenate((v_X, v_F)), fd_hat
+
+
+def mdob_observer_input(p: MDOBParams, meas, tm, ts, tau_m, tau_s):
+    """The modal forces ``J_t [f_m; f_s]`` that joint torques τ_m, τ_s exert (:func:`~bilateral.control.nfl.task_force`)."""
+    return np.concatenate(to_modal(p.model.alpha, p.model.beta, task_force(tm, tau_m), task_force(ts, tau_s)))
+
+
+def mdob_observe(p: MDOBParams, state, meas, tm, ts, u, sig):
+    """ẇ of the modal LDOB, eq. (19), for the modal forces ``u``."""
+    return ldob_derivative(state, p.g, p.m_n, _modal_velocity(p, meas, tm, ts), u)
+
+
 def mdob_law(p: MDOBParams, state, meas, tm, ts):
     """The MDOB composite controller at one instant: (13), (19), (20), ``τ = Jᵀ f``.
 
     Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dX, f̂_dF]`` (flat).
     """
-    model, r = p.model, p.r
-    xd_X, xd_F = to_modal(model.alpha, model.beta, mv(tm.J, meas.qd_m), mv(ts.J, meas.qd_s))
-    xd_tilde = np.concatenate((xd_X, xd_F))
-    fd_hat = ldob_estimate(state, p.g, p.m_n, xd_tilde)
-    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
-    v_X, v_F = mdob_modal_forces(p.gains, model.b_h, p.m_n[:r], p.m_n[r:], e_P, ed_P, e_F, fd_hat[:r], fd_hat[r:])
-    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
-    state_dot = ldob_derivative(state, p.g, p.m_n, xd_tilde, np.concatenate((v_X, v_F)))
-    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
-    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
-    return tau_m, tau_s, state_dot, fd_hat
+    tau_m, tau_s, u, sig = mdob_command(p, state, meas, tm, ts)
+    return tau_m, tau_s, mdob_observe(p, state, meas, tm, ts, u, sig), sig
 
 
 @dataclass(frozen=True)
@@ -141,6 +164,9 @@ class MDOBComposite:
         return np.concatenate([self.nominal_masses_X, self.nominal_masses_F])
 
     law = staticmethod(mdob_law)
+    command = staticmethod(mdob_command)
+    observe = staticmethod(mdob_observe)
+    observer_input = staticmethod(mdob_observer_input)
     Params = MDOBParams
     settings = MDOBSettings
     style = {"ls": "--", "color": "C0", "label": "MDOB"}         #: line style in the figures (the paper's)
@@ -156,3 +182,6 @@ class MDOBComposite:
 
     def evaluate(self, state, meas, tm, ts):
         return mdob_law(self.params, state, meas, tm, ts)
+
+
+LAW_PARTS[MDOBParams] = MDOBComposite

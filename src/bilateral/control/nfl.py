@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import BilateralModel, FeedbackGains, Measurement, posture_torque
+from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, Measurement, posture_torque
 from bilateral.control.settings import FeedbackSettings  # noqa: I001
 from bilateral.models.ops import mm, mv, solve
 from bilateral.models.robots.base import Robot
@@ -90,6 +90,19 @@ def task_force_torque(terms, f, q=None, qd=None, posture=None):
     return tau + null_space_torque(terms, solve(terms.M, terms.J.T), q, qd, posture)
 
 
+def task_force(terms, tau):
+    """The task force a joint torque exerts, the inverse of ``τ = Jᵀ f``: ``f = Λ J M⁻¹ τ`` (``J⁻ᵀ τ`` for n = r).
+
+    For a redundant robot the null-space part of τ exerts no task force and drops out.
+    What the linear DOBs see of a torque the actuators applied (saturated, lagged).
+    """
+    J = terms.J
+    if J.shape[0] == J.shape[1]:
+        return solve(J.T, tau)
+    Minv_JT = solve(terms.M, J.T)
+    return solve(mm(J, Minv_JT), mv(Minv_JT.T, tau))
+
+
 def torque_map(model: BilateralModel, u_P, u_F, tm, ts, meas, posture_master=None, posture_slave=None,
                d_hat_m=None, d_hat_s=None):
     """Real torques from the virtual controls, eq. (27).
@@ -127,14 +140,30 @@ class BaselineParams(NamedTuple):
     posture_slave: object
 
 
-def baseline_law(p: BaselineParams, state, meas, tm, ts):
-    """Baseline NFL controller: (24)-(26), (28), then (27). Stateless; no logged estimates."""
+def baseline_command(p: BaselineParams, state, meas, tm, ts):
+    """Baseline NFL torques: (24)-(26), (28), then (27). No observer, no logged estimates."""
     e_P, ed_P, e_F = tracking_errors(p.model, meas, tm, ts)
     f1, f2 = inverse_inertia_maps(tm, ts)
     F_P, F_F = error_dynamics_terms(p.model, meas, tm, ts, f1, f2)
     u_P, u_F = baseline_virtual_controls(p.gains, F_P, F_F, e_P, ed_P, e_F)
     tau_m, tau_s = torque_map(p.model, u_P, u_F, tm, ts, meas, p.posture_master, p.posture_slave)
-    return tau_m, tau_s, state, np.zeros(0)
+    return tau_m, tau_s, (), np.zeros(0)
+
+
+def baseline_observer_input(p: BaselineParams, meas, tm, ts, tau_m, tau_s):
+    """The baseline has no observer: nothing."""
+    return ()
+
+
+def baseline_observe(p: BaselineParams, state, meas, tm, ts, u, sig):
+    """The baseline has no state: an empty derivative."""
+    return state
+
+
+def baseline_law(p: BaselineParams, state, meas, tm, ts):
+    """Baseline NFL controller: (24)-(26), (28), then (27). Stateless; no logged estimates."""
+    tau_m, tau_s, _, sig = baseline_command(p, state, meas, tm, ts)
+    return tau_m, tau_s, state, sig
 
 
 @dataclass(frozen=True)
@@ -160,6 +189,9 @@ class BaselineNFL:
     state_size = 0
     signal_sizes = ()
     law = staticmethod(baseline_law)
+    command = staticmethod(baseline_command)
+    observe = staticmethod(baseline_observe)
+    observer_input = staticmethod(baseline_observer_input)
     Params = BaselineParams
     settings = FeedbackSettings
     style = {"ls": "-.", "color": "k", "label": "baseline NFL"}  #: line style in the figures (the paper's)
@@ -173,3 +205,6 @@ class BaselineNFL:
 
     def evaluate(self, state, meas, tm, ts):
         return baseline_law(self.params, state, meas, tm, ts)
+
+
+LAW_PARTS[BaselineParams] = BaselineNFL

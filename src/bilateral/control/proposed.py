@@ -7,7 +7,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, positive_vector
 from bilateral.control.ndob import ndob_derivative, ndob_estimate, ndob_init
 from bilateral.control.nfl import (
     baseline_virtual_controls,
@@ -51,11 +51,11 @@ class ProposedParams(NamedTuple):
     posture_slave: object
 
 
-def proposed_law(p: ProposedParams, state, meas, tm, ts):
-    """The proposed controller at one instant: NDOB (30), (37), (38), then (27).
+def proposed_command(p: ProposedParams, state, meas, tm, ts):
+    """The torques of the proposed controller at one instant: NDOB estimates (30), then (37), (38), (27).
 
-    Returns ``τ_m, τ_s, ż`` (the NDOB state derivative) and the logged estimates
-    ``[d̂_m, d̂_s]`` as one flat array.
+    Returns ``τ_m, τ_s``, the observers' input as commanded (the joint torques)
+    and the logged estimates ``[d̂_m, d̂_s]`` as one flat array.
     """
     model = p.model
     z_m, z_s = state[:p.n_m], state[p.n_m:]
@@ -67,9 +67,28 @@ def proposed_law(p: ProposedParams, state, meas, tm, ts):
     d1_hat, d2_hat = lumped_disturbance_estimates(model, f1, f2, d_hat_m, d_hat_s)
     u_P, u_F = composite_virtual_controls(p.gains, F_P, F_F, e_P, ed_P, e_F, d1_hat, d2_hat)
     tau_m, tau_s = torque_map(model, u_P, u_F, tm, ts, meas, p.posture_master, p.posture_slave, d_hat_m, d_hat_s)
-    state_dot = np.concatenate((ndob_derivative(d_hat_m, p.L_m, tm, tau_m, meas.f_h, model.sigma),
-                                ndob_derivative(d_hat_s, p.L_s, ts, tau_s, meas.f_e, model.sigma)))
-    return tau_m, tau_s, state_dot, np.concatenate((d_hat_m, d_hat_s))
+    return tau_m, tau_s, (tau_m, tau_s), np.concatenate((d_hat_m, d_hat_s))
+
+
+def proposed_observer_input(p: ProposedParams, meas, tm, ts, tau_m, tau_s):
+    """What the NDOBs (30) take as control input for joint torques τ_m, τ_s: the torques themselves."""
+    return tau_m, tau_s
+
+
+def proposed_observe(p: ProposedParams, state, meas, tm, ts, u, sig):
+    """ż of the two NDOBs, eq. (30), for the torques ``u = (τ_m, τ_s)`` and the estimates ``sig`` = [d̂_m, d̂_s]."""
+    return np.concatenate((ndob_derivative(sig[:p.n_m], p.L_m, tm, u[0], meas.f_h, p.model.sigma),
+                           ndob_derivative(sig[p.n_m:], p.L_s, ts, u[1], meas.f_e, p.model.sigma)))
+
+
+def proposed_law(p: ProposedParams, state, meas, tm, ts):
+    """The proposed controller at one instant: NDOB (30), (37), (38), then (27).
+
+    Returns ``τ_m, τ_s, ż`` (the NDOB state derivative, the observers fed the
+    commanded torques) and the logged estimates ``[d̂_m, d̂_s]`` as one flat array.
+    """
+    tau_m, tau_s, u, sig = proposed_command(p, state, meas, tm, ts)
+    return tau_m, tau_s, proposed_observe(p, state, meas, tm, ts, u, sig), sig
 
 
 @dataclass(frozen=True)
@@ -146,6 +165,9 @@ class ProposedNDOB:
             ndob_init(self.observer_gains_slave, ts, meas.qd_s, self.initial_estimate_slave)))
 
     law = staticmethod(proposed_law)
+    command = staticmethod(proposed_command)
+    observe = staticmethod(proposed_observe)
+    observer_input = staticmethod(proposed_observer_input)
     Params = ProposedParams
     settings = ProposedSettings
     style = {"ls": "-", "color": "C3", "label": "proposed"}      #: line style in the figures (the paper's)
@@ -157,3 +179,6 @@ class ProposedNDOB:
 
     def evaluate(self, state, meas, tm, ts):
         return proposed_law(self.params, state, meas, tm, ts)
+
+
+LAW_PARTS[ProposedParams] = ProposedNDOB

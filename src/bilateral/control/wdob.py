@@ -7,10 +7,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, positive_vector
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia
-from bilateral.control.nfl import task_force_torque, tracking_errors
+from bilateral.control.nfl import task_force, task_force_torque, tracking_errors
 from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import Robot
@@ -50,25 +50,43 @@ class WDOBParams(NamedTuple):
     posture_slave: object
 
 
+def wdob_command(p: WDOBParams, state, meas, tm, ts):
+    """The torques of the WDOB composite controller at one instant: (9), (12), (13), ``τ = Jᵀ f``.
+
+    Returns ``τ_m, τ_s``, the observers' input as commanded (the task forces
+    ``(f_m, f_s)``) and the logged estimates ``[f̂_dm, f̂_ds]`` (flat).
+    """
+    model = p.model
+    w_m, w_s = state[:p.r], state[p.r:]
+    fd_hat_m = ldob_estimate(w_m, p.g_m, p.mn_m, mv(tm.J, meas.qd_m))
+    fd_hat_s = ldob_estimate(w_s, p.g_s, p.mn_s, mv(ts.J, meas.qd_s))
+    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
+    v_X, v_F = wdob_modal_forces(p.gains, model.b_h, p.M1, p.M2, p.m22, e_P, ed_P, e_F)
+    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
+    f_m, f_s = f_m + fd_hat_m, f_s + fd_hat_s
+    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
+    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
+    return tau_m, tau_s, (f_m, f_s), np.concatenate((fd_hat_m, fd_hat_s))
+
+
+def wdob_observer_input(p: WDOBParams, meas, tm, ts, tau_m, tau_s):
+    """The task forces that joint torques τ_m, τ_s exert (:func:`~bilateral.control.nfl.task_force`)."""
+    return task_force(tm, tau_m), task_force(ts, tau_s)
+
+
+def wdob_observe(p: WDOBParams, state, meas, tm, ts, u, sig):
+    """ẇ of the two workspace LDOBs, eq. (9), for the task forces ``u = (f_m, f_s)``."""
+    return np.concatenate((ldob_derivative(state[:p.r], p.g_m, p.mn_m, mv(tm.J, meas.qd_m), u[0]),
+                           ldob_derivative(state[p.r:], p.g_s, p.mn_s, mv(ts.J, meas.qd_s), u[1])))
+
+
 def wdob_law(p: WDOBParams, state, meas, tm, ts):
     """The WDOB composite controller at one instant: (9), (12), (13), ``τ = Jᵀ f``.
 
     Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dm, f̂_ds]`` (flat).
     """
-    model = p.model
-    w_m, w_s = state[:p.r], state[p.r:]
-    xd_m, xd_s = mv(tm.J, meas.qd_m), mv(ts.J, meas.qd_s)
-    fd_hat_m = ldob_estimate(w_m, p.g_m, p.mn_m, xd_m)
-    fd_hat_s = ldob_estimate(w_s, p.g_s, p.mn_s, xd_s)
-    e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
-    v_X, v_F = wdob_modal_forces(p.gains, model.b_h, p.M1, p.M2, p.m22, e_P, ed_P, e_F)
-    f_m, f_s = from_modal(model.alpha, model.beta, v_X, v_F)
-    f_m, f_s = f_m + fd_hat_m, f_s + fd_hat_s
-    state_dot = np.concatenate((ldob_derivative(w_m, p.g_m, p.mn_m, xd_m, f_m),
-                                ldob_derivative(w_s, p.g_s, p.mn_s, xd_s, f_s)))
-    tau_m = task_force_torque(tm, f_m, meas.q_m, meas.qd_m, p.posture_master)
-    tau_s = task_force_torque(ts, f_s, meas.q_s, meas.qd_s, p.posture_slave)
-    return tau_m, tau_s, state_dot, np.concatenate((fd_hat_m, fd_hat_s))
+    tau_m, tau_s, u, sig = wdob_command(p, state, meas, tm, ts)
+    return tau_m, tau_s, wdob_observe(p, state, meas, tm, ts, u, sig), sig
 
 
 @dataclass(frozen=True)
@@ -156,6 +174,9 @@ class WDOBComposite:
                       self.initial_estimate_slave)))
 
     law = staticmethod(wdob_law)
+    command = staticmethod(wdob_command)
+    observe = staticmethod(wdob_observe)
+    observer_input = staticmethod(wdob_observer_input)
     Params = WDOBParams
     settings = WDOBSettings
     style = {"ls": ":", "color": "C2", "label": "WDOB"}          #: line style in the figures (the paper's)
@@ -169,3 +190,6 @@ class WDOBComposite:
 
     def evaluate(self, state, meas, tm, ts):
         return wdob_law(self.params, state, meas, tm, ts)
+
+
+LAW_PARTS[WDOBParams] = WDOBComposite

@@ -99,6 +99,11 @@ def greater(a, b):
     return np.greater(a, b, dtype=object) if _traced(a, b) else np.greater(a, b)
 
 
+def equal(a, b):
+    """Elementwise ``a == b`` (see :func:`less`)."""
+    return np.equal(a, b, dtype=object) if _traced(a, b) else np.equal(a, b)
+
+
 def not_equal(a, b):
     """Elementwise ``a != b`` (see :func:`less`)."""
     return np.not_equal(a, b, dtype=object) if _traced(a, b) else np.not_equal(a, b)

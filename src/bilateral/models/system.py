@@ -25,6 +25,9 @@ class TeleoperationSystem:
     contact_sign : ``"paper"`` (eq. (1) as printed) or ``"applied"``; see
         :data:`bilateral.models.interaction.CONTACT_SIGNS`. Shared by plant and controllers.
     q_m0, qd_m0, q_s0, qd_s0 : initial joint positions (rad) and speeds (rad/s).
+    friction_master, friction_slave : joint friction of the plant
+        (:class:`~bilateral.models.actuators.JointFriction`; None: none, the paper).
+        It enters (1) as ``τ − τ_f``; no controller knows it.
     """
 
     master: Robot
@@ -40,6 +43,8 @@ class TeleoperationSystem:
     alpha: float = 1.0
     beta: float = 1.0
     contact_sign: str = "paper"
+    friction_master: object = None
+    friction_slave: object = None
     anchor_h: np.ndarray = field(init=False, repr=False)
     anchor_e: np.ndarray = field(init=False, repr=False)
 
@@ -83,6 +88,16 @@ class TeleoperationSystem:
         return np.unique(np.concatenate([p.breakpoints for p in (
             self.operator.exogenous_force, self.environment.exogenous_force,
             self.disturbance_master, self.disturbance_slave)]))
+
+
+def controller_view(system: TeleoperationSystem, master=None, slave=None, operator=None,
+                    environment=None) -> TeleoperationSystem:
+    """The system as a controller believes it to be: its own robot models and assumed contact impedances
+    (model mismatch), the plant's where not given. No friction: no controller models it."""
+    from dataclasses import replace
+    return replace(system, master=master or system.master, slave=slave or system.slave,
+                   operator=operator or system.operator, environment=environment or system.environment,
+                   friction_master=None, friction_slave=None)
 
 
 def joint_acceleration(terms, tau, d, f, sigma):

@@ -83,7 +83,8 @@ def build_plant(system: TeleoperationSystem, options: SimulationOptions, control
                  system.anchor_h, env.damping_Ns_m, env.stiffness_N_m, system.anchor_e, system.sigma, system.alpha,
                  system.beta, op.exogenous_force.arrays, env.exogenous_force.arrays,
                  system.disturbance_master.arrays, system.disturbance_slave.arrays, breaks,
-                 options.exogenous_force_rate == "analytic", ctl_m, ctl_s)
+                 options.exogenous_force_rate == "analytic", ctl_m, ctl_s, system.friction_master,
+                 system.friction_slave)
 
 
 class _NotTraceable(Exception):
@@ -110,7 +111,7 @@ def tableaus_of(options: SimulationOptions):
     return (INTEGRATORS["rk4"], tab) if tab.adaptive else (tab, INTEGRATORS["dopri5"])
 
 
-def loop_options(options: SimulationOptions) -> LoopOptions:
+def loop_options(options: SimulationOptions, discrete: bool = False) -> LoopOptions:
     adaptive = tableaus_of(options)[1]
     return LoopOptions(options.mode == "sampled", float(options.row_rate), options.row_count,
                        float(options.max_step_s), float(options.min_singular_value),
@@ -118,7 +119,7 @@ def loop_options(options: SimulationOptions) -> LoopOptions:
                        options.mode != "sampled" and adaptive.name == options.integrator,
                        float(options.rtol), float(options.atol), float(options.duration_s),
                        adaptive.stages, np.array(adaptive.dense, dtype=float), bool(adaptive.fsal),
-                       -1.0 / (adaptive.order + 1), float(options.max_steps))
+                       -1.0 / (adaptive.order + 1), float(options.max_steps), bool(discrete))
 
 
 def loop_is_adaptive(options: SimulationOptions) -> bool:
@@ -289,6 +290,16 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     layout = signal_layout(system, controller)
     width = sum(layout.values())
     rows = options.row_count
+    discrete = bool(getattr(controller, "discrete", False))
+    if discrete:
+        if options.mode != "sampled":
+            raise SimulationError(f"the {controller.name} controller with sensors, actuators or a network runs in "
+                                  'sampled mode only (simulation.mode = "sampled")')
+        if controller.rate_hz != options.rate_hz:
+            raise SimulationError(f"the controller runs at {controller.rate_hz:g} Hz but simulation.rate_hz is "
+                                  f"{options.rate_hz:g} Hz")
+        if external_inputs is None:
+            external_inputs = controller.external_inputs(rows)
     E = _external_inputs(external_inputs, rows, options)
     if notify is None:
         from bilateral.sim.kernels import notify_stderr as notify
@@ -301,7 +312,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                               "(simulation.output_rate_hz, or rate_hz in sampled mode)") from None
     info = np.zeros(8)
     y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
-    opt = loop_options(options)
+    opt = loop_options(options, discrete)
     status, reason, t_stop = "completed", None, None
     used = choice
     with np.errstate(all="ignore"):

@@ -39,6 +39,7 @@ import numpy as np
 
 from bilateral.control import law_for
 from bilateral.control.base import Measurement
+from bilateral.models.actuators import friction_torque
 from bilateral.models.interaction import contact_force
 from bilateral.models.numeric import all_finite, det_sign, max_abs
 from bilateral.models.ops import mv
@@ -79,6 +80,8 @@ class Plant(NamedTuple):
     force_rate: bool     #: feed the analytic ḟ^r (else zero)
     ctl_m: object = None  #: the controller's own master model where it differs from the plant's (model mismatch)
     ctl_s: object = None  #: likewise for the slave
+    friction_m: object = None  #: the master's joint friction (:class:`~bilateral.models.actuators.JointFriction`), or None
+    friction_s: object = None  #: likewise for the slave
 
 
 class LoopOptions(NamedTuple):
@@ -97,6 +100,7 @@ class LoopOptions(NamedTuple):
     fsal: bool          #: its last stage is the next step's first
     err_exponent: float  #: −1 / (order + 1), the step-size controller's exponent
     max_steps: float    #: bound on the adaptive steps tried (accepted or not) in a run
+    discrete: bool = False  #: sampled mode: the controller returns its next state (copied), not its derivative
 
 
 # the codes as the loop writes them into its float buffer (module constants: compiled as literals)
@@ -154,8 +158,12 @@ def disturbances(pl, t, tp):
 
 
 def plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s):
-    """[q̇_m, q̈_m, q̇_s, q̈_s] from eq. (1)."""
+    """[q̇_m, q̈_m, q̇_s, q̈_s] from eq. (1), with the joints' friction where the plant has it."""
     d_m, d_s = disturbances(pl, t, tp)
+    if pl.friction_m is not None:
+        tau_m = tau_m - friction_torque(pl.friction_m, meas.qd_m)
+    if pl.friction_s is not None:
+        tau_s = tau_s - friction_torque(pl.friction_s, meas.qd_s)
     qdd_m = joint_acceleration(tm, tau_m, d_m, meas.f_h, pl.sigma)
     qdd_s = joint_acceleration(ts, tau_s, d_s, meas.f_e, pl.sigma)
     return np.concatenate((meas.qd_m, qdd_m, meas.qd_s, qdd_s))
@@ -455,8 +463,12 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
             return
         t_next = (k + 1) / opt.rate
         if opt.sampled:
-            for i in range(N - n_plant):                    # forward Euler, once per tick
-                y[n_plant + i] += cdot[i] / opt.rate
+            if opt.discrete:                                # the controller's next state
+                for i in range(N - n_plant):
+                    y[n_plant + i] = cdot[i]
+            else:
+                for i in range(N - n_plant):                # forward Euler, once per tick
+                    y[n_plant + i] += cdot[i] / opt.rate
             integrate(ev, lp, pl, y_p, e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s, tmp_p)
         elif opt.adaptive:
             code = 0.0 if step_covers(work[0], work[1], t_next) else \

@@ -12,7 +12,7 @@ from bilateral.sim.integrators import INTEGRATORS as _REGISTRY  # noqa: E402
 
 #: names of the integrators (:mod:`bilateral.sim.integrators`)
 INTEGRATORS = tuple(_REGISTRY)
-FORCE_RATE_SOURCES = ("analytic", "zero")
+FORCE_RATE_SOURCES = ("analytic", "zero", "reconstructed")
 
 #: default bounds on the work one run may ask for (not the paper's; NOTES item 9): a scenario that asks
 #: for more is refused before it starts, with the key to raise to confirm it
@@ -51,7 +51,12 @@ class SimulationOptions:
     max_joint_speed_rad_s : a faster joint stops the run as a runaway.
     exogenous_force_rate : ``"analytic"`` feeds the exact ḟ^r into F_F of (26) (the
         paper's implicit assumption); ``"zero"`` feeds zero, as a real loop that
-        cannot measure it would (NOTES item 4).
+        cannot measure it would (NOTES item 4); ``"reconstructed"`` (sampled mode)
+        recovers f^r from the measured force by inverting (3) with the controller's
+        assumed B, K and differentiates it with a filtered derivative
+        (:mod:`bilateral.control.realistic`).
+    seed : seed of the run's random numbers (sensor noise, network jitter and
+        losses; :mod:`bilateral.models.noise`), a whole number in [0, 2**63).
     max_rows, max_steps : bounds on the rows (``duration_s × output_rate_hz``, or
         ``× rate_hz`` in sampled mode) and the integration steps a run may ask for
         (:data:`MAX_ROWS`, :data:`MAX_STEPS`); a larger run is refused before it
@@ -71,6 +76,7 @@ class SimulationOptions:
     atol: float = 1e-8
     max_rows: float = MAX_ROWS
     max_steps: float = MAX_STEPS
+    seed: int = 0
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -80,6 +86,11 @@ class SimulationOptions:
         if self.exogenous_force_rate not in FORCE_RATE_SOURCES:
             raise ValueError(f"exogenous_force_rate must be one of {FORCE_RATE_SOURCES} "
                              f"(got {self.exogenous_force_rate!r})")
+        if self.exogenous_force_rate == "reconstructed" and self.mode != "sampled":
+            raise ValueError('exogenous_force_rate = "reconstructed" needs mode = "sampled" (it filters the '
+                             "measured force tick by tick)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2 ** 63:
+            raise ValueError(f"seed must be a whole number in [0, 2**63) (got {self.seed!r})")
         for key in ("duration_s", "rate_hz", "max_step_s", "output_rate_hz", "min_singular_value",
                     "max_joint_speed_rad_s", "rtol", "atol", "max_rows", "max_steps"):
             v = getattr(self, key)

@@ -17,11 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_controller
+from bilateral.control.realistic import RealisticController
+from bilateral.models.actuators import Actuator, ActuatorSettings, JointFriction
 from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS, Contact
+from bilateral.models.network import Channel, ChannelSettings, Network, PLACEMENTS
+from bilateral.models.sensors import Sensors, SensorSettings
 from bilateral.models.robots import ROBOT_MODELS, smallest_singular_value
 from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
-from bilateral.models.system import TeleoperationSystem
+from bilateral.models.system import TeleoperationSystem, controller_view
 from bilateral.sim.integrators import INTEGRATORS
 from bilateral.sim.options import FORCE_RATE_SOURCES, MAX_ROWS, MAX_STEPS, MODES, SimulationOptions
 
@@ -58,19 +62,44 @@ class Scenario:
     phases: tuple
     data: dict
     source: str = "<dict>"
+    controller_system: TeleoperationSystem | None = None   #: the system as the controllers believe it (model mismatch)
+    realism: RealWorld | None = None                        #: sensors, actuators, network (None: the paper's ideal)
 
     def controller(self, name: str):
-        """Build controller ``name`` with this scenario's settings for it."""
+        """Build controller ``name`` with this scenario's settings for it, on the controllers' view of the
+        system, inside the scenario's sensors, actuators and network where it has them."""
         if name not in CONTROLLERS:
             raise ScenarioError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}")
+        view = self.controller_system or self.system
         try:
             with np.errstate(all="ignore"):
-                ctl = build_controller(name, self.system, **self.controller_options.get(name, {}))
+                ctl = build_controller(name, view, **self.controller_options.get(name, {}))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
             raise ScenarioError(f"controllers.{name}: {err} ({_DERIVED})") from None
         if not _finite_parameters(getattr(ctl, "params", None)):
             raise ScenarioError(f"controllers.{name}: its parameters are not finite ({_DERIVED})")
-        return ctl
+        if self.realism is None:
+            return ctl
+        rw = self.realism
+        try:
+            return RealisticController(ctl, rw.sensors_master, rw.sensors_slave, rw.actuator_master,
+                                       rw.actuator_slave, rw.network, self.options.exogenous_force_rate,
+                                       self.options.rate_hz, self.system.q_m0, self.system.q_s0,
+                                       (self.system.operator.anchor, self.system.environment.anchor),
+                                       seed=self.options.seed)
+        except ValueError as err:
+            raise ScenarioError(f"network: {err}") from None
+
+
+@dataclass(frozen=True)
+class RealWorld:
+    """The effects of a scenario's ``[master.sensors]``, ``[*.actuator]`` and ``[network]`` tables."""
+
+    sensors_master: Sensors
+    sensors_slave: Sensors
+    actuator_master: Actuator
+    actuator_slave: Actuator
+    network: Network
 
 
 #: where a controller's derived values come from (the tables are validated on their own before)
@@ -236,22 +265,99 @@ def _read_settings(settings_cls, t: _Table, sizes: dict) -> dict:
     return kw
 
 
-def _robot(t: _Table, side, base_dir):
-    model = t.string("model", "planar2link", tuple(ROBOT_MODELS))
-    cls = ROBOT_MODELS[model]
-    values = _read_settings(cls.settings, t, {})
+def _build_robot(cls, t: _Table, side, base_dir, values):
     try:
-        robot = cls.from_settings(side, base_dir, **values)
+        return cls.from_settings(side, base_dir, **values)
     except SettingError as err:
         raise ScenarioError(f"{t.key(err.key)}: {err}" if err.key else f"{t.path}: {err}") from None
     except (ImportError, ValueError) as err:
         raise ScenarioError(f"{t.path}: {err}") from None
+
+
+def _robot(t: _Table, side, base_dir):
+    """The plant's robot of a ``[master]``/``[slave]`` table, its initial state, and the controller's model of it."""
+    model = t.string("model", "planar2link", tuple(ROBOT_MODELS))
+    cls = ROBOT_MODELS[model]
+    values = _read_settings(cls.settings, t, {})
+    robot = _build_robot(cls, t, side, base_dir, values)
     q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n))
     qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n))
     why = _unusable_dynamics(robot, q0, qd0)
     if why:
         raise ScenarioError(f"{t.path}: {why} at the initial state (masses or lengths too large or too small?)")
-    return robot, q0, qd0
+    own = _controller_model(cls, t, side, base_dir, values, q0, qd0)
+    return robot, q0, qd0, own
+
+
+def _controller_model(cls, t: _Table, side, base_dir, values, q0, qd0):
+    """The robot of ``[<side>.controller_model]`` (None: none, the controller knows the plant's).
+
+    Its keys are the robot model's own keys, each replacing the plant's value,
+    and ``mass_scale``, a factor on every mass the model has (``masses_kg``).
+    """
+    if not t.has("controller_model"):
+        return None
+    ct = t.table("controller_model")
+    merged = dict(ct.d)                 # a key not given is the plant's value
+    for name, _, spec in declared(cls.settings):
+        merged.setdefault(spec.key or name, values[name])
+    merged.pop("mass_scale", None)
+    mt = _Table(merged, ct.path)
+    own = _read_settings(cls.settings, mt, {})
+    ct.used |= mt.used
+    scale = ct.number("mass_scale", 1.0, gt=0)
+    ct.finish()
+    if scale != 1.0:
+        if "masses_kg" not in own:
+            raise ScenarioError(f"{ct.key('mass_scale')}: the {t.d.get('model', 'planar2link')} model has no "
+                                "masses_kg to scale")
+        own["masses_kg"] = [scale * m for m in own["masses_kg"]]
+    robot = _build_robot(cls, ct, f"{side} (controller's model)", base_dir, own)
+    why = _unusable_dynamics(robot, q0, qd0)
+    if why:
+        raise ScenarioError(f"{ct.path}: {why} at the initial state")
+    return robot
+
+
+def _sensors(t: _Table, n: int, r: int) -> Sensors:
+    st = t.table("sensors")
+    kw = _read_settings(SensorSettings, st, {"n": n, "r": r})
+    st.finish()
+    try:
+        return Sensors(**kw)
+    except ValueError as err:
+        raise ScenarioError(f"{st.path}: {err}") from None
+
+
+def _actuator(t: _Table, n: int):
+    at = t.table("actuator")
+    kw = _read_settings(ActuatorSettings, at, {"n": n})
+    at.finish()
+    try:
+        friction = JointFriction.of(n, kw.pop("viscous_friction_Nms_rad"), kw.pop("coulomb_friction_Nm"),
+                                    kw.pop("coulomb_width_rad_s"))
+        return Actuator(**kw), friction
+    except ValueError as err:
+        raise ScenarioError(f"{at.path}: {err}") from None
+
+
+def _network(top: _Table) -> Network:
+    nt = top.table("network")
+    placement = nt.string("placement", "none", PLACEMENTS)
+    channels = {}
+    for direction in ("measurements", "commands"):
+        ct = nt.table(direction)
+        kw = _read_settings(ChannelSettings, ct, {})
+        ct.finish()
+        try:
+            channels[direction] = Channel(**kw)
+        except ValueError as err:
+            raise ScenarioError(f"{ct.path}: {err}") from None
+    nt.finish()
+    try:
+        return Network(placement, channels["measurements"], channels["commands"])
+    except ValueError as err:
+        raise ScenarioError(f"network: {err}") from None
 
 
 #: largest condition number of M(q_0) accepted (beyond it the joint accelerations are numerically meaningless)
@@ -316,7 +422,8 @@ def _parse(data: dict, source: str) -> Scenario:
         rtol=sim.number("rtol", 1e-6, gt=0),
         atol=sim.number("atol", 1e-8, gt=0),
         max_rows=sim.number("max_rows", MAX_ROWS, gt=0),
-        max_steps=sim.number("max_steps", MAX_STEPS, gt=0))
+        max_steps=sim.number("max_steps", MAX_STEPS, gt=0),
+        seed=_whole(sim, "seed", 0))
     sim.finish()
     try:
         options = SimulationOptions(**options_kw)
@@ -329,11 +436,12 @@ def _parse(data: dict, source: str) -> Scenario:
     sign = st.string("contact_sign", "paper", tuple(CONTACT_SIGNS))
     st.finish()
 
-    robots = {}
+    robots, own, effects = {}, {}, {}
     for side in ("master", "slave"):
         t = top.table(side, required=True)
-        robot, q0, qd0 = _robot(t, side, base_dir)
+        robot, q0, qd0, own[side] = _robot(t, side, base_dir)
         dist = _profile(t.tables("disturbance"), robot.n, t.key("disturbance"))
+        effects[side] = (_sensors(t, robot.n, robot.r),) + _actuator(t, robot.n)
         t.finish()
         robots[side] = (robot, q0, qd0, dist)
     (m, q_m0, qd_m0, d_m), (s, q_s0, qd_s0, d_s) = robots["master"], robots["slave"]
@@ -350,7 +458,9 @@ def _parse(data: dict, source: str) -> Scenario:
         contacts[side] = _contact(t, robot.r)
         t.finish()
 
+    network = _network(top)
     ct = top.table("controllers")
+    assumed = _assumed_contacts(ct, contacts)
     run = ct.raw("run", list(CONTROLLERS))
     if not isinstance(run, list) or not all(isinstance(x, str) for x in run) or not run:
         raise ScenarioError("controllers.run must be a non-empty list of controller names")
@@ -379,14 +489,50 @@ def _parse(data: dict, source: str) -> Scenario:
         phases = [Phase("whole run", 0.0, options.duration_s)]
     top.finish()
 
+    (sens_m, act_m, fric_m), (sens_s, act_s, fric_s) = effects["master"], effects["slave"]
     try:
         system = TeleoperationSystem(m, s, contacts["operator"], contacts["environment"], d_m, d_s,
                                      q_m0=q_m0, q_s0=q_s0, qd_m0=qd_m0, qd_s0=qd_s0,
-                                     alpha=alpha, beta=beta, contact_sign=sign)
+                                     alpha=alpha, beta=beta, contact_sign=sign,
+                                     friction_master=fric_m, friction_slave=fric_s)
     except ValueError as err:
         raise ScenarioError(str(err)) from None
+    view = None
+    if own["master"] or own["slave"] or assumed or fric_m or fric_s:
+        view = controller_view(system, own["master"], own["slave"], *(assumed or (None, None)))
+    realism = RealWorld(sens_m, sens_s, act_m, act_s, network)
+    ideal = (sens_m.is_ideal and sens_s.is_ideal and act_m.is_ideal and act_s.is_ideal
+             and network.placement == "none" and options.exogenous_force_rate != "reconstructed")
+    if not ideal and options.mode != "sampled":
+        what = next(k for k, off in (("master.sensors", sens_m.is_ideal), ("slave.sensors", sens_s.is_ideal),
+                                     ("master.actuator", act_m.is_ideal), ("slave.actuator", act_s.is_ideal),
+                                     ("network.placement", network.placement == "none")) if not off)
+        raise ScenarioError(f'{what} needs simulation.mode = "sampled" (sensors, actuators and a network act '
+                            "tick by tick)")
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
-                    _copy_data(data), source)
+                    _copy_data(data), source, view, None if ideal else realism)
+
+
+def _whole(t: _Table, key: str, default: int) -> int:
+    v = t.raw(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2 ** 63:
+        raise ScenarioError(f"{t.key(key)} must be a whole number in [0, 2**63) (got {_show(v)})")
+    return v
+
+
+def _assumed_contacts(ct: _Table, contacts: dict):
+    """The contacts of ``[controllers.model]``: the impedances of (3) the controllers assume (None: the true ones)."""
+    if not ct.has("model"):
+        return None
+    mt = ct.table("model")
+    out = []
+    for side in ("operator", "environment"):
+        true = contacts[side]
+        out.append(Contact(mt.number(f"{side}_damping_Ns_m", true.damping_Ns_m, gt=0),
+                           mt.number(f"{side}_stiffness_N_m", true.stiffness_N_m, gt=0),
+                           true.exogenous_force, true.anchor))
+    mt.finish()
+    return tuple(out)
 
 
 def _copy_data(x):

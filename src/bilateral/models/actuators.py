@@ -1,0 +1,120 @@
+"""Actuators of one robot: torque limits, a first-order lag, and the joint friction of the plant.
+
+Per tick of period T the actuator receives a torque command τ_c and applies
+
+    τ_a,k = a τ_a,k−1 + (1 − a) sat(τ_c,k),   a = exp(−T / T_lag)   (a = 0 without lag)
+
+held over the tick (zero-order hold), with ``sat`` clipping each joint to
+``±torque_limit_Nm`` (0: unlimited). The lag is the exact discretisation of
+``T_lag τ̇_a + τ_a = sat(τ_c)`` for a command held over the tick, evaluated at
+the ticks. The applied torque is what moves the plant and what the disturbance
+observers are fed.
+
+The plant's joints also have friction, unknown to every controller (their
+observers see it as part of the disturbance)::
+
+    τ_f = b q̇ + c tanh(q̇ / w)
+
+viscous b (N·m·s/rad) plus a smooth Coulomb term of level c (N·m) whose sign
+change is spread over ``w = coulomb_width_rad_s`` (tanh reaches 76 % of c at
+|q̇| = w). It enters eq. (1) as ``M q̈ + C q̇ + G + d + τ_f + σ Jᵀ f = τ``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from bilateral.models.ops import clip
+from bilateral.models.settings import setting
+
+#: default width of the smooth Coulomb friction, rad/s
+COULOMB_WIDTH_RAD_S = 0.01
+
+
+@dataclass(frozen=True)
+class ActuatorSettings:
+    """Keys of ``[master.actuator]`` / ``[slave.actuator]`` (every default: the paper's ideal actuator)."""
+
+    torque_limit_Nm: object = setting(0.0, size="n", ge=0, unit="N·m", doc="|τ| limit per joint (0: unlimited)")
+    lag_time_constant_s: float = setting(0.0, ge=0, unit="s", doc="first-order actuator lag T_lag (0: none)")
+    viscous_friction_Nms_rad: object = setting(0.0, size="n", ge=0, unit="N·m·s/rad",
+                                               doc="plant joint viscous friction b (unknown to the controllers)")
+    coulomb_friction_Nm: object = setting(0.0, size="n", ge=0, unit="N·m",
+                                          doc="plant joint Coulomb friction level c (smooth, tanh)")
+    coulomb_width_rad_s: float = setting(COULOMB_WIDTH_RAD_S, gt=0, unit="rad/s",
+                                         doc="speed w over which the Coulomb friction changes sign")
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Torque limits and lag of one robot's actuators (see the module docstring)."""
+
+    torque_limit_Nm: np.ndarray
+    lag_time_constant_s: float = 0.0
+
+    def __post_init__(self):
+        lim = np.array(self.torque_limit_Nm, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(lim) & (lim >= 0)):
+            raise ValueError("torque_limit_Nm must be >= 0 and finite (0: unlimited)")
+        object.__setattr__(self, "torque_limit_Nm", lim)
+        if not (math.isfinite(self.lag_time_constant_s) and self.lag_time_constant_s >= 0):
+            raise ValueError(f"lag_time_constant_s must be >= 0 (got {self.lag_time_constant_s})")
+
+    @classmethod
+    def ideal(cls, n: int) -> Actuator:
+        return cls(np.zeros(n))
+
+    @property
+    def is_ideal(self) -> bool:
+        return not np.any(self.torque_limit_Nm) and self.lag_time_constant_s == 0
+
+    def limited(self, n: int) -> tuple:
+        """Per joint: is its torque limited (a structural flag)."""
+        return tuple(bool(x > 0) for x in np.broadcast_to(self.torque_limit_Nm, (n,)))
+
+    def lag_factor(self, period_s: float) -> float:
+        """``a = exp(−T / T_lag)`` (0 without lag)."""
+        return math.exp(-period_s / self.lag_time_constant_s) if self.lag_time_constant_s > 0 else 0.0
+
+
+def saturate(tau, limit, limited):
+    """``τ`` clipped to ``±limit`` on the joints marked in ``limited`` (a tuple of flags)."""
+    if not any(limited):
+        return tau
+    return np.array([clip(tau[i], -limit[i], limit[i]) if limited[i] else tau[i] for i in range(len(limited))],
+                    dtype=tau.dtype)
+
+
+def lag_step(tau_prev, tau_in, a):
+    """One tick of the actuator lag: ``τ_a,k = a τ_a,k−1 + (1 − a) τ_in``."""
+    return a * tau_prev + (1.0 - a) * tau_in
+
+
+class JointFriction(NamedTuple):
+    """Viscous and smooth Coulomb friction of a robot's joints (plant only): ``τ_f = b q̇ + c tanh(q̇ / w)``."""
+
+    viscous: np.ndarray   #: b per joint, N·m·s/rad
+    coulomb: np.ndarray   #: c per joint, N·m
+    width: float          #: w, rad/s
+
+    @classmethod
+    def of(cls, n: int, viscous=0.0, coulomb=0.0, width=COULOMB_WIDTH_RAD_S):
+        """Friction of n joints, or None when there is none (the paper's plant)."""
+        b = np.broadcast_to(np.asarray(viscous, dtype=float), (n,)).copy()
+        c = np.broadcast_to(np.asarray(coulomb, dtype=float), (n,)).copy()
+        if not (np.all(np.isfinite(b) & (b >= 0)) and np.all(np.isfinite(c) & (c >= 0))):
+            raise ValueError("friction coefficients must be >= 0 and finite")
+        if not (math.isfinite(width) and width > 0):
+            raise ValueError(f"coulomb_width_rad_s must be > 0 (got {width})")
+        if not (np.any(b) or np.any(c)):
+            return None
+        return cls(b, c, float(width))
+
+
+def friction_torque(fr: JointFriction, qd):
+    """Joint friction torque ``τ_f = b q̇ + c tanh(q̇ / w)``."""
+    return fr.viscous * qd + fr.coulomb * np.tanh(qd / fr.width)

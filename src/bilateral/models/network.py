@@ -17,9 +17,9 @@ sent at tick j (period T):
 The receiver uses the newest packet that has arrived (a packet older than one
 already used is ignored). At a tick when no new packet arrived it holds the
 last one (``on_loss = "hold"``) or reads zeros (``"zero"``). Before the first
-packet arrives, a controller reads the remote robot's initial state and a
-remote actuator holds the gravity torque of the controller's model at the
-initial pose (a site at rest, waiting).
+packet arrives nothing is new either: under ``"hold"`` a controller reads the
+remote robot's initial state and a remote actuator holds the gravity torque of
+the controller's model at the initial pose (a site at rest, waiting).
 
 What reaches the loop is a *schedule*: per tick, the age (in ticks) of the
 packet that is new at that tick, or −1 when none is. It depends only on the
@@ -160,8 +160,8 @@ def receive_ages(arrive: np.ndarray) -> np.ndarray:
 
     A packet is new when it is the newest arrived by tick k and was not already
     used (a packet older than one used is ignored). At a tick with −1 the
-    receiver applies its ``on_loss`` policy (hold its last packet, or zeros);
-    before the first arrival it holds the initial values.
+    receiver applies its ``on_loss`` policy (hold its last packet, or zeros),
+    also before the first arrival (held: the initial values).
     """
     ticks = arrive.shape[0]
     newest = np.full(ticks, -1, dtype=np.int64)

@@ -263,3 +263,21 @@ def test_bad_realism_keys_are_one_line_errors(override, message):
     with pytest.raises(ScenarioError) as err:
         load_scenario("paper", override)
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_energy_metrics_close_the_robot_energy_balance():
+    """ΔE_robot = W_actuator − ∫ q̇ᵀ d dt − W_port for the master of the paper's arms (sampled mode, no friction)."""
+    from bilateral.studies.metrics import energy_increments, run_metrics
+    sc = load_scenario("paper", {"simulation.mode": "sampled"})
+    res = simulate(sc.system, sc.controller("proposed"), sc.options, scenario=sc.data)
+    inc = energy_increments(res)
+    robot, q, qd, d = sc.system.master, res["q_m"], res["qd_m"], res["d_m"]
+    dist = 0.5 * np.einsum("ij,ij->i", d[:-1] + d[1:], np.diff(q, axis=0))
+    for k in (1000, 3000, 6000):
+        stored = (robot.kinetic_energy(q[k], qd[k]) + robot.potential_energy(q[k])
+                  - robot.kinetic_energy(q[0], qd[0]) - robot.potential_energy(q[0]))
+        balance = inc["actuator_m"][:k].sum() - dist[:k].sum() - inc["operator_port"][:k].sum()
+        assert abs(stored - balance) < 1e-3 * max(1.0, abs(stored))
+    m = run_metrics(res, sc.phases)
+    total = sum(v["energy_net"] for v in m.values())
+    assert total == pytest.approx(inc["net"].sum(), rel=1e-9)

@@ -54,6 +54,8 @@ def _parser():
     run.add_argument("--controller", action="append", choices=list(CONTROLLERS),
                      help="controller to run (repeatable; default: the scenario's controllers.run)")
     run.add_argument("--out", help="output directory (default: results/<scenario name>)")
+    run.add_argument("--claims", action="store_true",
+                     help="also judge the paper's claims on this scenario (e.g. paper-realistic), as reproduce does")
     common(run)
 
     sw = sub.add_parser("sweep", help="run many variants of a scenario (grid and/or Monte Carlo), resumable")
@@ -187,8 +189,9 @@ def main(argv=None) -> int:
             scenario = load_scenario(args.scenario, _overrides(args))
             out = args.out or str(Path("results") / scenario.name)
             _check_writable(out)
-            study = run_study(scenario, args.controller, out, figures=not args.no_figures, engine=args.engine)
-            code = _report(study, out, False)
+            study = run_study(scenario, args.controller, out, figures=not args.no_figures, claims=args.claims,
+                              engine=args.engine)
+            code = _report(study, out, args.claims)
         print(f"total wall time {time.perf_counter() - t0:.1f} s")
         return code
     except (ScenarioError, EngineError, SimulationError) as err:

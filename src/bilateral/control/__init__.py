@@ -72,4 +72,5 @@ def build_controller(name: str, system, *, null_space_kp=NULL_SPACE_KP, null_spa
 
 
 __all__ = ["CONTROLLERS", "LAWS", "law_for", "build_controller", "BilateralModel", "Controller", "FeedbackGains",
-           "Measurement", "NullSpacePosture", "ProposedNDOB", "RealisticController", "BaselineNFL", "MDOBComposite", "WDOBComposite"]
+           "Measurement", "NullSpacePosture", "ProposedNDOB", "RealisticController", "BaselineNFL", "MDOBComposite",
+           "WDOBComposite"]

@@ -182,6 +182,7 @@ def ndob_deviation(scenario, result, phase, window_s=THEOREM_WINDOW_S):
     ``max |e_d(t₀)|``.
     """
     ctl = scenario.controller("proposed")
+    ctl = getattr(ctl, "inner", ctl)        # inside sensors, actuators, a network: the law's own gains
     t = result.t
     i0 = int(np.searchsorted(t, phase.start_s + 1e-12))   # first row after the switch
     sel = (t >= t[i0]) & (t <= t[i0] + window_s + 1e-12)
@@ -203,7 +204,7 @@ def closed_loop_deviation(scenario, result, phase, controller="proposed"):
     deviations ``(e_P in m, e_F in N)`` over the phase.
     """
     ctl, sys = scenario.controller(controller), scenario.system
-    g = ctl.gains
+    g = getattr(ctl, "inner", ctl).gains
     t = result.t
     sel = phase_window(t, phase.start_s, phase.end_s)
     i0 = int(np.argmax(sel))

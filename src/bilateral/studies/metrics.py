@@ -6,7 +6,19 @@ For each phase ``(start, end]`` (the first phase of a run includes t = 0):
 - ``e_P_tail_rms``, ``e_P_tail_max``: the same over its last ``tail_s`` seconds;
 - ``e_P_end``: ‖e_P‖ at the phase end; likewise ``e_F_*`` (N);
 - ``tau_m_peak``, ``tau_s_peak``: peak |τ| over joints and the phase (N·m);
-- where the controller has an NDOB: ``d_err_m_*``, ``d_err_s_*`` for ‖d̂ − d‖ (N·m).
+- where the controller has an NDOB: ``d_err_m_*``, ``d_err_s_*`` for ‖d̂ − d‖ (N·m);
+- energy over the phase (J), the first ingredient of a passivity analysis:
+  ``energy_actuator_m``, ``energy_actuator_s``, the work of each site's
+  actuators ``∫ τᵀ q̇ dt`` (the energy its controller injected); ``energy_net``,
+  their sum, the net energy the teleoperator generated; ``energy_operator_port``,
+  ``energy_environment_port``, the energy each robot delivered through its
+  contact, ``∫ σ ẋᵀ f dt`` (σ the contact sign of eq. (1)). The robots' own
+  energy balance is ``ΔE_robot = W_actuator − ∫ q̇ᵀ d dt − W_port`` (minus
+  friction losses). In sampled mode a torque is held over each tick, so the
+  actuator work is exact on the rows: ``Σ τ_kᵀ (q_{k+1} − q_k)``; otherwise
+  both integrals are trapezoids on the rows;
+- with actuator limits (:mod:`bilateral.control.realistic`): ``saturated_m_s``,
+  ``saturated_s_s``, per joint the time its command exceeded the limit (s).
 
 A phase the run did not reach (it stopped earlier) has ``None`` values and
 ``covered_s`` tells how much of it was simulated.
@@ -47,9 +59,32 @@ def _row_max_abs(x):
     return m
 
 
+def energy_increments(result) -> dict:
+    """Per row interval k → k+1, the actuator work of each robot and the energy through each contact port (J).
+
+    See the module docstring; ``energy_*`` metrics are sums of these over a phase.
+    """
+    from bilateral.models.interaction import CONTACT_SIGNS
+    sign = CONTACT_SIGNS[((result.scenario or {}).get("system") or {}).get("contact_sign", "paper")]
+    held = result.metadata.get("mode") == "sampled"
+    out = {}
+    for side, port, f in (("m", "operator_port", "f_h"), ("s", "environment_port", "f_e")):
+        q, tau = result[f"q_{side}"], result[f"tau_{side}"]
+        dq = np.diff(q, axis=0)
+        if held:
+            out[f"actuator_{side}"] = np.einsum("ij,ij->i", tau[:-1], dq)
+        else:
+            out[f"actuator_{side}"] = 0.5 * np.einsum("ij,ij->i", tau[:-1] + tau[1:], dq)
+        x, fc = result[f"x_{side}"], result[f]
+        out[port] = sign * 0.5 * np.einsum("ij,ij->i", fc[:-1] + fc[1:], np.diff(x, axis=0))
+    out["net"] = out["actuator_m"] + out["actuator_s"]
+    return out
+
+
 def _norms(result) -> dict:
     """Row norms and peak torques of a run, computed once for all its phases."""
     out = {"e_P": _row_norms(result["e_P"]), "e_F": _row_norms(result["e_F"])}
+    out["energy"] = energy_increments(result) if len(result.t) > 1 else {}
     for side in ("m", "s"):
         out[f"tau_{side}"] = _row_max_abs(result[f"tau_{side}"])
         if f"d_hat_{side}" in result.signals:
@@ -73,6 +108,18 @@ def phase_metrics(result, start_s, end_s, tail_s=TAIL_S, norms=None) -> dict:
     for side in ("m", "s"):
         if f"d_err_{side}" in norms:
             out.update(_stats(f"d_err_{side}", norms[f"d_err_{side}"][rows], tail))
+    # energy over the row intervals inside the phase (interval k → k+1 with both rows in the phase, or
+    # the interval that leads into the phase's first row when the phase does not start at 0)
+    a = max(rows.start - 1, 0) if rows.stop > rows.start and start_s > 0 else rows.start
+    b = max(rows.stop - 1, a)
+    for key, inc in norms["energy"].items():
+        out[f"energy_{key}"] = float(inc[a:b].sum()) if b > a else None
+    for side in ("m", "s"):
+        name = f"saturated_{side}"
+        if name in result.signals:
+            flags = result[name][rows]
+            period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+            out[f"{name}_s"] = [float(v) for v in flags.sum(axis=0) * period]
     return out
 
 

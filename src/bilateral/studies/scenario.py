@@ -20,9 +20,9 @@ from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_c
 from bilateral.control.realistic import RealisticController
 from bilateral.models.actuators import Actuator, ActuatorSettings, JointFriction
 from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS, Contact
-from bilateral.models.network import Channel, ChannelSettings, Network, PLACEMENTS
-from bilateral.models.sensors import Sensors, SensorSettings
+from bilateral.models.network import PLACEMENTS, Channel, ChannelSettings, Network
 from bilateral.models.robots import ROBOT_MODELS, smallest_singular_value
+from bilateral.models.sensors import Sensors, SensorSettings
 from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem, controller_view

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from bilateral.control.realistic import RealisticController
-from bilateral.models.actuators import Actuator, JointFriction, friction_torque, lag_step, saturate
+from bilateral.models.actuators import Actuator, JointFriction, friction_torque, saturate
 from bilateral.models.network import Channel, Network, arrival_ticks, receive_ages
 from bilateral.models.noise import standard_normal, uniform
-from bilateral.models.sensors import Sensors, filter_factor, quantise, velocity_step
+from bilateral.models.sensors import Sensors, filter_factor, lowpass_step, quantise, velocity_step
 from bilateral.models.system import joint_acceleration
 from bilateral.sim.engine import simulate
 from bilateral.studies.scenario import ScenarioError, load_scenario
@@ -89,7 +89,7 @@ def test_saturation_lag_and_coulomb_sign():
     a = math.exp(-1e-3 / 0.005)
     y = 0.0
     for k in range(1, 50):
-        y = lag_step(y, 1.0, a)
+        y = lowpass_step(y, 1.0, a)
         assert y == pytest.approx(1 - a ** k)
     fr = JointFriction.of(2, 0.0, [0.3, 0.5], 0.01)
     for qd in (np.array([0.2, -0.4]), np.array([-1e-3, 2e-3])):

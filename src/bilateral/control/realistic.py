@@ -35,16 +35,17 @@ effect ideal it reproduces the inner controller's sampled run.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 
 from bilateral.control.base import LAW_PARTS, Measurement
-from bilateral.models.actuators import Actuator, lag_step, saturate
-from bilateral.models.interaction import contact_force
+from bilateral.models.actuators import Actuator, saturate
+from bilateral.models.interaction import intended_force
 from bilateral.models.network import MAX_HISTORY_TICKS, Network, arrival_ticks, oldest_age, receive_ages
 from bilateral.models.noise import STREAMS, standard_normal
-from bilateral.models.ops import absolute, equal, greater, less, mv, select
+from bilateral.models.ops import absolute, equal, greater, is_traced, less, mv, select
 from bilateral.models.robots.base import model_terms
 from bilateral.models.sensors import Sensors, filter_factor, lowpass_step, quantise, velocity_step
 
@@ -137,7 +138,7 @@ def pick(candidates, age, fallback):
     On numbers this is indexing; on traced values a chain of selects over the
     candidates (the age is an input of the kernels).
     """
-    if not hasattr(age, "if_else"):
+    if not is_traced(age):
         a = int(age)
         return fallback if a < 0 else candidates[a]
     out = fallback
@@ -180,11 +181,12 @@ def realistic_law(p: RealisticParams, state, meas, tm, ts):
     controller used.
     """
     inner_cls = LAW_PARTS[type(p.inner)]
-    part = _split(state, state_layout(p))
+    layout = state_layout(p)
+    part = _split(state, layout)
     ext = _split(meas.ext, input_layout(p))
     r = p.r
     nxt = {}
-    reads, packets_now = {}, {}
+    reads, history = {}, {}
     for tag, site, q, qd, f, noise in (("m", p.site_m, meas.q_m, meas.qd_m, meas.f_h, ext["noise_h"]),
                                        ("s", p.site_s, meas.q_s, meas.qd_s, meas.f_e, ext["noise_e"])):
         w = noise if site.noisy else None
@@ -196,15 +198,14 @@ def realistic_law(p: RealisticParams, state, meas, tm, ts):
         if site.remote:
             age = ext[f"age_{tag}"][0]
             if site.delay:                                  # the remote site's own measurement delay
-                age = select(less(age, 0.0), -1.0, age + site.delay) if hasattr(age, "if_else") else \
-                    (age if age < 0 else age + site.delay)
+                age = select(less(age, 0.0), -1.0, age + site.delay)
             read = pick(rows, age, part[f"held_{tag}"] if site.hold_measurements else np.zeros(width))
-            fresh = equal(age, 0.0) if hasattr(age, "if_else") else float(age) == 0.0
+            fresh = equal(age, 0.0)
         else:
             read = rows[site.delay]
             fresh = site.delay == 0
         reads[tag] = (read, fresh)
-        packets_now[tag] = (now, rows)
+        history[tag] = rows
 
     (rm, fresh_m), (rs, fresh_s) = reads["m"], reads["s"]
     n_m, n_s = p.site_m.n, p.site_s.n
@@ -218,9 +219,9 @@ def realistic_law(p: RealisticParams, state, meas, tm, ts):
         dfr_h, dfr_e = meas.dfr_h, meas.dfr_e
     elif p.force_channel == "zero":
         dfr_h, dfr_e = np.zeros(r), np.zeros(r)
-    else:   # invert (3) with the assumed impedances: f^r = f + B ẋ + K (x − x⁰)
-        fr_h = -contact_force(-f_h, cm.x, mv(cm.J, v_m), model.b_h, model.k_h, p.anchor_h)
-        fr_e = -contact_force(-f_e, cs.x, mv(cs.J, v_s), model.b_e, model.k_e, p.anchor_e)
+    else:   # (3) inverted with the assumed impedances
+        fr_h = intended_force(f_h, cm.x, mv(cm.J, v_m), model.b_h, model.k_h, p.anchor_h)
+        fr_e = intended_force(f_e, cs.x, mv(cs.J, v_s), model.b_e, model.k_e, p.anchor_e)
         dfr_h = velocity_step(part["fr_h"], part["dfr_h"], fr_h, p.rate, p.a_fr_h)
         dfr_e = velocity_step(part["fr_e"], part["dfr_e"], fr_e, p.rate, p.a_fr_e)
         nxt.update(fr_h=fr_h, dfr_h=dfr_h, fr_e=fr_e, dfr_e=dfr_e)
@@ -241,39 +242,30 @@ def realistic_law(p: RealisticParams, state, meas, tm, ts):
         else:
             recv = tau_c
         sat = saturate(recv, site.limit, site.limited)
-        tau_a = lag_step(part[f"lag_{tag}"], sat, site.a_lag) if site.lagged else sat
+        tau_a = lowpass_step(part[f"lag_{tag}"], sat, site.a_lag) if site.lagged else sat
         if site.lagged:
             nxt[f"lag_{tag}"] = tau_a
         applied[tag] = tau_a
-        flags[tag] = (select(greater(absolute(recv), site.limit), np.ones(site.n), np.zeros(site.n))
-                      if any(site.limited) else np.zeros(site.n))
-        site_now, rows = packets_now[tag]
-        packet = np.concatenate((site_now[:2 * site.n + r], tau_a))
-        if site.history:
-            nxt[f"hist_{tag}"] = np.concatenate([packet] + rows[1:site.history])
+        over = select(greater(absolute(recv), site.limit), np.ones(site.n), np.zeros(site.n))
+        flags[tag] = np.array([over[i] if site.limited[i] else 0.0 for i in range(site.n)], dtype=over.dtype)
+        rows = history[tag]
+        if site.history:     # this tick's packet, now with its applied torque, then the older ones
+            nxt[f"hist_{tag}"] = np.concatenate([rows[0][:2 * site.n + r], tau_a] + rows[1:site.history])
         if site.remote:
             read, fresh = reads[tag]
-            nxt[f"held_{tag}"] = np.concatenate((read[:2 * site.n + r], _fresh_torque(fresh, tau_a, read[2 * site.n + r:])))
+            nxt[f"held_{tag}"] = np.concatenate((read[:2 * site.n + r], select(fresh, tau_a, read[2 * site.n + r:])))
 
     if p.observer_sees_command:
         u = u_cmd
     else:
-        tau_obs_m = _fresh_torque(fresh_m, applied["m"], tau_old_m)
-        tau_obs_s = _fresh_torque(fresh_s, applied["s"], tau_old_s)
+        tau_obs_m = select(fresh_m, applied["m"], tau_old_m)     # the applied torque of the packet read
+        tau_obs_s = select(fresh_s, applied["s"], tau_old_s)
         u = inner_cls.observer_input(p.inner, cmeas, cm, cs, tau_obs_m, tau_obs_s)
     nxt["inner"] = inner_state + inner_cls.observe(p.inner, inner_state, cmeas, cm, cs, u, sig) / p.rate
 
-    layout = state_layout(p)
-    next_state = np.concatenate([nxt[name] if size else np.zeros(0) for name, size in layout]) if layout else state
+    next_state = np.concatenate([np.zeros(0)] + [nxt[name] for name, size in layout if size])
     signals = np.concatenate((sig, tau_c_m, tau_c_s, flags["m"], flags["s"], f_h, f_e, v_m, v_s))
     return applied["m"], applied["s"], next_state, signals
-
-
-def _fresh_torque(fresh, now, old):
-    """The applied torque of the packet read: this tick's where the packet is this tick's, else the packet's own."""
-    if isinstance(fresh, (bool, np.bool_)):
-        return now if fresh else old
-    return select(fresh, now, old)
 
 
 @dataclass(frozen=True)
@@ -347,12 +339,11 @@ class RealisticController:
         act = self.actuator_master if tag == "m" else self.actuator_slave
         n, r, T = robot.n, robot.r, 1.0 / self.rate_hz
         remote = self.network.remote == ("master" if tag == "m" else "slave")
-        step = sens.quantum(n)
-        quantised = tuple(bool(s > 0) for s in step)
+        step, quantised = sens.encoder(n)
         meas_ch, cmd_ch = self.network.measurements, self.network.commands
         history = sens.delay_ticks + (oldest_age(meas_ch, self.rate_hz) if remote else 0)
         limit = np.broadcast_to(act.torque_limit_Nm, (n,)).astype(float)
-        return SiteParams(n, np.where(step > 0, step, 1.0), quantised, sens.velocity,
+        return SiteParams(n, step, quantised, sens.velocity,
                           filter_factor(sens.velocity_cutoff_rad_s, T), sens.noisy,
                           np.broadcast_to(sens.force_noise_N, (r,)).astype(float),
                           np.broadcast_to(sens.force_bias_N, (r,)).astype(float),
@@ -364,11 +355,10 @@ class RealisticController:
     def _anchor(self, robot, q0, anchor, sens):
         if anchor != "initial":
             return np.zeros(robot.r)
-        step = sens.quantum(robot.n)
-        qt = quantise(np.asarray(q0, float), np.where(step > 0, step, 1.0), tuple(bool(s > 0) for s in step))
+        qt = quantise(np.asarray(q0, float), *sens.encoder(robot.n))
         return np.asarray(robot.h(qt), dtype=float)
 
-    @property
+    @cached_property
     def params(self) -> RealisticParams:
         sm, ss = self.site_params("m"), self.site_params("s")
         ideal_torque = not (any(sm.limited) or any(ss.limited) or sm.lagged or ss.lagged or sm.remote or ss.remote
@@ -411,8 +401,8 @@ class RealisticController:
                            f"hist_{tag}": np.tile(packet, site.history), f"held_{tag}": packet,
                            f"cmd_{tag}": np.tile(gravity[tag], site.command_history),
                            f"heldcmd_{tag}": gravity[tag]})
-        values["fr_h"] = f_h + model.b_h * (cm.J @ cmeas.qd_m) + model.k_h * (cm.x - p.anchor_h)
-        values["fr_e"] = f_e + model.b_e * (cs.J @ cmeas.qd_s) + model.k_e * (cs.x - p.anchor_e)
+        values["fr_h"] = intended_force(f_h, cm.x, cm.J @ cmeas.qd_m, model.b_h, model.k_h, p.anchor_h)
+        values["fr_e"] = intended_force(f_e, cs.x, cs.J @ cmeas.qd_s, model.b_e, model.k_e, p.anchor_e)
         values["dfr_h"], values["dfr_e"] = np.zeros(r), np.zeros(r)
         return np.concatenate([values[name][:size] if size else np.zeros(0) for name, size in state_layout(p)])
 

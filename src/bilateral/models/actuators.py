@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bilateral.models.ops import clip
+from bilateral.models.sensors import filter_factor
 from bilateral.models.settings import setting
 
 #: default width of the smooth Coulomb friction, rad/s
@@ -77,8 +78,9 @@ class Actuator:
         return tuple(bool(x > 0) for x in np.broadcast_to(self.torque_limit_Nm, (n,)))
 
     def lag_factor(self, period_s: float) -> float:
-        """``a = exp(−T / T_lag)`` (0 without lag)."""
-        return math.exp(-period_s / self.lag_time_constant_s) if self.lag_time_constant_s > 0 else 0.0
+        """``a = exp(−T / T_lag)`` (0 without lag): the lag is the first-order low-pass of cutoff 1 / T_lag,
+        one tick of which is :func:`~bilateral.models.sensors.lowpass_step`."""
+        return filter_factor(1.0 / self.lag_time_constant_s, period_s) if self.lag_time_constant_s > 0 else 0.0
 
 
 def saturate(tau, limit, limited):
@@ -87,11 +89,6 @@ def saturate(tau, limit, limited):
         return tau
     return np.array([clip(tau[i], -limit[i], limit[i]) if limited[i] else tau[i] for i in range(len(limited))],
                     dtype=tau.dtype)
-
-
-def lag_step(tau_prev, tau_in, a):
-    """One tick of the actuator lag: ``τ_a,k = a τ_a,k−1 + (1 − a) τ_in``."""
-    return a * tau_prev + (1.0 - a) * tau_in
 
 
 class JointFriction(NamedTuple):

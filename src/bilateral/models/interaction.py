@@ -60,3 +60,8 @@ class Contact:
 def contact_force(fr, x, xd, b, k, anchor):
     """Contact force of eq. (3): ``f = f^r − (b ẋ + k (x − anchor))``."""
     return fr - (b * xd + k * (x - anchor))
+
+
+def intended_force(f, x, xd, b, k, anchor):
+    """The exogenous force recovered from a contact force, eq. (3) inverted: ``f^r = f + b ẋ + k (x − anchor)``."""
+    return f + (b * xd + k * (x - anchor))

@@ -104,10 +104,12 @@ class Sensors:
     def noisy(self) -> bool:
         return bool(np.any(self.force_noise_N))
 
-    def quantum(self, n: int) -> np.ndarray:
-        """Δ = 2π / counts per joint (0 where the encoder is exact)."""
+    def encoder(self, n: int) -> tuple:
+        """What :func:`quantise` takes for n joints: Δ = 2π / counts per joint (1 where the encoder is exact)
+        and, per joint, whether it is quantised."""
         c = np.broadcast_to(self.encoder_counts, (n,))
-        return np.where(c > 0, 2 * math.pi / np.where(c > 0, c, 1.0), 0.0)
+        quantised = tuple(bool(x > 0) for x in c)
+        return np.where(c > 0, 2 * math.pi / np.where(c > 0, c, 1.0), 1.0), quantised
 
 
 def quantise(q, step, quantised):

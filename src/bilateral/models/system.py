@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -94,7 +94,6 @@ def controller_view(system: TeleoperationSystem, master=None, slave=None, operat
                     environment=None) -> TeleoperationSystem:
     """The system as a controller believes it to be: its own robot models and assumed contact impedances
     (model mismatch), the plant's where not given. No friction: no controller models it."""
-    from dataclasses import replace
     return replace(system, master=master or system.master, slave=slave or system.slave,
                    operator=operator or system.operator, environment=environment or system.environment,
                    friction_master=None, friction_slave=None)

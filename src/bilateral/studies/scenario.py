@@ -319,40 +319,32 @@ def _controller_model(cls, t: _Table, side, base_dir, values, q0, qd0):
     return robot
 
 
-def _sensors(t: _Table, n: int, r: int) -> Sensors:
-    st = t.table("sensors")
-    kw = _read_settings(SensorSettings, st, {"n": n, "r": r})
-    st.finish()
+def _built(t: _Table, settings_cls, sizes: dict, build):
+    """``build(**settings)`` of a table declared by ``settings_cls``; its ValueError names the table."""
+    kw = _read_settings(settings_cls, t, sizes)
+    t.finish()
     try:
-        return Sensors(**kw)
+        return build(**kw)
     except ValueError as err:
-        raise ScenarioError(f"{st.path}: {err}") from None
+        raise ScenarioError(f"{t.path}: {err}") from None
+
+
+def _sensors(t: _Table, n: int, r: int) -> Sensors:
+    return _built(t.table("sensors"), SensorSettings, {"n": n, "r": r}, Sensors)
 
 
 def _actuator(t: _Table, n: int):
-    at = t.table("actuator")
-    kw = _read_settings(ActuatorSettings, at, {"n": n})
-    at.finish()
-    try:
-        friction = JointFriction.of(n, kw.pop("viscous_friction_Nms_rad"), kw.pop("coulomb_friction_Nm"),
-                                    kw.pop("coulomb_width_rad_s"))
-        return Actuator(**kw), friction
-    except ValueError as err:
-        raise ScenarioError(f"{at.path}: {err}") from None
+    """The actuators of ``[<side>.actuator]`` and the plant's joint friction declared there."""
+    def build(viscous_friction_Nms_rad, coulomb_friction_Nm, coulomb_width_rad_s, **kw):
+        return Actuator(**kw), JointFriction.of(n, viscous_friction_Nms_rad, coulomb_friction_Nm, coulomb_width_rad_s)
+    return _built(t.table("actuator"), ActuatorSettings, {"n": n}, build)
 
 
 def _network(top: _Table) -> Network:
     nt = top.table("network")
     placement = nt.string("placement", "none", PLACEMENTS)
-    channels = {}
-    for direction in ("measurements", "commands"):
-        ct = nt.table(direction)
-        kw = _read_settings(ChannelSettings, ct, {})
-        ct.finish()
-        try:
-            channels[direction] = Channel(**kw)
-        except ValueError as err:
-            raise ScenarioError(f"{ct.path}: {err}") from None
+    channels = {direction: _built(nt.table(direction), ChannelSettings, {}, Channel)
+                for direction in ("measurements", "commands")}
     nt.finish()
     try:
         return Network(placement, channels["measurements"], channels["commands"])
@@ -498,17 +490,19 @@ def _parse(data: dict, source: str) -> Scenario:
     except ValueError as err:
         raise ScenarioError(str(err)) from None
     view = None
-    if own["master"] or own["slave"] or assumed or fric_m or fric_s:
+    if own["master"] or own["slave"] or assumed:
         view = controller_view(system, own["master"], own["slave"], *(assumed or (None, None)))
     realism = RealWorld(sens_m, sens_s, act_m, act_s, network)
-    ideal = (sens_m.is_ideal and sens_s.is_ideal and act_m.is_ideal and act_s.is_ideal
-             and network.placement == "none" and options.exogenous_force_rate != "reconstructed")
-    if not ideal and options.mode != "sampled":
-        what = next(k for k, off in (("master.sensors", sens_m.is_ideal), ("slave.sensors", sens_s.is_ideal),
-                                     ("master.actuator", act_m.is_ideal), ("slave.actuator", act_s.is_ideal),
-                                     ("network.placement", network.placement == "none")) if not off)
-        raise ScenarioError(f'{what} needs simulation.mode = "sampled" (sensors, actuators and a network act '
+    # the reconstructed force channel needs sampled mode too; SimulationOptions has said so already
+    effective = [k for k, ideal in (("master.sensors", sens_m.is_ideal), ("slave.sensors", sens_s.is_ideal),
+                                    ("master.actuator", act_m.is_ideal), ("slave.actuator", act_s.is_ideal),
+                                    ("network.placement", network.placement == "none"),
+                                    ("simulation.exogenous_force_rate", options.exogenous_force_rate != "reconstructed"))
+                 if not ideal]
+    if effective and options.mode != "sampled":
+        raise ScenarioError(f'{effective[0]} needs simulation.mode = "sampled" (sensors, actuators and a network act '
                             "tick by tick)")
+    ideal = not effective
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
                     _copy_data(data), source, view, None if ideal else realism)
 

@@ -1,6 +1,6 @@
 """Speed figures P1-P4, measured side by side in one process run.
 
-    python benchmarks/bench_speed.py [--repeats N] [--mc-runs N] [--only P1,P2,P3,P4]
+    python benchmarks/bench_speed.py [--repeats N] [--mc-runs N] [--only P1,P2,P3,P4,P5,P6]
 
 P1  one 6 s paper run per controller, continuous mode, on the default engine
     (``generated``: kernels traced from the equation functions), against a
@@ -17,6 +17,12 @@ P3  Monte Carlo throughput through ``bilateral sweep`` (the Python API it calls)
     the paper scenario, proposed controller, sampled at 1 kHz, with randomised
     plant masses (±20 %), disturbance amplitudes (±50 %) and initial slave pose
     (±5°), on all local cores; per-phase metrics and the results table included.
+P6  Monte Carlo of ``paper-realistic`` through the sweep: the proposed controller
+    with sensor noise, network jitter and losses drawn per run (each draw its own
+    ``simulation.seed``), the controller's model error of the scenario, and plant
+    masses varied ±20 % on top; all local cores. The issue's target: 10,000 runs
+    in under 2 minutes on 2 cores. The same 200 runs are also made on one
+    process in chunks of 7 and compared with the parallel result (identical).
 P4  controller step latency (measurements in, torques out, observer update):
     2-DOF closed form and the largest shipped URDF model, arm7 (read by
     models/robots/chain.py), each as one generated tick kernel; p50 / p99 / max.
@@ -239,6 +245,44 @@ def p3(runs):
           f" {ok} completed; RMS e_P, disturbance-free phase: median {np.median(rms):.3e} m")
 
 
+MC_REALISTIC_VARY = ["master.masses_kg=scale(0.8,1.2)", "slave.masses_kg=scale(0.8,1.2)"]
+
+
+def p6(runs):
+    import csv
+
+    from bilateral.studies.sweep import SweepSpec, parse_vary, run_sweep
+    workers = os.cpu_count() or 1
+    print(f"P6: Monte Carlo through the sweep, {runs} runs of paper-realistic (proposed; noise, jitter, losses and "
+          f"plant masses drawn per run), {workers} processes")
+    vary = tuple(parse_vary(v) for v in MC_REALISTIC_VARY)
+
+    def spec(n, chunk=20):
+        return SweepSpec("paper-realistic", ("proposed",), monte_carlo=n, seed=1, vary=vary, chunk_size=chunk)
+
+    def table(path):
+        with open(path, newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        run_sweep(spec(2), os.path.join(d, "warm"), workers=1, figures=False)   # kernels compiled once, on disk
+        print(f"  first run (kernels compiled or loaded): {time.perf_counter() - t0:.1f} s")
+        t0 = time.perf_counter()
+        out = run_sweep(spec(runs), os.path.join(d, "mc"), workers=workers, figures=False)
+        el = time.perf_counter() - t0
+        same = min(runs, 200)
+        one = run_sweep(spec(same, chunk=7), os.path.join(d, "one"), workers=1, figures=False)
+        identical = table(one.table) == table(out.table)[:same] if same == runs else \
+            table(one.table) == [r for r in table(out.table) if int(r["variant"]) < same]
+    ok = [r for r in out.rows if r["status"] == "completed"]
+    rms = [r["constant.e_P_rms"] for r in ok]
+    print(f"  {runs} runs in {el:.2f} s: {runs / el * 60:.0f} runs/min (10,000 runs: {10000 / runs * el:.1f} s); "
+          f"{len(ok)} completed; RMS e_P, constant phase: median {np.median(rms):.3e} m, "
+          f"90th percentile {np.percentile(rms, 90):.3e} m")
+    print(f"  the first {same} runs on 1 process in chunks of 7: {'identical' if identical else 'DIFFERENT'}")
+
+
 def _latency(f, calls):
     lat = []
     for _ in range(calls):
@@ -300,7 +344,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--mc-runs", type=int, default=2000)
     ap.add_argument("--calls", type=int, default=20000)
-    ap.add_argument("--only", default="P1,P2,P3,P4,P5")
+    ap.add_argument("--only", default="P1,P2,P3,P4,P5,P6")
     args = ap.parse_args()
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
@@ -315,6 +359,8 @@ def main():
         p4(args.calls)
     if "P5" in todo:
         p5(args.repeats)
+    if "P6" in todo:
+        p6(args.mc_runs)
 
 
 if __name__ == "__main__":

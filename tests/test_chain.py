@@ -25,6 +25,30 @@ def test_chain_terms_match_pinocchio(name, ee, axes, g):
             assert np.abs(np.asarray(a) - np.asarray(b)).max() < 1e-11 * scale, (name, field)
 
 
+@pytest.mark.parametrize("name,ee,axes,g", MODELS)
+def test_mass_scale_and_payload_agree_between_pinocchio_and_the_chain(name, ee, axes, g):
+    """Model error of a URDF robot: every mass and inertia × 1.3 and 0.7 kg at the end effector, both models."""
+    pytest.importorskip("pinocchio", reason='the cross-check needs the optional extra: pip install "bilateral[pinocchio]"')
+    from bilateral.models.robots.urdf import URDFRobot
+    plain = URDFRobot(name, ee, axes, gravity_m_s2=list(g))
+    rob = URDFRobot(name, ee, axes, gravity_m_s2=list(g), mass_scale=1.3, payload_kg=0.7)
+    p = rob.traceable_model()
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q, qd = rng.uniform(-2.5, 2.5, rob.n), rng.uniform(-2, 2, rob.n)
+        ours, ref = chain_terms(p, q, qd), rob.terms(q, qd)
+        for field, a, b in zip(ours._fields, ours, ref):
+            scale = max(1.0, float(np.abs(b).max()))
+            assert np.abs(np.asarray(a) - np.asarray(b)).max() < 1e-11 * scale, (name, field)
+        # the payload is a point mass at x: its inertia is m Jᵀ J on top of the scaled robot's, its weight −m Jᵀ g
+        scaled = URDFRobot(name, ee, axes, gravity_m_s2=list(g), mass_scale=1.3).terms(q, qd)
+        J = plain.terms(q, qd).J
+        Jfull = plain._pin.computeFrameJacobian(plain.model, plain.data, q, plain.frame_id, plain._rf)[:3]
+        assert np.allclose(ref.M - scaled.M, 0.7 * Jfull.T @ Jfull, atol=1e-10)
+        assert np.allclose(scaled.M, 1.3 * plain.terms(q, qd).M, rtol=1e-12, atol=1e-12)
+        assert J.shape[0] == len(axes)
+
+
 @pytest.mark.parametrize("name,ee,axes,g", MODELS[:2])
 def test_chain_terms_are_consistent_derivatives(name, ee, axes, g):
     """J = ∂h/∂q, J̇q̇ and Ṁq̇ as directional derivatives along q̇, M symmetric positive definite (no Pinocchio)."""

@@ -281,3 +281,50 @@ def test_energy_metrics_close_the_robot_energy_balance():
     m = run_metrics(res, sc.phases)
     total = sum(v["energy_net"] for v in m.values())
     assert total == pytest.approx(inc["net"].sum(), rel=1e-9)
+
+
+# -- the five studies ------------------------------------------------------------------------
+
+def test_every_study_value_is_a_valid_scenario():
+    from bilateral.studies.effects import BASE, STUDIES
+    peaks = ([50.0, 20.0], [200.0, 100.0])
+    for study in STUDIES.values():
+        for panel in study.panels:
+            for v in (study.values[0], study.values[-1]):
+                sc = load_scenario("paper", {**BASE, **study.overrides(panel, v, "proposed", peaks)})
+                assert sc.options.mode == "sampled"
+    sc = load_scenario("paper", {**BASE, **STUDIES["delay"].overrides("", 200, "proposed")})
+    assert sc.realism.network.measurements.delay_s == pytest.approx(0.1)    # half the round trip each way
+    sc = load_scenario("paper", {**BASE, **STUDIES["torque-limit"].overrides("", 0.5, "proposed", peaks)})
+    assert list(sc.realism.actuator_slave.torque_limit_Nm) == [100.0, 50.0]
+
+
+def test_stability_limits_go_away_from_the_ideal_value():
+    from bilateral.studies.effects import STUDIES, _limit
+    s, u = "stable", "unstable"
+    assert _limit(STUDIES["delay"], {0: s, 2: s, 4: u, 6: s}) == (2, 4)           # the first loss counts
+    assert _limit(STUDIES["rate"], {250: u, 500: s, 1000: s, 10000: s}) == (500, 250)
+    assert _limit(STUDIES["mismatch"], {0.5: u, 0.8: s, 1.0: s, 1.2: s, 1.5: u}) == (0.8, 1.2)
+    assert _limit(STUDIES["noise"], {0.0: s, 1.0: s}) == (1.0, None)
+
+
+def test_rate_study_writes_its_table_and_figure(tmp_path):
+    from bilateral.studies.effects import STUDIES, run_effect_study
+    out = run_effect_study("rate", tmp_path, controllers=("baseline",), processes=1)
+    rows = out["rows"]
+    assert [r["value"] for r in rows] == list(STUDIES["rate"].values)
+    assert out["table"].exists() and out["figure"].exists()
+    fast = [r for r in rows if r["value"] >= 1000]
+    assert all(r["status"] == "stable" and 0 < r["e_P_last_rms_m"] < 0.1 for r in fast)
+    # a faster controller tracks at least as well (sampling is the only thing that changes)
+    rms = {r["value"]: r["e_P_last_rms_m"] for r in fast}
+    assert rms[10000] <= rms[1000] * 1.05
+
+
+def test_urdf_controller_model_takes_a_mass_scale_and_a_payload():
+    pytest.importorskip("pinocchio", reason='URDF robots need the optional extra: pip install "bilateral[pinocchio]"')
+    sc = load_scenario("device3d", {"master.controller_model": {"mass_scale": 1.2, "payload_kg": 0.3}})
+    own, plant = sc.controller_system.master, sc.system.master
+    assert (own.mass_scale, own.payload_kg, plant.mass_scale, plant.payload_kg) == (1.2, 0.3, 1.0, 0.0)
+    with pytest.raises(ScenarioError, match="master.controller_model.payload_kg must be >= 0"):
+        load_scenario("device3d", {"master.controller_model": {"payload_kg": -1.0}})

@@ -11,6 +11,7 @@ from bilateral._version import __version__
 from bilateral.control import CONTROLLERS
 from bilateral.sim.engine import ENGINES, EngineError
 from bilateral.sim.options import MODES, SimulationError
+from bilateral.studies.effects import STUDIES
 from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
 
 
@@ -57,6 +58,12 @@ def _parser():
     run.add_argument("--claims", action="store_true",
                      help="also judge the paper's claims on this scenario (e.g. paper-realistic), as reproduce does")
     common(run)
+
+    st = sub.add_parser("study", help="one of five studies of real-world effects on all four controllers "
+                                      "(delay, mismatch, noise, rate, torque-limit), figure and CSV")
+    st.add_argument("name", choices=list(STUDIES) + ["all"])
+    st.add_argument("--out", help="output directory (default: results/study-<name>)")
+    st.add_argument("--processes", type=int, help="worker processes (default: all cores)")
 
     sw = sub.add_parser("sweep", help="run many variants of a scenario (grid and/or Monte Carlo), resumable")
     sw.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
@@ -160,6 +167,36 @@ def _sweep(args) -> int:
     return 0
 
 
+def _study(args) -> int:
+    """``bilateral study NAME``: the study's runs, its table and figure, and each controller's stability limit."""
+    from bilateral.studies.effects import format_limits, run_effect_study
+    from bilateral.studies.study import Progress
+    if args.processes is not None and args.processes < 1:
+        print("bilateral: error: --processes must be >= 1", file=sys.stderr)
+        return 2
+    names = list(STUDIES) if args.name == "all" else [args.name]
+    for name in names:
+        if len(names) == 1 and args.out:
+            out = args.out
+        else:                                 # all five: one folder each under --out (default results/)
+            out = str(Path(args.out or "results") / f"study-{name}")
+        _check_writable(out)
+        t0 = time.perf_counter()
+        bar = None
+
+        def progress(done, total):
+            nonlocal bar
+            bar = bar or Progress(f"study {name}: {total} runs")
+            bar(done / total)
+        outcome = run_effect_study(name, out, processes=args.processes, progress=progress)
+        if bar:
+            bar.done()
+        print(f"study {name}: stability along the values (× marks in the figure)")
+        print(format_limits(STUDIES[name], outcome["limits"]))
+        print(f"wrote {outcome['table']} and {outcome['figure']} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     import warnings
@@ -175,6 +212,8 @@ def main(argv=None) -> int:
             return 0
         if args.command == "sweep":
             return _sweep(args)
+        if args.command == "study":
+            return _study(args)
         if args.command == "cache":
             return _cache(args.action)
         from bilateral.studies.study import run_study

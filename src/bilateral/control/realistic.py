@@ -135,15 +135,18 @@ def _split(v, layout):
 def pick(candidates, age, fallback):
     """``candidates[age]`` (a list of equal-length arrays, index = age in ticks), or ``fallback`` for age −1.
 
-    On numbers this is indexing; on traced values a chain of selects over the
-    candidates (the age is an input of the kernels).
+    On numbers this is indexing; on traced values (the age is an input of the
+    kernels) a sum of the candidates weighted by ``age == j`` (0 or 1), and
+    ``age < 0`` for the fallback: one comparison per candidate, then
+    multiply-adds, several times cheaper in the kernels than a chain of selects
+    per component.
     """
     if not is_traced(age):
         a = int(age)
         return fallback if a < 0 else candidates[a]
-    out = fallback
-    for j in range(len(candidates) - 1, -1, -1):
-        out = select(equal(age, float(j)), candidates[j], out)
+    out = less(age, 0.0) * fallback
+    for j, cand in enumerate(candidates):
+        out = out + equal(age, float(j)) * cand
     return out
 
 

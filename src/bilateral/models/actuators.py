@@ -94,9 +94,9 @@ def saturate(tau, limit, limited):
 class JointFriction(NamedTuple):
     """Viscous and smooth Coulomb friction of a robot's joints (plant only): ``τ_f = b q̇ + c tanh(q̇ / w)``."""
 
-    viscous: np.ndarray   #: b per joint, N·m·s/rad
-    coulomb: np.ndarray   #: c per joint, N·m
-    width: float          #: w, rad/s
+    viscous: np.ndarray | None   #: b per joint, N·m·s/rad (None: none)
+    coulomb: np.ndarray | None   #: c per joint, N·m (None: none)
+    width: float                 #: w, rad/s
 
     @classmethod
     def of(cls, n: int, viscous=0.0, coulomb=0.0, width=COULOMB_WIDTH_RAD_S):
@@ -109,9 +109,18 @@ class JointFriction(NamedTuple):
             raise ValueError(f"coulomb_width_rad_s must be > 0 (got {width})")
         if not (np.any(b) or np.any(c)):
             return None
-        return cls(b, c, float(width))
+        return cls(b if np.any(b) else None, c if np.any(c) else None, float(width))
 
 
 def friction_torque(fr: JointFriction, qd):
-    """Joint friction torque ``τ_f = b q̇ + c tanh(q̇ / w)``."""
-    return fr.viscous * qd + fr.coulomb * np.tanh(qd / fr.width)
+    """Joint friction torque ``τ_f = b q̇ + c tanh(q̇ / w)``, tanh written as ``1 − 2 / (exp(2x) + 1)``.
+
+    The same function (it saturates to ±1 without overflow trouble: exp → ∞ gives 1, exp → 0 gives −1), and
+    in the generated kernels a third of the cost of the C library's tanh, which a plant step evaluates
+    four times per joint.
+    """
+    tau = np.zeros_like(qd) if fr.viscous is None else fr.viscous * qd
+    if fr.coulomb is None:
+        return tau
+    with np.errstate(over="ignore"):
+        return tau + fr.coulomb * (1.0 - 2.0 / (np.exp(2.0 * qd / fr.width) + 1.0))

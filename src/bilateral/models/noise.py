@@ -6,10 +6,13 @@ simulated whole or in chunks, on any engine, in any worker of a sweep. Each
 random quantity of a run (a force sensor's noise, a channel's jitter, its
 losses) has its own ``stream`` number.
 
-The bits come from hashing the address with the SplitMix64 finaliser (Steele,
-Lea and Flood, "Fast splittable pseudorandom number generators", OOPSLA 2014),
-a bijection of 64-bit words with full avalanche; uniforms take the top 53 bits,
-normals are made from two uniforms by the Box-Muller transform.
+The bits are SplitMix64's (Steele, Lea and Flood, "Fast splittable
+pseudorandom number generators", OOPSLA 2014): the output for counter k of a
+key is its finaliser, a bijection of 64-bit words with full avalanche, applied
+to ``key + (k + 1) γ``; the key hashes (seed, stream) the same way, and the
+counter of (tick, component) is ``tick × components + component``. Uniforms
+take the top 53 bits; normals are made from pairs of uniforms by the
+Box-Muller transform (both its outputs used).
 """
 
 from __future__ import annotations
@@ -42,8 +45,7 @@ def random_bits(seed: int, stream: int, ticks, components: int) -> np.ndarray:
     comp = np.arange(components, dtype=np.uint64).reshape(1, -1)
     with np.errstate(over="ignore"):
         key = _mix(np.uint64(int(seed)) * _GOLDEN + np.uint64(stream))
-        x = _mix(key ^ (ticks * _GOLDEN))
-        return _mix(x + (comp + np.uint64(1)) * _GOLDEN)
+        return _mix(key + (ticks * np.uint64(components) + comp + np.uint64(1)) * _GOLDEN)
 
 
 def uniform(seed: int, stream: int, ticks, components: int) -> np.ndarray:
@@ -52,7 +54,9 @@ def uniform(seed: int, stream: int, ticks, components: int) -> np.ndarray:
 
 
 def standard_normal(seed: int, stream: int, ticks, components: int) -> np.ndarray:
-    """Standard normal samples, one per (tick, component) (Box-Muller on two uniforms)."""
-    u = uniform(seed, stream, ticks, 2 * components)
-    u1, u2 = 1.0 - u[:, 0::2], u[:, 1::2]          # u1 in (0, 1]: the logarithm is finite
-    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+    """Standard normal samples, one per (tick, component) (Box-Muller: a pair of uniforms gives two)."""
+    pairs = (components + 1) // 2
+    u = uniform(seed, stream, ticks, 2 * pairs)
+    rad = np.sqrt(-2.0 * np.log(1.0 - u[:, :pairs]))         # 1 − u in (0, 1]: the logarithm is finite
+    ang = 2.0 * np.pi * u[:, pairs:]
+    return np.concatenate((rad * np.cos(ang), rad * np.sin(ang)), axis=1)[:, :components]

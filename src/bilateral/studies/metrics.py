@@ -85,6 +85,7 @@ def _norms(result) -> dict:
     """Row norms and peak torques of a run, computed once for all its phases."""
     out = {"e_P": _row_norms(result["e_P"]), "e_F": _row_norms(result["e_F"])}
     out["energy"] = energy_increments(result) if len(result.t) > 1 else {}
+    out["period"] = float(result.t[1] - result.t[0]) if len(result.t) > 1 else 0.0   # rows of a sampled run: ticks
     for side in ("m", "s"):
         out[f"tau_{side}"] = _row_max_abs(result[f"tau_{side}"])
         if f"d_hat_{side}" in result.signals:
@@ -118,8 +119,7 @@ def phase_metrics(result, start_s, end_s, tail_s=TAIL_S, norms=None) -> dict:
         name = f"saturated_{side}"
         if name in result.signals:
             flags = result[name][rows]
-            period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-            out[f"{name}_s"] = [float(v) for v in flags.sum(axis=0) * period]
+            out[f"{name}_s"] = [float(v) for v in flags.sum(axis=0) * norms["period"]]
     return out
 
 

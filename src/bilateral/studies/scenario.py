@@ -292,8 +292,9 @@ def _robot(t: _Table, side, base_dir):
 def _controller_model(cls, t: _Table, side, base_dir, values, q0, qd0):
     """The robot of ``[<side>.controller_model]`` (None: none, the controller knows the plant's).
 
-    Its keys are the robot model's own keys, each replacing the plant's value,
-    and ``mass_scale``, a factor on every mass the model has (``masses_kg``).
+    Its keys are the robot model's own keys, each replacing the plant's value
+    (a URDF robot's include ``mass_scale`` and ``payload_kg``), and for a model
+    with ``masses_kg``, ``mass_scale``: a factor on every mass.
     """
     if not t.has("controller_model"):
         return None
@@ -301,11 +302,13 @@ def _controller_model(cls, t: _Table, side, base_dir, values, q0, qd0):
     merged = dict(ct.d)                 # a key not given is the plant's value
     for name, _, spec in declared(cls.settings):
         merged.setdefault(spec.key or name, values[name])
-    merged.pop("mass_scale", None)
+    own_scale = any((spec.key or name) == "mass_scale" for name, _, spec in declared(cls.settings))
+    if not own_scale:                   # the model has masses_kg: mass_scale is the reader's
+        merged.pop("mass_scale", None)
     mt = _Table(merged, ct.path)
     own = _read_settings(cls.settings, mt, {})
     ct.used |= mt.used
-    scale = ct.number("mass_scale", 1.0, gt=0)
+    scale = 1.0 if own_scale else ct.number("mass_scale", 1.0, gt=0)
     ct.finish()
     if scale != 1.0:
         if "masses_kg" not in own:
@@ -383,18 +386,21 @@ def _controller_options(cls, t: _Table, sizes: dict) -> dict:
     return cls.settings(**values).options()
 
 
-def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
+def parse_scenario(data: dict, source: str = "<dict>", *, copy: bool = True) -> Scenario:
     """Validate a scenario given as a dict (the parsed TOML) and build it.
+
+    ``Scenario.data`` is a copy of ``data`` (``copy=False``: ``data`` itself, for
+    a caller that never changes it again, such as a sweep's variant).
 
     numpy's floating-point warnings are silenced here: what they would report
     (an overflow at an extreme value) is checked and reported as a
     :class:`ScenarioError` naming the key instead.
     """
     with np.errstate(all="ignore"):
-        return _parse(data, source)
+        return _parse(data, source, copy)
 
 
-def _parse(data: dict, source: str) -> Scenario:
+def _parse(data: dict, source: str, copy: bool) -> Scenario:
     top = _Table(data, "")
     base_dir = Path(source).parent if source != "<dict>" else None
     name = top.string("name", Path(source).stem if source != "<dict>" else "scenario")
@@ -504,7 +510,7 @@ def _parse(data: dict, source: str) -> Scenario:
                             "tick by tick)")
     ideal = not effective
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
-                    _copy_data(data), source, view, None if ideal else realism)
+                    _copy_data(data) if copy else data, source, view, None if ideal else realism)
 
 
 def _whole(t: _Table, key: str, default: int) -> int:

@@ -5,7 +5,9 @@ one or more controllers. Variants come from a grid (``--set KEY=V1,V2,...``, the
 Cartesian product of all sets) and/or from Monte Carlo draws (``--monte-carlo N
 --seed S --vary KEY=DIST``). Draw ``i`` uses its own generator seeded with
 ``(S, i)``, so a variant does not depend on chunking, worker count or machine:
-local and distributed runs give identical results.
+local and distributed runs give identical results. Each draw also sets its
+run's ``simulation.seed`` (:func:`run_seed`; sensor noise, network jitter and
+losses), unless ``--vary`` names that key.
 
 Keys are dotted paths into the scenario, with list indices where needed:
 ``slave.masses_kg``, ``slave.masses_kg[1]``, ``master.disturbance[1].amplitude``.
@@ -207,7 +209,19 @@ def variant(spec: SweepSpec, base: dict, index: int) -> dict:
         except SweepError:
             base_value = 0.0             # uniform/normal of a key the file leaves at its default
         var[key] = draw(base_value, dist, params, rng)
+    if not any(key == RUN_SEED_KEY for key, _, _ in spec.vary):
+        var[RUN_SEED_KEY] = run_seed(spec.seed, i)
     return var
+
+
+#: the key of a run's own random numbers (sensor noise, network jitter and losses); every Monte Carlo draw sets it
+RUN_SEED_KEY = "simulation.seed"
+
+
+def run_seed(seed: int, draw_index: int) -> int:
+    """The ``simulation.seed`` of Monte Carlo draw ``draw_index``: a function of the sweep's seed and the draw
+    alone (never of chunking or workers), drawn from its own stream so that the varied values stay as they were."""
+    return int(np.random.SeedSequence([seed, draw_index, 1]).generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
 def _numeric(value) -> bool:
@@ -266,7 +280,7 @@ def run_chunk(args) -> list[dict]:
         def row(name, **outcome):          # columns: variant, controller, the varied values, the outcome
             return {"variant": index, "controller": name, **values, **outcome}
         try:
-            sc = parse_scenario(with_values(base, var), source)
+            sc = parse_scenario(with_values(base, var), source, copy=False)    # a fresh dict, never changed
         except ScenarioError as err:       # e.g. a draw that made a mass negative: record it, go on
             rows.extend(row(name, status="invalid", stop_reason=str(err)) for name in controllers)
             continue

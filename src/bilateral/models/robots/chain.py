@@ -180,8 +180,13 @@ def _lump(a, b):
     return m, c, Ia + shift(ma, ca - c) + Ib + shift(mb, cb - c)
 
 
-def chain_from_urdf(path, end_effector_frame: str, task_axes: str = "xyz", gravity=(0.0, 0.0, -9.81)) -> ChainParams:
-    """The chain from the URDF's root to ``end_effector_frame`` (a link, or a joint's child link)."""
+def chain_from_urdf(path, end_effector_frame: str, task_axes: str = "xyz", gravity=(0.0, 0.0, -9.81),
+                    mass_scale: float = 1.0, payload_kg: float = 0.0) -> ChainParams:
+    """The chain from the URDF's root to ``end_effector_frame`` (a link, or a joint's child link).
+
+    ``mass_scale`` multiplies every link's mass and inertia; ``payload_kg`` is a
+    point mass at the end effector (model error, as :class:`~bilateral.models.robots.urdf.URDFRobot` takes them).
+    """
     root = ET.parse(path).getroot()
     links = {l.get("name"): l for l in root.findall("link")}
     joints = root.findall("joint")
@@ -224,6 +229,9 @@ def chain_from_urdf(path, end_effector_frame: str, task_axes: str = "xyz", gravi
         R_acc, p_acc = np.eye(3), np.zeros(3)
     if not types:
         raise ValueError(f"{path}: no moving joint between the root and {end_effector_frame!r}")
+    bodies = [(m * mass_scale, c, I * mass_scale) for m, c, I in bodies]
+    if payload_kg > 0:
+        bodies[-1] = _lump(bodies[-1], (float(payload_kg), p_acc.copy(), np.zeros((3, 3))))
     ix = tuple("xyz".index(c) for c in task_axes)
     return ChainParams(tuple(types), ix, np.array(Rs), np.array(ps), np.array(axes),
                        np.array([b[0] for b in bodies]), np.array([b[1] for b in bodies]),

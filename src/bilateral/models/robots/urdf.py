@@ -44,6 +44,9 @@ class URDFSettings:
     end_effector_frame: str = setting("ee", text=True, doc="a link or joint frame of the file: the task point")
     task_axes: str = setting("xyz", choices=TASK_AXES, doc="world axes of the task space (r = 2 or 3)")
     gravity_m_s2: tuple = setting((0.0, 0.0, -9.81), size=3, unit="m/s²", doc="gravity vector, world frame")
+    mass_scale: float = setting(1.0, gt=0, doc="factor on every link's mass and inertia (model error: "
+                                               "[<side>.controller_model])")
+    payload_kg: float = setting(0.0, ge=0, unit="kg", doc="a point mass at the end-effector frame")
 
 
 class MissingExtra(ImportError):
@@ -127,7 +130,7 @@ class URDFRobot:
     """
 
     def __init__(self, urdf, end_effector_frame="ee", task_axes="xyz", gravity_m_s2=(0.0, 0.0, -9.81),
-                 name=None):
+                 name=None, mass_scale=1.0, payload_kg=0.0):
         pin = _pinocchio()
         self._pin = pin
         path = resolve_urdf(urdf)
@@ -153,6 +156,19 @@ class URDFRobot:
         if g.size != 3 or not np.all(np.isfinite(g)):
             raise ValueError("gravity_m_s2 must be 3 finite numbers")
         model.gravity.linear = g
+        if not (np.isfinite(mass_scale) and mass_scale > 0):
+            raise ValueError(f"mass_scale must be > 0 (got {mass_scale})")
+        if not (np.isfinite(payload_kg) and payload_kg >= 0):
+            raise ValueError(f"payload_kg must be >= 0 (got {payload_kg})")
+        for i in range(1, model.njoints):
+            body = model.inertias[i]
+            model.inertias[i] = pin.Inertia(body.mass * mass_scale, body.lever, body.inertia * mass_scale)
+        if payload_kg > 0:                    # a point mass at the end effector, on the joint that carries it
+            frame = model.frames[model.getFrameId(end_effector_frame)]
+            joint = frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
+            model.inertias[joint] = model.inertias[joint] + pin.Inertia(float(payload_kg), frame.placement.translation,
+                                                                        np.zeros((3, 3)))
+        self.mass_scale, self.payload_kg = float(mass_scale), float(payload_kg)
         masses = [model.inertias[i].mass for i in range(1, model.njoints)]
         if sum(masses) <= 0:
             raise ValueError(f"{path.name}: the moving links have no mass")
@@ -170,13 +186,15 @@ class URDFRobot:
     settings = URDFSettings
 
     @classmethod
-    def from_settings(cls, name, base_dir, urdf, end_effector_frame, task_axes, gravity_m_s2):
+    def from_settings(cls, name, base_dir, urdf, end_effector_frame, task_axes, gravity_m_s2, mass_scale=1.0,
+                      payload_kg=0.0):
         """The robot of a scenario table (:class:`URDFSettings`)."""
         try:
             path = resolve_urdf(urdf, base_dir)
         except FileNotFoundError as err:
             raise SettingError("urdf", str(err)) from None
-        return cls(path, end_effector_frame, task_axes, gravity_m_s2, name=name)
+        return cls(path, end_effector_frame, task_axes, gravity_m_s2, name=name, mass_scale=mass_scale,
+                   payload_kg=payload_kg)
 
     def __repr__(self):
         return (f"URDFRobot({Path(self.urdf).name!r}, end_effector_frame={self.end_effector_frame!r}, "
@@ -191,7 +209,8 @@ class URDFRobot:
         params = self.__dict__.get("_chain")
         if params is None:
             from bilateral.models.robots.chain import chain_from_urdf
-            params = chain_from_urdf(self.urdf, self.end_effector_frame, self.task_axes, self.gravity_m_s2)
+            params = chain_from_urdf(self.urdf, self.end_effector_frame, self.task_axes, self.gravity_m_s2,
+                                     self.mass_scale, self.payload_kg)
             self.__dict__["_chain"] = params
         return params
 

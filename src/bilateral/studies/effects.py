@@ -1,0 +1,272 @@
+"""Five studies of what real-world effects do to the four controllers: ``bilateral study NAME``.
+
+Each study takes the paper's scenario (Section 5) run as a digital controller at
+1 kHz (``simulation.mode = "sampled"``), changes **one** effect over a range with
+every other effect ideal, and runs all four controllers at every value:
+
+============== ===================================================================================
+study          what is varied
+============== ===================================================================================
+delay          the round-trip network delay, 0-200 ms, split equally between the two
+               directions; the controller runs at the master's site (``network.placement``)
+mismatch       the controller's masses (both robots, ``mass_scale`` 0.5-1.5) and, separately,
+               the contact stiffnesses it assumes (``controllers.model``, 0.5-1.5 × the true ones)
+noise          the force sensors' noise σ on both sites, 0-1 N per axis, unfiltered
+rate           the controller rate, 250 Hz-10 kHz (the plant steps at most 1 ms between ticks)
+torque-limit   every joint's torque limit, as a fraction (0.3-1.5) of that joint's peak |τ| in
+               the controller's own ideal run
+============== ===================================================================================
+
+For each run the table (``study.csv``) holds the stability verdict and the RMS
+of ‖e_P‖ and ‖e_F‖ over the run's last second. A run is **unstable** when the
+simulator's stop conditions end it (a runaway joint speed, a near-singular
+Jacobian, a non-finite state; :class:`~bilateral.sim.options.StopCode`): the
+figure marks, per controller, the first value at which it stops being stable.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bilateral._files import atomic_path
+from bilateral.control import CONTROLLERS
+from bilateral.sim.engine import simulate
+from bilateral.sim.options import SimulationError
+from bilateral.studies.scenario import ScenarioError, load_scenario
+
+#: the base of every study: the paper's scenario as a 1 kHz digital controller
+BASE = {"simulation.mode": "sampled", "simulation.rate_hz": 1000.0}
+
+#: the last stretch of a run whose RMS errors the studies report, s
+LAST_S = 1.0
+
+
+@dataclass(frozen=True)
+class Study:
+    """One study: a parameter, its values, and the scenario overrides of each value (see the module docstring)."""
+
+    name: str
+    parameter: str       #: axis label, with unit
+    values: tuple
+    panels: tuple = ("",)   #: sub-studies sharing the axis (mismatch: masses, stiffness)
+    log_x: bool = False
+
+    def overrides(self, panel: str, value: float, controller: str, peaks=None) -> dict:
+        """The scenario keys of one run (``peaks``: the controller's ideal peak |τ| per joint, torque-limit only)."""
+        v = float(value)
+        if self.name == "delay":
+            one_way = {"delay_s": v / 2e3}
+            return {"network": {"placement": "master", "measurements": one_way, "commands": one_way}}
+        if self.name == "mismatch" and panel == "masses":
+            return {"master.controller_model": {"mass_scale": v}, "slave.controller_model": {"mass_scale": v}}
+        if self.name == "mismatch":
+            return {"controllers.model": {"operator_stiffness_N_m": v * 1500.0,
+                                          "environment_stiffness_N_m": v * 1000.0}}
+        if self.name == "noise":
+            return {"master.sensors": {"force_noise_N": v}, "slave.sensors": {"force_noise_N": v}}
+        if self.name == "rate":
+            return {"simulation.rate_hz": v}
+        if self.name == "torque-limit":
+            pm, ps = peaks
+            return {"master.actuator": {"torque_limit_Nm": [v * x for x in pm]},
+                    "slave.actuator": {"torque_limit_Nm": [v * x for x in ps]}}
+        raise ValueError(f"unknown study {self.name!r}")
+
+
+STUDIES = {
+    "delay": Study("delay", "round-trip delay [ms]", (0, 2, 4, 6, 8, 10, 12, 16, 20, 30, 50, 100, 200)),
+    "mismatch": Study("mismatch", "controller's value / true value", (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3,
+                                                                       1.4, 1.5), panels=("masses", "stiffness")),
+    "noise": Study("noise", "force noise σ [N]", (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)),
+    "rate": Study("rate", "controller rate [Hz]", (250, 500, 1000, 2000, 5000, 10000), log_x=True),
+    "torque-limit": Study("torque-limit", "torque limit / ideal peak |τ|", (0.3, 0.5, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5)),
+}
+
+
+class StudyError(ValueError):
+    """A study that cannot be run as asked; the message says why."""
+
+
+def _run_one(task):
+    """One run of a study: ``(panel, value, controller, overrides)`` → a table row."""
+    panel, value, name, overrides = task
+    row = {"panel": panel, "value": value, "controller": name}
+    try:
+        sc = load_scenario("paper", {**BASE, **overrides})
+        res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None)
+    except (ScenarioError, SimulationError) as err:
+        return {**row, "status": "invalid", "stop_time_s": "", "e_P_last_rms_m": "", "e_F_last_rms_N": "",
+                "reason": str(err)}
+    stable = res.completed
+    last = res.t >= res.t[-1] - LAST_S + 1e-12
+    rms = {}
+    for sig in ("e_P", "e_F"):
+        norms = np.linalg.norm(res[sig][last], axis=1)
+        rms[sig] = float(np.sqrt(np.mean(norms ** 2))) if stable else ""
+    return {**row, "status": "stable" if stable else "unstable",
+            "stop_time_s": "" if stable else float(res.metadata["stop_time_s"]),
+            "e_P_last_rms_m": rms["e_P"], "e_F_last_rms_N": rms["e_F"], "reason": res.stop_reason or ""}
+
+
+def ideal_peaks(name: str) -> tuple:
+    """Per joint, the peak |τ| of controller ``name``'s ideal 1 kHz run of the paper (master, slave)."""
+    sc = load_scenario("paper", BASE)
+    res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None)
+    return (np.abs(res["tau_m"]).max(axis=0).tolist(), np.abs(res["tau_s"]).max(axis=0).tolist())
+
+
+def tasks_of(study: Study, controllers) -> list:
+    peaks = {name: ideal_peaks(name) for name in controllers} if study.name == "torque-limit" else {}
+    return [(panel, v, name, study.overrides(panel, v, name, peaks.get(name)))
+            for panel in study.panels for v in study.values for name in controllers]
+
+
+def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, progress=None) -> dict:
+    """Run study ``name`` (:data:`STUDIES`), write ``study.csv`` and ``study.png`` into ``out_dir``.
+
+    Returns ``{"rows": [...], "table": path, "figure": path, "limits": {...}}``
+    where ``limits[(panel, controller)]`` is ``(largest stable value, first
+    unstable value)`` along the study's values (None where there is none).
+    """
+    if name not in STUDIES:
+        raise StudyError(f"unknown study {name!r}; choose from {', '.join(STUDIES)}")
+    study = STUDIES[name]
+    controllers = tuple(controllers or CONTROLLERS)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = tasks_of(study, controllers)
+    workers = max(1, min(processes or os.cpu_count() or 1, len(tasks)))
+    rows = []
+    if workers == 1:
+        for i, t in enumerate(tasks):
+            rows.append(_run_one(t))
+            if progress:
+                progress(i + 1, len(tasks))
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            for i, row in enumerate(pool.map(_run_one, tasks)):
+                rows.append(row)
+                if progress:
+                    progress(i + 1, len(tasks))
+    for r in rows:
+        r["study"] = name
+    table = out / "study.csv"
+    cols = ["study", "panel", "value", "controller", "status", "stop_time_s", "e_P_last_rms_m", "e_F_last_rms_N",
+            "reason"]
+    with atomic_path(table) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    limits = stability_limits(study, rows, controllers)
+    figure = plot_effect_study(study, rows, controllers, limits, out / "study.png")
+    return {"rows": rows, "table": table, "figure": figure, "limits": limits}
+
+
+def stability_limits(study: Study, rows, controllers) -> dict:
+    """Per (panel, controller): the largest value at which the run is stable before the first unstable one
+    (going away from the ideal value: up for delay, noise; both ways for mismatch; down for rate and limits)."""
+    out = {}
+    for panel in study.panels:
+        for name in controllers:
+            status = {r["value"]: r["status"] for r in rows if r["panel"] == panel and r["controller"] == name}
+            out[(panel, name)] = _limit(study, status)
+    return out
+
+
+def _limit(study: Study, status: dict):
+    ideal = {"delay": 0, "noise": 0.0, "rate": 10000, "torque-limit": 1.5}.get(study.name, 1.0)
+    values = sorted(status)
+    if study.name == "mismatch":         # both directions from 1.0: (lowest stable, highest stable)
+        lo = hi = None
+        for v in sorted((v for v in values if v <= ideal), reverse=True):
+            if status[v] != "stable":
+                break
+            lo = v
+        for v in (v for v in values if v >= ideal):
+            if status[v] != "stable":
+                break
+            hi = v
+        return lo, hi
+    order = values if ideal == values[0] else values[::-1]
+    last_stable, first_unstable = None, None
+    for v in order:
+        if status[v] == "stable":
+            last_stable = v
+        else:
+            first_unstable = v
+            break
+    return last_stable, first_unstable
+
+
+def plot_effect_study(study: Study, rows, controllers, limits, path) -> Path:
+    """RMS ‖e_P‖ and ‖e_F‖ over the last second against the study's value, one line per controller; a cross
+    at each controller's first unstable value (its runs stop from there on)."""
+    import matplotlib.pyplot as plt
+
+    from bilateral.studies.plots import _margins, _save, _style
+    npan = len(study.panels)
+    fig, axs = plt.subplots(2, npan, figsize=(5.6 * npan, 5.4), squeeze=False, sharex="col")
+    for j, panel in enumerate(study.panels):
+        for i, (col, label) in enumerate((("e_P_last_rms_m", "RMS ‖e_P‖, last s [m]"),
+                                          ("e_F_last_rms_N", "RMS ‖e_F‖, last s [N]"))):
+            ax = axs[i, j]
+            for k, name in enumerate(controllers):
+                pts = sorted((r["value"], r[col]) for r in rows
+                             if r["panel"] == panel and r["controller"] == name and r["status"] == "stable")
+                style = _style(name)
+                if pts:
+                    x, y = zip(*pts)
+                    ax.plot(x, np.maximum(y, 1e-12), marker="o", ms=3, lw=1.2, **style)
+                bad = [r["value"] for r in rows if r["panel"] == panel and r["controller"] == name
+                       and r["status"] == "unstable"]
+                if bad:
+                    first = limits[(panel, name)][1] if study.name != "mismatch" else None
+                    xs = [first] if first is not None else bad
+                    y0 = _bottom(rows, col) * 0.55 ** k          # one row of crosses per controller: none hidden
+                    ax.plot(xs, [y0] * len(xs), "x", ms=8, mew=2, color=style.get("color", "k"))
+            ax.set_yscale("log")
+            if study.log_x:
+                ax.set_xscale("log")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3, which="both")
+        axs[-1, j].set_xlabel(study.parameter + (f" ({panel})" if panel else ""))
+    axs[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(f"study {study.name}: the paper at 1 kHz (× unstable: the run stopped)", fontsize=10)
+    _margins(fig, 2, npan, wspace=0.9, left=0.95)
+    _save(fig, path)
+    plt.close(fig)
+    return Path(path)
+
+
+def _bottom(rows, col):
+    vals = [r[col] for r in rows if r["status"] == "stable" and isinstance(r[col], float) and r[col] > 0]
+    return min(vals) / 3 if vals else 1e-6
+
+
+def format_limits(study: Study, limits: dict) -> str:
+    """The stability limits as lines of text, one per panel and controller."""
+    lines = []
+    for (panel, name), (a, b) in limits.items():
+        where = f" ({panel})" if panel else ""
+        if study.name == "mismatch":
+            lines.append(f"  {name:<9s}{where}: stable from {_show(a)} to {_show(b)} × the true value")
+        elif b is None:
+            lines.append(f"  {name:<9s}{where}: stable at every value, to {_show(a)} ({study.parameter})")
+        elif a is None:
+            lines.append(f"  {name:<9s}{where}: unstable already at {_show(b)} ({study.parameter})")
+        else:
+            lines.append(f"  {name:<9s}{where}: stable at {_show(a)}, unstable at {_show(b)} ({study.parameter})")
+    return "\n".join(lines)
+
+
+def _show(v):
+    if v is None:
+        return "none of the values"
+    return f"{v:g}" if isinstance(v, (int, float)) and math.isfinite(v) else str(v)

@@ -112,16 +112,16 @@ def test_friction_enters_the_plant_as_a_torque_against_the_motion(short):
 
 def test_network_schedule_constant_delay_jitter_and_loss():
     rate = 1000.0
-    ages = receive_ages(arrival_ticks(Channel(delay_s=0.004), 50, rate, 0, (3, 4)))
+    ages = receive_ages(arrival_ticks(Channel(delay_s=0.004), 50, rate, 0, 3))
     assert np.all(ages[4:] == 4) and np.all(ages[:4] == -1)    # before the first packet: nothing new
     ch = Channel(delay_s=0.003, jitter_bound_s=0.002, loss_probability=0.2)
-    arrive = arrival_ticks(ch, 5000, rate, 1, (3, 4))
+    arrive = arrival_ticks(ch, 5000, rate, 1, 3)
     ages = receive_ages(arrive)
     assert ages.max() <= 5 and np.all((ages == -1) | (ages >= 3))
     lost = arrive > 10 ** 12
     assert abs(lost.mean() - 0.2) < 4 * math.sqrt(0.2 * 0.8 / 5000)
     # bursts: same loss rate, longer runs of losses
-    burst = arrival_ticks(Channel(loss_probability=0.2, loss_burst_packets=5.0), 20000, rate, 2, (3, 4)) > 10 ** 12
+    burst = arrival_ticks(Channel(loss_probability=0.2, loss_burst_packets=5.0), 20000, rate, 2, 3) > 10 ** 12
     assert abs(burst.mean() - 0.2) < 0.03
     runs = np.diff(np.flatnonzero(np.diff(np.r_[0, burst.astype(int), 0])))[::2]
     assert runs.mean() == pytest.approx(5.0, rel=0.15)
@@ -239,9 +239,12 @@ def test_python_and_generated_engines_agree_with_every_effect_on():
     a = simulate(sc.system, ctl, sc.options, engine="python")
     b = simulate(sc.system, ctl, sc.options, engine="generated")
     assert a.completed and b.completed and b.metadata["engine"] == "generated"
+    # rounding differs (LAPACK against Cramer's rule, the libraries' exp and sin): the positions agree to 1e-10,
+    # the forces, torques and estimates the high-gain loop feeds it back through to 1e-9 (measured: ~1e-10)
     for k in a.signals:
         scale = max(1.0, np.abs(a[k]).max())
-        assert np.abs(a[k] - b[k]).max() <= 1e-10 * scale, k
+        tol = 1e-10 if k in ("q_m", "q_s", "x_m", "x_s", "e_P") else 1e-9
+        assert np.abs(a[k] - b[k]).max() <= tol * scale, k
 
 
 @pytest.mark.parametrize("override, message", [

@@ -236,7 +236,32 @@ def test_record_row_writes_row_values_into_one_buffer_in_order(paper):
     parts = row_values(lp, pl, 2.5, 2.5, y, np.zeros(0))
     assert parts[0].size == width - 2                   # the two singular values are appended by the loop
     expected = np.concatenate([p.ravel() for p in parts])
-    assert buf.size == expected.size and np.array_equal(buf, expected)
+    n_plant = 8                                          # then room for the plant state after a fused tick
+    assert buf.size == expected.size + n_plant and np.array_equal(buf[:expected.size], expected)
+
+
+def test_a_fused_sampled_tick_is_the_row_then_one_plant_step(paper):
+    """sampled_tick (one kernel per tick in sampled mode) gives exactly record_row's values and fixed_step's plant
+    state; the loop uses it only where one step spans the tick and no switching time falls inside."""
+    from bilateral.sim.engine import build_plant, reference_params, tableaus_of
+    from bilateral.sim.loop import fixed_step, one_step_tick, row_values, sampled_tick
+
+    rng = np.random.default_rng(5)
+    ctl = paper.controller("proposed")
+    pl = build_plant(paper.system, paper.options)
+    lp = reference_params(paper.system, ctl)
+    tab = tableaus_of(paper.options)[0]
+    y = np.concatenate([paper.system.q_m0, paper.system.qd_m0, paper.system.q_s0, paper.system.qd_s0,
+                        np.zeros(ctl.state_size)]) + 0.1 * rng.standard_normal(8 + ctl.state_size)
+    t, h = 2.5, 1e-3
+    fused = sampled_tick(tab, lp, pl, t, t + h / 2, h, y, np.zeros(0))
+    parts = row_values(lp, pl, t, t, y, np.zeros(0))
+    _, _, tau_m, tau_s, _, _ = parts
+    step = fixed_step(tab, lp, pl, t, t + h / 2, h, y[:8], np.zeros(0), 8, False, tau_m, tau_s)
+    assert all(np.array_equal(a, b) for a, b in zip(fused, parts + (step,)))
+    assert one_step_tick(pl, 2.5, 2.501, 1e-3)
+    assert not one_step_tick(pl, 2.0, 2.001, 1e-3)          # a switching time at 2 s: row and step differ in pieces
+    assert not one_step_tick(pl, 2.5, 2.502, 1e-3)          # two plant steps per tick
 
 
 def test_an_integrator_is_one_tableau(paper):

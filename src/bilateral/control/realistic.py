@@ -300,7 +300,7 @@ class RealisticController:
             raise ValueError(f"force channel must be one of {', '.join(FORCE_CHANNELS)} (got {self.force_channel!r})")
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"rate_hz must be > 0 (got {self.rate_hz})")
-        for site in (self.site_params("m"), self.site_params("s")):
+        for site in (self.params.site_m, self.params.site_s):       # computed once, kept (cached_property)
             for h in (site.history, site.command_history):
                 if h > MAX_HISTORY_TICKS:
                     raise ValueError(f"a delay of {h} ticks is longer than the {MAX_HISTORY_TICKS} ticks of history "
@@ -413,18 +413,17 @@ class RealisticController:
         """The run's external inputs (:func:`input_layout`): unit force noise and packet ages, from ``seed``."""
         p = self.params
         ticks = np.arange(rows)
+        sizes = dict(input_layout(p))
         cols = []
-        for name, size in input_layout(p):
-            if not size:
-                continue
-            if name in ("noise_h", "noise_e"):
-                stream = STREAMS["force_master" if name == "noise_h" else "force_slave"]
-                cols.append(standard_normal(self.seed, stream, ticks, size))
-            else:
-                ch = self.network.measurements if name.startswith("age") else self.network.commands
-                streams = ((STREAMS["uplink_jitter"], STREAMS["uplink_loss"]) if name.startswith("age") else
-                           (STREAMS["downlink_jitter"], STREAMS["downlink_loss"]))
-                cols.append(receive_ages(arrival_ticks(ch, rows, self.rate_hz, self.seed, streams)).reshape(-1, 1))
+        noisy = sizes["noise_h"] + sizes["noise_e"]
+        if noisy:                            # one stream: the master's axes, then the slave's
+            cols.append(standard_normal(self.seed, STREAMS["force"], ticks, noisy))
+        for tag in ("m", "s"):
+            if sizes[f"age_{tag}"]:          # the remote robot: both channels
+                for ch, name in ((self.network.measurements, "measurements"), (self.network.commands, "commands")):
+                    cols.append(receive_ages(arrival_ticks(ch, rows, self.rate_hz, self.seed,
+                                                           STREAMS[name])).reshape(-1, 1))
+        # in the order of input_layout: noise (master, slave), then the one remote robot's two ages
         return np.concatenate(cols, axis=1) if cols else np.zeros((rows, 0))
 
     def evaluate(self, state, meas, tm, ts):

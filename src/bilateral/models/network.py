@@ -118,38 +118,39 @@ class Network:
         return {"slave": "master", "master": "slave"}.get(self.placement)
 
 
-def arrival_ticks(ch: Channel, ticks: int, rate_hz: float, seed: int, streams: tuple) -> np.ndarray:
-    """The tick at which each packet sent at ticks 0 … ticks−1 can first be used (a huge value: lost)."""
+def arrival_ticks(ch: Channel, ticks: int, rate_hz: float, seed: int, stream: int) -> np.ndarray:
+    """The tick at which each packet sent at ticks 0 … ticks−1 can first be used (a huge value: lost).
+
+    Random numbers: per packet, two uniforms of ``stream`` (:mod:`bilateral.models.noise`): its jitter, its loss.
+    """
     j = np.arange(ticks)
+    u = uniform(seed, stream, j, 2) if ch.jitter_bound_s > 0 or ch.loss_probability > 0 else None
     extra = np.zeros(ticks)
     if ch.jitter_bound_s > 0:
-        u = uniform(seed, streams[0], j, 1)[:, 0]
         if ch.jitter == "uniform":
-            extra = u * ch.jitter_bound_s
+            extra = u[:, 0] * ch.jitter_bound_s
         else:                                  # exponential of the given mean, truncated at the bound
             mean = ch.jitter_mean_s or ch.jitter_bound_s / 4
             cap = 1.0 - math.exp(-ch.jitter_bound_s / mean)
-            extra = -mean * np.log1p(-u * cap)
+            extra = -mean * np.log1p(-u[:, 0] * cap)
     lag = np.ceil((ch.delay_s + extra) * rate_hz - 1e-9).astype(np.int64)
     arrive = j + np.maximum(lag, 0)
-    lost = _losses(ch, ticks, seed, streams[1])
-    arrive[lost] = np.iinfo(np.int64).max // 2
+    if ch.loss_probability > 0:
+        arrive[_losses(ch, u[:, 1])] = np.iinfo(np.int64).max // 2
     return arrive
 
 
-def _losses(ch: Channel, ticks: int, seed: int, stream: int) -> np.ndarray:
+def _losses(ch: Channel, u: np.ndarray) -> np.ndarray:
+    """Which packets are lost, from one uniform per packet: independently, or in Gilbert bursts."""
     p = ch.loss_probability
-    if p == 0:
-        return np.zeros(ticks, dtype=bool)
-    u = uniform(seed, stream, np.arange(ticks), 1)[:, 0]
     if ch.loss_burst_packets <= 1:
         return u < p
     stay = 1.0 - 1.0 / ch.loss_burst_packets        # P(lost | previous lost)
     start = p / (ch.loss_burst_packets * (1 - p))   # P(lost | previous arrived): stationary loss probability p
-    lost = np.empty(ticks, dtype=bool)
+    lost = np.empty(u.shape[0], dtype=bool)
     prev = u[0] < p                                  # the chain starts in its stationary distribution
     lost[0] = prev
-    for k in range(1, ticks):
+    for k in range(1, u.shape[0]):
         prev = u[k] < (stay if prev else start)
         lost[k] = prev
     return lost

@@ -2,17 +2,17 @@
 
 A sample is a pure function of its address, never of how many were drawn
 before it: the noise at tick k of a run is the same whether the run is
-simulated whole or in chunks, on any engine, in any worker of a sweep. Each
-random quantity of a run (a force sensor's noise, a channel's jitter, its
-losses) has its own ``stream`` number.
+simulated whole or in chunks, on any engine, in any worker of a sweep (and, for
+a real-time site, tick by tick). Each random quantity of a run (the force
+sensors' noise, a channel's jitter and losses) has its own ``stream`` number.
 
-The bits are SplitMix64's (Steele, Lea and Flood, "Fast splittable
-pseudorandom number generators", OOPSLA 2014): the output for counter k of a
-key is its finaliser, a bijection of 64-bit words with full avalanche, applied
-to ``key + (k + 1) γ``; the key hashes (seed, stream) the same way, and the
-counter of (tick, component) is ``tick × components + component``. Uniforms
-take the top 53 bits; normals are made from pairs of uniforms by the
-Box-Muller transform (both its outputs used).
+The bits are those of Philox4x64-10 (Salmon, Moraes, Dror and Shaw, "Parallel
+random numbers: as easy as 1, 2, 3", SC 2011), numpy's implementation: a
+counter-based generator whose output number i under a key is a keyed bijection
+of i. The key is ``(seed, stream)``; the 64-bit output number
+``tick × components + component`` is the sample's. Uniforms take the top 53
+bits; normals are made from pairs of uniforms by the Box-Muller transform (both
+its outputs used).
 """
 
 from __future__ import annotations
@@ -20,32 +20,28 @@ from __future__ import annotations
 import numpy as np
 
 #: stream numbers of a run's random quantities
-STREAMS = {"force_master": 1, "force_slave": 2, "uplink_jitter": 3, "uplink_loss": 4,
-           "downlink_jitter": 5, "downlink_loss": 6}
+#: (the force sensors' noise is one stream: the master's axes, then the slave's, of the sensors that have noise;
+#: a channel's stream gives two uniforms per packet: its jitter, then its loss)
+STREAMS = {"force": 1, "measurements": 3, "commands": 5}
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-
-
-def _mix(x):
-    """SplitMix64's finaliser, elementwise on uint64 (wrapping arithmetic)."""
-    x = x ^ (x >> np.uint64(30))
-    x = x * _M1
-    x = x ^ (x >> np.uint64(27))
-    x = x * _M2
-    return x ^ (x >> np.uint64(31))
+#: 64-bit outputs per Philox counter step (numpy's Philox4x64 advances by blocks of four)
+_BLOCK = 4
 
 
 def random_bits(seed: int, stream: int, ticks, components: int) -> np.ndarray:
     """64 random bits per (tick, component): shape ``(len(ticks), components)``, uint64."""
     if not (isinstance(seed, (int, np.integer)) and 0 <= int(seed) < 2 ** 63):
         raise ValueError(f"seed must be a whole number in [0, 2**63) (got {seed!r})")
-    ticks = np.asarray(ticks, dtype=np.uint64).reshape(-1, 1)
-    comp = np.arange(components, dtype=np.uint64).reshape(1, -1)
-    with np.errstate(over="ignore"):
-        key = _mix(np.uint64(int(seed)) * _GOLDEN + np.uint64(stream))
-        return _mix(key + (ticks * np.uint64(components) + comp + np.uint64(1)) * _GOLDEN)
+    ticks = np.asarray(ticks, dtype=np.int64).reshape(-1)
+    if ticks.size == 0 or components == 0:
+        return np.zeros((ticks.size, components), dtype=np.uint64)
+    lo, hi = int(ticks.min()), int(ticks.max()) + 1
+    first = lo * components                      # output number of (lo, 0)
+    bg = np.random.Philox(key=[int(seed), int(stream)])
+    bg.advance(first // _BLOCK)
+    skip = first % _BLOCK
+    raw = bg.random_raw(skip + (hi - lo) * components)[skip:].reshape(hi - lo, components)
+    return raw[ticks - lo]
 
 
 def uniform(seed: int, stream: int, ticks, components: int) -> np.ndarray:

@@ -225,7 +225,8 @@ class VirtualMachineKernels:
 
     def row(self, lp, pl, t, y, e, out):
         loop.select_pieces(self.cur, lp, pl, t)
-        out[:] = self._call("row", lp, e, t, y)
+        v = self._call("row", lp, e, t, y)
+        out[:v.size] = v
 
     def step(self, lp, pl, t, tp, h, y, e, closed, tau_m, tau_s, out):
         loop.select_pieces(self.cur, lp, pl, tp)
@@ -242,6 +243,11 @@ class VirtualMachineKernels:
         loop.select_pieces(self.cur, lp, pl, tp)
         out[:] = self._call("adaptive", lp, e, t, h, y, k1)
 
+    def tick(self, lp, pl, t, tp, h, y, e, out):
+        loop.select_pieces(self.cur, lp, pl, t)
+        v = self._call("tick", lp, e, t, h, y)
+        out[:v.size] = v
+
 
 def _prepare_kernels(name, system, controller, options, state_size, n_ext, notify):
     """``(run, ev, lp, pl)`` for the ``generated`` or ``casadi`` engine."""
@@ -251,7 +257,7 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
     label = f"the {controller.name} kernels ({system.master.n}/{system.slave.n} DOF)"
     tableaus = tableaus_of(options)
     ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, compiled=name == "generated", label=label, notify=notify,
-                            fixed=tableaus[0], adaptive=tableaus[1])
+                            fixed=tableaus[0], adaptive=tableaus[1], sampled=options.mode == "sampled")
     th = np.concatenate([ks.th_par, np.zeros(ks.n_th - ks.n_par)])
     lpl = loop_plant(pl_t, ks.n_par)
     if name == "casadi":
@@ -259,7 +265,7 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
         return loop.run_rows, VirtualMachineKernels(ks.functions), th, lpl
     from bilateral.sim import native
     a = ks.library.addresses
-    ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"],
+    ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"], a.get("tick", 0),
                               np.zeros(max(ks.library.work, 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
     if not native.loop_compiled() and notify:
         notify("compiling the simulation loop (once per version of the package, about 13 s on a 2-core machine) ...")

@@ -12,7 +12,12 @@ closed       ``derivative``                 th, e, t, y → ẏ of the closed lo
 step_closed  ``fixed_step``                 th, e, t, h, y → y(t + h), closed loop
 step_open    ``fixed_step``                 th, e, t, h, y_plant, τ_m, τ_s → y_plant(t + h)
 adaptive     ``adaptive_step``              th, e, t, h, y, k1 → y(t + h), error, k_2 … k_s
+tick         ``sampled_tick``               th, e, t, h, y → row, ċ, τ_m, τ_s, J_m, J_s, y_plant(t + h)
 ============ ============================== ===================================================
+
+``tick`` (sampled mode only: a structure traced for a sampled run has it) is
+``row`` and ``step_open`` in one: the plant terms at y serve the row and the
+step's first stage, and the loop makes one call per tick instead of two.
 
 The two steps are those of the run's tableaus (:mod:`bilateral.sim.integrators`):
 the fixed-step one and the embedded pair, both part of the structure.
@@ -50,6 +55,7 @@ from bilateral.sim import cache
 from bilateral.sim.trace import Traced, expression, flat, parameter_values, require_casadi, symbolic_copy, symbols
 
 KERNELS = ("row", "closed", "step_closed", "step_open", "adaptive")
+SAMPLED_KERNELS = KERNELS + ("tick",)
 SIGNALS = ("fr_h", "fr_e", "d_m", "d_s")
 
 #: C compiler optimisation for kernels up to / above this many characters of C (large kernels compile
@@ -163,9 +169,9 @@ def _symbolic_plant(lp, pl, n_par):
     return th, lp_s, pl_s._replace(breaks=np.zeros(0), **pieces)
 
 
-def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int, fixed, adaptive) -> dict:
+def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int, fixed, adaptive, sampled: bool = False) -> dict:
     """Trace the loop's functions (see the module docstring) into :class:`~bilateral.sim.trace.Traced` records."""
-    from bilateral.sim.loop import adaptive_step, derivative, fixed_step, row_values
+    from bilateral.sim.loop import adaptive_step, derivative, fixed_step, row_values, sampled_tick
 
     n_m, n_s = pl.n_m, pl.n_s
     n_plant = 2 * (n_m + n_s)
@@ -207,6 +213,12 @@ def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int, fixed, adaptive)
     out["adaptive"] = Traced([th, e, t, h, y, k1], ("th", "e", "t", "h", "y", "k1"),
                              expression(flat((adaptive_step(adaptive, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, k1_s,
                                                             n_plant),))))
+    if sampled:
+        th, lp_s, pl_s, e, e_s, t, t_s = common()
+        h, h_s = symbols("h", 1)
+        y, y_s = symbols("y", N)
+        out["tick"] = Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
+                             expression(flat(sampled_tick(fixed, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s))))
     return out
 
 
@@ -295,13 +307,14 @@ class KernelSet(NamedTuple):
     signal_offset: int         #: index of the first signal slot in th
     th_par: np.ndarray | None = None   #: the parameter part of th for the run that asked (set per call)
     tableaus: tuple = ()               #: the fixed-step and the adaptive tableau the steps were traced with
+    sampled: bool = False              #: it has the ``tick`` kernel of sampled mode
 
 
 _LOADED: dict = {}
 
 
 def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: str, notify=None,
-               fixed=None, adaptive=None) -> KernelSet:
+               fixed=None, adaptive=None, sampled: bool = False) -> KernelSet:
     """The kernels for (law, plant): from this process, from the cache, or traced and compiled now.
 
     ``compiled=False`` skips the C compiler (CasADi's virtual machine runs them).
@@ -312,7 +325,8 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
     fixed = INTEGRATORS["rk4"] if fixed is None else fixed
     adaptive = INTEGRATORS["dopri5"] if adaptive is None else adaptive
     th_par, key = parameters_and_structure(lp, pl)
-    key = f"{key}|state{state_size}|ext{n_ext}|{fixed.name},{adaptive.name}"
+    key = f"{key}|state{state_size}|ext{n_ext}|{fixed.name},{adaptive.name}" + ("|tick" if sampled else "")
+    names = SAMPLED_KERNELS if sampled else KERNELS
     n_par = th_par.size
     mem_key = (key, compiled)
     ks = _LOADED.get(mem_key)
@@ -326,12 +340,12 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
     if compiled and known is not None and cache.kernel_path(known).exists():
         path = cache.kernel_path(known)
         cache.touch(path)
-        library = CompiledLibrary(path, KERNELS)
+        library = CompiledLibrary(path, names)
     else:
         t0 = time.perf_counter()
         if notify and compiled:
             notify(f"tracing {label} (the first run of this structure; compiled kernels are cached) ...")
-        traced = trace_loop(lp, pl, state_size, n_ext, n_par, fixed, adaptive)
+        traced = trace_loop(lp, pl, state_size, n_ext, n_par, fixed, adaptive, sampled)
         functions = {name: tr.function(name) for name, tr in traced.items()}
         if compiled:
             src = c_source(functions)
@@ -339,8 +353,8 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: st
                 notify(f"traced {label} in {time.perf_counter() - t0:.1f} s")
             path = compile_c(src, label, notify)
             cache.index_put(digest, path.stem)
-            library = CompiledLibrary(path, KERNELS)
-    ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par, None, (fixed, adaptive))
+            library = CompiledLibrary(path, names)
+    ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par, None, (fixed, adaptive), sampled)
     _LOADED[mem_key] = ks
     return ks._replace(th_par=th_par)
 
@@ -349,7 +363,7 @@ def ensure_functions(ks: KernelSet, lp, pl, state_size: int, n_ext: int) -> Kern
     """``ks`` with its CasADi functions (traced now if it came from the cache as a library only)."""
     if ks.functions is not None:
         return ks
-    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par, *ks.tableaus)
+    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par, *ks.tableaus, ks.sampled)
     return ks._replace(functions={name: tr.function(name) for name, tr in traced.items()})
 
 

@@ -358,7 +358,33 @@ def record_row(lp, pl, t, y, e, out):
     out[b:c] = tau_m
     out[c:d] = tau_s
     out[d:e] = J_m.ravel()
-    out[e:] = J_s.ravel()
+    out[e:e + J_s.size] = J_s.ravel()
+
+
+def sampled_tick(tab, lp, pl, t, tp, h, y, e):
+    """One tick of sampled mode in one function: :func:`row_values` at t, then the plant state after one
+    fixed step of length h under the torques just computed (signals of the pieces holding at tp, which
+    are those holding at t too: see :func:`one_step_tick`).
+
+    Returns the values of :func:`row_values` followed by ``y_plant(t + h)``. The loop uses it where a
+    tick is one plant step and no switching time falls in ``[t, t + h)`` (:func:`one_step_tick`); traced
+    as one kernel, the plant terms at y are computed once for the row and the step's first stage.
+    """
+    n_plant = 2 * pl.n_m + 2 * pl.n_s
+    row, cdot, tau_m, tau_s, J_m, J_s = row_values(lp, pl, t, tp, y, e)
+    y_p = fixed_step(tab, lp, pl, t, tp, h, y[:n_plant], e, n_plant, False, tau_m, tau_s)
+    return row, cdot, tau_m, tau_s, J_m, J_s, y_p
+
+
+def one_step_tick(pl, t, t_next, max_step):
+    """True when the plant moves from tick t to t_next in one fixed step and the same signal pieces hold
+    over ``[t, t_next)``: then :func:`sampled_tick` gives the row and the step at once."""
+    if (t_next - t) / max_step - 1e-9 > 1.0:
+        return False
+    for b in pl.breaks:
+        if t <= b < t_next:
+            return False
+    return True
 
 
 def loop_work(pl, n_state: int, width: int, stages: int) -> np.ndarray:
@@ -367,7 +393,7 @@ def loop_work(pl, n_state: int, width: int, stages: int) -> np.ndarray:
     taken yet.
     """
     n_plant = 2 * (pl.n_m + pl.n_s)
-    row_buffer = width - 2 + (n_state - n_plant) + pl.n_m + pl.n_s + pl.r * (pl.n_m + pl.n_s)
+    row_buffer = width - 2 + (n_state - n_plant) + pl.n_m + pl.n_s + pl.r * (pl.n_m + pl.n_s) + n_plant
     return np.zeros(3 + (7 + 2 * stages) * n_state + stages + row_buffer + pl.r * pl.r)
 
 
@@ -378,8 +404,8 @@ def work_views(work, N, S, r):
     adaptive step, :func:`adaptive_advance`), ``y`` (the state at the current
     row), ``tmp`` (a fixed step's result), ``y0``, ``k1`` and ``out`` ((S + 1) ×
     N: an adaptive step's input and output), ``wts`` (S weights of the dense
-    output), the row buffer of :func:`record_row` and ``sq``, r × r scratch for
-    the Jacobian checks.
+    output), the row buffer of :func:`record_row` (then the plant state after
+    a tick, :func:`sampled_tick`) and ``sq``, r × r scratch for the Jacobian checks.
     """
     o = 3
     ya, yb = work[o:o + N], work[o + N:o + 2 * N]
@@ -427,12 +453,19 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
     ya, yb, K, y, tmp, _, _, _, wts, buf, sq = work_views(work, N, S, pl.r)
     y_p, tmp_p = y[:n_plant], tmp[:n_plant]
     row, cdot, tau_m, tau_s = buf[:a], buf[a:b], buf[b:c], buf[c:d]
-    J_m, J_s = buf[d:j].reshape((pl.r, pl.n_m)), buf[j:].reshape((pl.r, pl.n_s))
+    jj = j + pl.r * pl.n_s
+    J_m, J_s = buf[d:j].reshape((pl.r, pl.n_m)), buf[j:jj].reshape((pl.r, pl.n_s))
+    y_next = buf[jj:jj + n_plant]                   # the plant after a fused tick (sampled_tick)
     qd_m, qd_s = row[pl.n_m:2 * pl.n_m], row[2 * pl.n_m + pl.n_s:n_plant]     # a row starts with the plant state
     for k in range(k0, k1):
         t = k / opt.rate
+        t_next = (k + 1) / opt.rate
         e = E[k]
-        eval_row(ev, lp, pl, t, y, e, buf)
+        fused = opt.sampled and k != last and one_step_tick(pl, t, t_next, opt.max_step)
+        if fused:
+            eval_tick(ev, lp, pl, t, 0.5 * (t + t_next), t_next - t, y, e, buf)
+        else:
+            eval_row(ev, lp, pl, t, y, e, buf)
         sv_m = smallest_singular_value(J_m, sq)
         sv_s = smallest_singular_value(J_s, sq)
         if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
@@ -461,7 +494,6 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
                 return
         if k == last:
             return
-        t_next = (k + 1) / opt.rate
         if opt.sampled:
             if opt.discrete:                                # the controller's next state
                 for i in range(N - n_plant):
@@ -469,7 +501,10 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
             else:
                 for i in range(N - n_plant):                # forward Euler, once per tick
                     y[n_plant + i] += cdot[i] / opt.rate
-            integrate(ev, lp, pl, y_p, e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s, tmp_p)
+            if fused:
+                copy_into(y_p, y_next)
+            else:
+                integrate(ev, lp, pl, y_p, e, t, t_next, opt.max_step, n_plant, False, tau_m, tau_s, tmp_p)
         elif opt.adaptive:
             code = 0.0 if step_covers(work[0], work[1], t_next) else \
                 adaptive_advance(ev, lp, pl, opt, t_next, e, work, info, n_plant, N)
@@ -488,7 +523,7 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
 
 
 # -- how the loop evaluates its functions: the reference path, or kernels ------------------
-# The compiled loop gets its own implementations of these four (bilateral.sim.native): kernel calls.
+# The compiled loop gets its own implementations of these five (bilateral.sim.native): kernel calls.
 
 class ReferenceSteps(NamedTuple):
     """The reference path's evaluator: the equation functions, with the fixed-step and adaptive tableaus."""
@@ -503,6 +538,18 @@ def eval_row(ev, lp, pl, t, y, e, out):
         record_row(lp, pl, t, y, e, out)
     else:
         ev.row(lp, pl, t, y, e, out)
+
+
+def eval_tick(ev, lp, pl, t, tp, h, y, e, out):
+    """:func:`sampled_tick` into ``out`` (the row buffer, then the plant state), or the ``tick`` kernel."""
+    if type(ev) is ReferenceSteps:
+        n = 0
+        for v in sampled_tick(ev.fixed, lp, pl, t, tp, h, y, e):
+            flat_v = np.asarray(v, dtype=float).ravel()
+            out[n:n + flat_v.size] = flat_v
+            n += flat_v.size
+    else:
+        ev.tick(lp, pl, t, tp, h, y, e, out)
 
 
 def eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):

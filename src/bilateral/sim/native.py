@@ -43,6 +43,7 @@ class NativeKernels(NamedTuple):
     step_closed: int
     step_open: int
     adaptive: int
+    tick: int            #: the fused row-and-step kernel of sampled mode (0: none, a continuous run)
     w: np.ndarray        #: CasADi work vector (the largest any kernel needs)
     cur: np.ndarray      #: index of the piece whose coefficients are in th, per signal (−1: none yet)
     t1: np.ndarray       #: scratch for the scalar inputs t and h
@@ -87,7 +88,7 @@ def call_kernel(typingctx, addr, inputs, out, w):
 
 for _f in (simulate.run_rows, simulate.integrate, simulate.adaptive_advance, simulate.step_error,
            simulate.dense_output, simulate.step_covers, simulate.work_views, simulate.copy_into, simulate.select_pieces,
-           signals.piece_index):
+           simulate.one_step_tick, signals.piece_index):
     register_jitable(_f)
 
 
@@ -253,6 +254,19 @@ def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):
             call_kernel(ev.step_closed, (lp, e, ev.t1, ev.h1, y), out, ev.w)
         else:
             call_kernel(ev.step_open, (lp, e, ev.t1, ev.h1, y, tau_m, tau_s), out, ev.w)
+    return impl
+
+
+@overload(simulate.eval_tick, inline="always")
+def _eval_tick(ev, lp, pl, t, tp, h, y, e, out):
+    if not _is_native(ev):
+        return None
+
+    def impl(ev, lp, pl, t, tp, h, y, e, out):
+        _select(ev, lp, pl, t)              # the loop calls it where the same pieces hold over the tick
+        ev.t1[0] = t
+        ev.h1[0] = h
+        call_kernel(ev.tick, (lp, e, ev.t1, ev.h1, y), out, ev.w)
     return impl
 
 

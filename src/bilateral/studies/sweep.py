@@ -290,7 +290,10 @@ def run_chunk(args) -> list[dict]:
             except (ScenarioError, SimulationError) as err:
                 rows.append(row(name, status="invalid", stop_reason=str(err)))
                 continue
-            metrics = {f"{phase}.{mk}": mv for phase, m in run_metrics(res, sc.phases).items() for mk, mv in m.items()}
+            metrics = {}
+            for phase, m in run_metrics(res, sc.phases).items():
+                for mk, mv in m.items():
+                    metrics.update(_flat(f"{phase}.{mk}", mv))     # per-joint lists: one column per joint
             rows.append(row(name, status=res.metadata["status"], stop_reason=res.stop_reason or "", **metrics))
     return rows
 
@@ -310,10 +313,9 @@ class SweepOutcome:
 def _write_rows(path: Path, rows: list[dict]):
     cols = list(dict.fromkeys(k for r in rows for k in r))
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:    # a chunk file exists only once complete
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
+        w = csv.writer(fh)
+        w.writerow(cols)
+        w.writerows([["" if v is None else v for v in map(r.get, cols)] for r in rows])
 
 
 def _read_rows(path: Path) -> list[dict]:
@@ -322,10 +324,14 @@ def _read_rows(path: Path) -> list[dict]:
 
 
 def _cell(v):
+    """A table cell as written by :func:`_write_rows`: empty → None, then an integer, a float, or the text."""
     if v == "":
         return None
+    digits = v[1:] if v[:1] == "-" else v
+    if digits.isascii() and digits.isdigit():
+        return int(v)
     try:
-        return int(v) if re.fullmatch(r"-?\d+", v) else float(v)
+        return float(v)
     except ValueError:
         return v
 

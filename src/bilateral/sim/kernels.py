@@ -363,7 +363,8 @@ def ensure_functions(ks: KernelSet, lp, pl, state_size: int, n_ext: int) -> Kern
     """``ks`` with its CasADi functions (traced now if it came from the cache as a library only)."""
     if ks.functions is not None:
         return ks
-    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par, *ks.tableaus, ks.sampled)
+    fixed, adaptive = ks.tableaus
+    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par, fixed, adaptive, ks.sampled)
     return ks._replace(functions={name: tr.function(name) for name, tr in traced.items()})
 
 

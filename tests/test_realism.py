@@ -331,3 +331,30 @@ def test_urdf_controller_model_takes_a_mass_scale_and_a_payload():
     assert (own.mass_scale, own.payload_kg, plant.mass_scale, plant.payload_kg) == (1.2, 0.3, 1.0, 0.0)
     with pytest.raises(ScenarioError, match="master.controller_model.payload_kg must be >= 0"):
         load_scenario("device3d", {"master.controller_model": {"payload_kg": -1.0}})
+
+
+def test_monte_carlo_with_noise_and_losses_is_identical_for_any_chunking_and_workers(tmp_path):
+    """paper-realistic cut to 0.3 s: the same draws, seeds and results whatever the chunks and processes."""
+    import csv as _csv
+    from importlib import resources
+
+    from bilateral.studies.sweep import SweepSpec, parse_vary, run_sweep
+    text = resources.files("bilateral.studies").joinpath("scenarios", "paper-realistic.toml").read_text()
+    text = text.replace("duration_s = 6.0", "duration_s = 0.3").split("[[phases]]")[0]
+    text += '[[phases]]\nname = "all"\nstart_s = 0.0\nend_s = 0.3\n'
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+
+    def spec(chunk):
+        return SweepSpec(str(path), ("proposed",), monte_carlo=6, seed=4,
+                         vary=(parse_vary("slave.masses_kg=scale(0.9,1.1)"),), chunk_size=chunk)
+
+    def table(out):
+        with open(out.table, newline="") as fh:
+            return list(_csv.DictReader(fh))
+    a = table(run_sweep(spec(2), tmp_path / "a", workers=2, figures=False))
+    b = table(run_sweep(spec(6), tmp_path / "b", workers=1, figures=False))
+    assert a == b and len(a) == 6
+    seeds = {r["simulation.seed"] for r in a}
+    assert len(seeds) == 6                                  # every draw its own noise, jitter and losses
+    assert len({r["all.e_F_rms"] for r in a}) == 6

@@ -1,0 +1,92 @@
+"""Packets between the sites: the binary layout round-trips, and every malformed, stale or replayed packet is
+dropped and counted, never raised."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bilateral.realtime.messages import (
+    DROP_REASONS,
+    MAGIC,
+    VERSION,
+    Packet,
+    PacketError,
+    Receiver,
+    decode,
+    encode,
+    packet_size,
+)
+
+
+def packet(seq=1, t=10.0, n=2, r=2, site="slave", kind="measurement", rng=None):
+    rng = rng or np.random.default_rng(seq)
+    return Packet(site, kind, seq, t, rng.normal(size=n), rng.normal(size=n), rng.normal(size=r),
+                  rng.normal(size=n), float(rng.normal()))
+
+
+def test_a_packet_round_trips_exactly():
+    for n, r in ((2, 2), (7, 3), (3, 2)):
+        p = packet(n=n, r=r, seq=2 ** 40 + 3)
+        b = encode(p)
+        assert len(b) == packet_size(n, r) and b[:4] == MAGIC
+        q = decode(b, n, r)
+        assert (q.site, q.kind, q.seq, q.send_time_s, q.energy_J) == (p.site, p.kind, p.seq, p.send_time_s, p.energy_J)
+        for a, c in zip(q[4:8], p[4:8]):
+            assert np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda b: b[:-1], "size"),
+    (lambda b: b"XXXX" + b[4:], "magic"),
+    (lambda b: b[:4] + (VERSION + 1).to_bytes(2, "little") + b[6:], "version"),
+    (lambda b: b[:6] + bytes([7]) + b[7:], "site"),
+    (lambda b: b[:7] + bytes([9]) + b[8:], "kind"),
+    (lambda b: b[:32] + np.array([math.nan]).tobytes() + b[40:], "not finite"),
+    (lambda b: b[:24] + np.array([math.inf]).tobytes() + b[32:], "not finite"),
+])
+def test_each_defect_is_named(mutate, reason):
+    with pytest.raises(PacketError) as err:
+        decode(mutate(encode(packet())), 2, 2)
+    assert err.value.reason == reason and reason in DROP_REASONS
+
+
+def test_ten_thousand_malformed_packets_are_all_dropped_and_counted():
+    rng = np.random.default_rng(7)
+    rx = Receiver("slave", "measurement", 2, 2)
+    good = [encode(packet(seq=s, t=1.0 + 1e-3 * s, rng=rng)) for s in range(1, 101)]
+    for b in good[:50]:
+        assert rx.accept(b, now_s=1.06) is not None
+    bad = []
+    for i in range(10_000):
+        kind = i % 5
+        if kind == 0:                                    # random bytes, random length
+            bad.append(rng.bytes(int(rng.integers(0, 200))))
+        elif kind == 1:                                  # wrong version
+            b = good[i % 100]
+            bad.append(b[:4] + (VERSION + 1 + i % 7).to_bytes(2, "little") + b[6:])
+        elif kind == 2:                                  # a NaN somewhere in the body
+            b = bytearray(good[i % 100])
+            k = 32 + 8 * int(rng.integers(0, (len(b) - 32) // 8))
+            b[k:k + 8] = np.array([math.nan]).tobytes()
+            bad.append(bytes(b))
+        elif kind == 3:                                  # a replayed sequence number
+            bad.append(good[i % 50])
+        else:                                            # stale or from the future
+            bad.append(encode(packet(seq=10_000 + i, t=1.06 + (-5.0 if i % 2 else 5.0), rng=rng)))
+    for b in bad:
+        assert rx.accept(b, now_s=1.06) is None
+    assert rx.dropped_total == 10_000 and rx.accepted == 50
+    assert {"version", "not finite", "replayed", "stale", "future"} <= set(rx.dropped)
+    for b in good[50:]:                                  # the loop goes on: newer packets are accepted
+        assert rx.accept(b, now_s=1.1) is not None
+    assert rx.accepted == 100 and rx.last_seq == 100
+
+
+def test_a_packet_from_the_wrong_peer_is_dropped():
+    rx = Receiver("master", "command", 2, 2)
+    assert rx.accept(encode(packet(site="slave", kind="command")), now_s=10.0) is None
+    assert rx.accept(encode(packet(site="master", kind="measurement")), now_s=10.0) is None
+    assert rx.accept(encode(packet(n=3)), now_s=10.0) is None
+    assert dict(rx.dropped) == {"site": 1, "kind": 1, "size": 1}
+    assert rx.accept("not bytes", now_s=10.0) is None

@@ -34,6 +34,11 @@ def test_a_packet_round_trips_exactly():
         assert (q.site, q.kind, q.seq, q.send_time_s, q.energy_J) == (p.site, p.kind, p.seq, p.send_time_s, p.energy_J)
         for a, c in zip(q[4:8], p[4:8]):
             assert np.array_equal(a, c)
+        assert q.force_rate is None
+    p = packet()._replace(mode="ramp", tick=-3, ack=41, ack_time_s=2.5, epoch_s=7.25, force_rate=np.array([1.0, -2.0]))
+    q = decode(encode(p), 2, 2)
+    assert (q.mode, q.tick, q.ack, q.ack_time_s, q.epoch_s) == ("ramp", -3, 41, 2.5, 7.25)
+    assert np.array_equal(q.force_rate, p.force_rate)
 
 
 @pytest.mark.parametrize("mutate, reason", [
@@ -42,8 +47,10 @@ def test_a_packet_round_trips_exactly():
     (lambda b: b[:4] + (VERSION + 1).to_bytes(2, "little") + b[6:], "version"),
     (lambda b: b[:6] + bytes([7]) + b[7:], "site"),
     (lambda b: b[:7] + bytes([9]) + b[8:], "kind"),
-    (lambda b: b[:32] + np.array([math.nan]).tobytes() + b[40:], "not finite"),
-    (lambda b: b[:24] + np.array([math.inf]).tobytes() + b[32:], "not finite"),
+    (lambda b: b[:12] + bytes([17]) + b[13:], "mode"),
+    (lambda b: b[:64] + np.array([math.nan]).tobytes() + b[72:], "not finite"),
+    (lambda b: b[:40] + np.array([math.inf]).tobytes() + b[48:], "not finite"),
+    (lambda b: b[:56] + np.array([math.nan]).tobytes() + b[64:], "not finite"),
 ])
 def test_each_defect_is_named(mutate, reason):
     with pytest.raises(PacketError) as err:
@@ -67,7 +74,7 @@ def test_ten_thousand_malformed_packets_are_all_dropped_and_counted():
             bad.append(b[:4] + (VERSION + 1 + i % 7).to_bytes(2, "little") + b[6:])
         elif kind == 2:                                  # a NaN somewhere in the body
             b = bytearray(good[i % 100])
-            k = 32 + 8 * int(rng.integers(0, (len(b) - 32) // 8))
+            k = 40 + 8 * int(rng.integers(0, (len(b) - 40) // 8))   # a float field: a time stamp or the body
             b[k:k + 8] = np.array([math.nan]).tobytes()
             bad.append(bytes(b))
         elif kind == 3:                                  # a replayed sequence number

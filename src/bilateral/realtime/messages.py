@@ -9,12 +9,19 @@ One packet layout serves both directions (little-endian, 8-byte aligned)::
     7       1     kind   (uint8: 0 measurement, 1 command)
     8       2     n      (uint16: joints)
     10      2     r      (uint16: task dimensions)
-    12      4     reserved (zero)
-    16      8     seq    (uint64: the sender's sequence number, one per tick)
-    24      8     send_time_s (float64: the sender's monotonic clock)
-    32      8 n   q       (rad)
+    12      1     mode   (uint8: the sender's safety mode, :data:`MODES`)
+    13      1     flags  (uint8: bit 0, force_rate is known)
+    14      2     reserved (zero)
+    16      8     seq    (uint64: the sender's packet counter, one per tick)
+    24      8     tick   (int64: the tick of the run the packet belongs to; negative before the start)
+    32      8     ack    (uint64: the newest seq received from the peer: the round trip)
+    40      8     send_time_s (float64: the sender's monotonic clock)
+    48      8     ack_time_s  (float64: when the packet ``ack`` arrived, sender's clock: the clock offset)
+    56      8     epoch_s     (float64: the run's tick 0 on the master's clock; −1 until agreed)
+    64      8 n   q       (rad)
     ..      8 n   qd      (rad/s)
     ..      8 r   force   (N: f_h from the master, f_e from the slave)
+    ..      8 r   force_rate (N/s: d/dt f^r where the sender's device knows it, else zeros)
     ..      8 n   command (N·m: the torque applied (measurement) or to apply (command))
     ..      8     energy  (J: the sender's actuator work so far)
 
@@ -38,7 +45,10 @@ MAGIC = b"BLTP"
 VERSION = 1
 SITES = {"master": 0, "slave": 1}
 KINDS = {"measurement": 0, "command": 1}
-_HEADER = struct.Struct("<4sHBBHHIQd")     # magic, version, site, kind, n, r, reserved, seq, send time
+#: magic, version, site, kind, n, r, mode, flags, reserved, seq, tick, ack, send time, ack time, epoch
+_HEADER = struct.Struct("<4sHBBHHBBHQqQddd")
+#: the safety modes of a site (:mod:`bilateral.realtime.site`), as sent in ``mode``
+MODES = ("starting", "engaged", "safe", "resync", "ramp", "stopped")
 
 
 class Packet(NamedTuple):
@@ -53,18 +63,28 @@ class Packet(NamedTuple):
     force: np.ndarray
     command: np.ndarray
     energy_J: float
+    mode: str = "engaged"
+    tick: int = 0
+    ack: int = 0
+    ack_time_s: float = -1.0
+    epoch_s: float = -1.0
+    force_rate: np.ndarray | None = None   #: None: the sender's device does not know it (sent as zeros)
 
 
 def packet_size(n: int, r: int) -> int:
     """Bytes of a packet for n joints and r task dimensions."""
-    return _HEADER.size + 8 * (3 * n + r + 1)
+    return _HEADER.size + 8 * (3 * n + 2 * r + 1)
 
 
 def encode(p: Packet) -> bytes:
     """The bytes of packet ``p``."""
     n, r = len(p.q), len(p.force)
-    head = _HEADER.pack(MAGIC, VERSION, SITES[p.site], KINDS[p.kind], n, r, 0, int(p.seq), float(p.send_time_s))
-    body = np.concatenate((p.q, p.qd, p.force, p.command, [p.energy_J])).astype("<f8", copy=False)
+    known = p.force_rate is not None
+    head = _HEADER.pack(MAGIC, VERSION, SITES[p.site], KINDS[p.kind], n, r, MODES.index(p.mode), int(known), 0,
+                        int(p.seq), int(p.tick), int(p.ack), float(p.send_time_s), float(p.ack_time_s),
+                        float(p.epoch_s))
+    rate = p.force_rate if known else np.zeros(r)
+    body = np.concatenate((p.q, p.qd, p.force, rate, p.command, [p.energy_J])).astype("<f8", copy=False)
     return head + body.tobytes()
 
 
@@ -77,14 +97,15 @@ class PacketError(ValueError):
 
 
 #: the reasons a receiver drops a packet, as counted in :attr:`Receiver.dropped`
-DROP_REASONS = ("size", "magic", "version", "site", "kind", "shape", "not finite", "replayed", "stale", "future")
+DROP_REASONS = ("size", "magic", "version", "site", "kind", "mode", "shape", "not finite", "replayed", "stale",
+                "future")
 
 
 def decode(buf: bytes, n: int, r: int) -> Packet:
     """The packet in ``buf`` for n joints and r task dimensions; :class:`PacketError` names what is wrong."""
     if len(buf) != packet_size(n, r):
         raise PacketError("size")
-    magic, version, site, kind, pn, pr, _, seq, sent = _HEADER.unpack_from(buf)
+    magic, version, site, kind, pn, pr, mode, flags, _, seq, tick, ack, sent, ack_time, epoch = _HEADER.unpack_from(buf)
     if magic != MAGIC:
         raise PacketError("magic")
     if version != VERSION:
@@ -93,15 +114,19 @@ def decode(buf: bytes, n: int, r: int) -> Packet:
         raise PacketError("site")
     if kind not in KINDS.values():
         raise PacketError("kind")
+    if mode >= len(MODES):
+        raise PacketError("mode")
     if (pn, pr) != (n, r):
         raise PacketError("shape")
     body = np.frombuffer(buf, dtype="<f8", offset=_HEADER.size)
-    if not (np.isfinite(sent) and np.all(np.isfinite(body))):
+    if not (np.isfinite(sent) and np.isfinite(ack_time) and np.isfinite(epoch) and np.all(np.isfinite(body))):
         raise PacketError("not finite")
     site_name = "master" if site == 0 else "slave"
     kind_name = "measurement" if kind == 0 else "command"
-    return Packet(site_name, kind_name, seq, sent, body[:n].copy(), body[n:2 * n].copy(),
-                  body[2 * n:2 * n + r].copy(), body[2 * n + r:3 * n + r].copy(), float(body[-1]))
+    o = 2 * n + r
+    rate = body[o:o + r].copy() if flags & 1 else None
+    return Packet(site_name, kind_name, seq, sent, body[:n].copy(), body[n:2 * n].copy(), body[2 * n:o].copy(),
+                  body[o + r:o + r + n].copy(), float(body[-1]), MODES[mode], tick, ack, ack_time, epoch, rate)
 
 
 @dataclass

@@ -393,7 +393,69 @@ def _symbolic_measurement(u_s, n_m, n_s, r, n_ext):
     return Measurement(u_s[0], *parts)
 
 
-class TickKernel:
+class TracedKernel:
+    """A traced function ``(th, state, u, period) → out`` compiled as C and called from Python.
+
+    ``th`` holds the floats of ``params`` (walk order of :func:`bilateral.sim.trace.parameter_values`);
+    ``build(params_sym, state_sym, u_sym, period_sym)`` returns the output parts (traced as one flat
+    column). Calls go through the compiled loop's kernel call when numba is installed, else through ctypes.
+    """
+
+    def __init__(self, params, build, state_size: int, u_size: int, label: str, kind: str, notify=None):
+        desc: list[str] = [kind, "|"]
+        values = parameter_values(params, desc)
+        th, th_entries = symbols("th", len(values))
+        params_s, _ = symbolic_copy(params, th_entries)
+        state, state_s = symbols("state", state_size)
+        u, u_s = symbols("u", u_size)
+        period, period_s = symbols("period", 1)
+        out = flat(build(params_s, state_s, u_s, period_s[0]))
+        fn = Traced([th, state, u, period], ("th", "state", "u", "period"), expression(out)).function("tick")
+        path = compile_c(c_source({"tick": fn}), label, notify)
+        self.library = CompiledLibrary(path, ("tick",))
+        self.th = np.array(values, dtype=float)
+        self._address = self.library.addresses["tick"]
+        self._n_out, self._n_u, self._n_state = len(out), u_size, state_size
+        self._state_shape, self._u_shape = (state_size,), (u_size,)
+        self._w = np.zeros(self.library.work + 1)   # CasADi's work vector, then the period's slot (native.tick)
+        self._tick: Any = None
+        try:
+            from bilateral.sim import native
+            self._tick = native.tick
+        except ImportError:
+            pass
+
+    def _out(self, state, u, period) -> np.ndarray:
+        out = np.empty(self._n_out)               # fresh per call: the results are views of it
+        if self._tick is not None:
+            try:
+                if state.shape == self._state_shape and u.shape == self._u_shape:
+                    self._tick(self._address, self.th, state, u, period, out, self._w)
+                    return out
+            except Exception:                     # not float64 arrays of the right sizes: converted below
+                pass
+        state = np.ascontiguousarray(state, dtype=float)
+        u = np.ascontiguousarray(u, dtype=float)
+        for name, v, n in (("state", state, self._n_state), ("u", u, self._n_u)):
+            if v.shape != (n,):
+                raise ValueError(f"{type(self).__name__}: {name} must hold {n} values (got shape {v.shape})")
+        if self._tick is not None:
+            self._tick(self._address, self.th, state, u, float(period), out, self._w)
+        else:
+            self._call_ctypes(state, u, float(period), out)
+        return out
+
+    def _call_ctypes(self, state, u, period, out):
+        p = np.array([period])
+        args = (ctypes.c_void_p * 4)(*(a.ctypes.data for a in (self.th, state, u, p)))
+        res = (ctypes.c_void_p * 1)(out.ctypes.data)
+        fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                              ctypes.c_int)(self.library.addresses["tick"])
+        fn(args, res, None, self._w.ctypes.data, 0)
+        return out
+
+
+class TickKernel(TracedKernel):
     """One controller tick of a real loop as one compiled kernel: measurements in, torques and next state out.
 
     ``TickKernel(lp, model_m, model_s, state_size)`` traces
@@ -407,61 +469,20 @@ class TickKernel:
     def __init__(self, lp, model_m, model_s, state_size: int, n_ext: int = 0, notify=None):
         from bilateral.models.robots.base import model_terms
         from bilateral.sim.loop import controller_step
-        desc: list[str] = [type(lp).__module__, type(lp).__qualname__, "|"]
-        values = parameter_values((lp, model_m, model_s), desc)
         n_m, n_s = model_m.n, model_s.n
         r = len(model_terms(model_m, np.zeros(n_m), np.zeros(n_m)).x)
-        th, th_entries = symbols("th", len(values))
-        (lp_s, mm_s, ms_s), _ = symbolic_copy((lp, model_m, model_s), th_entries)
-        state, state_s = symbols("state", state_size)
-        u, u_s = symbols("u", 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext)
-        period, period_s = symbols("period", 1)
-        meas = _symbolic_measurement(u_s, n_m, n_s, r, n_ext)
-        tau_m, tau_s, nxt = controller_step(lp_s, mm_s, ms_s, state_s, meas, period_s[0])
-        fn = Traced([th, state, u, period], ("th", "state", "u", "period"),
-                    expression(flat((tau_m, tau_s, nxt)))).function("tick")
-        path = compile_c(c_source({"tick": fn}), f"the {type(lp).__name__} tick ({n_m}/{n_s} DOF)", notify)
-        self.library = CompiledLibrary(path, ("tick",))
-        self.th = np.array(values, dtype=float)
+
+        def build(params, state_s, u_s, period_s):
+            lp_s, mm_s, ms_s = params
+            meas = _symbolic_measurement(u_s, n_m, n_s, r, n_ext)
+            return controller_step(lp_s, mm_s, ms_s, state_s, meas, period_s)
+        super().__init__((lp, model_m, model_s), build, state_size, 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext,
+                         f"the {type(lp).__name__} tick ({n_m}/{n_s} DOF)",
+                         f"{type(lp).__module__}.{type(lp).__qualname__}", notify)
         self.sizes = (n_m, n_s, state_size)
-        self._address = self.library.addresses["tick"]
-        self._n_out, self._n_u = n_m + n_s + state_size, 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext
         self._split = (n_m, n_m + n_s)
-        self._state_shape, self._u_shape = (state_size,), (self._n_u,)
-        self._w = np.zeros(self.library.work + 1)   # CasADi's work vector, then the period's slot (native.tick)
-        self._tick: Any = None
-        try:
-            from bilateral.sim import native
-            self._tick = native.tick
-        except ImportError:
-            pass
 
     def __call__(self, state, u, period):
-        out = np.empty(self._n_out)               # fresh per call: the three results are views of it
+        out = self._out(state, u, period)
         a, b = self._split
-        if self._tick is not None:
-            try:
-                if state.shape == self._state_shape and u.shape == self._u_shape:
-                    self._tick(self._address, self.th, state, u, period, out, self._w)
-                    return out[:a], out[a:b], out[b:]
-            except Exception:                     # not float64 arrays of the right sizes: converted below
-                pass
-        state = np.ascontiguousarray(state, dtype=float)
-        u = np.ascontiguousarray(u, dtype=float)
-        for name, v, n in (("state", state, self.sizes[2]), ("u", u, self._n_u)):
-            if v.shape != (n,):
-                raise ValueError(f"TickKernel: {name} must hold {n} values (got shape {v.shape})")
-        if self._tick is not None:
-            self._tick(self._address, self.th, state, u, float(period), out, self._w)
-        else:
-            self._call_ctypes(state, u, float(period), out)
         return out[:a], out[a:b], out[b:]
-
-    def _call_ctypes(self, state, u, period, out):
-        p = np.array([period])
-        args = (ctypes.c_void_p * 4)(*(a.ctypes.data for a in (self.th, state, u, p)))
-        res = (ctypes.c_void_p * 1)(out.ctypes.data)
-        fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
-                              ctypes.c_int)(self.library.addresses["tick"])
-        fn(args, res, None, self._w.ctypes.data, 0)
-        return out

@@ -1,0 +1,543 @@
+"""MuJoCo physics as a device (optional extra ``bilateral[mujoco]``).
+
+:class:`MujocoRobot` is one robot of the project simulated by MuJoCo instead of
+the project's own integration of eq. (1): the same :class:`~bilateral.realtime.devices.Device`
+interface as :class:`~bilateral.realtime.devices.SimulatedRobot`, so a site's loop
+runs on it unchanged. Its environment is an :class:`Obstacle` (a wall or a box)
+that the end effector touches through MuJoCo's soft contact, with parameters
+chosen so that, in contact, it acts as the spring-damper of eq. (3).
+
+The model (:func:`mujoco_xml`)
+    - :class:`~bilateral.models.robots.planar2link.Planar2Link`: MJCF written from
+      its masses and lengths: hinge joints about z, point masses at the link ends
+      (explicit inertials of negligible rotational inertia, 1e-12 kg·m²), gravity
+      ``(0, −g, 0)``;
+    - :class:`~bilateral.models.robots.urdf.URDFRobot`: its URDF file read by
+      MuJoCo's own URDF parser (an independent reading of the file from
+      Pinocchio's), static bodies kept (not fused), the URDF's geometry dropped,
+      masses scaled by ``mass_scale``, ``payload_kg`` added at the end effector,
+      gravity the robot's ``gravity_m_s2``.
+
+    In both: no joint damping, armature, friction loss or springs, joint limits
+    and actuator force limits disabled (the device layer enforces torque limits,
+    :func:`~bilateral.realtime.devices.clip_torque`), inertia from the explicit
+    inertials only (never from geoms), an end-effector site ``ee`` at the robot's
+    task point, and no collision except the probe–obstacle pair.
+
+Applied torque
+    ``data.qfrc_applied = τ − d(t)``: the held torque of :meth:`MujocoRobot.write`
+    minus the disturbance of eq. (1) (it enters (1) on the left, ``… + d = τ``),
+    written straight into the joints' generalised forces (no actuator model, no
+    gains, no ``ctrl``). ``d`` is evaluated at the middle of each MuJoCo step.
+
+Contact sign
+    The project writes the contact in eq. (1) as ``M q̈ + C q̇ + G + d + σ Jᵀ f = τ``
+    (:data:`bilateral.models.interaction.CONTACT_SIGNS`): the generalised force the
+    contact exerts on the joints is ``−σ Jᵀ f``. MuJoCo computes the physical force
+    ``F`` the obstacle exerts on the robot, whose generalised force is ``Jᵀ F``;
+    the device therefore reports ``f = −σ F`` in the task axes: for σ = +1 (the
+    paper) the force the robot applies to the environment, for σ = −1 (``"applied"``)
+    the force applied to the robot. Either way ``−σ Jᵀ f`` is exactly MuJoCo's
+    ``qfrc_constraint`` (with a frictionless contact whose line of action passes
+    through the end-effector point, and a task space holding every axis the force
+    has).
+
+MuJoCo and the project's integrator
+    With ``integrator="RK4"`` (the default) and a 1e-4 s step, a free swing of the
+    paper's arms over 1 s agrees with an independent DOP853 integration of
+    eq. (1) to about 1e-12 rad; MuJoCo's default (semi-implicit) Euler at the same
+    step is first order and agrees only to about 1e-4 rad (``tests/test_mujoco.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from bilateral.models.signals import Piecewise
+from bilateral.realtime.devices import DeviceLimits, Reading, clip_torque
+
+#: rotational inertia (kg·m², each principal axis) given to point masses: MuJoCo refuses moving bodies without any
+TINY_INERTIA = 1e-12
+
+INTEGRATOR_NAMES = ("RK4", "Euler", "implicit", "implicitfast")
+
+_MISSING = "the MuJoCo device needs MuJoCo: pip install 'bilateral[mujoco]'"
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError:
+        raise ImportError(_MISSING) from None
+    return mujoco
+
+
+# -- the obstacle --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """The environment of a :class:`MujocoRobot`: a wall or a box the end effector touches.
+
+    Geometry
+        ``kind="wall"``: the plane ``x[axis] = position_m`` of the task space (``axis``
+        indexes the robot's task axes: 0 is x for a planar arm), solid on one side;
+        ``normal`` (+1 or −1) is the direction, along that axis, of the free side.
+        ``kind="box"``: the box of centre ``centre_m`` and half sizes ``half_sizes_m``
+        (world frame, 3 values each).
+
+        The end effector carries a sphere of radius ``probe_radius_m`` (the
+        probe); the obstacle's geometry is moved in by that radius (the wall
+        shifted, the box shrunk), so that contact begins when the end-effector
+        *point* reaches the given face. The penetration is then the distance the
+        end-effector point has gone past the face. The contact is frictionless
+        (``condim = 1``), as eq. (3).
+
+    Contact parameters (MuJoCo's soft contact)
+        MuJoCo treats a contact as a soft constraint on its distance ``r`` (< 0 in
+        penetration) and normal speed ``v``. ``solref`` sets the *reference
+        acceleration* ``a_ref = −b v − k·d·r``: either ``(timeconst, dampratio)``
+        (positive values: a mass-normalised spring, ``b = 2/(dmax·timeconst)``,
+        ``k = 1/(dmax²·timeconst²·dampratio²)``) or, the *direct* form,
+        ``(−stiffness, −damping)`` (``k = stiffness/dmax²``, ``b = damping/dmax``).
+        ``solimp = (dmin, dmax, width, midpoint, power)`` is the impedance
+        ``d(r) ∈ (0, 1)``, rising from ``dmin`` at zero penetration to ``dmax`` at a
+        penetration of ``width`` (a sigmoid with that midpoint and power). The
+        solver gives the contact a regulariser ``R = (1 − d)/d · A₀``, where ``A₀`` is
+        MuJoCo's fixed approximation of the inverse effective mass (``efc_diagA``,
+        from ``body_invweight0``), and the normal force is
+        ``f_n = (a_ref − a)/R`` with ``a`` the normal acceleration it produces.
+
+        With ``dmin = dmax = d`` and the direct form ``(−s, −c)`` this is
+        ``f_n = (s·p + c·ṗ)/((1 − d) A₀) − d/((1 − d) A₀) · a`` for a penetration ``p``:
+        a spring-damper of stiffness ``s/((1 − d) A₀)`` N/m and damping
+        ``c/((1 − d) A₀)`` N·s/m, plus a term proportional to the normal acceleration
+        (an added inertia ``d/((1 − d) A₀)`` kg along the normal). The defaults
+        (``solref=None``, ``solimp=None``) therefore take ``d = impedance`` (1e-3)
+        and ``solref = (−K_e (1 − d) A₀, −B_e (1 − d) A₀)``, with ``A₀`` read from the
+        compiled model: the wall is eq. (3)'s spring-damper, ``f_n = K_e p + B_e ṗ``
+        (exact at rest, ``stiffness_N_m`` and ``damping_Ns_m`` being eq. (3)'s K_e and
+        B_e), up to an added inertia of about 0.1 % of the arm's effective mass.
+
+        Why not ``solref = (−K_e, −B_e)`` with ``d`` close to 1: MuJoCo's reference
+        acceleration is mass-normalised, so these numbers are not N/m and N·s/m
+        but 1/s² and 1/s, and a ``d`` near 1 makes the contact nearly rigid: its
+        static stiffness ``K_e/((1 − d) A₀)`` is then about 100 K_e × the effective
+        mass (d = 0.99), several hundred times eq. (3)'s for the paper's slave, and
+        its added inertia ``d/(1 − d)`` ≈ 99 effective masses.
+
+        Explicit ``solref``/``solimp`` (MuJoCo's raw values) override all of this.
+    """
+
+    kind: str = "wall"
+    axis: int = 0
+    position_m: float = 0.0
+    normal: float = -1.0
+    centre_m: tuple | None = None
+    half_sizes_m: tuple | None = None
+    stiffness_N_m: float = 1000.0
+    damping_Ns_m: float = 50.0
+    impedance: float = 1e-3
+    probe_radius_m: float = 0.01
+    solref: tuple | None = None
+    solimp: tuple | None = None
+
+    def __post_init__(self):
+        if self.kind not in ("wall", "box"):
+            raise ValueError(f"obstacle: kind must be 'wall' or 'box' (got {self.kind!r})")
+        if self.kind == "wall":
+            if self.normal not in (1, -1, 1.0, -1.0):
+                raise ValueError(f"obstacle: normal must be +1 or -1 (got {self.normal})")
+            if not math.isfinite(self.position_m):
+                raise ValueError("obstacle: position_m must be finite")
+        else:
+            for key in ("centre_m", "half_sizes_m"):
+                v = getattr(self, key)
+                if v is None or len(v) != 3 or not all(math.isfinite(x) for x in v):
+                    raise ValueError(f"obstacle: a box needs {key} as 3 finite numbers (world frame)")
+                object.__setattr__(self, key, tuple(float(x) for x in v))
+            if min(self.half_sizes_m) <= self.probe_radius_m:
+                raise ValueError("obstacle: a box's half sizes must exceed probe_radius_m")
+        for key in ("stiffness_N_m", "damping_Ns_m", "probe_radius_m"):
+            v = float(getattr(self, key))
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"obstacle: {key} must be > 0 (got {v})")
+        if not (1e-4 <= self.impedance <= 0.9999):
+            raise ValueError(f"obstacle: impedance must be within [1e-4, 0.9999] (MuJoCo's range; got {self.impedance})")
+        if self.solref is not None and len(self.solref) != 2:
+            raise ValueError("obstacle: solref must hold 2 numbers")
+        if self.solimp is not None and len(self.solimp) != 5:
+            raise ValueError("obstacle: solimp must hold 5 numbers")
+
+    @classmethod
+    def wall(cls, axis: int, position_m: float, normal: float = -1.0, **kw) -> Obstacle:
+        """The wall ``x[axis] = position_m`` with its free side towards ``normal`` (see the class docstring)."""
+        return cls("wall", axis, position_m, normal, **kw)
+
+    @classmethod
+    def box(cls, centre_m, half_sizes_m, **kw) -> Obstacle:
+        """The box of centre ``centre_m`` and half sizes ``half_sizes_m`` (world frame, m)."""
+        return cls("box", centre_m=tuple(centre_m), half_sizes_m=tuple(half_sizes_m), **kw)
+
+    def default_solref(self, inv_mass: float) -> tuple:
+        """The direct-form solref that makes the contact eq. (3)'s spring-damper, given MuJoCo's ``A₀`` (1/kg)."""
+        s = (1.0 - self.impedance) * inv_mass
+        return (-self.stiffness_N_m * s, -self.damping_Ns_m * s)
+
+    def default_solimp(self) -> tuple:
+        """Constant impedance ``d``: ``dmin = dmax = impedance`` (width, midpoint and power then play no part)."""
+        return (self.impedance, self.impedance, 0.001, 0.5, 2.0)
+
+
+# -- the model -----------------------------------------------------------------------------------------------------
+
+
+def _task_axes(robot) -> np.ndarray:
+    """World axes (0, 1, 2 for x, y, z) of the robot's task space."""
+    axes = getattr(robot, "axes", None)
+    return np.array([0, 1]) if axes is None else np.asarray(axes, dtype=int)
+
+
+def _is_urdf(robot) -> bool:
+    return hasattr(robot, "urdf") and hasattr(robot, "end_effector_frame")
+
+
+def _planar2link_mjcf(robot) -> str:
+    """MJCF of a :class:`Planar2Link` (full precision: ``repr`` of every number)."""
+    (m1, m2), (l1, l2), g = robot.masses_kg, robot.lengths_m, robot.gravity_m_s2
+    ti = f"{TINY_INERTIA!r} {TINY_INERTIA!r} {TINY_INERTIA!r}"
+    look = 'contype="0" conaffinity="0" group="1"'
+    return f"""<mujoco model="{robot.name}">
+  <compiler angle="radian" inertiafromgeom="false"/>
+  <option gravity="0 {-g!r} 0"/>
+  <worldbody>
+    <body name="link1">
+      <joint name="joint1" type="hinge" axis="0 0 1" limited="false"/>
+      <inertial pos="{l1!r} 0 0" mass="{m1!r}" diaginertia="{ti}"/>
+      <geom type="capsule" fromto="0 0 0 {l1!r} 0 0" size="{0.02 * l1!r}" {look}/>
+      <geom type="sphere" pos="{l1!r} 0 0" size="{0.05 * l1!r}" {look}/>
+      <body name="link2" pos="{l1!r} 0 0">
+        <joint name="joint2" type="hinge" axis="0 0 1" limited="false"/>
+        <inertial pos="{l2!r} 0 0" mass="{m2!r}" diaginertia="{ti}"/>
+        <geom type="capsule" fromto="0 0 0 {l2!r} 0 0" size="{0.02 * l2!r}" {look}/>
+        <geom type="sphere" pos="{l2!r} 0 0" size="{0.05 * l2!r}" {look}/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+class _Layout(NamedTuple):
+    """Where the robot's parts are in the compiled model."""
+
+    joints: list      # MuJoCo joint names, in the robot's joint order
+    ee_body: str      # the body that carries the end effector
+    ee_pos: np.ndarray  # the end effector in that body's frame
+
+
+def _urdf_spec(mujoco, robot):
+    """A URDFRobot's file read by MuJoCo, edited to the robot's masses, payload and gravity."""
+    spec = mujoco.MjSpec.from_file(str(robot.urdf))
+    spec.compiler.fusestatic = False
+    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    for geom in list(spec.geoms):
+        spec.delete(geom)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
+    scale = float(getattr(robot, "mass_scale", 1.0))
+    if scale != 1.0:
+        for body in spec.bodies:
+            body.mass = body.mass * scale
+            body.inertia = np.asarray(body.inertia) * scale
+            full = np.asarray(body.fullinertia)
+            if np.all(np.isfinite(full)):
+                body.fullinertia = full * scale
+    pmodel = robot.model
+    frame = pmodel.frames[robot.frame_id]
+    joint = frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
+    if joint == 0:
+        raise ValueError(f"{robot.name}: the end-effector frame is fixed to the base")
+    jname = pmodel.names[joint]
+    ee_body = spec.joint(jname).parent.name
+    ee_pos = np.array(frame.placement.translation, dtype=float)
+    payload = float(getattr(robot, "payload_kg", 0.0))
+    if payload > 0:
+        spec.body(ee_body).add_body(name="payload", pos=ee_pos, mass=payload, ipos=[0.0, 0.0, 0.0],
+                                    inertia=[TINY_INERTIA] * 3, explicitinertial=True)
+    spec.option.gravity = np.asarray(robot.gravity_m_s2, dtype=float)
+    return spec, _Layout(list(robot.joint_names), ee_body, ee_pos)
+
+
+def _planar_spec(mujoco, robot):
+    spec = mujoco.MjSpec.from_string(_planar2link_mjcf(robot))
+    return spec, _Layout(["joint1", "joint2"], "link2", np.array([robot.lengths_m[1], 0.0, 0.0]))
+
+
+def _integrator(mujoco, name: str):
+    for key in INTEGRATOR_NAMES:
+        if key.lower() == str(name).lower():
+            return getattr(mujoco.mjtIntegrator, "mjINT_" + key.upper())
+    raise ValueError(f"integrator must be one of {', '.join(INTEGRATOR_NAMES)} (got {name!r})")
+
+
+def _build(robot, timestep_s, obstacle, integrator):
+    """(spec, compiled model, layout) of the robot, its probe and its obstacle."""
+    mujoco = _mujoco()
+    if not (math.isfinite(timestep_s) and timestep_s > 0):
+        raise ValueError(f"timestep_s must be > 0 (got {timestep_s})")
+    if _is_urdf(robot):
+        spec, lay = _urdf_spec(mujoco, robot)
+    elif hasattr(robot, "masses_kg") and hasattr(robot, "lengths_m") and robot.n == 2:
+        spec, lay = _planar_spec(mujoco, robot)
+    else:
+        raise TypeError(f"no MuJoCo model for {type(robot).__name__} (a Planar2Link or a URDFRobot)")
+    spec.compiler.boundinertia = TINY_INERTIA
+    spec.option.timestep = float(timestep_s)
+    spec.option.integrator = _integrator(mujoco, integrator)
+    for j in spec.joints:
+        j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        j.damping = np.zeros_like(np.asarray(j.damping))
+        j.stiffness = np.zeros_like(np.asarray(j.stiffness))
+        j.armature = 0.0
+        j.frictionloss = 0.0
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 0, 0
+    body = spec.body(lay.ee_body)
+    body.add_site(name="ee", pos=lay.ee_pos, size=[0.01, 0.01, 0.01])
+    if obstacle is not None:
+        _add_obstacle(mujoco, spec, robot, body, lay, obstacle)
+    model = spec.compile()
+    if obstacle is not None and obstacle.solref is None:
+        # A₀ of the probe–world contact: the translational invweight0 of the probe's body (the world's is 0)
+        inv_mass = float(model.body_invweight0[model.body(lay.ee_body).id, 0])
+        spec.pair("contact").solref = obstacle.default_solref(inv_mass)
+        model = spec.compile()
+    return spec, model, lay
+
+
+def _add_obstacle(mujoco, spec, robot, body, lay, obs):
+    r = obs.probe_radius_m
+    body.add_geom(name="probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[r, 0, 0], pos=lay.ee_pos,
+                  contype=0, conaffinity=0, condim=1, rgba=[0.9, 0.3, 0.2, 1])
+    if obs.kind == "wall":
+        axes = _task_axes(robot)
+        if not 0 <= obs.axis < axes.size:
+            raise ValueError(f"obstacle: axis must index the task axes (0 to {axes.size - 1}; got {obs.axis})")
+        e = np.zeros(3)
+        e[axes[obs.axis]] = 1.0
+        n = float(obs.normal) * e                                # towards the free side
+        spec.worldbody.add_geom(name="obstacle", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1],
+                                pos=(obs.position_m - float(obs.normal) * r) * e, zaxis=n,
+                                contype=0, conaffinity=0, condim=1, rgba=[0.5, 0.5, 0.6, 0.5])
+    else:
+        spec.worldbody.add_geom(name="obstacle", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(obs.centre_m),
+                                size=[h - r for h in obs.half_sizes_m], contype=0, conaffinity=0, condim=1,
+                                rgba=[0.5, 0.5, 0.6, 0.5])
+    solimp = obs.solimp if obs.solimp is not None else obs.default_solimp()
+    solref = obs.solref if obs.solref is not None else (-obs.stiffness_N_m, -obs.damping_Ns_m)   # set after compiling
+    spec.add_pair(name="contact", geomname1="obstacle", geomname2="probe", condim=1, solref=list(solref),
+                  solimp=list(solimp), margin=0.0, gap=0.0)
+
+
+def mujoco_xml(robot, *, timestep_s: float = 1e-4, obstacle: Obstacle | None = None, integrator: str = "RK4") -> str:
+    """MJCF of the robot (module docstring), with an end-effector site ``ee`` and, if given, the obstacle.
+
+    The contact is an explicit ``<pair>`` obstacle–probe carrying its ``solref``/``solimp``
+    exactly; every geom has ``contype = conaffinity = 0`` (no other collision).
+
+    MuJoCo's XML writer prints six significant digits: a model reloaded from this
+    text differs from the robot by about 1e-6 (relative) where its numbers need
+    more. :class:`MujocoRobot` compiles the model itself, at full precision.
+    """
+    return _build(robot, timestep_s, obstacle, integrator)[0].to_xml()
+
+
+# -- the device ----------------------------------------------------------------------------------------------------
+
+
+def _torque_limits(torque_limit_Nm, n: int) -> np.ndarray:
+    if torque_limit_Nm is None:
+        return np.full(n, np.inf)
+    lim = np.broadcast_to(np.asarray(torque_limit_Nm, dtype=float), (n,)).copy()
+    if np.any(np.isnan(lim)) or np.any(lim < 0):
+        raise ValueError("torque_limit_Nm must be >= 0 (0 or inf: unlimited)")
+    return np.where(lim > 0, lim, np.inf)
+
+
+class MujocoRobot:
+    """One robot as a device, its physics MuJoCo's (module docstring).
+
+    Parameters
+    ----------
+    robot : a :class:`~bilateral.models.robots.planar2link.Planar2Link` or a
+        :class:`~bilateral.models.robots.urdf.URDFRobot`.
+    clock : a callable giving the site's time in s; ``read`` (and ``write``) advance
+        MuJoCo up to it by whole steps, from 0 at construction.
+    q0, qd0 : initial joint angles (rad) and speeds (rad/s, default zero).
+    timestep_s : MuJoCo's step.
+    obstacle : the environment (:class:`Obstacle`; None: free motion).
+    torque_limit_Nm : |τ| limit, per joint or one for all (None or 0: unlimited).
+    disturbance : a :class:`~bilateral.models.signals.Piecewise` of n components,
+        the d(t) of eq. (1) (N·m; None: none).
+    sigma : σ of eq. (1), the sign of the reported force (module docstring).
+    integrator : MuJoCo's integrator, one of :data:`INTEGRATOR_NAMES`.
+
+    The applied torque is held between writes (zero-order hold); ``read`` returns
+    exact joint angles and speeds (no sensor model) and ``force_rate=None``.
+    """
+
+    def __init__(self, robot, clock, *, q0, qd0=None, timestep_s: float = 1e-4, obstacle: Obstacle | None = None,
+                 torque_limit_Nm=None, disturbance: Piecewise | None = None, sigma: float = 1.0,
+                 integrator: str = "RK4"):
+        self._mj = _mujoco()
+        if sigma not in (1, -1, 1.0, -1.0):
+            raise ValueError(f"sigma must be +1 or -1 (got {sigma})")
+        self.robot, self.clock, self.obstacle = robot, clock, obstacle
+        self.n, self.r = int(robot.n), int(robot.r)
+        self.sigma = float(sigma)
+        self.timestep_s = float(timestep_s)
+        self.spec, self.model, self._layout = _build(robot, self.timestep_s, obstacle, integrator)
+        self.data = self._mj.MjData(self.model)
+        m = self.model
+        ids = [m.joint(name).id for name in self._layout.joints]
+        self._qadr = np.array([m.jnt_qposadr[i] for i in ids])
+        self._dadr = np.array([m.jnt_dofadr[i] for i in ids])
+        if m.nq != self.n or m.nv != self.n:
+            raise ValueError(f"{getattr(robot, 'name', 'robot')}: MuJoCo's model has nq = {m.nq}, nv = {m.nv} "
+                             f"(the robot has n = {self.n})")
+        self._axes = _task_axes(robot)
+        self._site = m.site("ee").id
+        self._probe = m.geom("probe").id if obstacle is not None else -1
+        q0 = np.asarray(q0, dtype=float).reshape(self.n)
+        qd0 = np.zeros(self.n) if qd0 is None else np.asarray(qd0, dtype=float).reshape(self.n)
+        self.data.qpos[self._qadr] = q0
+        self.data.qvel[self._dadr] = qd0
+        if disturbance is not None and disturbance.size != self.n:
+            raise ValueError(f"disturbance must have {self.n} components (got {disturbance.size})")
+        self.disturbance = disturbance
+        self._d_constant = disturbance is None or (not np.any(disturbance.amplitude) and disturbance.breakpoints.size == 0)
+        self.limits = DeviceLimits(_torque_limits(torque_limit_Nm, self.n))
+        self.enabled = False
+        self.applied = np.zeros(self.n)
+        self._steps = 0
+        self._set_force(0.0)
+        self._mj.mj_forward(m, self.data)
+
+    # -- the physics ------------------------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        """MuJoCo's time: a whole number of steps."""
+        return self._steps * self.timestep_s
+
+    def _set_force(self, t: float) -> None:
+        qfrc = self.applied.copy()
+        if self.disturbance is not None:
+            qfrc = qfrc - self.disturbance.value(t)
+        self.data.qfrc_applied[:] = 0.0
+        self.data.qfrc_applied[self._dadr] = qfrc
+
+    def _advance(self, t_end: float) -> None:
+        """Step MuJoCo by whole steps up to ``t_end`` under the held torque."""
+        target = int(math.floor(t_end / self.timestep_s + 1e-6))
+        k = target - self._steps
+        if k <= 0:
+            return
+        mj, m, d, h = self._mj, self.model, self.data, self.timestep_s
+        if self._d_constant:
+            self._set_force(0.0)
+            mj.mj_step(m, d, k)
+        else:
+            for i in range(k):
+                self._set_force((self._steps + i + 0.5) * h)
+                mj.mj_step(m, d)
+        self._steps = target
+
+    def _forward(self) -> None:
+        """MuJoCo's derived quantities (contacts, forces) at the current state and applied torque."""
+        self._set_force(self.time_s)
+        self._mj.mj_forward(self.model, self.data)
+
+    def contact_force(self) -> np.ndarray:
+        """The contact force ``f`` at the current state, in the task axes (N, r; the convention of eq. (1))."""
+        F = np.zeros(3)
+        if self._probe < 0:
+            return np.zeros(self.r)
+        mj, m, d = self._mj, self.model, self.data
+        out = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            if con.efc_address < 0 or self._probe not in (con.geom1, con.geom2):
+                continue
+            mj.mj_contactForce(m, d, i, out)
+            world = con.frame.reshape(3, 3).T @ out[:3]       # on geom2, from geom1 (the frame's normal: 1 → 2)
+            F += world if con.geom2 == self._probe else -world
+        return -self.sigma * F[self._axes]
+
+    def true_state(self) -> tuple:
+        """(q, q̇) at MuJoCo's current time."""
+        d = self.data
+        return d.qpos[self._qadr].copy(), d.qvel[self._dadr].copy()
+
+    def true_disturbance(self, t: float | None = None) -> np.ndarray:
+        """d(t) of eq. (1) (zero without a disturbance)."""
+        t = self.time_s if t is None else t
+        return np.zeros(self.n) if self.disturbance is None else self.disturbance.value(t)
+
+    def end_effector(self) -> np.ndarray:
+        """The end-effector site's position in the task axes (MuJoCo's kinematics)."""
+        return self.data.site_xpos[self._site][self._axes].copy()
+
+    # -- the device -------------------------------------------------------------------------------------------------
+    def read(self) -> Reading:
+        t = float(self.clock())
+        self._advance(t)
+        self._forward()
+        q, qd = self.true_state()
+        return Reading(t, q, qd, self.contact_force(), None)
+
+    def write(self, tau: np.ndarray) -> np.ndarray:
+        """Apply ``τ`` (clipped to the limits) from the current time on; returns it."""
+        self._advance(float(self.clock()))
+        if not self.enabled:
+            self.applied = np.zeros(self.n)
+            return self.applied
+        self.applied = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
+        return self.applied
+
+    def enable(self) -> None:
+        self.enabled = True
+
+    def disable(self) -> None:
+        self._advance(float(self.clock()))
+        self.enabled = False
+        self.applied = np.zeros(self.n)
+
+
+def free_motion(robot, q0, qd0, tau_fn, duration_s: float, timestep_s: float = 1e-4, integrator: str = "RK4"):
+    """MuJoCo's motion of the robot alone: ``tau_fn(t, q, qd)`` held over each step.
+
+    Returns ``(t, q, qd)``: the times of every step (from 0 to ``duration_s``) and the
+    joint angles and speeds there, arrays of shapes (K,), (K, n), (K, n).
+    """
+    mj = _mujoco()
+    _, model, lay = _build(robot, timestep_s, None, integrator)
+    data = mj.MjData(model)
+    ids = [model.joint(name).id for name in lay.joints]
+    qa, da = np.array([model.jnt_qposadr[i] for i in ids]), np.array([model.jnt_dofadr[i] for i in ids])
+    data.qpos[qa] = np.asarray(q0, dtype=float)
+    data.qvel[da] = np.zeros(robot.n) if qd0 is None else np.asarray(qd0, dtype=float)
+    steps = int(round(duration_s / timestep_s))
+    t = np.arange(steps + 1) * timestep_s
+    q, qd = np.empty((steps + 1, robot.n)), np.empty((steps + 1, robot.n))
+    q[0], qd[0] = data.qpos[qa], data.qvel[da]
+    for k in range(steps):
+        data.qfrc_applied[da] = tau_fn(t[k], q[k], qd[k])
+        mj.mj_step(model, data)
+        q[k + 1], qd[k + 1] = data.qpos[qa], data.qvel[da]
+    return t, q, qd

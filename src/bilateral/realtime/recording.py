@@ -1,0 +1,96 @@
+"""Each site's log, written as it runs, and the merge of both into the standard trajectory format.
+
+A site log is one JSON header line (the site, its columns, the run's sizes and
+settings) followed by rows of float64, one per tick, appended to the file and
+flushed at least every ``flush_s`` seconds: a crash loses at most that much, and
+a partly written last row is ignored on reading. Events (mode changes with their
+time and cause) go to the header's companion file ``<site>.events.jsonl``, one
+line each, flushed at once.
+
+:func:`merge_logs` turns the two logs of a run into a
+:class:`~bilateral.sim.result.Result` with the signals of
+:func:`~bilateral.sim.engine.signal_layout`, so that metrics, figures and
+claims work on a real-time run unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class SiteLog:
+    """Appends rows of fixed columns (``[(name, size), …]``) to ``path``; flushes every ``flush_s`` seconds."""
+
+    def __init__(self, path: Path, header: dict, columns: list, flush_s: float = 1.0):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.columns = [(str(a), int(b)) for a, b in columns]
+        self.width = sum(b for _, b in self.columns)
+        self.flush_s = float(flush_s)
+        self._f = open(self.path, "wb")
+        head = dict(header, columns=self.columns, width=self.width)
+        self._f.write((json.dumps(head) + "\n").encode())
+        self._f.flush()
+        self._events = open(self.path.with_suffix(".events.jsonl"), "w")
+        self._rows: list = []
+        self._last = time.monotonic()
+        self.rows_written = 0
+
+    def row(self, values: np.ndarray) -> None:
+        self._rows.append(values)
+        now = time.monotonic()
+        if now - self._last >= self.flush_s:
+            self.flush()
+            self._last = now
+
+    def event(self, **fields) -> None:
+        self._events.write(json.dumps(fields) + "\n")
+        self._events.flush()
+
+    def flush(self) -> None:
+        if self._rows:
+            np.concatenate(self._rows).astype("<f8", copy=False).tofile(self._f)
+            self.rows_written += len(self._rows)
+            self._rows = []
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self.flush()
+            os.fsync(self._f.fileno())
+            self._f.close()
+            self._events.close()
+
+
+def read_log(path) -> tuple:
+    """``(header, columns)`` of a site log: columns a dict name → array (rows, size); a partial last row is dropped."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        header = json.loads(f.readline())
+        data = np.frombuffer(f.read(), dtype="<f8")
+    w = header["width"]
+    data = data[:data.size // w * w].reshape(-1, w)
+    cols, o = {}, 0
+    for name, size in header["columns"]:
+        cols[name] = data[:, o:o + size]
+        o += size
+    return header, cols
+
+
+def read_events(path) -> list:
+    """The events of a site log (``<site>.events.jsonl`` beside it)."""
+    p = Path(path).with_suffix(".events.jsonl")
+    if not p.exists():
+        return []
+    out = []
+    for line in p.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:       # a line cut by a crash
+            break
+    return out

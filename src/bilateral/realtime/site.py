@@ -1,0 +1,368 @@
+"""One site of a teleoperator: its device, its half of the packets, its safety, its log.
+
+Two sites run the same tick (``k`` at time ``epoch + k / rate``). Where the
+controller runs (``network.placement``: the master by default) is the
+**controller site**; the other robot's site is the **remote site**. Per tick:
+
+remote site
+    ``begin``: read the device, send a *measurement* packet (q, q̇, f, ḟ^r, the
+    torque applied over the last tick, energy). ``poll``: wait (at most
+    ``sync_wait_fraction`` of a tick) for the *command* of this tick.
+    ``finish``: write the commanded torque (the last one held if it is late).
+controller site
+    ``begin``: read the device. ``poll``: wait for the remote's measurement of
+    this tick (or use the newest, held). ``finish``: the controller tick —
+    :func:`bilateral.sim.loop.controller_step`, the function the simulator's
+    kernels are traced from, or its compiled :class:`~bilateral.sim.kernels.TickKernel`
+    — write the local torque, send the remote's as a *command*.
+
+With no delay the remote's command of tick k is applied at tick k, as in the
+sampled simulation: a lock-step run (:func:`bilateral.realtime.runner.run_lockstep`)
+reproduces it (``tests/test_teleop.py``).
+
+Safety (each site, each tick; :data:`~bilateral.realtime.messages.MODES`):
+
+``engaged``
+    the controller's torques.
+``safe``
+    entered within the tick that finds no valid packet for ``watchdog_s``
+    (cause ``watchdog``), the peer's process gone (``peer gone``, Zenoh's
+    liveliness), the peer in its safe state or stopped (``peer safe`` /
+    ``peer stopped``), or a signal (``SIGINT`` / ``SIGTERM``): the device holds
+    with damping and gravity compensation, ``τ = G(q) − D q̇`` (``D`` =
+    ``safe_damping_Nms_rad``; G from the site's model of its robot), within the
+    device's limits. Each change is logged with its time and cause.
+``resync``
+    packets arrive again: after ``resync_ticks`` consecutive ticks each with a
+    fresh packet, the peer also in ``resync`` (or beyond), the handshake is done.
+``ramp``
+    the controller restarts from its initial state at the current readings,
+    and each site's torque moves from the safe torque towards the controller's
+    by at most ``reengage_torque_rate_Nm_s / rate`` per joint per tick (the
+    bound on a torque step at re-engagement); ``engaged`` once it has caught up.
+``stopped``
+    the run ended or was interrupted: safe torque, logs flushed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bilateral.control.base import Measurement
+from bilateral.models.robots.base import model_terms
+from bilateral.models.settings import setting
+from bilateral.realtime.devices import clip_torque
+from bilateral.realtime.messages import MODES, Packet, Receiver, encode
+from bilateral.realtime.transport import TRANSPORTS
+
+SITES = ("master", "slave")
+
+
+@dataclass(frozen=True)
+class TeleopSettings:
+    """Keys of a scenario's ``[teleop]`` table (every one optional)."""
+
+    transport: str = setting("zenoh", choices=TRANSPORTS, doc="zenoh, udp or inprocess (one process, lock-step)")
+    watchdog_s: float = setting(0.005, gt=0, unit="s", doc="no valid packet for this long: the safe state")
+    safe_damping_Nms_rad: float = setting(2.0, ge=0, unit="N·m·s/rad", doc="D of the safe state's τ = G(q) − D q̇")
+    resync_ticks: float = setting(50.0, ge=1, unit="ticks",
+                                  doc="consecutive ticks with a fresh packet before re-engagement")
+    reengage_torque_rate_Nm_s: float = setting(500.0, gt=0, unit="N·m/s",
+                                               doc="slew bound of the re-engagement ramp (a torque step ≤ this / rate)")
+    start: str = setting("engaged", choices=("engaged", "ramp"),
+                         doc="at tick 0: the controller's torques at once (as the simulator), or ramped from the hold")
+    sync_wait_fraction: float = setting(0.6, gt=0, unit="ticks",
+                                        doc="how long in a tick a site waits for its peer's packet of that tick")
+    start_delay_s: float = setting(0.3, gt=0, unit="s", doc="tick 0 this long after the master first hears the slave")
+    connect_timeout_s: float = setting(20.0, gt=0, unit="s", doc="give up when the peer is not heard for this long")
+    max_packet_age_s: float = setting(0.5, gt=0, unit="s", doc="an older packet is stale (dropped)")
+    master_endpoint: str = setting("tcp/127.0.0.1:7447", text=True, doc="Zenoh: where the master site listens")
+    slave_endpoint: str = setting("tcp/127.0.0.1:7448", text=True, doc="Zenoh: where the slave site listens")
+    multicast_scouting: str = setting("off", choices=("off", "on"), doc="Zenoh multicast scouting")
+    master_udp: str = setting("127.0.0.1:47001", text=True, doc="UDP: the master site's host:port")
+    slave_udp: str = setting("127.0.0.1:47002", text=True, doc="UDP: the slave site's host:port")
+    status_interval_s: float = setting(1.0, gt=0, unit="s", doc="the live status line's period")
+    log_flush_s: float = setting(1.0, gt=0, unit="s", doc="a site flushes its log at least this often")
+
+
+def safe_torque(model, q: np.ndarray, qd: np.ndarray, damping: float, limits) -> np.ndarray:
+    """The safe state's hold: gravity compensation and damping, ``τ = G(q) − D q̇``, within the device's limits."""
+    g = model_terms(model, q, qd).G
+    return clip_torque(np.asarray(g, dtype=float) - damping * qd, limits)
+
+
+class Timing:
+    """Per-tick timing of a site: jitter (wake-up after the deadline), compute, round trip, missed deadlines."""
+
+    def __init__(self):
+        self.jitter: list = []
+        self.compute: list = []
+        self.rtt: list = []
+        self.missed = 0
+        self.ticks = 0
+
+    def summary(self) -> dict:
+        def pct(v):
+            if not v:
+                return None
+            a = np.asarray(v) * 1e6
+            return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
+                    "max_us": float(a.max())}
+        return {"ticks": self.ticks, "missed": self.missed,
+                "missed_fraction": self.missed / self.ticks if self.ticks else 0.0,
+                "jitter": pct(self.jitter), "compute": pct(self.compute), "round_trip": pct(self.rtt)}
+
+
+class Site:
+    """One site (module docstring).
+
+    Parameters
+    ----------
+    name : ``"master"`` or ``"slave"``.
+    placement : where the controller runs, ``"master"`` or ``"slave"``.
+    device : this site's :class:`~bilateral.realtime.devices.Device`.
+    model : the site's model of its own robot (gravity compensation of the safe state).
+    transport : this site's end (:mod:`bilateral.realtime.transport`).
+    settings : :class:`TeleopSettings`.
+    rate_hz : the loop's rate.
+    controller : the controller site's law: an object with ``init(meas, tm, ts)``, a
+        ``step(state, meas) -> (τ_m, τ_s, next state)`` and the models ``master``,
+        ``slave`` (:class:`ControllerTick`); None on the remote site.
+    peer_n : joints of the peer's robot; r: task dimensions.
+    log : a :class:`~bilateral.realtime.recording.SiteLog` or None.
+    clock : the site's monotonic clock (s).
+    """
+
+    def __init__(self, name, placement, device, model, transport, settings: TeleopSettings, rate_hz: float,
+                 controller=None, *, peer_n: int, log=None, clock=time.monotonic, force_rate: bool = True):
+        self.name, self.peer = name, ("slave" if name == "master" else "master")
+        self.is_controller = placement == name
+        self.device, self.model, self.transport, self.settings = device, model, transport, settings
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.controller, self.log, self.clock = controller, log, clock
+        self.force_rate = force_rate
+        self.n, self.r, self.peer_n = device.n, device.r, peer_n
+        self.receiver = Receiver(self.peer, "measurement" if self.is_controller else "command", peer_n, device.r,
+                                 max_age_s=settings.max_packet_age_s)
+        self.mode = "starting"
+        self.cause = ""
+        self.epoch = -1.0             #: tick 0 on this site's clock (−1: not agreed yet)
+        self.clock_offset = 0.0       #: the master's clock minus this site's (the slave estimates it)
+        self._best_rtt = math.inf
+        self.seq = 0
+        self.tick = -1
+        self.last_valid = -math.inf   #: when the last valid packet arrived (this site's clock)
+        self.peer_packet: Packet | None = None   #: the newest valid packet
+        self.peer_mode = "starting"
+        self.fresh = False            #: a new valid packet arrived in this tick
+        self.current = False          #: the peer's packet of this tick (or a newer one) arrived
+        self.fresh_run = 0            #: consecutive ticks with a fresh packet
+        self.heard = 0                #: valid packets so far
+        self.state: np.ndarray | None = None     #: the controller's state (controller site)
+        self.reading = None
+        self.applied = np.zeros(self.n)
+        self.last_torque = np.zeros(self.n)
+        self.command = np.zeros(peer_n)          #: the torque to send (controller site) or the one received (remote)
+        self.energy = 0.0
+        self._q_prev: np.ndarray | None = None
+        self.sent_at: dict = {}
+        self.timing = Timing()
+        self.events: list = []
+        self.max_step = settings.reengage_torque_rate_Nm_s / self.rate_hz
+        self._t_begin = 0.0
+        self.rtt_now = math.nan
+        self.late = False
+
+    # -- modes ---------------------------------------------------------------------------
+    def set_mode(self, mode: str, cause: str, now: float) -> None:
+        if mode == self.mode:
+            return
+        ev = {"site": self.name, "tick": self.tick, "time_s": now - self.epoch if self.epoch >= 0 else None,
+              "clock_s": now, "from": self.mode, "to": mode, "cause": cause}
+        self.events.append(ev)
+        if self.log is not None:
+            self.log.event(**ev)
+        self.mode, self.cause = mode, cause
+        if mode == "ramp" and self.is_controller:
+            self.state = None                 # the controller restarts from its initial state
+
+    def _watch(self, now: float) -> None:
+        """The watchdog and the peer's mode: enter the safe state within this tick when they say so."""
+        if self.mode in ("starting", "stopped"):
+            return
+        active = self.mode in ("engaged", "ramp")
+        gone = self.transport.peer_gone
+        if active:
+            if gone:
+                self.set_mode("safe", "peer gone", now)
+            elif now - self.last_valid > self.settings.watchdog_s:
+                self.set_mode("safe", f"watchdog: no valid packet for {1e3 * (now - self.last_valid):.1f} ms", now)
+            elif self.peer_mode in ("safe", "stopped"):
+                self.set_mode("safe", f"peer {self.peer_mode}", now)
+        if self.mode == "safe" and not gone and self.fresh_run >= 1 and self.peer_mode in ("safe", "resync", "ramp",
+                                                                                           "engaged"):
+            self.set_mode("resync", "packets again", now)
+        if self.mode == "resync":
+            if gone or not self.fresh:
+                self.set_mode("safe", "lost again during the handshake", now)
+            elif self.fresh_run >= self.settings.resync_ticks and self.peer_mode in ("resync", "ramp", "engaged"):
+                self.set_mode("ramp", "handshake done", now)
+
+    # -- packets -------------------------------------------------------------------------
+    def _drain(self, now: float) -> None:
+        for buf in self.transport.receive():
+            p = self.receiver.accept(buf, now + (self.clock_offset if self.name == "slave" else -self.clock_offset))
+            if p is None:
+                continue
+            self.heard += 1
+            self.last_valid = now
+            self.peer_packet = p
+            self.peer_mode = p.mode
+            self.fresh = True
+            if p.tick >= self.tick:
+                self.current = True
+            if p.ack in self.sent_at:
+                t1 = self.sent_at[p.ack]
+                if not self.is_controller:
+                    self.rtt_now = now - t1
+                if self.name == "slave" and p.ack_time_s >= 0:         # NTP: θ = ((t2 − t1) + (t3 − t4)) / 2
+                    rtt = (now - t1) - (p.send_time_s - p.ack_time_s)
+                    if rtt < self._best_rtt:
+                        self._best_rtt = rtt
+                        self.clock_offset = 0.5 * ((p.ack_time_s - t1) + (p.send_time_s - now))
+            if self.name == "slave" and p.epoch_s >= 0 and self.epoch < 0 and math.isfinite(self._best_rtt):
+                self.epoch = p.epoch_s - self.clock_offset
+            self._ack, self._ack_time = p.seq, now
+
+    def _send(self, now: float, kind: str) -> None:
+        if kind == "measurement":
+            rd = self.reading
+            q, qd, f = rd.q, rd.qd, rd.force
+            rate = rd.force_rate if self.force_rate else None
+            cmd = self.applied
+        else:
+            q, qd, f, rate = np.zeros(self.peer_n), np.zeros(self.peer_n), np.zeros(self.r), None
+            cmd = self.command if self.mode in ("engaged", "ramp") else np.zeros(self.peer_n)
+        self.seq += 1
+        p = Packet(self.name, kind, self.seq, now, q, qd, f, cmd, self.energy, self.mode, self.tick,
+                   getattr(self, "_ack", 0), getattr(self, "_ack_time", -1.0),
+                   self.epoch if self.name == "master" else -1.0, rate)
+        self.sent_at[self.seq] = now
+        if len(self.sent_at) > 256:
+            self.sent_at.pop(next(iter(self.sent_at)))
+        self.transport.send(encode(p))
+
+    # -- a tick --------------------------------------------------------------------------
+    def begin(self, k: int, now: float) -> None:
+        """Start tick k: read the device; the remote site sends its measurement."""
+        self._t_begin = now
+        self.tick = k
+        self.fresh = False
+        self.current = False
+        self.late = False
+        self.rtt_now = math.nan
+        self.reading = self.device.read()
+        q = self.reading.q
+        if self._q_prev is not None:           # work of the torque held over the last tick (exact for a ZOH)
+            self.energy += float(np.dot(self.applied, q - self._q_prev))
+        self._q_prev = q
+        if k == 0 and self.mode == "starting":
+            self.set_mode("engaged" if self.settings.start == "engaged" else "ramp", "start", now)
+        self._drain(now)
+        if not self.is_controller:
+            self._send(now, "measurement")
+
+    def poll(self, now: float) -> bool:
+        """Take what arrived; True once this tick's packet from the peer is in (nothing more to wait for)."""
+        self._drain(now)
+        return self.current
+
+    def finish(self, now: float) -> None:
+        """End tick k: the watchdog, the controller (controller site), the torque written, the packet sent, the log."""
+        self._drain(now)
+        self.fresh_run = self.fresh_run + 1 if self.fresh else 0
+        self.late = not self.current
+        self._watch(now)
+        safe = safe_torque(self.model, self.reading.q, self.reading.qd, self.settings.safe_damping_Nms_rad,
+                           self.device.limits)
+        target = None                          # the controller's torque for this robot, where there is one
+        if self.mode in ("engaged", "ramp") and self.peer_packet is not None:
+            if self.is_controller:
+                meas = self.measurement()
+                if self.state is None:
+                    self.state = np.asarray(self.controller.init(meas), dtype=float)
+                self._state_before = self.state
+                tau_m, tau_s, self.state = self.controller.step(self.state, meas)
+                own, other = (tau_m, tau_s) if self.name == "master" else (tau_s, tau_m)
+                target = np.asarray(own, dtype=float)
+                self.command = np.asarray(other, dtype=float)
+            elif self.peer_packet.mode in ("engaged", "ramp"):
+                self.command = self.peer_packet.command
+                target = self.command
+        if self.mode == "engaged" and target is not None:
+            want = target
+        elif self.mode == "ramp":
+            goal = safe if target is None else target
+            step = goal - self.last_torque
+            want = self.last_torque + np.clip(step, -self.max_step, self.max_step)
+            if target is not None and np.all(np.abs(step) <= self.max_step):
+                self.set_mode("engaged", "ramp done", now)
+        else:
+            want = safe
+        self.last_torque = np.asarray(want, dtype=float)
+        self.applied = self.device.write(self.last_torque)
+        if self.is_controller:
+            self._send(now, "command")
+        t_end = self.clock()
+        self.timing.ticks += 1
+        self.timing.compute.append(t_end - self._t_begin - self._waited)
+        if t_end > self._deadline + self.period:
+            self.timing.missed += 1
+        if not math.isnan(self.rtt_now):
+            self.timing.rtt.append(self.rtt_now)
+        if self.log is not None and self.tick >= 0:
+            self.log.row(self.log_row())
+
+    _deadline = 0.0          #: this tick's deadline (set by the driver)
+    _waited = 0.0            #: time spent waiting for the peer in this tick (not compute)
+    _state_before = None     #: the controller state the tick's torques came from (logged)
+
+    def measurement(self) -> Measurement:
+        """The controller's :class:`~bilateral.control.base.Measurement`: the local reading and the peer's packet."""
+        rd, p = self.reading, self.peer_packet
+        zero = np.zeros(self.r)
+        rate_local = rd.force_rate if (self.force_rate and rd.force_rate is not None) else zero
+        rate_peer = p.force_rate if (self.force_rate and p.force_rate is not None) else zero
+        t = self.tick * self.period
+        if self.name == "master":
+            return Measurement(t, rd.q, rd.qd, p.q, p.qd, rd.force, p.force, rate_local, rate_peer, np.zeros(0))
+        return Measurement(t, p.q, p.qd, rd.q, rd.qd, p.force, rd.force, rate_peer, rate_local, np.zeros(0))
+
+    def log_row(self) -> np.ndarray:
+        rd = self.reading
+        d = getattr(self.device, "true_disturbance", None)
+        parts = [[self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now],
+                 rd.q, rd.qd, rd.force, self.applied, [self.energy],
+                 d() if d is not None else np.full(self.n, np.nan)]
+        if self.is_controller:
+            p = self.peer_packet
+            if p is None or self.state is None:
+                parts += [np.full(2 * self.peer_n + self.r, np.nan), np.full(2 * self.r, 0.0),
+                          np.full(self.controller.state_size, np.nan), np.full(self.peer_n, np.nan)]
+            else:
+                meas = self.measurement()
+                parts += [p.q, p.qd, p.force, meas.dfr_h, meas.dfr_e, self._state_before, self.command]
+        return np.concatenate([np.asarray(x, dtype=float).ravel() for x in parts])
+
+    def log_columns(self) -> list:
+        cols = [("tick", 1), ("t", 1), ("mode", 1), ("late", 1), ("rtt", 1), ("q", self.n), ("qd", self.n),
+                ("force", self.r), ("tau", self.n), ("energy", 1), ("d", self.n)]
+        if self.is_controller:
+            cols += [("peer_q", self.peer_n), ("peer_qd", self.peer_n), ("peer_force", self.r), ("dfr_h", self.r),
+                     ("dfr_e", self.r), ("state", self.controller.state_size), ("command", self.peer_n)]
+        return cols

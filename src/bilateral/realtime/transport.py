@@ -1,0 +1,239 @@
+"""How the two sites' packets travel: Zenoh, plain UDP, or an in-process link with emulated delay and loss.
+
+A transport of one site is three methods::
+
+    send(data: bytes)          publish one packet to the peer (never blocks for long)
+    receive() -> list[bytes]   every packet that arrived since the last call (non-blocking)
+    close()
+
+plus ``peer_gone``: True once the transport knows the peer's process ended (Zenoh's
+liveliness; None where the transport cannot tell, UDP). Transports move bytes
+only; :class:`~bilateral.realtime.messages.Receiver` validates them.
+
+``zenoh`` (extra ``bilateral[realtime]``)
+    a Zenoh session in peer mode: each site listens on its own endpoint and
+    connects to the other's (default ``tcp/127.0.0.1:7447`` for the master and
+    ``…:7448`` for the slave; two hosts: give each site's address), multicast
+    scouting off unless asked. Packets go on the key ``<prefix>/<site>/<kind>``;
+    each site declares a liveliness token, so that a peer's end (even a killed
+    process) is known when its session drops.
+``udp``
+    one non-blocking datagram socket per site, bound to its own address and
+    sending to the peer's (the baseline that shows what Zenoh costs).
+``inprocess``
+    :class:`InProcessLink`: both sites in one process, delivery by tick with the
+    delays, jitter and losses of :mod:`bilateral.models.network` (the same
+    random numbers as the simulator's), for deterministic tests.
+"""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+
+from bilateral.models.network import Channel, arrival_ticks
+from bilateral.models.noise import STREAMS
+
+TRANSPORTS = ("zenoh", "udp", "inprocess")
+
+
+class TransportError(RuntimeError):
+    """A transport cannot be set up (the message says why and what to do)."""
+
+
+# -- in-process: deterministic, by tick ---------------------------------------------------------
+
+class InProcessLink:
+    """Two ends in one process; a packet sent at tick j is delivered at tick ``arrive[j]`` of its channel.
+
+    ``arrival_ticks`` of :mod:`bilateral.models.network` gives those ticks from the
+    channel's delay, jitter and losses and the run's seed (per channel: the
+    simulator's streams), so a lock-step run sees exactly the packets the
+    simulator's network would deliver. The link's ``tick`` is set by the driver.
+    ``spike(start_tick, ticks, extra_ticks)`` adds a delay spike: packets sent in
+    that window arrive ``extra_ticks`` later.
+    """
+
+    def __init__(self, ticks: int, rate_hz: float, to_master: Channel | None = None, to_slave: Channel | None = None,
+                 seed: int = 0):
+        self.tick = 0
+        self._arrive = {
+            "master": arrival_ticks(to_master or Channel(), ticks, rate_hz, seed, STREAMS["measurements"]),
+            "slave": arrival_ticks(to_slave or Channel(), ticks, rate_hz, seed, STREAMS["commands"])}
+        self._queues: dict[str, list] = {"master": [], "slave": []}
+        self._sent = {"master": 0, "slave": 0}
+        self._spikes: list = []
+        self.lost = {"master": 0, "slave": 0}
+        self.gone = {"master": False, "slave": False}
+
+    def spike(self, start_tick: int, ticks: int, extra_ticks: int) -> None:
+        self._spikes.append((start_tick, start_tick + ticks, extra_ticks))
+
+    def end(self, site: str) -> InProcessEnd:
+        return InProcessEnd(self, site)
+
+    def _send(self, to: str, data: bytes) -> None:
+        j = self.tick
+        arrive = self._arrive[to]
+        at = int(arrive[j]) if j < arrive.shape[0] else j
+        if at >= np.iinfo(np.int64).max // 4:
+            self.lost[to] += 1
+            return
+        for a, b, extra in self._spikes:
+            if a <= j < b:
+                at += extra
+        self._queues[to].append((at, data))
+        self._sent[to] += 1
+
+    def _receive(self, site: str) -> list:
+        q = self._queues[site]
+        ready = [d for at, d in q if at <= self.tick]
+        if ready:
+            self._queues[site] = [(at, d) for at, d in q if at > self.tick]
+        return ready
+
+
+class InProcessEnd:
+    """One site's end of an :class:`InProcessLink`."""
+
+    def __init__(self, link: InProcessLink, site: str):
+        self.link, self.site = link, site
+        self.peer = "slave" if site == "master" else "master"
+
+    @property
+    def peer_gone(self) -> bool:
+        return self.link.gone[self.peer]
+
+    def send(self, data: bytes) -> None:
+        self.link._send(self.peer, data)
+
+    def receive(self) -> list:
+        return self.link._receive(self.site)
+
+    def close(self) -> None:
+        self.link.gone[self.site] = True
+
+
+# -- UDP -------------------------------------------------------------------------------------
+
+def _address(text: str) -> tuple:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise TransportError(f"a UDP address is host:port (got {text!r})")
+    return host, int(port)
+
+
+class UdpTransport:
+    """A non-blocking datagram socket bound to ``own`` and sending to ``peer`` (``host:port`` each)."""
+
+    peer_gone = None
+
+    def __init__(self, own: str, peer: str):
+        self.peer = _address(peer)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(_address(own))
+        except OSError as err:
+            self.sock.close()
+            raise TransportError(f"cannot bind UDP {own}: {err.strerror} (is another site running there?)") from None
+        self.sock.setblocking(False)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+
+    def send(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError:            # the peer's port is closed (ICMP refused) or the buffer is full: a lost packet
+            pass
+
+    def receive(self) -> list:
+        out = []
+        while True:
+            try:
+                out.append(self.sock.recv(65536))
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:        # an ICMP error from an earlier send: ignore it
+                continue
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+# -- Zenoh -----------------------------------------------------------------------------------
+
+def _zenoh():
+    try:
+        import zenoh
+    except ImportError:
+        raise TransportError("the zenoh transport needs the realtime extra: pip install 'bilateral[realtime]' "
+                             "(or choose teleop.transport = \"udp\")") from None
+    return zenoh
+
+
+class ZenohTransport:
+    """A Zenoh peer session (module docstring): publishes on ``<prefix>/<site>/data``, subscribes to the peer's.
+
+    Received samples wait in a Zenoh ring channel (the oldest dropped beyond 4096)
+    drained by :meth:`receive`; the peer's liveliness token tells when its session ends.
+    """
+
+    def __init__(self, site: str, listen: str, connect: str, *, prefix: str = "bilateral", scouting: bool = False):
+        zenoh = _zenoh()
+        self.site = site
+        peer = "slave" if site == "master" else "master"
+        conf = zenoh.Config()
+        try:
+            conf.insert_json5("mode", '"peer"')
+            conf.insert_json5("listen/endpoints", f'["{listen}"]')
+            conf.insert_json5("connect/endpoints", f'["{connect}"]')
+            conf.insert_json5("scouting/multicast/enabled", "true" if scouting else "false")
+            self.session = zenoh.open(conf)
+        except Exception as err:          # zenoh raises its own ZError with the reason
+            raise TransportError(f"cannot open a Zenoh session listening on {listen}: {err}") from None
+        self._peer_alive: bool | None = None
+        self._gone = False
+        self.pub = self.session.declare_publisher(f"{prefix}/{site}/data",
+                                                  congestion_control=zenoh.CongestionControl.DROP,
+                                                  priority=zenoh.Priority.REAL_TIME, express=True)
+        # a channel drained by the loop, not a Python callback: a callback would need the interpreter's lock,
+        # which a loop spinning to its deadline holds for up to the switch interval (5 ms)
+        self.sub = self.session.declare_subscriber(f"{prefix}/{peer}/data", zenoh.handlers.RingChannel(4096))
+        self.token = self.session.liveliness().declare_token(f"{prefix}/alive/{site}")
+        self.live = self.session.liveliness().declare_subscriber(f"{prefix}/alive/{peer}",
+                                                                 zenoh.handlers.FifoChannel(16), history=True)
+        self._put = zenoh.SampleKind.PUT
+
+    @property
+    def peer_gone(self) -> bool:
+        """True once the peer's liveliness token, seen before, is gone (its session closed or dropped)."""
+        while True:
+            sample = self.live.try_recv()
+            if sample is None:
+                return self._gone
+            if sample.kind == self._put:
+                self._peer_alive, self._gone = True, False
+            elif self._peer_alive:
+                self._gone = True
+
+    def send(self, data: bytes) -> None:
+        self.pub.put(data)
+
+    def receive(self) -> list:
+        out = []
+        while True:
+            sample = self.sub.try_recv()
+            if sample is None:
+                return out
+            out.append(sample.payload.to_bytes())
+
+    def close(self) -> None:
+        for x in (self.live, self.token, self.sub, self.pub):
+            try:
+                x.undeclare()
+            except Exception:
+                pass
+        try:
+            self.session.close()
+        except Exception:
+            pass

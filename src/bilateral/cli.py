@@ -82,6 +82,21 @@ def _parser():
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
     engine(sw)
 
+    tp = sub.add_parser("teleop", help="run a scenario for real: a master-site and a slave-site process exchanging "
+                        "packets at the scenario's rate (or one site, --site, for two machines)")
+    tp.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
+    tp.add_argument("--site", choices=("master", "slave"), help="run only this site (the other runs elsewhere)")
+    tp.add_argument("--controller", choices=list(CONTROLLERS), default="proposed", help="default: proposed")
+    tp.add_argument("--transport", choices=("zenoh", "udp", "inprocess"),
+                    help="default: the scenario's teleop.transport (zenoh); inprocess: both sites in lock-step")
+    tp.add_argument("--rate-hz", type=_positive, help="the sites' rate (default: the scenario's simulation.rate_hz)")
+    tp.add_argument("--duration", type=_positive, help="seconds (default: the scenario's duration_s)")
+    tp.add_argument("--master-endpoint", help="Zenoh endpoint the master listens on (e.g. tcp/192.168.1.10:7447)")
+    tp.add_argument("--slave-endpoint", help="Zenoh endpoint the slave listens on")
+    tp.add_argument("--watchdog-s", type=_positive, help="the watchdog's timeout (default 0.005 s)")
+    tp.add_argument("--python", action="store_true", help="controller and simulated plants in Python (no compiled kernels)")
+    tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
     return p
@@ -216,6 +231,9 @@ def main(argv=None) -> int:
             return _study(args)
         if args.command == "cache":
             return _cache(args.action)
+        if args.command == "teleop":
+            from bilateral.realtime.cli import teleop
+            return teleop(args)
         from bilateral.studies.study import run_study
         t0 = time.perf_counter()
         if args.command == "reproduce":

@@ -84,8 +84,28 @@ class Device(Protocol):
 
 def clip_torque(tau: np.ndarray, limits: DeviceLimits) -> np.ndarray:
     """``τ`` within ``±limits.torque_Nm``; a non-finite request becomes zero torque on that joint."""
-    tau = np.where(np.isfinite(tau), tau, 0.0)
-    return np.clip(tau, -limits.torque_Nm, limits.torque_Nm)
+    lim = limits.torque_Nm
+    out = [0.0 if not math.isfinite(x) else (lim[i] if x > lim[i] else (-lim[i] if x < -lim[i] else x))
+           for i, x in enumerate(tau.tolist())]
+    return np.array(out)
+
+
+class PieceCursor:
+    """The piece of a profile holding at a time, remembered with the interval on which it holds (fast repeat reads)."""
+
+    def __init__(self, p: Piecewise):
+        self.p = p
+        self.lo, self.hi = 1.0, 0.0
+        self.c: tuple = ()
+
+    def at(self, t_piece: float) -> tuple:
+        if not (self.lo < t_piece <= self.hi):
+            p = self.p
+            i = piece_index(p.starts_s, t_piece)
+            self.c = (p.offset[i], p.amplitude[i], p.omega_rad_s[i], p.phase_rad[i])
+            self.lo = p.starts_s[i] if i > 0 else -math.inf
+            self.hi = p.starts_s[i + 1] if i + 1 < p.starts_s.shape[0] else math.inf
+        return self.c
 
 
 class TickClock:
@@ -222,6 +242,7 @@ class SimulatedRobot:
                                 system.friction_master if site == "master" else system.friction_slave)
         self.fr = contact.exogenous_force
         self.disturbance = system.disturbance_master if site == "master" else system.disturbance_slave
+        self._fr_at, self._d_at = PieceCursor(self.fr), PieceCursor(self.disturbance)
         self.breaks = np.array([b for b in system.breakpoints if 0 < b < duration_s], dtype=float)
         self.max_step_s, self.rate_hz = float(max_step_s), float(rate_hz)
         self.kernel = None
@@ -241,6 +262,8 @@ class SimulatedRobot:
         self.enabled = False
         self.applied = np.zeros(self.n)
         self._step, self._quantised = self.sensors.encoder(self.n)
+        self._any_quantised = any(self._quantised)
+        self._biased = bool(np.any(self.sensors.force_bias_N))
         self._a_v = filter_factor(self.sensors.velocity_cutoff_rad_s, 1.0 / self.rate_hz) \
             if self.sensors.velocity == "filtered" else 0.0
         self._a_f = filter_factor(self.sensors.force_cutoff_rad_s, 1.0 / self.rate_hz)
@@ -271,7 +294,7 @@ class SimulatedRobot:
         tau = self.applied
         for s1 in [b for b in self.breaks if t0 < b < t_end] + [t_end]:
             tp = 0.5 * (s0 + s1)
-            fr, d = piece_coefficients(self.fr, tp), piece_coefficients(self.disturbance, tp)
+            fr, d = self._fr_at.at(tp), self._d_at.at(tp)
             steps = max(1, int(math.ceil((s1 - s0) / self.max_step_s - 1e-9)))
             h = (s1 - s0) / steps
             for i in range(steps):
@@ -285,6 +308,12 @@ class SimulatedRobot:
         if self.kernel is None:
             self._force = None
 
+    def warm_up(self) -> None:
+        """Call the compiled step once (its first call loads it), leaving the plant as it is."""
+        if self.kernel is not None:
+            self.kernel(self.y.copy(), step_input(0.0, np.zeros(self.n), self._fr_at.at(0.0), self._d_at.at(0.0)),
+                        self.max_step_s)
+
     def true_state(self) -> tuple:
         """(q, q̇) of the plant at its current time (what no real sensor gives)."""
         n = self.n
@@ -294,25 +323,27 @@ class SimulatedRobot:
         """The contact force (3) at the plant's current time and state."""
         if self._force is not None:            # the compiled step's, at its end
             return self._force.copy()
-        return robot_force(self.plant, self.t, self.y, piece_coefficients(self.fr, self.t))
+        return robot_force(self.plant, self.t, self.y, self._fr_at.at(self.t))
 
     def true_disturbance(self, t: float | None = None) -> np.ndarray:
         t = self.t if t is None else t
-        return piece_value(piece_coefficients(self.disturbance, t), t)
+        return piece_value(self._d_at.at(t), t)
 
     # -- the device ---------------------------------------------------------------------
     def read(self) -> Reading:
         t = float(self.clock())
         self._advance(t)
         n, s = self.n, self.sensors
-        q = quantise(self.y[:n], self._step, self._quantised)
+        q = quantise(self.y[:n], self._step, self._quantised) if self._any_quantised else self.y[:n].copy()
         if s.velocity == "exact":
             qd = self.y[n:].copy()
         else:
             q_prev = q if self._q_prev is None else self._q_prev
             qd = velocity_step(q_prev, self._v_prev, q, self.rate_hz, self._a_v)
         self._q_prev, self._v_prev = q, qd
-        f = self.true_force() + s.force_bias_N
+        f = self.true_force()
+        if self._biased:
+            f = f + s.force_bias_N
         if s.noisy:
             f = f + s.force_noise_N * standard_normal(self._seed, FORCE_STREAMS[self.site], np.array([self._reads]),
                                                       self.r)[0]
@@ -322,9 +353,12 @@ class SimulatedRobot:
         self._reads += 1
         rate = None
         if self._force_rate:
-            c = piece_coefficients(self.fr, t)
+            c = self._fr_at.at(t)
             rate = c[1] * c[2] * np.cos(c[2] * t + c[3])
-        self._delayed.append(Reading(t, q, qd, f, rate))
+        reading = Reading(t, q, qd, f, rate)
+        if not self.sensors.delay_ticks:
+            return reading
+        self._delayed.append(reading)
         return self._delayed[0]
 
     def write(self, tau: np.ndarray) -> np.ndarray:
@@ -334,6 +368,9 @@ class SimulatedRobot:
             self.applied = np.zeros(self.n)
             return self.applied
         want = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
+        if self._a_lag == 0.0:
+            self.applied = want
+            return want
         self.applied = want if self._a_lag == 0.0 else lowpass_step(self.applied, want, self._a_lag)
         return self.applied
 

@@ -34,6 +34,7 @@ raises on a packet: a malformed, stale or replayed packet cannot stop a loop.
 
 from __future__ import annotations
 
+import math
 import struct
 from collections import Counter
 from dataclasses import dataclass, field
@@ -118,15 +119,18 @@ def decode(buf: bytes, n: int, r: int) -> Packet:
         raise PacketError("mode")
     if (pn, pr) != (n, r):
         raise PacketError("shape")
-    body = np.frombuffer(buf, dtype="<f8", offset=_HEADER.size)
-    if not (np.isfinite(sent) and np.isfinite(ack_time) and np.isfinite(epoch) and np.all(np.isfinite(body))):
+    body = np.frombuffer(buf, dtype="<f8", offset=_HEADER.size)      # read-only views of the bytes, no copies
+    # a NaN or an infinity anywhere makes the sum non-finite (finite values that overflow it are refused too)
+    with np.errstate(all="ignore"):
+        total = float(body.sum())
+    if not (math.isfinite(sent + ack_time + epoch) and math.isfinite(total)):
         raise PacketError("not finite")
     site_name = "master" if site == 0 else "slave"
     kind_name = "measurement" if kind == 0 else "command"
     o = 2 * n + r
-    rate = body[o:o + r].copy() if flags & 1 else None
-    return Packet(site_name, kind_name, seq, sent, body[:n].copy(), body[n:2 * n].copy(), body[2 * n:o].copy(),
-                  body[o + r:o + r + n].copy(), float(body[-1]), MODES[mode], tick, ack, ack_time, epoch, rate)
+    rate = body[o:o + r] if flags & 1 else None
+    return Packet(site_name, kind_name, seq, sent, body[:n], body[n:2 * n], body[2 * n:o], body[o + r:o + r + n],
+                  float(body[-1]), MODES[mode], tick, ack, ack_time, epoch, rate)
 
 
 @dataclass

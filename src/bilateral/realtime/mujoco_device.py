@@ -45,8 +45,8 @@ Contact sign
 MuJoCo and the project's integrator
     With ``integrator="RK4"`` (the default) and a 1e-4 s step, a free swing of the
     paper's arms over 1 s agrees with an independent DOP853 integration of
-    eq. (1) to about 1e-12 rad; MuJoCo's default (semi-implicit) Euler at the same
-    step is first order and agrees only to about 1e-4 rad (``tests/test_mujoco.py``).
+    eq. (1) to 5e-12 rad; MuJoCo's default (semi-implicit) Euler at the same step
+    is first order and agrees only to 3e-4 rad (``tests/test_mujoco.py``).
 """
 
 from __future__ import annotations
@@ -57,6 +57,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bilateral.models.actuators import friction_torque
+from bilateral.models.sensors import lowpass_step
 from bilateral.models.signals import Piecewise
 from bilateral.realtime.devices import DeviceLimits, Reading, clip_torque
 
@@ -109,19 +111,23 @@ class Obstacle:
         penetration of ``width`` (a sigmoid with that midpoint and power). The
         solver gives the contact a regulariser ``R = (1 − d)/d · A₀``, where ``A₀`` is
         MuJoCo's fixed approximation of the inverse effective mass (``efc_diagA``,
-        from ``body_invweight0``), and the normal force is
-        ``f_n = (a_ref − a)/R`` with ``a`` the normal acceleration it produces.
+        from the probe body's ``body_invweight0``: a constant of the model, as long
+        as the ``diagexact`` flag stays off), and the normal force is
+        ``f_n = (a_ref − a)/R`` with ``a = n·(J q̈)`` the constraint's acceleration.
 
         With ``dmin = dmax = d`` and the direct form ``(−s, −c)`` this is
-        ``f_n = (s·p + c·ṗ)/((1 − d) A₀) − d/((1 − d) A₀) · a`` for a penetration ``p``:
-        a spring-damper of stiffness ``s/((1 − d) A₀)`` N/m and damping
-        ``c/((1 − d) A₀)`` N·s/m, plus a term proportional to the normal acceleration
-        (an added inertia ``d/((1 − d) A₀)`` kg along the normal). The defaults
+        ``f_n = (s·p + c·ṗ)/((1 − d) A₀) + d/((1 − d) A₀) · n·(J q̈)`` for a
+        penetration ``p = −r``: a spring-damper of stiffness ``s/((1 − d) A₀)`` N/m and
+        damping ``c/((1 − d) A₀)`` N·s/m, plus an added inertia ``μ = d/((1 − d) A₀)`` kg
+        along the normal (the tests check this identity to 1e-12 N). The defaults
         (``solref=None``, ``solimp=None``) therefore take ``d = impedance`` (1e-3)
         and ``solref = (−K_e (1 − d) A₀, −B_e (1 − d) A₀)``, with ``A₀`` read from the
         compiled model: the wall is eq. (3)'s spring-damper, ``f_n = K_e p + B_e ṗ``
         (exact at rest, ``stiffness_N_m`` and ``damping_Ns_m`` being eq. (3)'s K_e and
-        B_e), up to an added inertia of about 0.1 % of the arm's effective mass.
+        B_e), up to the added inertia ``μ``, about 0.1 % of ``1/A₀`` (7 g on the paper's
+        slave). A smaller ``d`` would shrink it further, to MuJoCo's floor of 1e-4.
+        (With the ``"discrete"`` integrator MuJoCo rescales ``R`` by the step: it is not
+        offered here.)
 
         Why not ``solref = (−K_e, −B_e)`` with ``d`` close to 1: MuJoCo's reference
         acceleration is mass-normalised, so these numbers are not N/m and N·s/m
@@ -130,7 +136,9 @@ class Obstacle:
         mass (d = 0.99), several hundred times eq. (3)'s for the paper's slave, and
         its added inertia ``d/(1 − d)`` ≈ 99 effective masses.
 
-        Explicit ``solref``/``solimp`` (MuJoCo's raw values) override all of this.
+        Explicit ``solref``/``solimp`` (MuJoCo's raw values) override all of this (an
+        explicit ``solimp`` alone must keep ``dmin = dmax``: the default ``solref`` is
+        then computed with that ``d``).
     """
 
     kind: str = "wall"
@@ -172,6 +180,9 @@ class Obstacle:
             raise ValueError("obstacle: solref must hold 2 numbers")
         if self.solimp is not None and len(self.solimp) != 5:
             raise ValueError("obstacle: solimp must hold 5 numbers")
+        if self.solref is None and self.solimp is not None and self.solimp[0] != self.solimp[1]:
+            raise ValueError("obstacle: the default solref needs a constant impedance (solimp with dmin = dmax); "
+                             "give solref too")
 
     @classmethod
     def wall(cls, axis: int, position_m: float, normal: float = -1.0, **kw) -> Obstacle:
@@ -185,7 +196,8 @@ class Obstacle:
 
     def default_solref(self, inv_mass: float) -> tuple:
         """The direct-form solref that makes the contact eq. (3)'s spring-damper, given MuJoCo's ``A₀`` (1/kg)."""
-        s = (1.0 - self.impedance) * inv_mass
+        d = self.impedance if self.solimp is None else float(self.solimp[0])
+        s = (1.0 - d) * inv_mass
         return (-self.stiffness_N_m * s, -self.damping_Ns_m * s)
 
     def default_solimp(self) -> tuple:
@@ -285,8 +297,12 @@ def _integrator(mujoco, name: str):
     raise ValueError(f"integrator must be one of {', '.join(INTEGRATOR_NAMES)} (got {name!r})")
 
 
-def _build(robot, timestep_s, obstacle, integrator):
-    """(spec, compiled model, layout) of the robot, its probe and its obstacle."""
+def _build(robot, timestep_s, obstacle, integrator, *, spring=None, sigma=1.0, viscous=None):
+    """(spec, compiled model, layout) of the robot, its probe and obstacle, its eq. (3) contact and joint damping.
+
+    ``spring``: ``(contact, anchor)``, a :class:`~bilateral.models.interaction.Contact` and its rest point
+    (task axes), or None. ``viscous``: the joints' viscous friction b (N·m·s/rad), or None.
+    """
     mujoco = _mujoco()
     if not (math.isfinite(timestep_s) and timestep_s > 0):
         raise ValueError(f"timestep_s must be > 0 (got {timestep_s})")
@@ -306,12 +322,19 @@ def _build(robot, timestep_s, obstacle, integrator):
         j.stiffness = np.zeros_like(np.asarray(j.stiffness))
         j.armature = 0.0
         j.frictionloss = 0.0
+    if viscous is not None:
+        for name, b in zip(lay.joints, np.broadcast_to(np.asarray(viscous, dtype=float), (len(lay.joints),))):
+            damping = np.zeros_like(np.asarray(spec.joint(name).damping))
+            damping[0] = b
+            spec.joint(name).damping = damping
     for g in spec.geoms:
         g.contype, g.conaffinity = 0, 0
     body = spec.body(lay.ee_body)
     body.add_site(name="ee", pos=lay.ee_pos, size=[0.01, 0.01, 0.01])
     if obstacle is not None:
         _add_obstacle(mujoco, spec, robot, body, lay, obstacle)
+    if spring is not None:
+        _add_spring(mujoco, spec, robot, spring, sigma)
     model = spec.compile()
     if obstacle is not None and obstacle.solref is None:
         # A₀ of the probe–world contact: the translational invweight0 of the probe's body (the world's is 0)
@@ -319,6 +342,26 @@ def _build(robot, timestep_s, obstacle, integrator):
         spec.pair("contact").solref = obstacle.default_solref(inv_mass)
         model = spec.compile()
     return spec, model, lay
+
+
+def _add_spring(mujoco, spec, robot, spring, sigma):
+    """Eq. (3) as one actuator per task axis: force on the robot ``−σ (u − B ẋ − K (x − x⁰))`` with ``u = f^r``."""
+    contact, anchor = spring
+    axes = _task_axes(robot)
+    pos = np.zeros(3)
+    pos[axes] = np.asarray(anchor, dtype=float)
+    spec.worldbody.add_site(name="anchor", pos=pos, size=[0.01, 0.01, 0.01])
+    k, b = float(contact.stiffness_N_m), float(contact.damping_Ns_m)
+    for ax in axes:
+        gear = np.zeros(6)
+        gear[ax] = 1.0
+        act = spec.add_actuator(name="contact_" + "xyz"[ax], trntype=mujoco.mjtTrn.mjTRN_SITE, target="ee",
+                                refsite="anchor", gear=gear, gaintype=mujoco.mjtGain.mjGAIN_FIXED,
+                                biastype=mujoco.mjtBias.mjBIAS_AFFINE)
+        act.gainprm[0] = -sigma
+        act.biasprm[:3] = [0.0, sigma * k, sigma * b]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
 
 def _add_obstacle(mujoco, spec, robot, body, lay, obs):
@@ -345,17 +388,21 @@ def _add_obstacle(mujoco, spec, robot, body, lay, obs):
                   solimp=list(solimp), margin=0.0, gap=0.0)
 
 
-def mujoco_xml(robot, *, timestep_s: float = 1e-4, obstacle: Obstacle | None = None, integrator: str = "RK4") -> str:
-    """MJCF of the robot (module docstring), with an end-effector site ``ee`` and, if given, the obstacle.
+def mujoco_xml(robot, *, timestep_s: float = 1e-4, obstacle: Obstacle | None = None, integrator: str = "RK4",
+               contact=None, anchor_m=None, sigma: float = 1.0) -> str:
+    """MJCF of the robot (module docstring), with an end-effector site ``ee`` and, if given, the obstacle
+    and the eq. (3) ``contact`` (a :class:`~bilateral.models.interaction.Contact`) resting at ``anchor_m``.
 
-    The contact is an explicit ``<pair>`` obstacle–probe carrying its ``solref``/``solimp``
-    exactly; every geom has ``contype = conaffinity = 0`` (no other collision).
+    The obstacle's contact is an explicit ``<pair>`` obstacle–probe carrying its
+    ``solref``/``solimp`` exactly; every geom has ``contype = conaffinity = 0`` (no
+    other collision). Eq. (3) is one ``<general>`` actuator per task axis.
 
     MuJoCo's XML writer prints six significant digits: a model reloaded from this
     text differs from the robot by about 1e-6 (relative) where its numbers need
     more. :class:`MujocoRobot` compiles the model itself, at full precision.
     """
-    return _build(robot, timestep_s, obstacle, integrator)[0].to_xml()
+    spring = None if contact is None else (contact, np.asarray(anchor_m, dtype=float))
+    return _build(robot, timestep_s, obstacle, integrator, spring=spring, sigma=sigma)[0].to_xml()
 
 
 # -- the device ----------------------------------------------------------------------------------------------------
@@ -381,53 +428,79 @@ class MujocoRobot:
         MuJoCo up to it by whole steps, from 0 at construction.
     q0, qd0 : initial joint angles (rad) and speeds (rad/s, default zero).
     timestep_s : MuJoCo's step.
-    obstacle : the environment (:class:`Obstacle`; None: free motion).
-    torque_limit_Nm : |τ| limit, per joint or one for all (None or 0: unlimited).
+    obstacle : a wall or a box (:class:`Obstacle`; None: none).
+    torque_limit_Nm : |τ| limit, per joint or one for all (None or 0: unlimited; default: the actuator's).
     disturbance : a :class:`~bilateral.models.signals.Piecewise` of n components,
         the d(t) of eq. (1) (N·m; None: none).
     sigma : σ of eq. (1), the sign of the reported force (module docstring).
     integrator : MuJoCo's integrator, one of :data:`INTEGRATOR_NAMES`.
+    contact, anchor_m : the contact of eq. (3) (a :class:`~bilateral.models.interaction.Contact`:
+        the operator on a master, the environment on a slave) and its rest point
+        x⁰ (task axes; default: the contact's anchor for the initial pose).
+    actuator, rate_hz : the robot's :class:`~bilateral.models.actuators.Actuator` (torque
+        limits and lag, the lag discretised at the loop's rate as in
+        :class:`~bilateral.realtime.devices.SimulatedRobot`).
+    friction : the plant's :class:`~bilateral.models.actuators.JointFriction`: the viscous
+        part is MuJoCo's joint damping (exact); the smooth Coulomb part is a
+        generalised force held over each step at its start (first order in the step).
 
-    The applied torque is held between writes (zero-order hold); ``read`` returns
-    exact joint angles and speeds (no sensor model) and ``force_rate=None``.
+    The applied torque is held between writes (zero-order hold). ``read`` returns
+    exact joint angles and speeds (no sensor model), the contact force of the
+    obstacle and of eq. (3) (their sum), and ``force_rate``, the analytic ``ḟ^r``
+    of eq. (3)'s profile (None without ``contact``).
     """
 
     def __init__(self, robot, clock, *, q0, qd0=None, timestep_s: float = 1e-4, obstacle: Obstacle | None = None,
                  torque_limit_Nm=None, disturbance: Piecewise | None = None, sigma: float = 1.0,
-                 integrator: str = "RK4"):
+                 integrator: str = "RK4", contact=None, anchor_m=None, actuator=None, rate_hz: float = 1000.0,
+                 friction=None):
         self._mj = _mujoco()
         if sigma not in (1, -1, 1.0, -1.0):
             raise ValueError(f"sigma must be +1 or -1 (got {sigma})")
-        self.robot, self.clock, self.obstacle = robot, clock, obstacle
+        self.robot, self.clock, self.obstacle, self.contact = robot, clock, obstacle, contact
         self.n, self.r = int(robot.n), int(robot.r)
         self.sigma = float(sigma)
         self.timestep_s = float(timestep_s)
-        self.spec, self.model, self._layout = _build(robot, self.timestep_s, obstacle, integrator)
+        q0 = np.asarray(q0, dtype=float).reshape(self.n)
+        qd0 = np.zeros(self.n) if qd0 is None else np.asarray(qd0, dtype=float).reshape(self.n)
+        spring = None
+        if contact is not None:
+            anchor = contact.anchor_point(robot.h(q0)) if anchor_m is None else np.asarray(anchor_m, dtype=float)
+            self.anchor_m = np.asarray(anchor, dtype=float).reshape(self.r)
+            spring = (contact, self.anchor_m)
+        viscous = None if friction is None else friction.viscous
+        self._coulomb = None if friction is None or friction.coulomb is None else friction._replace(viscous=None)
+        self.spec, self.model, self._layout = _build(robot, self.timestep_s, obstacle, integrator, spring=spring,
+                                                     sigma=self.sigma, viscous=viscous)
         self.data = self._mj.MjData(self.model)
         m = self.model
-        ids = [m.joint(name).id for name in self._layout.joints]
-        self._qadr = np.array([m.jnt_qposadr[i] for i in ids])
-        self._dadr = np.array([m.jnt_dofadr[i] for i in ids])
         if m.nq != self.n or m.nv != self.n:
             raise ValueError(f"{getattr(robot, 'name', 'robot')}: MuJoCo's model has nq = {m.nq}, nv = {m.nv} "
                              f"(the robot has n = {self.n})")
+        ids = [m.joint(name).id for name in self._layout.joints]
+        self._qadr = np.array([m.jnt_qposadr[i] for i in ids])
+        self._dadr = np.array([m.jnt_dofadr[i] for i in ids])
         self._axes = _task_axes(robot)
         self._site = m.site("ee").id
         self._probe = m.geom("probe").id if obstacle is not None else -1
-        q0 = np.asarray(q0, dtype=float).reshape(self.n)
-        qd0 = np.zeros(self.n) if qd0 is None else np.asarray(qd0, dtype=float).reshape(self.n)
+        self._act = np.array([m.actuator("contact_" + "xyz"[ax]).id for ax in self._axes]) if spring else None
         self.data.qpos[self._qadr] = q0
         self.data.qvel[self._dadr] = qd0
         if disturbance is not None and disturbance.size != self.n:
             raise ValueError(f"disturbance must have {self.n} components (got {disturbance.size})")
+        if contact is not None and contact.exogenous_force.size != self.r:
+            raise ValueError(f"the contact's exogenous force must have {self.r} components")
         self.disturbance = disturbance
-        self._d_constant = disturbance is None or (not np.any(disturbance.amplitude) and disturbance.breakpoints.size == 0)
+        self._fr = None if contact is None else contact.exogenous_force
+        self._per_step = self._coulomb is not None or not (_constant(disturbance) and _constant(self._fr))
+        if torque_limit_Nm is None and actuator is not None:
+            torque_limit_Nm = actuator.torque_limit_Nm
         self.limits = DeviceLimits(_torque_limits(torque_limit_Nm, self.n))
+        self._a_lag = 0.0 if actuator is None else actuator.lag_factor(1.0 / float(rate_hz))
         self.enabled = False
         self.applied = np.zeros(self.n)
         self._steps = 0
-        self._set_force(0.0)
-        self._mj.mj_forward(m, self.data)
+        self._forward()
 
     # -- the physics ------------------------------------------------------------------------------------------------
     @property
@@ -435,49 +508,58 @@ class MujocoRobot:
         """MuJoCo's time: a whole number of steps."""
         return self._steps * self.timestep_s
 
-    def _set_force(self, t: float) -> None:
+    def _set_inputs(self, t: float) -> None:
+        """``qfrc_applied = τ − d(t) − τ_c(q̇)`` (τ_c: the Coulomb friction) and ``ctrl = f^r(t)``, held from now."""
+        d = self.data
         qfrc = self.applied.copy()
         if self.disturbance is not None:
             qfrc = qfrc - self.disturbance.value(t)
-        self.data.qfrc_applied[:] = 0.0
-        self.data.qfrc_applied[self._dadr] = qfrc
+        if self._coulomb is not None:
+            qfrc = qfrc - friction_torque(self._coulomb, d.qvel[self._dadr])
+        d.qfrc_applied[:] = 0.0
+        d.qfrc_applied[self._dadr] = qfrc
+        if self._act is not None:
+            d.ctrl[self._act] = self._fr.value(t)
 
     def _advance(self, t_end: float) -> None:
-        """Step MuJoCo by whole steps up to ``t_end`` under the held torque."""
+        """Step MuJoCo by whole steps up to ``t_end`` under the held torque (inputs at each step's middle)."""
         target = int(math.floor(t_end / self.timestep_s + 1e-6))
         k = target - self._steps
         if k <= 0:
             return
         mj, m, d, h = self._mj, self.model, self.data, self.timestep_s
-        if self._d_constant:
-            self._set_force(0.0)
+        if not self._per_step:
+            self._set_inputs(0.0)
             mj.mj_step(m, d, k)
         else:
             for i in range(k):
-                self._set_force((self._steps + i + 0.5) * h)
+                self._set_inputs((self._steps + i + 0.5) * h)
                 mj.mj_step(m, d)
         self._steps = target
 
     def _forward(self) -> None:
-        """MuJoCo's derived quantities (contacts, forces) at the current state and applied torque."""
-        self._set_force(self.time_s)
+        """MuJoCo's derived quantities (contacts, forces) at the current state and inputs."""
+        self._set_inputs(self.time_s)
         self._mj.mj_forward(self.model, self.data)
 
     def contact_force(self) -> np.ndarray:
-        """The contact force ``f`` at the current state, in the task axes (N, r; the convention of eq. (1))."""
-        F = np.zeros(3)
-        if self._probe < 0:
-            return np.zeros(self.r)
+        """The contact force ``f`` at the current state, in the task axes (N, r; the convention of eq. (1)):
+        ``−σ`` times the force the obstacle and eq. (3) exert on the robot."""
         mj, m, d = self._mj, self.model, self.data
-        out = np.zeros(6)
-        for i in range(d.ncon):
-            con = d.contact[i]
-            if con.efc_address < 0 or self._probe not in (con.geom1, con.geom2):
-                continue
-            mj.mj_contactForce(m, d, i, out)
-            world = con.frame.reshape(3, 3).T @ out[:3]       # on geom2, from geom1 (the frame's normal: 1 → 2)
-            F += world if con.geom2 == self._probe else -world
-        return -self.sigma * F[self._axes]
+        F = np.zeros(3)
+        if self._probe >= 0:
+            out = np.zeros(6)
+            for i in range(d.ncon):
+                con = d.contact[i]
+                if con.efc_address < 0 or self._probe not in (con.geom1, con.geom2):
+                    continue
+                mj.mj_contactForce(m, d, i, out)
+                world = con.frame.reshape(3, 3).T @ out[:3]       # on geom2, from geom1 (the frame's normal: 1 → 2)
+                F += world if con.geom2 == self._probe else -world
+        f = -self.sigma * F[self._axes]
+        if self._act is not None:
+            f = f - self.sigma * d.actuator_force[self._act]
+        return f
 
     def true_state(self) -> tuple:
         """(q, q̇) at MuJoCo's current time."""
@@ -499,15 +581,17 @@ class MujocoRobot:
         self._advance(t)
         self._forward()
         q, qd = self.true_state()
-        return Reading(t, q, qd, self.contact_force(), None)
+        rate = None if self._fr is None else self._fr.rate(t)
+        return Reading(t, q, qd, self.contact_force(), rate)
 
     def write(self, tau: np.ndarray) -> np.ndarray:
-        """Apply ``τ`` (clipped to the limits) from the current time on; returns it."""
+        """Apply ``τ`` (clipped to the limits, then the actuator's lag) from the current time on; returns it."""
         self._advance(float(self.clock()))
         if not self.enabled:
             self.applied = np.zeros(self.n)
             return self.applied
-        self.applied = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
+        want = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
+        self.applied = want if self._a_lag == 0.0 else lowpass_step(self.applied, want, self._a_lag)
         return self.applied
 
     def enable(self) -> None:
@@ -517,6 +601,44 @@ class MujocoRobot:
         self._advance(float(self.clock()))
         self.enabled = False
         self.applied = np.zeros(self.n)
+
+
+def _constant(p: Piecewise | None) -> bool:
+    return p is None or (not np.any(p.amplitude) and p.breakpoints.size == 0)
+
+
+def mujoco_timestep(rate_hz: float, max_step_s: float = 1e-4) -> float:
+    """The largest step of at most ``max_step_s`` that divides the loop's period into whole steps."""
+    return 1.0 / (rate_hz * math.ceil(1.0 / (rate_hz * max_step_s) - 1e-9))
+
+
+def mujoco_device(scenario, site: str, clock, *, timestep_s: float | None = None, integrator: str = "RK4") -> MujocoRobot:
+    """The robot of one site of a scenario on MuJoCo's physics (``simulation.plant = "mujoco"``).
+
+    The scenario's robot, initial state, disturbance, σ, joint friction, actuator
+    (limits, lag) and contact of eq. (3) (the operator on the master, the environment
+    on the slave, anchored as the system has it), MuJoCo stepping at
+    :func:`mujoco_timestep` of the scenario's rate. The sensors are ideal: a
+    scenario with sensor models for the site is refused (they are not simulated
+    on this plant).
+    """
+    if site not in ("master", "slave"):
+        raise ValueError(f"site must be 'master' or 'slave' (got {site!r})")
+    system, rw = scenario.system, scenario.realism
+    master = site == "master"
+    sensors = None if rw is None else (rw.sensors_master if master else rw.sensors_slave)
+    if sensors is not None and not sensors.is_ideal:
+        raise ValueError(f'simulation.plant = "mujoco" does not simulate sensor models: [{site}.sensors] must be '
+                         "ideal (exact encoders and speeds, no delay, force noise, bias or filter)")
+    rate = float(scenario.options.rate_hz)
+    return MujocoRobot(system.master if master else system.slave, clock,
+                       q0=system.q_m0 if master else system.q_s0, qd0=system.qd_m0 if master else system.qd_s0,
+                       timestep_s=timestep_s or mujoco_timestep(rate), integrator=integrator,
+                       disturbance=system.disturbance_master if master else system.disturbance_slave,
+                       sigma=system.sigma, contact=system.operator if master else system.environment,
+                       anchor_m=system.anchor_h if master else system.anchor_e,
+                       actuator=None if rw is None else (rw.actuator_master if master else rw.actuator_slave),
+                       rate_hz=rate, friction=system.friction_master if master else system.friction_slave)
 
 
 def free_motion(robot, q0, qd0, tau_fn, duration_s: float, timestep_s: float = 1e-4, integrator: str = "RK4"):

@@ -70,9 +70,10 @@ class SiteLog:
 def read_log(path) -> tuple:
     """``(header, columns)`` of a site log: columns a dict name → array (rows, size); a partial last row is dropped."""
     path = Path(path)
-    with open(path, "rb") as f:
+    with open(path, "rb") as f:      # (the rows: whole float64 values of whole rows only)
         header = json.loads(f.readline())
-        data = np.frombuffer(f.read(), dtype="<f8")
+        raw = f.read()
+    data = np.frombuffer(raw[:len(raw) // 8 * 8], dtype="<f8")
     w = header["width"]
     data = data[:data.size // w * w].reshape(-1, w)
     cols, o = {}, 0

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import signal
@@ -37,10 +38,24 @@ from bilateral.realtime.transport import InProcessLink, TransportError, UdpTrans
 from bilateral.sim.result import Result
 
 #: how long before a deadline a site stops sleeping and spins (the scheduler's wake-up latency, with margin)
-SPIN_S = 3e-4
+SPIN_S = 1.5e-4
+#: the sleep between two looks for the peer's packet while a site waits for it (sleeping, not spinning, leaves
+#: the transport's own threads the CPU they need to deliver it)
+POLL_SLEEP_S = 2e-5
+
+
+def tighten_timer_slack() -> None:
+    """Ask Linux for 1 µs timer slack (default 50 µs) so that short sleeps end when asked; elsewhere nothing."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(29, 1000, 0, 0, 0)          # PR_SET_TIMERSLACK, in ns
+    except (OSError, AttributeError):
+        pass
 
 #: exit statuses of a site process
-EXIT = {"completed": 0, "peer stopped": 3, "peer lost": 4, "no peer": 5, "SIGINT": 130, "SIGTERM": 143}
+EXIT = {"completed": 0, "peer stopped": 3, "peer lost": 4, "no peer": 5, "device fault": 6, "SIGINT": 130,
+        "SIGTERM": 143}
 
 
 class ControllerTick:
@@ -151,14 +166,16 @@ def _log_header(scenario, site, controller_name, rate_hz, settings, placement) -
 
 def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | None = None, compiled: bool = False,
                  ticks: int | None = None, out_dir=None, spike: tuple | None = None, plant: str = "project",
-                 emulate_network: bool = True, notify=None):
+                 emulate_network: bool = True, notify=None, progress=None):
     """Both sites in one process on a virtual clock (module docstring); returns ``(result, sites)``.
 
     ``ticks``: how many (default: the scenario's rows in sampled mode, duration × rate + 1).
     ``spike``: ``(start_s, length_s, extra_delay_s)``, a delay spike on both channels.
     ``emulate_network``: deliver packets with the scenario's ``[network]`` delays and losses (else at once).
     ``out_dir``: where the site logs go (default: a temporary directory, removed).
+    ``progress``: called with the completed fraction now and then.
     """
+    wall0 = time.perf_counter()
     _check_force_channel(scenario)
     settings = settings or teleop_settings(scenario)
     sc = scenario
@@ -187,7 +204,7 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
         peer_n = (sc.system.slave if name == "master" else sc.system.master).n
         site = Site(name, placement, dev, site_model(sc, name), link.end(name), settings, rate,
                     ctl if placement == name else None, peer_n=peer_n, clock=now,
-                    force_rate=sc.options.exogenous_force_rate == "analytic")
+                    force_rate=sc.options.exogenous_force_rate == "analytic", sigma=sc.system.sigma)
         site.log = SiteLog(out / f"{name}.log", _log_header(sc, name, ctl.name, rate, settings, placement),
                            site.log_columns(), settings.log_flush_s)
         site.epoch = 0.0
@@ -207,11 +224,15 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
             c.finish(t)
             r.poll(t)
             r.finish(t)
+            if progress is not None and k % max(1, n_ticks // 20) == 0:
+                progress(k / n_ticks)
     finally:
         for s in sites.values():
             s.log.close()
     result = merge_logs(out / "master.log", out / "slave.log", sc, ctl)
+    result.metadata["options"] = vars(sc.options).copy()
     result.metadata.update(engine="lockstep" + (" (compiled)" if compiled else ""), plant=plant,
+                           wall_time_s=time.perf_counter() - wall0,
                            packets_lost=dict(link.lost),
                            dropped={k: dict(s.receiver.dropped) for k, s in sites.items()})
     if tmp is not None:
@@ -255,7 +276,11 @@ def merge_logs(master_log, slave_log, scenario, ctl: ControllerTick) -> Result:
         if np.all(np.isfinite(state[i])):
             t = ticks[i] / hm["rate_hz"]
             meas = Measurement(t, q_m[i], qd_m[i], q_s[i], qd_s[i], f_h[i], f_e[i], dfr_h[i], dfr_e[i], np.zeros(0))
-            sig[i] = ctl.signals(state[i], meas)
+            try:
+                with np.errstate(all="ignore"):
+                    sig[i] = ctl.signals(state[i], meas)
+            except (np.linalg.LinAlgError, ArithmeticError, ValueError):   # a singular pose: no signals there
+                pass
     signals = {"q_m": q_m, "qd_m": qd_m, "q_s": q_s, "qd_s": qd_s, "x_m": x_m, "x_s": x_s, "f_h": f_h, "f_e": f_e,
                "tau_m": pick(m, im, "tau"), "tau_s": pick(s, is_, "tau"), "e_P": x_m - sysm.alpha * x_s,
                "e_F": f_h + sysm.beta * f_e, "d_m": pick(m, im, "d"), "d_s": pick(s, is_, "d")}
@@ -295,6 +320,17 @@ def sleep_until(deadline: float, clock=time.monotonic) -> None:
             return
         if left > SPIN_S:
             time.sleep(left - SPIN_S)
+
+
+def same_clock(settings: TeleopSettings) -> bool:
+    """Do both sites read one monotonic clock (``teleop.same_clock``; auto: both addresses are loopback)?"""
+    if settings.same_clock != "auto":
+        return settings.same_clock == "yes"
+    if settings.transport == "zenoh":
+        addrs = (settings.master_endpoint, settings.slave_endpoint)
+    else:
+        addrs = (settings.master_udp, settings.slave_udp)
+    return all(("127.0.0.1" in a or "localhost" in a or "[::1]" in a) for a in addrs)
 
 
 def open_transport(site: str, settings: TeleopSettings):
@@ -350,10 +386,17 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     transport = open_transport(site_name, settings)
     peer_n = (sc.system.slave if site_name == "master" else sc.system.master).n
     site = Site(site_name, placement, dev, site_model(sc, site_name), transport, settings, rate, ctl, peer_n=peer_n,
-                clock=clock, force_rate=sc.options.exogenous_force_rate == "analytic")
+                clock=clock, force_rate=sc.options.exogenous_force_rate == "analytic", sigma=sc.system.sigma)
+    site.estimate_offset = not same_clock(settings)
+    site.last_tick = n_ticks - 1
     out = Path(out_dir)
     site.log = SiteLog(out / f"{site_name}.log", _log_header(sc, site_name, controller_name, rate, settings, placement),
                        site.log_columns(), settings.log_flush_s)
+    warm_up(site)
+    tighten_timer_slack()
+    gc.collect()
+    gc.freeze()                   # no collector pauses inside the loop: its few cycles wait for the end
+    gc.disable()
     dev.enable()
     outcome = "completed"
     t_start = clock()
@@ -393,21 +436,32 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             say(f"{site_name}: started ({settings.transport}, {rate:g} Hz, controller at the {placement}; "
                 f"clock offset to the master {1e6 * site.clock_offset:.0f} µs)")
             safe_since = None
-            for k in range(n_ticks):
+            k = 0
+            while k < n_ticks:
                 deadline = site.epoch + k * period
                 sleep_until(deadline)
                 woke = clock()
+                if woke > deadline + period:            # more than a tick late: skip to the current tick
+                    k_now = min(n_ticks - 1, int((woke - site.epoch) * rate))
+                    site.timing.missed += k_now - k
+                    site.timing.skipped += k_now - k
+                    k = k_now
+                    deadline = site.epoch + k * period
                 site._deadline = deadline
                 site.timing.jitter.append(woke - deadline)
                 site.begin(k, woke)
                 wait_end = deadline + settings.sync_wait_fraction * period
                 t_wait0 = clock()
                 while not site.poll(clock()) and clock() < wait_end:
-                    pass
+                    time.sleep(POLL_SLEEP_S)
                 site._waited = clock() - t_wait0
                 site.finish(clock())
+                k += 1
                 if stop.cause:
                     outcome = stop.cause
+                    break
+                if site.fault:
+                    outcome = "device fault"
                     break
                 if site.mode in ("safe", "resync"):
                     safe_since = safe_since or clock()
@@ -444,8 +498,27 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                        rate_hz=rate, dropped=dict(site.receiver.dropped), accepted=site.receiver.accepted,
                        events=site.events, clock_offset_s=site.clock_offset)
         (out / f"{site_name}.timing.json").write_text(json.dumps(summary, indent=1))
+        gc.enable()
     say(f"{site_name}: {outcome} after {site.timing.ticks} ticks; " + timing_text(site.timing.summary()))
     return EXIT.get(outcome, 1)
+
+
+def warm_up(site: Site) -> None:
+    """Call the compiled parts once before the clock matters (the first call of a kernel loads it)."""
+    rd = site.device.read()
+    site.device.write(np.zeros(site.n))
+    if hasattr(site.device, "warm_up"):
+        site.device.warm_up()
+    if site.controller is not None:
+        from bilateral.control.base import Measurement
+        sysn = site.peer_n
+        z, zr = np.zeros(sysn), np.zeros(site.r)
+        meas = (Measurement(0.0, rd.q, rd.qd, z, z, rd.force, zr, zr, zr, np.zeros(0)) if site.name == "master" else
+                Measurement(0.0, z, z, rd.q, rd.qd, zr, rd.force, zr, zr, np.zeros(0)))
+        try:
+            site.controller.step(site.controller.init(meas), meas)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):      # a zero pose may be singular: only a warm-up
+            pass
 
 
 def status_line(site: Site) -> str:

@@ -29,9 +29,10 @@ Safety (each site, each tick; :data:`~bilateral.realtime.messages.MODES`):
     (cause ``watchdog``), the peer's process gone (``peer gone``, Zenoh's
     liveliness), the peer in its safe state or stopped (``peer safe`` /
     ``peer stopped``), or a signal (``SIGINT`` / ``SIGTERM``): the device holds
-    with damping and gravity compensation, ``τ = G(q) − D q̇`` (``D`` =
-    ``safe_damping_Nms_rad``; G from the site's model of its robot), within the
-    device's limits. Each change is logged with its time and cause.
+    with gravity compensation and damping, ``τ = G(q) + σ Jᵀ f̃ − D q̇``
+    (:func:`safe_torque`; ``D`` = ``safe_damping_Nms_rad``, G and J from the
+    site's model of its robot, f̃ its force reading), within the device's
+    limits. Each change is logged with its time and cause.
 ``resync``
     packets arrive again: after ``resync_ticks`` consecutive ticks each with a
     fresh packet, the peer also in ``resync`` (or beyond), the handshake is done.
@@ -39,7 +40,11 @@ Safety (each site, each tick; :data:`~bilateral.realtime.messages.MODES`):
     the controller restarts from its initial state at the current readings,
     and each site's torque moves from the safe torque towards the controller's
     by at most ``reengage_torque_rate_Nm_s / rate`` per joint per tick (the
-    bound on a torque step at re-engagement); ``engaged`` once it has caught up.
+    bound on a torque step at re-engagement); ``engaged`` once it has caught up
+    (the controller site: and the remote site is engaged). Until then the
+    observers stay at their initial state (d̂ = its initial estimate): fed
+    torques that are not the ones applied, they would wind up. Their estimate
+    then grows from there at the observer's own rate, without a step.
 ``stopped``
     the run ended or was interrupted: safe torque, logs flushed.
 """
@@ -68,14 +73,15 @@ class TeleopSettings:
 
     transport: str = setting("zenoh", choices=TRANSPORTS, doc="zenoh, udp or inprocess (one process, lock-step)")
     watchdog_s: float = setting(0.005, gt=0, unit="s", doc="no valid packet for this long: the safe state")
-    safe_damping_Nms_rad: float = setting(2.0, ge=0, unit="N·m·s/rad", doc="D of the safe state's τ = G(q) − D q̇")
+    safe_damping_Nms_rad: float = setting(5.0, ge=0, unit="N·m·s/rad",
+                                          doc="D of the safe state's τ = G(q) + σ Jᵀ f − D q̇")
     resync_ticks: float = setting(50.0, ge=1, unit="ticks",
                                   doc="consecutive ticks with a fresh packet before re-engagement")
     reengage_torque_rate_Nm_s: float = setting(500.0, gt=0, unit="N·m/s",
                                                doc="slew bound of the re-engagement ramp (a torque step ≤ this / rate)")
     start: str = setting("engaged", choices=("engaged", "ramp"),
                          doc="at tick 0: the controller's torques at once (as the simulator), or ramped from the hold")
-    sync_wait_fraction: float = setting(0.6, gt=0, unit="ticks",
+    sync_wait_fraction: float = setting(0.9, gt=0, unit="ticks",
                                         doc="how long in a tick a site waits for its peer's packet of that tick")
     start_delay_s: float = setting(0.3, gt=0, unit="s", doc="tick 0 this long after the master first hears the slave")
     connect_timeout_s: float = setting(20.0, gt=0, unit="s", doc="give up when the peer is not heard for this long")
@@ -85,14 +91,25 @@ class TeleopSettings:
     multicast_scouting: str = setting("off", choices=("off", "on"), doc="Zenoh multicast scouting")
     master_udp: str = setting("127.0.0.1:47001", text=True, doc="UDP: the master site's host:port")
     slave_udp: str = setting("127.0.0.1:47002", text=True, doc="UDP: the slave site's host:port")
+    same_clock: str = setting("auto", choices=("auto", "yes", "no"),
+                              doc="both sites read one monotonic clock (auto: yes when both addresses are loopback); "
+                                  "else the slave estimates the offset from the packets' time stamps")
     status_interval_s: float = setting(1.0, gt=0, unit="s", doc="the live status line's period")
     log_flush_s: float = setting(1.0, gt=0, unit="s", doc="a site flushes its log at least this often")
 
 
-def safe_torque(model, q: np.ndarray, qd: np.ndarray, damping: float, limits) -> np.ndarray:
-    """The safe state's hold: gravity compensation and damping, ``τ = G(q) − D q̇``, within the device's limits."""
-    g = model_terms(model, q, qd).G
-    return clip_torque(np.asarray(g, dtype=float) - damping * qd, limits)
+def safe_torque(model, q: np.ndarray, qd: np.ndarray, force: np.ndarray, sigma: float, damping: float,
+                limits) -> np.ndarray:
+    """The safe state's hold, ``τ = G(q) + σ Jᵀ f̃ − D q̇``, within the device's limits.
+
+    Gravity and the measured contact force f̃ compensated, as eq. (1) has them, and damping: the robot then
+    moves as a damped free body under whatever else acts. The contact term matters: with the paper's
+    convention (σ = +1, NOTES item 3) the contact (3) acts on the robot as a negative spring and damper,
+    which a hold with damping alone cannot resist.
+    """
+    tt = model_terms(model, q, qd)
+    tau = np.asarray(tt.G, dtype=float) + sigma * (np.asarray(tt.J, dtype=float).T @ force) - damping * qd
+    return clip_torque(tau, limits)
 
 
 class Timing:
@@ -103,6 +120,7 @@ class Timing:
         self.compute: list = []
         self.rtt: list = []
         self.missed = 0
+        self.skipped = 0
         self.ticks = 0
 
     def summary(self) -> dict:
@@ -112,7 +130,7 @@ class Timing:
             a = np.asarray(v) * 1e6
             return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
                     "max_us": float(a.max())}
-        return {"ticks": self.ticks, "missed": self.missed,
+        return {"ticks": self.ticks, "missed": self.missed, "skipped": self.skipped,
                 "missed_fraction": self.missed / self.ticks if self.ticks else 0.0,
                 "jitter": pct(self.jitter), "compute": pct(self.compute), "round_trip": pct(self.rtt)}
 
@@ -138,7 +156,8 @@ class Site:
     """
 
     def __init__(self, name, placement, device, model, transport, settings: TeleopSettings, rate_hz: float,
-                 controller=None, *, peer_n: int, log=None, clock=time.monotonic, force_rate: bool = True):
+                 controller=None, *, peer_n: int, log=None, clock=time.monotonic, force_rate: bool = True,
+                 sigma: float = 1.0):
         self.name, self.peer = name, ("slave" if name == "master" else "master")
         self.is_controller = placement == name
         self.device, self.model, self.transport, self.settings = device, model, transport, settings
@@ -146,6 +165,7 @@ class Site:
         self.period = 1.0 / self.rate_hz
         self.controller, self.log, self.clock = controller, log, clock
         self.force_rate = force_rate
+        self.sigma = float(sigma)
         self.n, self.r, self.peer_n = device.n, device.r, peer_n
         self.receiver = Receiver(self.peer, "measurement" if self.is_controller else "command", peer_n, device.r,
                                  max_age_s=settings.max_packet_age_s)
@@ -154,6 +174,8 @@ class Site:
         self.epoch = -1.0             #: tick 0 on this site's clock (−1: not agreed yet)
         self.clock_offset = 0.0       #: the master's clock minus this site's (the slave estimates it)
         self._best_rtt = math.inf
+        self._offset_samples = 0
+        self.estimate_offset = False  #: the slave estimates the clock offset (two hosts); else both read one clock
         self.seq = 0
         self.tick = -1
         self.last_valid = -math.inf   #: when the last valid packet arrived (this site's clock)
@@ -177,6 +199,11 @@ class Site:
         self._t_begin = 0.0
         self.rtt_now = math.nan
         self.late = False
+        self.fault: str | None = None   #: why the device cannot go on (a non-finite reading)
+        self.last_tick = 2 ** 62        #: the run's last tick (a peer that stops after it has ended is no fault)
+        if self.is_controller:
+            self._no_control = np.concatenate((np.full(2 * peer_n + self.r, np.nan), np.zeros(2 * self.r),
+                                               np.full(controller.state_size, np.nan), np.full(peer_n, np.nan)))
 
     # -- modes ---------------------------------------------------------------------------
     def set_mode(self, mode: str, cause: str, now: float) -> None:
@@ -200,15 +227,15 @@ class Site:
         if active:
             if gone:
                 self.set_mode("safe", "peer gone", now)
-            elif now - self.last_valid > self.settings.watchdog_s:
+            elif now - self.last_valid >= self.settings.watchdog_s - 1e-9:    # (a tick's float error aside)
                 self.set_mode("safe", f"watchdog: no valid packet for {1e3 * (now - self.last_valid):.1f} ms", now)
-            elif self.peer_mode in ("safe", "stopped"):
+            elif self.peer_mode == "safe" or (self.peer_mode == "stopped" and self.tick < self.last_tick):
                 self.set_mode("safe", f"peer {self.peer_mode}", now)
         if self.mode == "safe" and not gone and self.fresh_run >= 1 and self.peer_mode in ("safe", "resync", "ramp",
                                                                                            "engaged"):
             self.set_mode("resync", "packets again", now)
-        if self.mode == "resync":
-            if gone or not self.fresh:
+        if self.mode == "resync":                 # a tick without a packet restarts the count (fresh_run)
+            if gone or now - self.last_valid >= self.settings.watchdog_s - 1e-9:
                 self.set_mode("safe", "lost again during the handshake", now)
             elif self.fresh_run >= self.settings.resync_ticks and self.peer_mode in ("resync", "ramp", "engaged"):
                 self.set_mode("ramp", "handshake done", now)
@@ -216,6 +243,7 @@ class Site:
     # -- packets -------------------------------------------------------------------------
     def _drain(self, now: float) -> None:
         for buf in self.transport.receive():
+            now = self.clock()                 # the time of receipt, not of the call (a slow tick must not age it)
             p = self.receiver.accept(buf, now + (self.clock_offset if self.name == "slave" else -self.clock_offset))
             if p is None:
                 continue
@@ -230,13 +258,15 @@ class Site:
                 t1 = self.sent_at[p.ack]
                 if not self.is_controller:
                     self.rtt_now = now - t1
-                if self.name == "slave" and p.ack_time_s >= 0:         # NTP: θ = ((t2 − t1) + (t3 − t4)) / 2
+                if self.name == "slave" and p.ack_time_s >= 0 and self.estimate_offset:  # θ = ((t2−t1) + (t3−t4)) / 2
                     rtt = (now - t1) - (p.send_time_s - p.ack_time_s)
+                    self._offset_samples += 1
                     if rtt < self._best_rtt:
                         self._best_rtt = rtt
                         self.clock_offset = 0.5 * ((p.ack_time_s - t1) + (p.send_time_s - now))
-            if self.name == "slave" and p.epoch_s >= 0 and self.epoch < 0 and math.isfinite(self._best_rtt):
-                self.epoch = p.epoch_s - self.clock_offset
+            if self.name == "slave" and p.epoch_s >= 0 and self.tick < 0 and (
+                    not self.estimate_offset or self._offset_samples >= 20):
+                self.epoch = p.epoch_s - self.clock_offset      # refined until tick 0, then fixed
             self._ack, self._ack_time = p.seq, now
 
     def _send(self, now: float, kind: str) -> None:
@@ -266,7 +296,15 @@ class Site:
         self.current = False
         self.late = False
         self.rtt_now = math.nan
-        self.reading = self.device.read()
+        self._meas = None
+        rd = self.device.read()
+        with np.errstate(all="ignore"):
+            total = float(rd.q.sum() + rd.qd.sum() + rd.force.sum())
+        if not math.isfinite(total):
+            self.fault = f"the device's reading is not finite at tick {k}"
+            self.set_mode("stopped", self.fault, now)
+            rd = rd._replace(q=np.nan_to_num(rd.q), qd=np.zeros(self.n), force=np.zeros(self.r))
+        self.reading = rd
         q = self.reading.q
         if self._q_prev is not None:           # work of the torque held over the last tick (exact for a ZOH)
             self.energy += float(np.dot(self.applied, q - self._q_prev))
@@ -288,16 +326,16 @@ class Site:
         self.fresh_run = self.fresh_run + 1 if self.fresh else 0
         self.late = not self.current
         self._watch(now)
-        safe = safe_torque(self.model, self.reading.q, self.reading.qd, self.settings.safe_damping_Nms_rad,
-                           self.device.limits)
         target = None                          # the controller's torque for this robot, where there is one
         if self.mode in ("engaged", "ramp") and self.peer_packet is not None:
             if self.is_controller:
-                meas = self.measurement()
+                meas = self._meas = self.measurement()
                 if self.state is None:
                     self.state = np.asarray(self.controller.init(meas), dtype=float)
                 self._state_before = self.state
                 tau_m, tau_s, self.state = self.controller.step(self.state, meas)
+                if self.mode == "ramp":          # the observers wait at their initial state until the ramp is done
+                    self.state = self._state_before
                 own, other = (tau_m, tau_s) if self.name == "master" else (tau_s, tau_m)
                 target = np.asarray(own, dtype=float)
                 self.command = np.asarray(other, dtype=float)
@@ -307,30 +345,44 @@ class Site:
         if self.mode == "engaged" and target is not None:
             want = target
         elif self.mode == "ramp":
-            goal = safe if target is None else target
+            goal = self.safe_torque() if target is None else target
             step = goal - self.last_torque
             want = self.last_torque + np.clip(step, -self.max_step, self.max_step)
-            if target is not None and np.all(np.abs(step) <= self.max_step):
+            peer_ready = not self.is_controller or self.peer_mode == "engaged"
+            if target is not None and np.all(np.abs(step) <= self.max_step) and peer_ready:
                 self.set_mode("engaged", "ramp done", now)
         else:
-            want = safe
+            want = self.safe_torque()
         self.last_torque = np.asarray(want, dtype=float)
         self.applied = self.device.write(self.last_torque)
         if self.is_controller:
             self._send(now, "command")
         t_end = self.clock()
+        if self.tick < 0:                      # the handshake's ticks are not the run's
+            return
         self.timing.ticks += 1
-        self.timing.compute.append(t_end - self._t_begin - self._waited)
-        if t_end > self._deadline + self.period:
+        self._compute = t_end - self._t_begin - self._waited
+        self.timing.compute.append(self._compute)
+        self._missed = t_end > self._deadline + self.period
+        if self._missed:
             self.timing.missed += 1
         if not math.isnan(self.rtt_now):
             self.timing.rtt.append(self.rtt_now)
-        if self.log is not None and self.tick >= 0:
+        if self.log is not None:
             self.log.row(self.log_row())
 
     _deadline = 0.0          #: this tick's deadline (set by the driver)
     _waited = 0.0            #: time spent waiting for the peer in this tick (not compute)
     _state_before = None     #: the controller state the tick's torques came from (logged)
+    _meas = None             #: the controller's measurement of this tick (None: it did not run)
+    _compute = 0.0           #: this tick's compute time (s)
+    _missed = False          #: this tick ended after the next deadline
+
+    def safe_torque(self) -> np.ndarray:
+        """The safe state's torque at this tick's reading (:func:`safe_torque`)."""
+        rd = self.reading
+        return safe_torque(self.model, rd.q, rd.qd, rd.force, self.sigma, self.settings.safe_damping_Nms_rad,
+                           self.device.limits)
 
     def measurement(self) -> Measurement:
         """The controller's :class:`~bilateral.control.base.Measurement`: the local reading and the peer's packet."""
@@ -346,21 +398,22 @@ class Site:
     def log_row(self) -> np.ndarray:
         rd = self.reading
         d = getattr(self.device, "true_disturbance", None)
-        parts = [[self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now],
-                 rd.q, rd.qd, rd.force, self.applied, [self.energy],
-                 d() if d is not None else np.full(self.n, np.nan)]
+        parts = [np.array([self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now,
+                           self._t_begin - self._deadline, self._compute, self._waited, float(self._missed)]),
+                 rd.q, rd.qd, rd.force, self.applied,
+                 np.array([self.energy]), d() if d is not None else np.full(self.n, np.nan)]
         if self.is_controller:
-            p = self.peer_packet
-            if p is None or self.state is None:
-                parts += [np.full(2 * self.peer_n + self.r, np.nan), np.full(2 * self.r, 0.0),
-                          np.full(self.controller.state_size, np.nan), np.full(self.peer_n, np.nan)]
+            meas = self._meas
+            if meas is None:                  # the controller did not run in this tick
+                parts += [self._no_control]
             else:
-                meas = self.measurement()
+                p = self.peer_packet
                 parts += [p.q, p.qd, p.force, meas.dfr_h, meas.dfr_e, self._state_before, self.command]
-        return np.concatenate([np.asarray(x, dtype=float).ravel() for x in parts])
+        return np.concatenate(parts)
 
     def log_columns(self) -> list:
-        cols = [("tick", 1), ("t", 1), ("mode", 1), ("late", 1), ("rtt", 1), ("q", self.n), ("qd", self.n),
+        cols = [("tick", 1), ("t", 1), ("mode", 1), ("late", 1), ("rtt", 1), ("jitter", 1), ("compute", 1), ("wait", 1),
+                ("missed", 1), ("q", self.n), ("qd", self.n),
                 ("force", self.r), ("tau", self.n), ("energy", 1), ("d", self.n)]
         if self.is_controller:
             cols += [("peer_q", self.peer_n), ("peer_qd", self.peer_n), ("peer_force", self.r), ("dfr_h", self.r),

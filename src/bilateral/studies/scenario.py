@@ -26,10 +26,15 @@ from bilateral.models.sensors import Sensors, SensorSettings
 from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem, controller_view
+from bilateral.realtime.site import TeleopSettings
 from bilateral.sim.integrators import INTEGRATORS
 from bilateral.sim.options import FORCE_RATE_SOURCES, MAX_ROWS, MAX_STEPS, MODES, SimulationOptions
 
 _MISSING = object()
+
+
+#: the physics a scenario's controllers run against (``simulation.plant``)
+PLANTS = ("project", "mujoco")
 
 
 class ScenarioError(ValueError):
@@ -64,6 +69,8 @@ class Scenario:
     source: str = "<dict>"
     controller_system: TeleoperationSystem | None = None   #: the system as the controllers believe it (model mismatch)
     realism: RealWorld | None = None                        #: sensors, actuators, network (None: the paper's ideal)
+    teleop: TeleopSettings | None = None                    #: the ``[teleop]`` table: the real-time sites
+    plant: str = "project"                                  #: ``simulation.plant``: "project" or "mujoco"
 
     def controller(self, name: str):
         """Build controller ``name`` with this scenario's settings for it, on the controllers' view of the
@@ -422,6 +429,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
         max_rows=sim.number("max_rows", MAX_ROWS, gt=0),
         max_steps=sim.number("max_steps", MAX_STEPS, gt=0),
         seed=_whole(sim, "seed", 0))
+    plant = sim.string("plant", "project", PLANTS)
     sim.finish()
     try:
         options = SimulationOptions(**options_kw)
@@ -457,6 +465,10 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
         t.finish()
 
     network = _network(top)
+    teleop = _built(top.table("teleop"), TeleopSettings, {}, TeleopSettings)
+    if plant == "mujoco" and options.mode != "sampled":
+        raise ScenarioError('simulation.plant = "mujoco" needs simulation.mode = "sampled" (the controller ticks '
+                            "against MuJoCo's physics)")
     ct = top.table("controllers")
     assumed = _assumed_contacts(ct, contacts)
     run = ct.raw("run", list(CONTROLLERS))
@@ -510,7 +522,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
                             "tick by tick)")
     ideal = not effective
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
-                    _copy_data(data) if copy else data, source, view, None if ideal else realism)
+                    _copy_data(data) if copy else data, source, view, None if ideal else realism, teleop, plant)
 
 
 def _whole(t: _Table, key: str, default: int) -> int:

@@ -1,0 +1,110 @@
+"""``bilateral teleop``: both sites as two processes (or one site), then the merged result and the timing."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from bilateral.realtime.runner import (
+    EXIT,
+    ControllerTick,
+    merge_logs,
+    run_lockstep,
+    run_site,
+    teleop_settings,
+    timing_text,
+)
+from bilateral.studies.scenario import load_scenario
+
+
+def _scenario(args):
+    over = {}
+    if args.rate_hz:
+        over["simulation.rate_hz"] = args.rate_hz
+    over["simulation.mode"] = "sampled"
+    return load_scenario(args.scenario, over)
+
+
+def _settings(args, sc):
+    return teleop_settings(sc, transport=args.transport, master_endpoint=args.master_endpoint,
+                           slave_endpoint=args.slave_endpoint, watchdog_s=args.watchdog_s)
+
+
+def teleop(args) -> int:
+    sc = _scenario(args)
+    settings = _settings(args, sc)
+    out = Path(args.out or Path("results") / f"{sc.name}-teleop")
+    out.mkdir(parents=True, exist_ok=True)
+    compiled = not args.python
+    if settings.transport == "inprocess":
+        if args.site:
+            print("bilateral: error: --site needs a network transport (zenoh or udp)", file=sys.stderr)
+            return 2
+        t0 = time.perf_counter()
+        res, sites = run_lockstep(sc, args.controller, settings=settings, compiled=compiled, out_dir=out,
+                                  ticks=None if args.duration is None else int(round(args.duration * sc.options.rate_hz)) + 1)
+        res.save(out / args.controller)
+        print(f"lock-step run of both sites in {time.perf_counter() - t0:.1f} s: {res.metadata['status']}"
+              + (f" ({res.stop_reason})" if res.stop_reason else ""))
+        _print_metrics(res, sc)
+        return 0 if res.completed else 1
+    if args.site:
+        return run_site(sc, args.site, args.controller, out, settings=settings, duration_s=args.duration,
+                        compiled=compiled)
+    return _both(args, sc, settings, out)
+
+
+def _both(args, sc, settings, out: Path) -> int:
+    """Start the two site processes, wait for them, merge their logs."""
+    base = [sys.executable, "-m", "bilateral.cli", "teleop", args.scenario, "--controller", args.controller,
+            "--out", str(out), "--transport", settings.transport]
+    for flag, v in (("--rate-hz", args.rate_hz), ("--duration", args.duration), ("--master-endpoint", args.master_endpoint),
+                    ("--slave-endpoint", args.slave_endpoint), ("--watchdog-s", args.watchdog_s)):
+        if v is not None:
+            base += [flag, str(v)]
+    if args.python:
+        base.append("--python")
+    procs = {}
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the sites (same process group)
+    old_term = signal.signal(signal.SIGTERM, lambda *a: [p.send_signal(signal.SIGTERM) for p in procs.values()])
+    try:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        for site in ("slave", "master"):
+            procs[site] = subprocess.Popen(base + ["--site", site], env=env)
+        codes = {site: p.wait() for site, p in procs.items()}
+    finally:
+        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
+    names = {v: k for k, v in EXIT.items()}
+    for site in ("master", "slave"):
+        f = out / f"{site}.timing.json"
+        if f.exists():
+            s = json.loads(f.read_text())
+            print(f"{site}: {s['outcome']}; {timing_text(s)}; dropped {sum(s['dropped'].values())} "
+                  f"{s['dropped'] or ''}")
+        else:
+            print(f"{site}: exited with status {codes[site]} ({names.get(codes[site], 'error')}) and no timing summary")
+    if (out / "master.log").exists() and (out / "slave.log").exists():
+        ctl = ControllerTick(sc.controller(args.controller), sc.controller_system or sc.system, sc.options.rate_hz)
+        res = merge_logs(out / "master.log", out / "slave.log", sc, ctl)
+        res.metadata["exit_status"] = codes
+        res.save(out / args.controller)
+        print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"
+              + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / args.controller}")
+        _print_metrics(res, sc)
+    return max(codes.values())
+
+
+def _print_metrics(res, sc) -> None:
+    from bilateral.studies.metrics import run_metrics
+    m = run_metrics(res, sc.phases)
+    for ph, v in m.items():
+        if v.get("e_P_rms") is None:           # a phase the run did not reach
+            print(f"  {ph:<22s} not reached")
+            continue
+        print(f"  {ph:<22s} RMS |e_P| {v['e_P_rms']:.3e} m   RMS |e_F| {v['e_F_rms']:.3e} N")

@@ -1,0 +1,143 @@
+"""The two-site loop: the lock-step run reproduces the sampled simulation, the watchdog, safe state and ramped
+re-engagement behave as documented, losses are survived and counted, limits hold in the device layer."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from bilateral.models.actuators import Actuator
+from bilateral.models.robots.base import model_terms
+from bilateral.realtime.devices import DeviceLimits, SimulatedRobot, TickClock, clip_torque
+from bilateral.realtime.messages import MODES
+from bilateral.realtime.recording import SiteLog, read_log
+from bilateral.realtime.runner import run_lockstep
+from bilateral.realtime.site import TeleopSettings, safe_torque
+from bilateral.sim.engine import simulate
+from bilateral.studies.scenario import load_scenario
+
+ENGAGED, SAFE, RAMP = MODES.index("engaged"), MODES.index("safe"), MODES.index("ramp")
+
+
+def sampled_paper(**over):
+    data = {"simulation.mode": "sampled"}
+    data.update(over)
+    return load_scenario("paper", data)
+
+
+@pytest.mark.parametrize("controller, duration", [("proposed", 2.2), ("baseline", 0.4), ("wdob", 0.4), ("mdob", 0.4)])
+def test_lockstep_run_with_no_delay_equals_the_sampled_simulation(controller, duration):
+    """Same ticks, same torques: the sites run the simulator's controller tick and plant steps (the proposed
+    controller through the switch of the disturbances at 2 s)."""
+    sc = sampled_paper()
+    ticks = round(duration * sc.options.rate_hz) + 1
+    res, sites = run_lockstep(sc, controller, ticks=ticks)
+    ref = simulate(sc.system, sc.controller(controller), dataclasses.replace(sc.options, duration_s=duration),
+                   engine="python")
+    assert res.metadata["status"] == "completed" and len(res.t) == ticks == len(ref.t)
+    assert np.array_equal(res.t, ref.t)
+    for key in ("q_m", "qd_m", "q_s", "qd_s", "f_h", "f_e"):
+        assert np.max(np.abs(res[key] - ref[key])) < 1e-9, key
+    for key in ("tau_m", "tau_s"):                    # torques of 10-300 N·m
+        assert np.max(np.abs(res[key] - ref[key])) < 1e-9 * max(1.0, np.max(np.abs(ref[key]))), key
+    for name in sites["master"].controller.signal_names:
+        assert np.max(np.abs(res[name] - ref[name])) < 1e-8, name
+
+
+def test_compiled_sites_agree_with_the_generated_engine():
+    pytest.importorskip("casadi", reason="the compiled kernels need the fast extra")
+    pytest.importorskip("numba", reason="the compiled kernels need the fast extra")
+    sc = sampled_paper()
+    res, _ = run_lockstep(sc, "proposed", ticks=1501, compiled=True)
+    ref = simulate(sc.system, sc.controller("proposed"), dataclasses.replace(sc.options, duration_s=1.5),
+                   engine="generated", notify=lambda _: None)
+    assert np.max(np.abs(res["q_s"] - ref["q_s"])) < 1e-9
+    assert np.max(np.abs(res["tau_s"] - ref["tau_s"])) < 1e-9 * np.max(np.abs(ref["tau_s"]))
+
+
+def test_a_100_ms_delay_spike_trips_the_watchdog_then_reengages_with_a_bounded_ramp():
+    sc = sampled_paper()
+    settings = TeleopSettings(transport="inprocess")
+    rate = sc.options.rate_hz
+    res, sites = run_lockstep(sc, "proposed", ticks=2501, spike=(1.0, 0.1, 0.1), settings=settings)
+    bound = settings.reengage_torque_rate_Nm_s / rate
+    for name, site in sites.items():
+        modes = [(e["to"], e["tick"], e["cause"]) for e in site.events]
+        to_safe = [m for m in modes if m[0] == "safe"]
+        assert len(to_safe) == 1
+        # the last packet before the spike left at tick 999; the watchdog of 5 ms expires at tick 1004
+        assert to_safe[0][1] == 999 + round(settings.watchdog_s * rate) and "watchdog" in to_safe[0][2]
+        assert [m[0] for m in modes] == ["engaged", "safe", "resync", "ramp", "engaged"]
+        tau = res["tau_m" if name == "master" else "tau_s"]
+        mode = res["mode_m" if name == "master" else "mode_s"][:, 0]
+        ramp = np.nonzero(mode == RAMP)[0]
+        assert ramp.size > 10
+        steps = np.abs(np.diff(tau[ramp[0] - 1:ramp[-1] + 2], axis=0))
+        assert steps.max() <= bound + 1e-12            # no torque step above the bound while re-engaging
+        assert mode[-1] == ENGAGED
+        held = np.nonzero(mode == SAFE)[0]             # the safe state's torque is the hold of safe_torque
+        k = held[len(held) // 2]
+        robot = sc.system.master if name == "master" else sc.system.slave
+        q, qd = res["q_m" if name == "master" else "q_s"][k], res["qd_m" if name == "master" else "qd_s"][k]
+        f = res["f_h" if name == "master" else "f_e"][k]
+        want = safe_torque(robot, q, qd, f, sc.system.sigma, settings.safe_damping_Nms_rad,
+                           DeviceLimits(np.full(robot.n, np.inf)))
+        assert np.allclose(tau[k], want, rtol=1e-12, atol=1e-12)
+    assert sites["master"].receiver.dropped["replayed"] > 0   # the delayed packets arrive after newer ones: dropped
+    # tracking is back after the re-engagement: the last 0.5 s as tight as before the spike
+    e = np.linalg.norm(res["e_P"], axis=1)
+    assert np.max(e[-500:]) < 2e-3 and np.isfinite(res["q_s"]).all()
+
+
+def test_ten_percent_packet_loss_is_survived_and_counted():
+    sc = sampled_paper(**{"network.placement": "master", "network.measurements.loss_probability": 0.1,
+                          "network.commands.loss_probability": 0.1})
+    res, sites = run_lockstep(sc, "proposed", ticks=3001)
+    assert len(res.t) == 3001
+    sent = 3001
+    lost = res.metadata["packets_lost"]
+    for k in ("master", "slave"):
+        assert 0.08 * sent < lost[k] < 0.12 * sent
+    for name, site in sites.items():                   # every packet that was not lost was accepted
+        peer = "slave" if name == "master" else "master"
+        assert site.receiver.accepted == sent - lost[name] and site.receiver.dropped_total == 0, peer
+    e = np.linalg.norm(res["e_P"], axis=1)
+    assert np.isfinite(e).all() and np.max(e[-1000:]) < 5e-3
+
+
+def test_torque_limits_are_enforced_by_the_device_whatever_is_asked():
+    sc = sampled_paper()
+    clock = TickClock(1000.0)
+    dev = SimulatedRobot(sc.system, "slave", clock, actuator=Actuator(np.array([50.0, 20.0])))
+    dev.enable()
+    assert np.array_equal(dev.write(np.array([1e9, -1e9])), [50.0, -20.0])
+    assert np.array_equal(dev.write(np.array([math.nan, 3.0])), [0.0, 3.0])
+    dev.disable()
+    assert np.array_equal(dev.write(np.array([10.0, 10.0])), [0.0, 0.0])
+    lim = DeviceLimits(np.array([1.0, np.inf]))
+    assert np.array_equal(clip_torque(np.array([-3.0, -1e300]), lim), [-1.0, -1e300])
+
+
+def test_safe_torque_is_gravity_and_contact_compensation_with_damping():
+    sc = sampled_paper()
+    robot = sc.system.slave
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, qd, f = rng.normal(size=2), rng.normal(size=2), rng.normal(size=2) * 10
+        tt = model_terms(robot, q, qd)
+        got = safe_torque(robot, q, qd, f, 1.0, 5.0, DeviceLimits(np.full(2, np.inf)))
+        assert np.allclose(got, tt.G + tt.J.T @ f - 5.0 * qd, rtol=1e-13, atol=1e-12)
+        lim = DeviceLimits(np.array([1.0, 2.0]))
+        assert np.all(np.abs(safe_torque(robot, q, qd, f, 1.0, 5.0, lim)) <= lim.torque_Nm)
+
+
+def test_a_site_log_cut_mid_row_loses_only_that_row(tmp_path):
+    log = SiteLog(tmp_path / "m.log", {"site": "master"}, [("a", 1), ("b", 2)], flush_s=0.0)
+    for i in range(5):
+        log.row(np.array([i, 2.0 * i, 3.0 * i]))
+    log.close()
+    raw = (tmp_path / "m.log").read_bytes()
+    (tmp_path / "m.log").write_bytes(raw[:-12])       # a crash in the middle of the last row
+    _, cols = read_log(tmp_path / "m.log")
+    assert cols["a"][:, 0].tolist() == [0, 1, 2, 3] and cols["b"].shape == (4, 2)

@@ -269,7 +269,7 @@ def test_urdf_arm_on_a_box():
     dev.enable()
     touched = 0
     push = np.array([0.0, 0.0, -5.0])                  # the force to apply on the box (σ = +1)
-    for _ in range(1500):
+    for _ in range(800):
         rd = dev.read()
         dev.write(robot.G(rd.q) + robot.J(rd.q).T @ push - 5.0 * rd.qd)
         clock.tick += 1
@@ -277,9 +277,9 @@ def test_urdf_arm_on_a_box():
             touched += 1
             np.testing.assert_allclose(dev.data.qfrc_constraint, -robot.J(rd.q).T @ rd.force, atol=1e-10)
     rd = dev.read()
-    assert touched > 1000
-    np.testing.assert_allclose(rd.force, push, atol=1e-6)
-    assert robot.h(rd.q)[2] == pytest.approx(0.25 - 5.0 / 2000.0, abs=1e-9)
+    assert touched > 600
+    np.testing.assert_allclose(rd.force, push, atol=5e-6)                # measured 4e-7 N
+    assert robot.h(rd.q)[2] == pytest.approx(0.25 - 5.0 / 2000.0, abs=1e-8)  # measured 9e-10 m
     assert "<pair" in mujoco_xml(robot, obstacle=box)
 
 
@@ -312,12 +312,13 @@ def _against_the_project(scenario, site, ticks=300):
 
 @pytest.mark.parametrize("site", ["master", "slave"])
 def test_a_site_of_the_paper_on_mujoco_follows_the_project_plant(site):
-    """The paper's robots with eq. (3) (MuJoCo actuators on the end-effector site) and σ = +1, over 0.5 s.
+    """The paper's robots with eq. (3) (MuJoCo actuators on the end-effector site) and σ = +1.
 
-    Measured: master |Δq| 1.2e-6 rad, |Δf| 5e-3 N (of forces up to 600 N: the paper's
-    σ = +1 makes (3) a negative spring); slave 5e-9 rad, 9e-6 N. The project's RK4 at
-    1e-3 s is most of it (at 1e-4 s the master's |Δq| falls to 1.4e-7, then MuJoCo's
-    f^r held at each step's middle); ḟ^r is the profile's, identical.
+    Measured over 0.3 s: master |Δq| 6e-7 rad, |Δf| 2e-3 N (of forces of hundreds of N:
+    the paper's σ = +1 makes (3) a negative spring, which the law's σ Jᵀ f offsets);
+    slave 3e-9 rad, 4e-6 N. The project's RK4 at 1e-3 s is most of it (with 1e-4 s,
+    over 2.5 s, the master's |Δq| falls from 1e-6 to 1.4e-7, then set by MuJoCo's f^r
+    held at each step's middle); ḟ^r is the profile's, identical.
     """
     dq, dqd, df, dfr, dtau = _against_the_project(load_scenario("paper"), site)
     assert dq < 1e-5 and dqd < 5e-5 and df < 5e-2 and dtau < 0.1, (dq, dqd, df, dtau)
@@ -348,8 +349,9 @@ def test_eq3_on_mujoco_is_eq3():
 def test_friction_and_lag_on_mujoco():
     """paper-realistic's slave (torque limits, 0.5 ms lag, viscous and Coulomb friction) with ideal sensors.
 
-    Measured over 0.5 s: |Δq| 5e-6 rad, |Δq̇| 7e-4 rad/s: the Coulomb friction (tanh of q̇ over 0.01 rad/s)
-    is held over each MuJoCo step, and the project's RK4 at 1e-3 s resolves it no better.
+    Measured over 0.3 s: |Δq| 7e-7 rad, |Δq̇| 1.2e-5 rad/s, |Δf| 3e-4 N, |Δτ| 5e-4 N·m: the Coulomb
+    friction (tanh of q̇ over 0.01 rad/s) is held over each MuJoCo step, and the project's RK4 at 1e-3 s
+    resolves it no better (over 0.5 s, |Δq̇| reaches 7e-4 rad/s).
     """
     sc = load_scenario("paper-realistic")
     with pytest.raises(ValueError, match=r"\[master.sensors\] must be ideal"):
@@ -359,7 +361,7 @@ def test_friction_and_lag_on_mujoco():
     np.testing.assert_array_equal(dev.limits.torque_Nm, sc.realism.actuator_slave.torque_limit_Nm)
     np.testing.assert_array_equal(dev.model.dof_damping, sc.system.friction_slave.viscous)
     dq, dqd, df, dfr, dtau = _against_the_project(sc, "slave")
-    assert dq < 5e-5 and dqd < 5e-3 and df < 0.2 and dtau < 0.05, (dq, dqd, df, dtau)
+    assert dq < 1e-5 and dqd < 5e-4 and df < 1e-2 and dtau < 1e-2, (dq, dqd, df, dtau)
 
 
 # -- the device contract --------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 from bilateral.realtime.runner import (
@@ -19,11 +20,24 @@ from bilateral.realtime.runner import (
     teleop_settings,
     timing_text,
 )
-from bilateral.studies.scenario import load_scenario
+from bilateral.studies.scenario import ScenarioError, load_scenario
+
+
+def _value(text: str):
+    """A ``--set`` value as TOML reads it (a number, a boolean, a list, a quoted string), else the text itself."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
 
 
 def _scenario(args):
     over = {}
+    for item in args.set:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ScenarioError(f"--set takes KEY=VALUE (got {item!r})")
+        over[key.strip()] = _value(text.strip())
     if args.rate_hz:
         over["simulation.rate_hz"] = args.rate_hz
     over["simulation.mode"] = "sampled"
@@ -36,6 +50,15 @@ def _settings(args, sc):
 
 
 def teleop(args) -> int:
+    from bilateral.realtime.transport import TransportError
+    try:
+        return _teleop(args)
+    except TransportError as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _teleop(args) -> int:
     sc = _scenario(args)
     settings = _settings(args, sc)
     out = Path(args.out or Path("results") / f"{sc.name}-teleop")
@@ -63,6 +86,8 @@ def _both(args, sc, settings, out: Path) -> int:
     """Start the two site processes, wait for them, merge their logs."""
     base = [sys.executable, "-m", "bilateral.cli", "teleop", args.scenario, "--controller", args.controller,
             "--out", str(out), "--transport", settings.transport]
+    for item in args.set:
+        base += ["--set", item]
     for flag, v in (("--rate-hz", args.rate_hz), ("--duration", args.duration), ("--master-endpoint", args.master_endpoint),
                     ("--slave-endpoint", args.slave_endpoint), ("--watchdog-s", args.watchdog_s)):
         if v is not None:

@@ -244,8 +244,13 @@ class SimulatedRobot:
         self.disturbance = system.disturbance_master if site == "master" else system.disturbance_slave
         self._fr_at, self._d_at = PieceCursor(self.fr), PieceCursor(self.disturbance)
         self.breaks = np.array([b for b in system.breakpoints if 0 < b < duration_s], dtype=float)
+        self._breaks = self.breaks.tolist()
+        self._next_break = 0
         self.max_step_s, self.rate_hz = float(max_step_s), float(rate_hz)
         self.kernel = None
+        self._u = np.zeros(1 + robot.n + 4 * robot.r + 4 * robot.n)
+        self._u_fr: tuple | None = None
+        self._u_d: tuple | None = None
         if compiled:
             self.kernel = self._compile(notify)
         q0 = system.q_m0 if site == "master" else system.q_s0
@@ -264,6 +269,7 @@ class SimulatedRobot:
         self._step, self._quantised = self.sensors.encoder(self.n)
         self._any_quantised = any(self._quantised)
         self._biased = bool(np.any(self.sensors.force_bias_N))
+        self._noisy = self.sensors.noisy
         self._a_v = filter_factor(self.sensors.velocity_cutoff_rad_s, 1.0 / self.rate_hz) \
             if self.sensors.velocity == "filtered" else 0.0
         self._a_f = filter_factor(self.sensors.force_cutoff_rad_s, 1.0 / self.rate_hz)
@@ -292,14 +298,29 @@ class SimulatedRobot:
             return
         s0 = t0
         tau = self.applied
-        for s1 in [b for b in self.breaks if t0 < b < t_end] + [t_end]:
+        breaks = self._breaks
+        nb = self._next_break
+        while nb < len(breaks) and breaks[nb] <= t0:
+            nb += 1
+        self._next_break = nb
+        edges = [t_end]
+        if nb < len(breaks) and breaks[nb] < t_end:         # switching times inside: split there
+            edges = [b for b in breaks[nb:] if b < t_end] + [t_end]
+        for s1 in edges:
             tp = 0.5 * (s0 + s1)
             fr, d = self._fr_at.at(tp), self._d_at.at(tp)
             steps = max(1, int(math.ceil((s1 - s0) / self.max_step_s - 1e-9)))
             h = (s1 - s0) / steps
+            if self.kernel is not None:
+                u = self._u
+                if not (self._u_fr is fr and self._u_d is d):   # new pieces (the cursors' tuples change only then)
+                    u[:] = step_input(0.0, tau, fr, d)
+                    self._u_fr, self._u_d = fr, d
+                u[1:1 + self.n] = tau
             for i in range(steps):
                 if self.kernel is not None:
-                    out = self.kernel(self.y, step_input(s0 + i * h, tau, fr, d), h)
+                    u[0] = s0 + i * h
+                    out = self.kernel(self.y, u, h)
                     self.y, self._force = out[:2 * self.n], out[2 * self.n:]
                 else:
                     self.y = robot_steps(self.plant, self.y, s0 + i * h, tau, fr, d, h, 1)
@@ -344,7 +365,7 @@ class SimulatedRobot:
         f = self.true_force()
         if self._biased:
             f = f + s.force_bias_N
-        if s.noisy:
+        if self._noisy:
             f = f + s.force_noise_N * standard_normal(self._seed, FORCE_STREAMS[self.site], np.array([self._reads]),
                                                       self.r)[0]
         if s.force_cutoff_rad_s > 0:
@@ -363,7 +384,9 @@ class SimulatedRobot:
 
     def write(self, tau: np.ndarray) -> np.ndarray:
         """Apply ``τ`` (clipped to the limits, then the actuator lag) from the current time on; returns it."""
-        self._advance(float(self.clock()))
+        t = float(self.clock())
+        if t > self.t:
+            self._advance(t)
         if not self.enabled:
             self.applied = np.zeros(self.n)
             return self.applied

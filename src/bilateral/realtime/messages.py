@@ -89,6 +89,29 @@ def encode(p: Packet) -> bytes:
     return head + body.tobytes()
 
 
+class Encoder:
+    """:func:`encode` for one sender, into a buffer kept between calls (a loop's packets, without allocations)."""
+
+    def __init__(self, site: str, kind: str, n: int, r: int):
+        self.site, self.kind, self.n, self.r = SITES[site], KINDS[kind], n, r
+        self.buf = bytearray(packet_size(n, r))
+        self.body = np.frombuffer(self.buf, dtype="<f8", offset=_HEADER.size)
+
+    def __call__(self, seq, tick, ack, send_time_s, ack_time_s, epoch_s, mode, q, qd, force, force_rate, command,
+                 energy_J) -> bytes:
+        n, r, b = self.n, self.r, self.body
+        known = force_rate is not None
+        _HEADER.pack_into(self.buf, 0, MAGIC, VERSION, self.site, self.kind, n, r, MODES.index(mode), int(known), 0,
+                          seq, tick, ack, send_time_s, ack_time_s, epoch_s)
+        b[:n] = q
+        b[n:2 * n] = qd
+        b[2 * n:2 * n + r] = force
+        b[2 * n + r:2 * n + 2 * r] = force_rate if known else 0.0
+        b[2 * n + 2 * r:3 * n + 2 * r] = command
+        b[-1] = energy_J
+        return bytes(self.buf)
+
+
 class PacketError(ValueError):
     """Why a packet was dropped (its ``reason`` is one of :data:`DROP_REASONS`)."""
 
@@ -120,10 +143,7 @@ def decode(buf: bytes, n: int, r: int) -> Packet:
     if (pn, pr) != (n, r):
         raise PacketError("shape")
     body = np.frombuffer(buf, dtype="<f8", offset=_HEADER.size)      # read-only views of the bytes, no copies
-    # a NaN or an infinity anywhere makes the sum non-finite (finite values that overflow it are refused too)
-    with np.errstate(all="ignore"):
-        total = float(body.sum())
-    if not (math.isfinite(sent + ack_time + epoch) and math.isfinite(total)):
+    if not (math.isfinite(sent + ack_time + epoch) and np.isfinite(body).all()):
         raise PacketError("not finite")
     site_name = "master" if site == 0 else "slave"
     kind_name = "measurement" if kind == 0 else "command"

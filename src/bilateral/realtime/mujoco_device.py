@@ -3,9 +3,19 @@
 :class:`MujocoRobot` is one robot of the project simulated by MuJoCo instead of
 the project's own integration of eq. (1): the same :class:`~bilateral.realtime.devices.Device`
 interface as :class:`~bilateral.realtime.devices.SimulatedRobot`, so a site's loop
-runs on it unchanged. Its environment is an :class:`Obstacle` (a wall or a box)
-that the end effector touches through MuJoCo's soft contact, with parameters
-chosen so that, in contact, it acts as the spring-damper of eq. (3).
+runs on it unchanged. Its environment is either or both of
+
+- the contact of eq. (3), ``f = f^r − (B ẋ + K (x − x⁰))`` (the operator on a
+  master, the environment on a slave): one MuJoCo ``<general>`` actuator per task
+  axis on the end-effector site, measured from a world site at the rest point x⁰
+  (``refsite``), with gain ``−σ`` on ``ctrl = f^r(t)`` and the affine bias
+  ``σ (K·length + B·velocity)``: the generalised force ``−σ Jᵀ f`` of eq. (1),
+  evaluated by MuJoCo at every stage of its integrator (``f^r`` held at each
+  step's middle). :func:`mujoco_device` builds it from a scenario's site
+  (``simulation.plant = "mujoco"``);
+- an :class:`Obstacle` (a wall or a box) that the end effector touches through
+  MuJoCo's soft contact, with parameters chosen so that, in contact, it acts as
+  the spring-damper of eq. (3) (a unilateral one: it only pushes).
 
 The model (:func:`mujoco_xml`)
     - :class:`~bilateral.models.robots.planar2link.Planar2Link`: MJCF written from
@@ -18,7 +28,8 @@ The model (:func:`mujoco_xml`)
       masses scaled by ``mass_scale``, ``payload_kg`` added at the end effector,
       gravity the robot's ``gravity_m_s2``.
 
-    In both: no joint damping, armature, friction loss or springs, joint limits
+    In both: no joint damping (but the plant's viscous friction, when given),
+    armature, friction loss or springs, joint limits
     and actuator force limits disabled (the device layer enforces torque limits,
     :func:`~bilateral.realtime.devices.clip_torque`), inertia from the explicit
     inertials only (never from geoms), an end-effector site ``ee`` at the robot's
@@ -28,7 +39,10 @@ Applied torque
     ``data.qfrc_applied = τ − d(t)``: the held torque of :meth:`MujocoRobot.write`
     minus the disturbance of eq. (1) (it enters (1) on the left, ``… + d = τ``),
     written straight into the joints' generalised forces (no actuator model, no
-    gains, no ``ctrl``). ``d`` is evaluated at the middle of each MuJoCo step.
+    gains; MuJoCo's actuators are eq. (3) only). ``d`` is evaluated at the middle
+    of each MuJoCo step. Joint friction, when given: the viscous part is MuJoCo's
+    joint damping, the smooth Coulomb part is subtracted from ``qfrc_applied``,
+    held over each step.
 
 Contact sign
     The project writes the contact in eq. (1) as ``M q̈ + C q̇ + G + d + σ Jᵀ f = τ``
@@ -40,13 +54,22 @@ Contact sign
     the force applied to the robot. Either way ``−σ Jᵀ f`` is exactly MuJoCo's
     ``qfrc_constraint`` (with a frictionless contact whose line of action passes
     through the end-effector point, and a task space holding every axis the force
-    has).
+    has). The eq. (3) actuators produce ``−σ Jᵀ f`` by construction
+    (``qfrc_actuator``); the reading is the sum of both forces.
+
+    A physical wall always pushes the robot out; eq. (3) read with σ = +1 pushes
+    it in (a negative spring and damper, NOTES item 3). So with σ = +1 the wall's
+    reported ``f`` points into the wall, ``+K_e p`` along its inward normal, where
+    eq. (3)'s ``−K (x − x⁰)`` would give the opposite sign; with σ = −1 the two agree.
 
 MuJoCo and the project's integrator
     With ``integrator="RK4"`` (the default) and a 1e-4 s step, a free swing of the
     paper's arms over 1 s agrees with an independent DOP853 integration of
     eq. (1) to 5e-12 rad; MuJoCo's default (semi-implicit) Euler at the same step
-    is first order and agrees only to 3e-4 rad (``tests/test_mujoco.py``).
+    is first order and agrees only to 3e-4 rad. A site of the paper on MuJoCo
+    (:func:`mujoco_device`) follows :class:`~bilateral.realtime.devices.SimulatedRobot`
+    to 6e-7 rad over 0.3 s under the same feedback law, most of it the latter's
+    RK4 at 1e-3 s (``tests/test_mujoco.py``).
 """
 
 from __future__ import annotations
@@ -54,6 +77,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -223,7 +247,7 @@ def _planar2link_mjcf(robot) -> str:
     (m1, m2), (l1, l2), g = robot.masses_kg, robot.lengths_m, robot.gravity_m_s2
     ti = f"{TINY_INERTIA!r} {TINY_INERTIA!r} {TINY_INERTIA!r}"
     look = 'contype="0" conaffinity="0" group="1"'
-    return f"""<mujoco model="{robot.name}">
+    return f"""<mujoco model={quoteattr(str(robot.name))}>
   <compiler angle="radian" inertiafromgeom="false"/>
   <option gravity="0 {-g!r} 0"/>
   <worldbody>

@@ -34,7 +34,7 @@ from bilateral.realtime.devices import SimulatedRobot, TickClock
 from bilateral.realtime.messages import MODES
 from bilateral.realtime.recording import SiteLog, read_events, read_log
 from bilateral.realtime.site import SITES, Site, TeleopSettings
-from bilateral.realtime.transport import InProcessLink, TransportError, UdpTransport, ZenohTransport
+from bilateral.realtime.transport import FaultyTransport, InProcessLink, TransportError, UdpTransport, ZenohTransport
 from bilateral.sim.result import Result
 
 #: how long before a deadline a site stops sleeping and spins (the scheduler's wake-up latency, with margin)
@@ -384,6 +384,10 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     dev = make_device(sc, site_name, device_clock, compiled=compiled, plant=plant, realtime=True,
                       notify=lambda msg: say(f"{site_name}: {msg}"))
     transport = open_transport(site_name, settings)
+    if settings.fault_drop_fraction > 0 or settings.fault_spike_s > 0:
+        transport = FaultyTransport(transport, lambda: clock() - epoch_box[0] if epoch_box[0] >= 0 else -1.0,
+                                    drop_fraction=settings.fault_drop_fraction, spike_at_s=settings.fault_spike_at_s,
+                                    spike_s=settings.fault_spike_s, seed=1 + SITES.index(site_name))
     peer_n = (sc.system.slave if site_name == "master" else sc.system.master).n
     site = Site(site_name, placement, dev, site_model(sc, site_name), transport, settings, rate, ctl, peer_n=peer_n,
                 clock=clock, force_rate=sc.options.exogenous_force_rate == "analytic", sigma=sc.system.sigma)
@@ -445,6 +449,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                     k_now = min(n_ticks - 1, int((woke - site.epoch) * rate))
                     site.timing.missed += k_now - k
                     site.timing.skipped += k_now - k
+                    if k_now - k >= settings.overrun_ticks:     # the loop cannot keep its rate: nobody controls
+                        site.overrun(k_now - k, woke)
                     k = k_now
                     deadline = site.epoch + k * period
                 site._deadline = deadline
@@ -494,7 +500,9 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             transport.close()
             for s, h in old.items():
                 signal.signal(s, h)
+        injected = getattr(transport, "dropped", 0)
         summary = dict(site.timing.summary(), site=site_name, outcome=outcome, transport=settings.transport,
+                       injected_drops=injected, sent=site.seq,
                        rate_hz=rate, dropped=dict(site.receiver.dropped), accepted=site.receiver.accepted,
                        events=site.events, clock_offset_s=site.clock_offset)
         (out / f"{site_name}.timing.json").write_text(json.dumps(summary, indent=1))

@@ -61,7 +61,7 @@ from bilateral.control.base import Measurement
 from bilateral.models.robots.base import model_terms
 from bilateral.models.settings import setting
 from bilateral.realtime.devices import clip_torque
-from bilateral.realtime.messages import MODES, Packet, Receiver, encode
+from bilateral.realtime.messages import MODES, Encoder, Packet, Receiver
 from bilateral.realtime.transport import TRANSPORTS
 
 SITES = ("master", "slave")
@@ -94,6 +94,14 @@ class TeleopSettings:
     same_clock: str = setting("auto", choices=("auto", "yes", "no"),
                               doc="both sites read one monotonic clock (auto: yes when both addresses are loopback); "
                                   "else the slave estimates the offset from the packets' time stamps")
+    overrun_ticks: float = setting(3.0, ge=1, unit="ticks",
+                                   doc="a site this many ticks behind its deadlines enters the safe state")
+    max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",
+                                           doc="a faster joint reading puts the site in its safe state (runaway)")
+    fault_drop_fraction: float = setting(0.0, ge=0, doc="fault injection: drop this fraction of the packets a site "
+                                         "sends (0 in real use)")
+    fault_spike_at_s: float = setting(-1.0, doc="fault injection: a delay spike starts at this run time (−1: none)")
+    fault_spike_s: float = setting(0.0, ge=0, unit="s", doc="fault injection: the spike's length (packets held)")
     status_interval_s: float = setting(1.0, gt=0, unit="s", doc="the live status line's period")
     log_flush_s: float = setting(1.0, gt=0, unit="s", doc="a site flushes its log at least this often")
 
@@ -169,6 +177,10 @@ class Site:
         self.n, self.r, self.peer_n = device.n, device.r, peer_n
         self.receiver = Receiver(self.peer, "measurement" if self.is_controller else "command", peer_n, device.r,
                                  max_age_s=settings.max_packet_age_s)
+        self._encode = Encoder(name, "command" if self.is_controller else "measurement",
+                               peer_n if self.is_controller else device.n, device.r)
+        self._ack, self._ack_time = 0, -1.0
+        self._log_width = sum(k for _, k in self.log_columns())
         self.mode = "starting"
         self.cause = ""
         self.epoch = -1.0             #: tick 0 on this site's clock (−1: not agreed yet)
@@ -225,7 +237,13 @@ class Site:
         active = self.mode in ("engaged", "ramp")
         gone = self.transport.peer_gone
         if active:
-            if gone:
+            speed = float(np.max(np.abs(self.reading.qd)))
+            if self._overrun:
+                self.set_mode("safe", self._overrun, now)
+            elif speed > self.settings.max_joint_speed_rad_s:
+                self.set_mode("safe", f"runaway: a joint at {speed:.3g} rad/s (teleop.max_joint_speed_rad_s "
+                                      f"{self.settings.max_joint_speed_rad_s:g})", now)
+            elif gone:
                 self.set_mode("safe", "peer gone", now)
             elif now - self.last_valid >= self.settings.watchdog_s - 1e-9:    # (a tick's float error aside)
                 self.set_mode("safe", f"watchdog: no valid packet for {1e3 * (now - self.last_valid):.1f} ms", now)
@@ -279,13 +297,12 @@ class Site:
             q, qd, f, rate = np.zeros(self.peer_n), np.zeros(self.peer_n), np.zeros(self.r), None
             cmd = self.command if self.mode in ("engaged", "ramp") else np.zeros(self.peer_n)
         self.seq += 1
-        p = Packet(self.name, kind, self.seq, now, q, qd, f, cmd, self.energy, self.mode, self.tick,
-                   getattr(self, "_ack", 0), getattr(self, "_ack_time", -1.0),
-                   self.epoch if self.name == "master" else -1.0, rate)
+        data = self._encode(self.seq, self.tick, self._ack, now, self._ack_time,
+                            self.epoch if self.name == "master" else -1.0, self.mode, q, qd, f, rate, cmd, self.energy)
         self.sent_at[self.seq] = now
         if len(self.sent_at) > 256:
             self.sent_at.pop(next(iter(self.sent_at)))
-        self.transport.send(encode(p))
+        self.transport.send(data)
 
     # -- a tick --------------------------------------------------------------------------
     def begin(self, k: int, now: float) -> None:
@@ -326,6 +343,7 @@ class Site:
         self.fresh_run = self.fresh_run + 1 if self.fresh else 0
         self.late = not self.current
         self._watch(now)
+        self._overrun = ""
         target = None                          # the controller's torque for this robot, where there is one
         if self.mode in ("engaged", "ramp") and self.peer_packet is not None:
             if self.is_controller:
@@ -342,6 +360,8 @@ class Site:
             elif self.peer_packet.mode in ("engaged", "ramp"):
                 self.command = self.peer_packet.command
                 target = self.command
+        if self.is_controller:                 # the command first: the remote site is waiting for it
+            self._send(now, "command")
         if self.mode == "engaged" and target is not None:
             want = target
         elif self.mode == "ramp":
@@ -355,11 +375,9 @@ class Site:
             want = self.safe_torque()
         self.last_torque = np.asarray(want, dtype=float)
         self.applied = self.device.write(self.last_torque)
-        if self.is_controller:
-            self._send(now, "command")
-        t_end = self.clock()
         if self.tick < 0:                      # the handshake's ticks are not the run's
             return
+        t_end = self.clock()
         self.timing.ticks += 1
         self._compute = t_end - self._t_begin - self._waited
         self.timing.compute.append(self._compute)
@@ -368,7 +386,7 @@ class Site:
             self.timing.missed += 1
         if not math.isnan(self.rtt_now):
             self.timing.rtt.append(self.rtt_now)
-        if self.log is not None:
+        if self.log is not None:              # (after the timing: the log's own cost is not in the tick's compute)
             self.log.row(self.log_row())
 
     _deadline = 0.0          #: this tick's deadline (set by the driver)
@@ -376,7 +394,12 @@ class Site:
     _state_before = None     #: the controller state the tick's torques came from (logged)
     _meas = None             #: the controller's measurement of this tick (None: it did not run)
     _compute = 0.0           #: this tick's compute time (s)
+    _overrun = ""            #: why the loop fell behind (set by the driver; cleared each tick)
     _missed = False          #: this tick ended after the next deadline
+
+    def overrun(self, ticks: int, now: float) -> None:
+        """The driver found this site ``ticks`` ticks late: the next tick enters the safe state."""
+        self._overrun = f"overrun: {ticks} ticks late"
 
     def safe_torque(self) -> np.ndarray:
         """The safe state's torque at this tick's reading (:func:`safe_torque`)."""
@@ -396,20 +419,31 @@ class Site:
         return Measurement(t, p.q, p.qd, rd.q, rd.qd, p.force, rd.force, rate_peer, rate_local, np.zeros(0))
 
     def log_row(self) -> np.ndarray:
+        """This tick's row of the site log (columns of :meth:`log_columns`), a fresh array."""
         rd = self.reading
+        row = np.empty(self._log_width)
+        n, r = self.n, self.r
+        row[:9] = (self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now,
+                   self._t_begin - self._deadline, self._compute, self._waited, float(self._missed))
+        o = 9
+        for v, k in ((rd.q, n), (rd.qd, n), (rd.force, r), (self.applied, n)):
+            row[o:o + k] = v
+            o += k
+        row[o] = self.energy
         d = getattr(self.device, "true_disturbance", None)
-        parts = [np.array([self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now,
-                           self._t_begin - self._deadline, self._compute, self._waited, float(self._missed)]),
-                 rd.q, rd.qd, rd.force, self.applied,
-                 np.array([self.energy]), d() if d is not None else np.full(self.n, np.nan)]
+        row[o + 1:o + 1 + n] = d() if d is not None else np.nan
+        o += 1 + n
         if self.is_controller:
             meas = self._meas
             if meas is None:                  # the controller did not run in this tick
-                parts += [self._no_control]
+                row[o:] = self._no_control
             else:
-                p = self.peer_packet
-                parts += [p.q, p.qd, p.force, meas.dfr_h, meas.dfr_e, self._state_before, self.command]
-        return np.concatenate(parts)
+                p, pn = self.peer_packet, self.peer_n
+                for v, k in ((p.q, pn), (p.qd, pn), (p.force, r), (meas.dfr_h, r), (meas.dfr_e, r),
+                             (self._state_before, self.controller.state_size), (self.command, pn)):
+                    row[o:o + k] = v
+                    o += k
+        return row
 
     def log_columns(self) -> list:
         cols = [("tick", 1), ("t", 1), ("mode", 1), ("late", 1), ("rtt", 1), ("jitter", 1), ("compute", 1), ("wait", 1),

@@ -115,6 +115,48 @@ class InProcessEnd:
         self.link.gone[self.site] = True
 
 
+# -- fault injection (tests and scripted checks) ------------------------------------------------
+
+class FaultyTransport:
+    """Wraps a transport's ``send`` with injected faults: a fraction of packets dropped at random, and a delay
+    spike (packets sent in ``[spike_at_s, spike_at_s + spike_s)`` of the run held until its end).
+
+    ``run_time()`` gives the run's time (s since tick 0, negative before). For the scripted fault checks and
+    tests only (``teleop.fault_drop_fraction``, ``teleop.fault_spike_at_s``, ``teleop.fault_spike_s``).
+    """
+
+    def __init__(self, inner, run_time, *, drop_fraction: float = 0.0, spike_at_s: float = -1.0,
+                 spike_s: float = 0.0, seed: int = 0):
+        self.inner, self.run_time = inner, run_time
+        self.drop_fraction, self.spike_at_s, self.spike_s = drop_fraction, spike_at_s, spike_s
+        self.rng = np.random.default_rng(seed)
+        self.held: list = []
+        self.dropped = 0
+
+    @property
+    def peer_gone(self):
+        return self.inner.peer_gone
+
+    def send(self, data: bytes) -> None:
+        t = self.run_time()
+        if self.drop_fraction > 0 and t >= 0 and self.rng.random() < self.drop_fraction:
+            self.dropped += 1
+            return
+        if self.spike_s > 0 and self.spike_at_s <= t < self.spike_at_s + self.spike_s:
+            self.held.append(data)
+            return
+        for d in self.held:                     # the spike is over: what it held goes out now (late, then dropped
+            self.inner.send(d)                  # by the receiver as older than what it has)
+        self.held = []
+        self.inner.send(data)
+
+    def receive(self) -> list:
+        return self.inner.receive()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
 # -- UDP -------------------------------------------------------------------------------------
 
 def _address(text: str) -> tuple:

@@ -1,0 +1,227 @@
+"""Scripted fault checks of the real two-site loop (two processes over loopback), each printing its figure.
+
+    python benchmarks/fault_checks.py                 # all four, Zenoh
+    python benchmarks/fault_checks.py --only kill --transport udp
+
+kill       the slave process is killed (SIGKILL) mid-run: ticks from the kill to the master's safe state, and why
+loss       10 % of the packets each site sends are dropped: the run completes, the losses are counted
+malformed  a third process sends 10,000 malformed packets to the master: all rejected and counted, and the
+           master's timing beside a run without them
+spike      every packet is held for 100 ms at t = 2 s: watchdog, safe state, re-engagement, the largest torque
+           step while re-engaging against its bound
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bilateral.realtime.messages import VERSION, Packet, encode
+from bilateral.realtime.recording import read_events, read_log
+
+RATE = 1000.0
+
+
+def site_cmd(site, out, transport, seconds, sets=()):
+    cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--site", site, "--transport", transport,
+           "--duration", str(seconds), "--out", str(out)]
+    for s in sets:
+        cmd += ["--set", s]
+    return cmd
+
+
+def both(out, transport, seconds, sets=()):
+    cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--transport", transport, "--duration",
+           str(seconds), "--out", str(out)]
+    for s in sets:
+        cmd += ["--set", s]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+def timing(out, site):
+    f = Path(out) / f"{site}.timing.json"
+    return json.loads(f.read_text()) if f.exists() else None
+
+
+def wait_for_rows(log: Path, rows: int, timeout=60.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if log.exists():
+            try:
+                _, cols = read_log(log)
+                if len(cols["tick"]) >= rows:
+                    return True
+            except (ValueError, KeyError, json.JSONDecodeError):
+                pass
+        time.sleep(0.2)
+    return False
+
+
+def check_kill(transport, watchdog_s=None):
+    sets = [] if watchdog_s is None else [f"teleop.watchdog_s={watchdog_s}"]
+    with tempfile.TemporaryDirectory() as out:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        slave = subprocess.Popen(site_cmd("slave", out, transport, 8, sets), env=env, stderr=subprocess.DEVNULL)
+        master = subprocess.Popen(site_cmd("master", out, transport, 8, sets), env=env, stderr=subprocess.DEVNULL)
+        ok = wait_for_rows(Path(out) / "master.log", 1500)      # the log is flushed every second: ≥ 1.5 s in
+        t_kill = time.monotonic()
+        slave.send_signal(signal.SIGKILL)
+        slave.wait()
+        master.wait(timeout=60)
+        ev = [e for e in read_events(Path(out) / "master.log") if e["to"] == "safe" and e["clock_s"] >= t_kill - 0.01]
+        if not ok or not ev:
+            print(f"kill: no safe state seen (started: {ok}; master exit {master.returncode})")
+            return
+        e = ev[0]
+        dt = e["clock_s"] - t_kill
+        wd = json.loads((Path(out) / "master.log").open("rb").readline())["settings"]["watchdog_s"]
+        print(f"kill (watchdog {1e3 * wd:g} ms): slave killed at run time ≈ {e['time_s'] - dt:.3f} s; master safe "
+              f"{1e3 * dt:.2f} ms later "
+              f"({dt * RATE:.1f} ticks), cause: {e['cause']}; master exit status {master.returncode}")
+
+
+def check_loss(transport):
+    with tempfile.TemporaryDirectory() as out:
+        p = both(out, transport, 10, ["teleop.fault_drop_fraction=0.1"])
+        for site in ("master", "slave"):
+            s = timing(out, site)
+            safe = [e for e in s["events"] if e["to"] == "safe"]
+            print(f"loss: {site}: {s['outcome']}, sent {s['sent']}, dropped by injection {s['injected_drops']} "
+                  f"({100 * s['injected_drops'] / max(1, s['sent']):.1f} %), accepted {s['accepted']}, "
+                  f"safe-state entries {len(safe)}, missed {s['missed']} of {s['ticks']}")
+        print("loss: " + p.stdout.strip().splitlines()[-4] if p.stdout.strip() else "loss: no output")
+
+
+def malformed_packets(rng, n=10_000):
+    """The mix of the unit test: random bytes, wrong version, NaN, replayed sequence numbers, stale stamps."""
+    now = time.monotonic()
+    base = Packet("slave", "measurement", 1, now, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), 0.0)
+    good = encode(base)
+    out = []
+    for i in range(n):
+        k = i % 5
+        if k == 0:
+            out.append(rng.bytes(int(rng.integers(0, 200))))
+        elif k == 1:
+            out.append(good[:4] + (VERSION + 1 + i % 7).to_bytes(2, "little") + good[6:])
+        elif k == 2:
+            b = bytearray(good)
+            j = 40 + 8 * int(rng.integers(0, (len(b) - 40) // 8))
+            b[j:j + 8] = np.array([math.nan]).tobytes()
+            out.append(bytes(b))
+        elif k == 3:
+            out.append(encode(base._replace(seq=1 + i % 50)))            # long replayed
+        else:
+            out.append(None)                                              # stale: stamped when sent, 10 s old
+    return out
+
+
+def attack(transport, seconds=5.0):
+    """A third process's worth of sending (run here, in this process): 10,000 packets at ~2 kHz."""
+    rng = np.random.default_rng(11)
+    pkts = malformed_packets(rng)
+    if transport == "zenoh":
+        import zenoh
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:7447"]')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(conf)
+        pub = session.declare_publisher("bilateral/slave/data")
+        time.sleep(0.5)
+        send = pub.put
+    else:
+        import socket
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+        def send(b):
+            sock.sendto(b, ("127.0.0.1", 47001))
+    t0 = time.monotonic()
+    for i, b in enumerate(pkts):
+        if b is None:
+            b = encode(Packet("slave", "measurement", 10 ** 9 + i, time.monotonic() - 10.0, np.zeros(2), np.zeros(2),
+                              np.zeros(2), np.zeros(2), 0.0))
+        send(b)
+        target = t0 + (i + 1) * seconds / len(pkts)
+        while time.monotonic() < target:
+            time.sleep(1e-4)
+    if transport == "zenoh":
+        time.sleep(0.2)
+        session.close()
+    return len(pkts)
+
+
+def check_malformed(transport):
+    with tempfile.TemporaryDirectory() as out0:
+        both(out0, transport, 12)
+        base = timing(out0, "master")
+    with tempfile.TemporaryDirectory() as out:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        procs = [subprocess.Popen(site_cmd(s, out, transport, 12), env=env, stderr=subprocess.DEVNULL)
+                 for s in ("slave", "master")]
+        wait_for_rows(Path(out) / "master.log", 2000)
+        third = subprocess.run([sys.executable, __file__, "--attack", transport], capture_output=True, text=True)
+        for p in procs:
+            p.wait(timeout=60)
+        s = timing(out, "master")
+    print(f"malformed: third process sent {third.stdout.strip()} packets; master dropped {sum(s['dropped'].values())} "
+          f"{s['dropped']}, outcome {s['outcome']}")
+    for label, t in (("without", base), ("with", s)):
+        print(f"malformed: master {label} them: jitter p99 {t['jitter']['p99_us']:.0f} µs, compute p99 "
+              f"{t['compute']['p99_us']:.0f} µs, missed {t['missed']} of {t['ticks']}")
+
+
+def check_spike(transport):
+    with tempfile.TemporaryDirectory() as out:
+        p = both(out, transport, 6, ["teleop.fault_spike_at_s=2.0", "teleop.fault_spike_s=0.1"])
+        bound = None
+        for site in ("master", "slave"):
+            s = timing(out, site)
+            chain = " → ".join(f"{e['to']}@{e['time_s']:.3f}s" for e in s["events"] if e.get("time_s") is not None)
+            print(f"spike: {site}: {chain}")
+        _, m = read_log(Path(out) / "master.log")
+        _, sl = read_log(Path(out) / "slave.log")
+        hdr = json.loads((Path(out) / "master.log").open("rb").readline())
+        bound = hdr["settings"]["reengage_torque_rate_Nm_s"] / hdr["rate_hz"]
+        for name, cols in (("master", m), ("slave", sl)):
+            mode = cols["mode"][:, 0]
+            ramp = np.nonzero(mode == 4)[0]
+            if ramp.size == 0:
+                print(f"spike: {name}: no ramp")
+                continue
+            tau = cols["tau"]
+            steps = np.abs(np.diff(tau[ramp[0] - 1:ramp[-1] + 2], axis=0)).max()
+            print(f"spike: {name}: largest torque step while re-engaging {steps:.3f} N·m (bound {bound:.3f}); "
+                  f"ramp {len(ramp)} ticks")
+        print("spike: " + (p.stdout.strip().splitlines()[-4] if p.stdout.strip() else "no output"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", choices=("kill", "loss", "malformed", "spike"))
+    ap.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
+    ap.add_argument("--attack", choices=("zenoh", "udp"), help=argparse.SUPPRESS)
+    ap.add_argument("--watchdog-s", type=float, help="kill: the watchdog's timeout (default: the scenario's, 5 ms)")
+    args = ap.parse_args()
+    if args.attack:
+        print(attack(args.attack))
+        return 0
+    checks = {"kill": check_kill, "loss": check_loss, "malformed": check_malformed, "spike": check_spike}
+    for name, fn in checks.items():
+        if args.only in (None, name):
+            fn(args.transport, args.watchdog_s) if name == "kill" else fn(args.transport)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

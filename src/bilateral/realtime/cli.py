@@ -50,10 +50,11 @@ def _settings(args, sc):
 
 
 def teleop(args) -> int:
+    from bilateral.realtime.devices import DeviceError
     from bilateral.realtime.transport import TransportError
     try:
         return _teleop(args)
-    except TransportError as err:
+    except (TransportError, DeviceError, ImportError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
 

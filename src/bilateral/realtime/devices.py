@@ -49,6 +49,10 @@ from bilateral.sim.kernels import TracedKernel
 FORCE_STREAMS = {"master": 11, "slave": 12}
 
 
+class DeviceError(ValueError):
+    """A device cannot be built or used as asked (the message says why)."""
+
+
 class Reading(NamedTuple):
     """One read of a device's sensors."""
 

@@ -83,6 +83,7 @@ import numpy as np
 
 from bilateral.models.actuators import friction_torque
 from bilateral.models.sensors import lowpass_step
+from bilateral.models.settings import setting
 from bilateral.models.signals import Piecewise
 from bilateral.realtime.devices import DeviceLimits, Reading, clip_torque
 
@@ -636,7 +637,24 @@ def mujoco_timestep(rate_hz: float, max_step_s: float = 1e-4) -> float:
     return 1.0 / (rate_hz * math.ceil(1.0 / (rate_hz * max_step_s) - 1e-9))
 
 
-def mujoco_device(scenario, site: str, clock, *, timestep_s: float | None = None, integrator: str = "RK4") -> MujocoRobot:
+@dataclass(frozen=True)
+class MujocoSettings:
+    """Keys of a scenario's ``[mujoco]`` table (``simulation.plant = "mujoco"``)."""
+
+    timestep_s: float = setting(1e-4, gt=0, unit="s", doc="MuJoCo's largest step (rounded down to divide the tick)")
+    integrator: str = setting("RK4", choices=INTEGRATOR_NAMES, doc="MuJoCo's integrator")
+    environment: str = setting("contact", choices=("contact", "wall"),
+                               doc="the slave's environment: eq. (3) (MuJoCo actuators) or a wall it touches "
+                                   "(MuJoCo contact with the stiffness and damping of [environment])")
+    wall_axis: float = setting(0.0, ge=0, doc="the wall: the task axis it is normal to (0: x)")
+    wall_offset_m: float = setting(0.0, unit="m",
+                                   doc="the wall: its face's distance from the slave's initial end effector along the axis")
+    wall_normal: float = setting(-1.0, doc="the wall: the direction (+1 or −1 along the axis) of its free side")
+    impedance: float = setting(1e-3, gt=0, doc="the wall: MuJoCo's constant impedance d (solimp = (d, d, …))")
+
+
+def mujoco_device(scenario, site: str, clock, *, timestep_s: float | None = None, integrator: str | None = None,
+                  settings: MujocoSettings | None = None) -> MujocoRobot:
     """The robot of one site of a scenario on MuJoCo's physics (``simulation.plant = "mujoco"``).
 
     The scenario's robot, initial state, disturbance, σ, joint friction, actuator
@@ -655,11 +673,24 @@ def mujoco_device(scenario, site: str, clock, *, timestep_s: float | None = None
         raise ValueError(f'simulation.plant = "mujoco" does not simulate sensor models: [{site}.sensors] must be '
                          "ideal (exact encoders and speeds, no delay, force noise, bias or filter)")
     rate = float(scenario.options.rate_hz)
-    return MujocoRobot(system.master if master else system.slave, clock,
+    ms = settings or getattr(scenario, "mujoco", None) or MujocoSettings()
+    contact, obstacle = (system.operator if master else system.environment), None
+    robot = system.master if master else system.slave
+    if not master and ms.environment == "wall":
+        axis = int(ms.wall_axis)
+        if axis >= robot.r:
+            raise ValueError(f"mujoco.wall_axis must be below the task dimensions ({robot.r}; got {axis})")
+        env = system.environment
+        face = float(robot.h(system.q_s0)[axis]) + ms.wall_offset_m
+        obstacle = Obstacle.wall(axis, face, ms.wall_normal, stiffness_N_m=env.stiffness_N_m,
+                                 damping_Ns_m=env.damping_Ns_m, impedance=ms.impedance)
+        contact = None
+    return MujocoRobot(robot, clock, obstacle=obstacle,
                        q0=system.q_m0 if master else system.q_s0, qd0=system.qd_m0 if master else system.qd_s0,
-                       timestep_s=timestep_s or mujoco_timestep(rate), integrator=integrator,
+                       timestep_s=timestep_s or mujoco_timestep(rate, ms.timestep_s),
+                       integrator=integrator or ms.integrator,
                        disturbance=system.disturbance_master if master else system.disturbance_slave,
-                       sigma=system.sigma, contact=system.operator if master else system.environment,
+                       sigma=system.sigma, contact=contact,
                        anchor_m=system.anchor_h if master else system.anchor_e,
                        actuator=None if rw is None else (rw.actuator_master if master else rw.actuator_slave),
                        rate_hz=rate, friction=system.friction_master if master else system.friction_slave)

@@ -30,7 +30,7 @@ import numpy as np
 
 from bilateral._version import __version__
 from bilateral.models.robots.base import model_terms, smallest_singular_value
-from bilateral.realtime.devices import SimulatedRobot, TickClock
+from bilateral.realtime.devices import DeviceError, SimulatedRobot, TickClock
 from bilateral.realtime.messages import MODES
 from bilateral.realtime.recording import SiteLog, read_events, read_log
 from bilateral.realtime.site import SITES, Site, TeleopSettings
@@ -134,7 +134,10 @@ def make_device(scenario, site: str, clock, *, compiled: bool, plant: str = "pro
         max_step = max(max_step, 1.5 / rate)
     if plant == "mujoco":
         from bilateral.realtime.mujoco_device import mujoco_device
-        return mujoco_device(sc, site, clock)
+        try:
+            return mujoco_device(sc, site, clock)
+        except ValueError as err:
+            raise DeviceError(f"the {site}'s MuJoCo device: {err}") from None
     sens = act = None
     if rw is not None:
         sens = rw.sensors_master if site == "master" else rw.sensors_slave
@@ -165,7 +168,7 @@ def _log_header(scenario, site, controller_name, rate_hz, settings, placement) -
 # -- lock-step ----------------------------------------------------------------------------------
 
 def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | None = None, compiled: bool = False,
-                 ticks: int | None = None, out_dir=None, spike: tuple | None = None, plant: str = "project",
+                 ticks: int | None = None, out_dir=None, spike: tuple | None = None, plant: str | None = None,
                  emulate_network: bool = True, notify=None, progress=None):
     """Both sites in one process on a virtual clock (module docstring); returns ``(result, sites)``.
 
@@ -174,8 +177,10 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
     ``emulate_network``: deliver packets with the scenario's ``[network]`` delays and losses (else at once).
     ``out_dir``: where the site logs go (default: a temporary directory, removed).
     ``progress``: called with the completed fraction now and then.
+    ``plant``: ``"project"`` or ``"mujoco"`` (default: the scenario's ``simulation.plant``).
     """
     wall0 = time.perf_counter()
+    plant = plant or getattr(scenario, "plant", "project")
     _check_force_channel(scenario)
     settings = settings or teleop_settings(scenario)
     sc = scenario
@@ -356,7 +361,7 @@ class _Stop:
 
 
 def run_site(scenario, site_name: str, controller_name: str, out_dir, *, settings: TeleopSettings | None = None,
-             duration_s: float | None = None, compiled: bool = True, status=None, plant: str = "project") -> int:
+             duration_s: float | None = None, compiled: bool = True, status=None, plant: str | None = None) -> int:
     """One site in real time until the run's end, a signal or the peer's end; returns the exit status (:data:`EXIT`).
 
     Writes ``<out_dir>/<site>.log`` (and its events) as it runs and
@@ -365,6 +370,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     _check_force_channel(scenario)
     settings = settings or teleop_settings(scenario)
     sc = scenario
+    plant = plant or getattr(sc, "plant", "project")
     rate = sc.options.rate_hz
     period = 1.0 / rate
     duration = sc.options.duration_s if duration_s is None else duration_s

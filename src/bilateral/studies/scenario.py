@@ -26,6 +26,7 @@ from bilateral.models.sensors import Sensors, SensorSettings
 from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem, controller_view
+from bilateral.realtime.mujoco_device import MujocoSettings
 from bilateral.realtime.site import TeleopSettings
 from bilateral.sim.integrators import INTEGRATORS
 from bilateral.sim.options import FORCE_RATE_SOURCES, MAX_ROWS, MAX_STEPS, MODES, SimulationOptions
@@ -71,6 +72,7 @@ class Scenario:
     realism: RealWorld | None = None                        #: sensors, actuators, network (None: the paper's ideal)
     teleop: TeleopSettings | None = None                    #: the ``[teleop]`` table: the real-time sites
     plant: str = "project"                                  #: ``simulation.plant``: "project" or "mujoco"
+    mujoco: MujocoSettings | None = None                    #: the ``[mujoco]`` table (MuJoCo as the plant)
 
     def controller(self, name: str):
         """Build controller ``name`` with this scenario's settings for it, on the controllers' view of the
@@ -466,6 +468,9 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
 
     network = _network(top)
     teleop = _built(top.table("teleop"), TeleopSettings, {}, TeleopSettings)
+    mujoco = _built(top.table("mujoco"), MujocoSettings, {}, MujocoSettings)
+    if mujoco.wall_normal not in (1.0, -1.0):
+        raise ScenarioError(f"mujoco.wall_normal must be 1 or -1 (got {mujoco.wall_normal:g})")
     if plant == "mujoco" and options.mode != "sampled":
         raise ScenarioError('simulation.plant = "mujoco" needs simulation.mode = "sampled" (the controller ticks '
                             "against MuJoCo's physics)")
@@ -522,7 +527,8 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
                             "tick by tick)")
     ideal = not effective
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
-                    _copy_data(data) if copy else data, source, view, None if ideal else realism, teleop, plant)
+                    _copy_data(data) if copy else data, source, view, None if ideal else realism, teleop, plant,
+                    mujoco)
 
 
 def _whole(t: _Table, key: str, default: int) -> int:

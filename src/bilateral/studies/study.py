@@ -65,8 +65,13 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
         ctl = scenario.controller(name)
         bar = Progress(f"[{i + 1}/{len(names)}] {name:<9s}") if progress else None
         if scenario.plant == "mujoco":        # the controller ticks against MuJoCo's physics (both sites in one process)
+            from bilateral.realtime.devices import DeviceError
             from bilateral.realtime.runner import run_lockstep
-            res = run_lockstep(scenario, name, plant="mujoco", compiled=engine != "python", progress=bar)[0]
+            from bilateral.studies.scenario import ScenarioError
+            try:
+                res = run_lockstep(scenario, name, plant="mujoco", compiled=engine != "python", progress=bar)[0]
+            except (DeviceError, ImportError) as err:
+                raise ScenarioError(str(err)) from None
         else:
             res = simulate(scenario.system, ctl, scenario.options, scenario=scenario.data, progress=bar, engine=engine)
         res.metadata["scenario_name"] = scenario.name

@@ -1,0 +1,105 @@
+"""The two sites as real processes over loopback: a Zenoh run end to end, SIGINT on one side, a killed slave.
+
+Each test is bounded in time (the sites' runs are 2-4 s; a hung process is killed at the timeout). Timing
+figures are not asserted here (they depend on the machine's load): ``benchmarks/bench_teleop.py`` measures them.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bilateral.realtime.recording import read_events, read_log
+from bilateral.sim.result import Result
+
+TIMEOUT_S = 120
+
+
+def teleop(out, *args, ports=(47101, 47102)):
+    cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--out", str(out),
+           "--set", f'teleop.master_udp="127.0.0.1:{ports[0]}"', "--set", f'teleop.slave_udp="127.0.0.1:{ports[1]}"',
+           "--set", f'teleop.master_endpoint="tcp/127.0.0.1:{ports[0]}"',
+           "--set", f'teleop.slave_endpoint="tcp/127.0.0.1:{ports[1]}"', *args]
+    return cmd
+
+
+def wait_rows(log: Path, rows: int, timeout=60.0) -> bool:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            if len(read_log(log)[1]["tick"]) >= rows:
+                return True
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.1)
+    return False
+
+
+def test_both_sites_over_zenoh_end_to_end(tmp_path):
+    pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
+    p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "2", ports=(47111, 47112)),
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 0, p.stderr[-2000:]
+    for site in ("master", "slave"):
+        s = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        assert s["outcome"] == "completed" and s["ticks"] > 1000 and s["accepted"] > 1000
+        assert s["dropped"] == {}                    # nothing malformed on a quiet loopback
+    res = Result.load(tmp_path / "proposed")         # the merged run, in the standard format
+    assert res.t.size > 1500 and {"q_m", "q_s", "tau_s", "d_hat_s", "e_P", "mode_m"} <= set(res.signals)
+    assert "merged the site logs" in p.stdout
+
+
+def test_sigint_on_the_slave_puts_both_sites_in_the_safe_state_and_flushes_both_logs(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "30", "--site", site,
+                                           ports=(47121, 47122)),
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for site in ("slave", "master")}
+    try:
+        assert wait_rows(tmp_path / "master.log", 800)
+        procs["slave"].send_signal(signal.SIGINT)
+        out = {site: p.communicate(timeout=TIMEOUT_S) for site, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert procs["slave"].returncode == 130 and procs["master"].returncode == 3
+    assert "slave: SIGINT after" in out["slave"][1] and "master: peer stopped after" in out["master"][1]
+    ev_s = read_events(tmp_path / "slave.log")
+    ev_m = read_events(tmp_path / "master.log")
+    assert ev_s[-1]["to"] == "stopped" and ev_s[-1]["cause"] == "SIGINT"
+    safe = [e for e in ev_m if e["to"] == "safe"]
+    assert safe and (safe[-1]["cause"] in ("peer stopped", "peer safe") or "watchdog" in safe[-1]["cause"])
+    t_int = ev_s[-1]["clock_s"]
+    assert 0 <= safe[-1]["clock_s"] - t_int < 0.05     # the master held within a few ticks of the interrupt
+    for site in ("master", "slave"):                  # flushed: the logs reach the interruption
+        _, cols = read_log(tmp_path / f"{site}.log")
+        assert cols["tick"][-1, 0] >= ev_s[-1]["tick"] - 2
+
+
+def test_a_killed_slave_leaves_the_master_in_its_safe_state_within_the_watchdog(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "4", "--site", site,
+                                           ports=(47131, 47132)),
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+             for site in ("slave", "master")}
+    try:
+        assert wait_rows(tmp_path / "master.log", 800)
+        t_kill = time.monotonic()
+        procs["slave"].kill()
+        procs["master"].wait(timeout=TIMEOUT_S)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    safe = [e for e in read_events(tmp_path / "master.log") if e["to"] == "safe" and e["clock_s"] > t_kill - 0.002]
+    assert safe and "watchdog" in safe[0]["cause"]
+    # the watchdog (5 ms) after the last packet, then at most the tick that notices: ≤ 7 ms after the kill
+    assert safe[0]["clock_s"] - t_kill < 0.007
+    _, cols = read_log(tmp_path / "master.log")
+    assert cols["mode"][-1, 0] != 1.0                 # not engaged at the end: it stayed safe

@@ -69,12 +69,23 @@ class ControllerTick:
 
     def __init__(self, controller, system, rate_hz: float, compiled: bool = False, notify=None):
         from bilateral.sim.engine import reference_params
+        self.recon = None               # the reconstructed force channel of a realistic controller, where it has it
+        if getattr(controller, "force_channel", None) == "reconstructed":
+            p = controller.params
+            self.recon = (p.inner.model, p.anchor_h, p.anchor_e, p.a_fr_h, p.a_fr_e, float(rate_hz))
+        #: feed the observers the torques applied (actuator limits or lag make them differ from the commands), as
+        #: the realistic controller of the simulator does; else the law's own step, as the sampled simulator
+        self.applied_to_observers = bool(getattr(controller, "discrete", False)) and \
+            not controller.params.observer_sees_command
+        self._fr = None                 # (f̂_h^r, f̂_e^r, their derivatives) of the last tick
+        self.last_meas = None           #: the measurement the last tick used (with the reconstructed ḟ^r)
         self.controller = getattr(controller, "inner", controller)
         self.name = self.controller.name
         self.master = getattr(self.controller, "master", system.master)
         self.slave = getattr(self.controller, "slave", system.slave)
         self.lp = reference_params(system, self.controller)
         self.period = 1.0 / rate_hz
+        self.rate = float(rate_hz)
         self.state_size = int(self.controller.state_size)
         self.signal_names = tuple(self.controller.signal_names)
         self.signal_sizes = tuple(self.controller.signal_sizes)
@@ -90,10 +101,41 @@ class ControllerTick:
     def _terms(self, meas):
         return (model_terms(self.master, meas.q_m, meas.qd_m), model_terms(self.slave, meas.q_s, meas.qd_s))
 
+    def _reconstruct(self, meas, first: bool):
+        """ḟ^r from the readings, as the simulator's ``"reconstructed"`` channel: (3) inverted with the
+        controller's assumed B, K and anchors, then the filtered derivative (:mod:`bilateral.control.realistic`)."""
+        from bilateral.models.interaction import intended_force
+        from bilateral.models.sensors import velocity_step
+        model, anchor_h, anchor_e, a_h, a_e, rate = self.recon
+        cm, cs = self._terms(meas)
+        fr_h = intended_force(meas.f_h, cm.x, cm.J @ meas.qd_m, model.b_h, model.k_h, anchor_h)
+        fr_e = intended_force(meas.f_e, cs.x, cs.J @ meas.qd_s, model.b_e, model.k_e, anchor_e)
+        if first or self._fr is None:
+            d_h, d_e = np.zeros_like(fr_h), np.zeros_like(fr_e)
+        else:
+            d_h = velocity_step(self._fr[0], self._fr[2], fr_h, rate, a_h)
+            d_e = velocity_step(self._fr[1], self._fr[3], fr_e, rate, a_e)
+        self._fr = (fr_h, fr_e, d_h, d_e)
+        return meas._replace(dfr_h=d_h, dfr_e=d_e)
+
     def init(self, meas) -> np.ndarray:
+        if self.recon is not None:
+            meas = self._reconstruct(meas, True)
         return np.asarray(self.controller.init(meas, *self._terms(meas)), dtype=float)
 
-    def step(self, state, meas):
+    def step(self, state, meas, applied=None):
+        """``τ_m, τ_s`` and the next state for this tick's measurement; ``applied``: the torques each robot's
+        actuators applied over the last tick (used by the observers where :attr:`applied_to_observers`)."""
+        if self.recon is not None:
+            meas = self._reconstruct(meas, False)
+        self.last_meas = meas
+        if self.applied_to_observers and applied is not None:
+            from bilateral.control.base import LAW_PARTS
+            parts = LAW_PARTS[type(self.lp)]
+            cm, cs = self._terms(meas)
+            tau_m, tau_s, _, sig = parts.command(self.lp, state, meas, cm, cs)
+            u = parts.observer_input(self.lp, meas, cm, cs, applied[0], applied[1])
+            return tau_m, tau_s, state + parts.observe(self.lp, state, meas, cm, cs, u, sig) / self.rate
         if self.kernel is not None:
             from bilateral.sim.kernels import measurement_vector
             tau_m, tau_s, nxt = self.kernel(state, measurement_vector(meas), self.period)
@@ -147,12 +189,6 @@ def make_device(scenario, site: str, clock, *, compiled: bool, plant: str = "pro
                           seed=sc.options.seed, compiled=compiled, notify=notify)
 
 
-def _check_force_channel(scenario) -> None:
-    if scenario.options.exogenous_force_rate == "reconstructed":
-        raise TransportError('simulation.exogenous_force_rate = "reconstructed" is not available in a teleop run yet; '
-                             'use "analytic" (the simulated devices report d/dt f^r) or "zero"')
-
-
 def site_model(scenario, site: str):
     """The site's model of its own robot (the controllers' view where it differs: model mismatch)."""
     view = scenario.controller_system or scenario.system
@@ -181,7 +217,6 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
     """
     wall0 = time.perf_counter()
     plant = plant or getattr(scenario, "plant", "project")
-    _check_force_channel(scenario)
     settings = settings or teleop_settings(scenario)
     sc = scenario
     rate = sc.options.rate_hz
@@ -367,7 +402,6 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     Writes ``<out_dir>/<site>.log`` (and its events) as it runs and
     ``<out_dir>/<site>.timing.json`` at the end.
     """
-    _check_force_channel(scenario)
     settings = settings or teleop_settings(scenario)
     sc = scenario
     plant = plant or getattr(sc, "plant", "project")

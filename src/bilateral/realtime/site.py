@@ -227,6 +227,8 @@ class Site:
         if self.log is not None:
             self.log.event(**ev)
         self.mode, self.cause = mode, cause
+        if mode == "safe":
+            self.fresh_run = 0                # the handshake counts fresh packets from here
         if mode == "ramp" and self.is_controller:
             self.state = None                 # the controller restarts from its initial state
 
@@ -245,7 +247,9 @@ class Site:
                                       f"{self.settings.max_joint_speed_rad_s:g})", now)
             elif gone:
                 self.set_mode("safe", "peer gone", now)
-            elif now - self.last_valid >= self.settings.watchdog_s - 1e-9:    # (a tick's float error aside)
+            elif self.peer_packet is not None and now - self.last_valid >= self.settings.watchdog_s - 1e-9:
+                # (the watchdog runs from the first packet: the first may be a network delay away; a tick's float
+                # error aside)
                 self.set_mode("safe", f"watchdog: no valid packet for {1e3 * (now - self.last_valid):.1f} ms", now)
             elif self.peer_mode == "safe" or (self.peer_mode == "stopped" and self.tick < self.last_tick):
                 self.set_mode("safe", f"peer {self.peer_mode}", now)
@@ -351,7 +355,10 @@ class Site:
                 if self.state is None:
                     self.state = np.asarray(self.controller.init(meas), dtype=float)
                 self._state_before = self.state
-                tau_m, tau_s, self.state = self.controller.step(self.state, meas)
+                p = self.peer_packet            # the torques applied over the last tick: this site's and the peer's
+                applied = (self.applied, p.command) if self.name == "master" else (p.command, self.applied)
+                tau_m, tau_s, self.state = self.controller.step(self.state, meas, applied)
+                self._meas = getattr(self.controller, "last_meas", None) or meas   # (a reconstructed ḟ^r in it)
                 if self.mode == "ramp":          # the observers wait at their initial state until the ramp is done
                     self.state = self._state_before
                 own, other = (tau_m, tau_s) if self.name == "master" else (tau_s, tau_m)

@@ -96,6 +96,9 @@ def _parser():
     tp.add_argument("--watchdog-s", type=_positive, help="the watchdog's timeout (default 0.005 s)")
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="set a scenario key, e.g. teleop.watchdog_s=0.01 (repeatable)")
+    tp.add_argument("--device", metavar="MODULE:FACTORY",
+                    help="with --site: this site's device, a factory (scenario, site, clock) -> Device (default: "
+                         "the simulated robot)")
     tp.add_argument("--python", action="store_true", help="controller and simulated plants in Python (no compiled kernels)")
     tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
 

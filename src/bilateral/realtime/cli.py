@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import signal
@@ -79,7 +80,10 @@ def _teleop(args) -> int:
         return 0 if res.completed else 1
     if args.site:
         return run_site(sc, args.site, args.controller, out, settings=settings, duration_s=args.duration,
-                        compiled=compiled)
+                        compiled=compiled, device=_device_factory(args.device))
+    if args.device:
+        print("bilateral: error: --device needs --site (the device is one site's)", file=sys.stderr)
+        return 2
     return _both(args, sc, settings, out)
 
 
@@ -124,6 +128,21 @@ def _both(args, sc, settings, out: Path) -> int:
               + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / args.controller}")
         _print_metrics(res, sc)
     return max(codes.values())
+
+
+def _device_factory(text: str | None):
+    """``module:factory`` → the factory (imported here), or None."""
+    if not text:
+        return None
+    from bilateral.realtime.devices import DeviceError
+    mod, sep, name = text.partition(":")
+    if not sep or not mod or not name:
+        raise DeviceError(f"--device takes MODULE:FACTORY (got {text!r})")
+    try:
+        factory = getattr(importlib.import_module(mod), name)
+    except (ImportError, AttributeError) as err:
+        raise DeviceError(f"--device {text}: {err}") from None
+    return factory
 
 
 def _print_metrics(res, sc) -> None:

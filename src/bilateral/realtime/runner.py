@@ -19,6 +19,7 @@ from __future__ import annotations
 import gc
 import json
 import math
+import os
 import signal
 import sys
 import tempfile
@@ -30,7 +31,7 @@ import numpy as np
 
 from bilateral._version import __version__
 from bilateral.models.robots.base import model_terms, smallest_singular_value
-from bilateral.realtime.devices import DeviceError, SimulatedRobot, TickClock
+from bilateral.realtime.devices import Device, DeviceError, SimulatedRobot, TickClock
 from bilateral.realtime.messages import MODES
 from bilateral.realtime.recording import SiteLog, read_events, read_log
 from bilateral.realtime.site import SITES, Site, TeleopSettings
@@ -42,6 +43,19 @@ SPIN_S = 1.5e-4
 #: the sleep between two looks for the peer's packet while a site waits for it (sleeping, not spinning, leaves
 #: the transport's own threads the CPU they need to deliver it)
 POLL_SLEEP_S = 2e-5
+
+
+def pin_cpu(cpu, site_name: str) -> None:
+    """Keep this process on one CPU (``teleop.cpu``; default: the master on the first, the slave on the last): a
+    loop that migrates between CPUs starts every tick with cold caches. Nothing where the OS cannot."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2 and cpu is None:
+            return
+        want = cpu if cpu is not None else (cpus[0] if site_name == "master" else cpus[-1])
+        os.sched_setaffinity(0, {want})
+    except (AttributeError, OSError, ValueError):
+        pass
 
 
 def tighten_timer_slack() -> None:
@@ -138,8 +152,7 @@ class ControllerTick:
             return tau_m, tau_s, state + parts.observe(self.lp, state, meas, cm, cs, u, sig) / self.rate
         if self.kernel is not None:
             from bilateral.sim.kernels import measurement_vector
-            tau_m, tau_s, nxt = self.kernel(state, measurement_vector(meas), self.period)
-            return tau_m.copy(), tau_s.copy(), nxt.copy()
+            return self.kernel(state, measurement_vector(meas), self.period)   # views of a fresh array
         from bilateral.sim.loop import controller_step
         return controller_step(self.lp, self.master, self.slave, state, meas, self.period)
 
@@ -352,14 +365,19 @@ def _first_cause(events) -> str:
 
 # -- real time ----------------------------------------------------------------------------------
 
-def sleep_until(deadline: float, clock=time.monotonic) -> None:
-    """Sleep until ``SPIN_S`` before ``deadline``, then spin to it."""
+def sleep_until(deadline: float, clock=time.monotonic, idle=None, every_s: float = 2e-4) -> None:
+    """Sleep until ``SPIN_S`` before ``deadline``, then spin to it; ``idle()`` is called every ``every_s`` while
+    sleeping (a remote site takes its command as it arrives: the round trip is then measured at receipt)."""
     while True:
         left = deadline - clock()
         if left <= 0:
             return
         if left > SPIN_S:
-            time.sleep(left - SPIN_S)
+            if idle is None:
+                time.sleep(left - SPIN_S)
+            else:
+                time.sleep(min(left - SPIN_S, every_s))
+                idle()
 
 
 def same_clock(settings: TeleopSettings) -> bool:
@@ -396,11 +414,14 @@ class _Stop:
 
 
 def run_site(scenario, site_name: str, controller_name: str, out_dir, *, settings: TeleopSettings | None = None,
-             duration_s: float | None = None, compiled: bool = True, status=None, plant: str | None = None) -> int:
+             duration_s: float | None = None, compiled: bool = True, status=None, plant: str | None = None,
+             device=None) -> int:
     """One site in real time until the run's end, a signal or the peer's end; returns the exit status (:data:`EXIT`).
 
     Writes ``<out_dir>/<site>.log`` (and its events) as it runs and
-    ``<out_dir>/<site>.timing.json`` at the end.
+    ``<out_dir>/<site>.timing.json`` at the end. ``device``: this site's device instead of the simulated one (a
+    :class:`~bilateral.realtime.devices.Device`, or a factory called with ``(scenario, site, clock)``; the clock
+    gives the run's time in s, 0 at tick 0).
     """
     settings = settings or teleop_settings(scenario)
     sc = scenario
@@ -421,8 +442,14 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     def device_clock():
         e = epoch_box[0]
         return max(0.0, clock() - e) if e >= 0 else 0.0
-    dev = make_device(sc, site_name, device_clock, compiled=compiled, plant=plant, realtime=True,
-                      notify=lambda msg: say(f"{site_name}: {msg}"))
+    if device is not None:            # a real device: a factory called with (scenario, site, clock)
+        dev = device(sc, site_name, device_clock) if callable(device) else device
+        if not isinstance(dev, Device):
+            raise DeviceError(f"{dev!r} is not a device: it needs n, r, limits, read(), write(), enable(), disable() "
+                              "(bilateral.realtime.devices.Device)")
+    else:
+        dev = make_device(sc, site_name, device_clock, compiled=compiled, plant=plant, realtime=True,
+                          notify=lambda msg: say(f"{site_name}: {msg}"))
     transport = open_transport(site_name, settings)
     if settings.fault_drop_fraction > 0 or settings.fault_spike_s > 0:
         transport = FaultyTransport(transport, lambda: clock() - epoch_box[0] if epoch_box[0] >= 0 else -1.0,
@@ -432,10 +459,13 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     site = Site(site_name, placement, dev, site_model(sc, site_name), transport, settings, rate, ctl, peer_n=peer_n,
                 clock=clock, force_rate=sc.options.exogenous_force_rate == "analytic", sigma=sc.system.sigma)
     site.estimate_offset = not same_clock(settings)
+    if compiled:
+        site.compile_hold(notify=lambda msg: say(f"{site_name}: {msg}"))
     site.last_tick = n_ticks - 1
     out = Path(out_dir)
     site.log = SiteLog(out / f"{site_name}.log", _log_header(sc, site_name, controller_name, rate, settings, placement),
                        site.log_columns(), settings.log_flush_s)
+    pin_cpu(settings.cpu if settings.cpu >= 0 else None, site_name)
     warm_up(site)
     tighten_timer_slack()
     gc.collect()
@@ -481,9 +511,16 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 f"clock offset to the master {1e6 * site.clock_offset:.0f} µs)")
             safe_since = None
             k = 0
+            wait = settings.controller_wait_fraction if site.is_controller else settings.remote_wait_fraction
+            site.defer_log = True
+
+            def idle():
+                if not site.is_controller:
+                    site._drain(clock())
+                site.log_pending()
             while k < n_ticks:
                 deadline = site.epoch + k * period
-                sleep_until(deadline)
+                sleep_until(deadline, idle=idle)
                 woke = clock()
                 if woke > deadline + period:            # more than a tick late: skip to the current tick
                     k_now = min(n_ticks - 1, int((woke - site.epoch) * rate))
@@ -496,7 +533,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 site._deadline = deadline
                 site.timing.jitter.append(woke - deadline)
                 site.begin(k, woke)
-                wait_end = deadline + settings.sync_wait_fraction * period
+                wait_end = deadline + wait * period
                 t_wait0 = clock()
                 while not site.poll(clock()) and clock() < wait_end:
                     time.sleep(POLL_SLEEP_S)
@@ -536,6 +573,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             dev.write(np.zeros(dev.n))
             dev.disable()
         finally:
+            site.log_pending(-1)
             site.log.close()
             transport.close()
             for s, h in old.items():
@@ -557,6 +595,8 @@ def warm_up(site: Site) -> None:
     site.device.write(np.zeros(site.n))
     if hasattr(site.device, "warm_up"):
         site.device.warm_up()
+    site.reading = rd
+    site.safe_torque()
     if site.controller is not None:
         from bilateral.control.base import Measurement
         sysn = site.peer_n

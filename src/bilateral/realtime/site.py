@@ -7,11 +7,13 @@ controller runs (``network.placement``: the master by default) is the
 remote site
     ``begin``: read the device, send a *measurement* packet (q, q̇, f, ḟ^r, the
     torque applied over the last tick, energy). ``poll``: wait (at most
-    ``sync_wait_fraction`` of a tick) for the *command* of this tick.
-    ``finish``: write the commanded torque (the last one held if it is late).
+    ``remote_wait_fraction`` of a tick; default 0) for the *command* of this tick.
+    ``finish``: write the newest command (with no wait in real time: the one
+    computed from the last tick's measurement, which arrived while the site
+    slept; in a lock-step run: this tick's).
 controller site
-    ``begin``: read the device. ``poll``: wait for the remote's measurement of
-    this tick (or use the newest, held). ``finish``: the controller tick —
+    ``begin``: read the device. ``poll``: wait (at most ``controller_wait_fraction``
+    of a tick) for the remote's measurement of this tick (or use the newest, held). ``finish``: the controller tick —
     :func:`bilateral.sim.loop.controller_step`, the function the simulator's
     kernels are traced from, or its compiled :class:`~bilateral.sim.kernels.TickKernel`
     — write the local torque, send the remote's as a *command*.
@@ -53,16 +55,19 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from bilateral.control.base import Measurement
+from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms
 from bilateral.models.settings import setting
 from bilateral.realtime.devices import clip_torque
 from bilateral.realtime.messages import MODES, Encoder, Packet, Receiver
 from bilateral.realtime.transport import TRANSPORTS
+from bilateral.sim.kernels import TracedKernel
 
 SITES = ("master", "slave")
 
@@ -81,8 +86,13 @@ class TeleopSettings:
                                                doc="slew bound of the re-engagement ramp (a torque step ≤ this / rate)")
     start: str = setting("engaged", choices=("engaged", "ramp"),
                          doc="at tick 0: the controller's torques at once (as the simulator), or ramped from the hold")
-    sync_wait_fraction: float = setting(0.9, gt=0, unit="ticks",
-                                        doc="how long in a tick a site waits for its peer's packet of that tick")
+    controller_wait_fraction: float = setting(0.6, ge=0, unit="ticks",
+                                              doc="how long in a tick the controller site waits for the remote "
+                                                  "site's measurement of that tick")
+    remote_wait_fraction: float = setting(0.0, ge=0, unit="ticks",
+                                          doc="how long in a tick the remote site waits for the command computed "
+                                              "from its measurement of that tick (0: it applies the newest command "
+                                              "it has, one tick later, and keeps its tick short)")
     start_delay_s: float = setting(0.3, gt=0, unit="s", doc="tick 0 this long after the master first hears the slave")
     connect_timeout_s: float = setting(20.0, gt=0, unit="s", doc="give up when the peer is not heard for this long")
     max_packet_age_s: float = setting(0.5, gt=0, unit="s", doc="an older packet is stale (dropped)")
@@ -98,6 +108,8 @@ class TeleopSettings:
                                    doc="a site this many ticks behind its deadlines enters the safe state")
     max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
+    cpu: float = setting(-1.0, ge=-1, doc="the CPU a site process keeps to (−1: the master the first, the slave the "
+                                         "last of those allowed)")
     fault_drop_fraction: float = setting(0.0, ge=0, doc="fault injection: drop this fraction of the packets a site "
                                          "sends (0 in real use)")
     fault_spike_at_s: float = setting(-1.0, doc="fault injection: a delay spike starts at this run time (−1: none)")
@@ -106,8 +118,31 @@ class TeleopSettings:
     log_flush_s: float = setting(1.0, gt=0, unit="s", doc="a site flushes its log at least this often")
 
 
+def safe_hold(model, q, qd, force, sigma, damping):
+    """``G(q) + σ Jᵀ f − D q̇`` (numbers or traced values; :func:`safe_torque` clips it to the limits)."""
+    tt = model_terms(model, q, qd)
+    return tt.G + sigma * mv(tt.J.T, force) - damping * qd
+
+
+class SafeHoldKernel(TracedKernel):
+    """:func:`safe_hold` of one robot model as a compiled kernel: ``(q‖q̇, f‖σ‖D) → τ``."""
+
+    def __init__(self, model, n: int, r: int, notify=None):
+        def build(model_s, y_s, u_s, _):
+            return safe_hold(model_s, y_s[:n], y_s[n:], u_s[:r], u_s[r], u_s[r + 1])
+        super().__init__(model, build, 2 * n, r + 2, f"the safe hold of one {n}-DOF robot", "safe hold", notify)
+        self.n, self.r = n, r
+        self._y, self._u = np.zeros(2 * n), np.zeros(r + 2)
+
+    def __call__(self, q, qd, force, sigma, damping):
+        n, r = self.n, self.r
+        self._y[:n], self._y[n:] = q, qd
+        self._u[:r], self._u[r], self._u[r + 1] = force, sigma, damping
+        return self._out(self._y, self._u, 0.0)
+
+
 def safe_torque(model, q: np.ndarray, qd: np.ndarray, force: np.ndarray, sigma: float, damping: float,
-                limits) -> np.ndarray:
+                limits, kernel=None) -> np.ndarray:
     """The safe state's hold, ``τ = G(q) + σ Jᵀ f̃ − D q̇``, within the device's limits.
 
     Gravity and the measured contact force f̃ compensated, as eq. (1) has them, and damping: the robot then
@@ -115,9 +150,9 @@ def safe_torque(model, q: np.ndarray, qd: np.ndarray, force: np.ndarray, sigma: 
     convention (σ = +1, NOTES item 3) the contact (3) acts on the robot as a negative spring and damper,
     which a hold with damping alone cannot resist.
     """
-    tt = model_terms(model, q, qd)
-    tau = np.asarray(tt.G, dtype=float) + sigma * (np.asarray(tt.J, dtype=float).T @ force) - damping * qd
-    return clip_torque(tau, limits)
+    if kernel is not None:
+        return clip_torque(kernel(q, qd, force, sigma, damping), limits)
+    return clip_torque(np.asarray(safe_hold(model, q, qd, force, sigma, damping), dtype=float), limits)
 
 
 class Timing:
@@ -193,7 +228,7 @@ class Site:
         self.last_valid = -math.inf   #: when the last valid packet arrived (this site's clock)
         self.peer_packet: Packet | None = None   #: the newest valid packet
         self.peer_mode = "starting"
-        self.fresh = False            #: a new valid packet arrived in this tick
+        self.fresh = False            #: a new valid packet arrived since the last tick's end
         self.current = False          #: the peer's packet of this tick (or a newer one) arrived
         self.fresh_run = 0            #: consecutive ticks with a fresh packet
         self.heard = 0                #: valid packets so far
@@ -212,6 +247,10 @@ class Site:
         self.rtt_now = math.nan
         self.late = False
         self.fault: str | None = None   #: why the device cannot go on (a non-finite reading)
+        self.hold_kernel = None         #: the safe hold compiled (:meth:`compile_hold`), else computed in Python
+        self._pending: deque = deque()  #: log rows not built yet (:meth:`log_pending`)
+        self.defer_log = False          #: build log rows in idle time (a real-time site) rather than at once
+        self._knows_d = hasattr(device, "true_disturbance")
         self.last_tick = 2 ** 62        #: the run's last tick (a peer that stops after it has ended is no fault)
         if self.is_controller:
             self._no_control = np.concatenate((np.full(2 * peer_n + self.r, np.nan), np.zeros(2 * self.r),
@@ -278,8 +317,10 @@ class Site:
                 self.current = True
             if p.ack in self.sent_at:
                 t1 = self.sent_at[p.ack]
-                if not self.is_controller:
+                if not self.is_controller and p.kind == "command":
                     self.rtt_now = now - t1
+                    if self.tick >= 0:
+                        self.timing.rtt.append(self.rtt_now)
                 if self.name == "slave" and p.ack_time_s >= 0 and self.estimate_offset:  # θ = ((t2−t1) + (t3−t4)) / 2
                     rtt = (now - t1) - (p.send_time_s - p.ack_time_s)
                     self._offset_samples += 1
@@ -313,10 +354,7 @@ class Site:
         """Start tick k: read the device; the remote site sends its measurement."""
         self._t_begin = now
         self.tick = k
-        self.fresh = False
-        self.current = False
         self.late = False
-        self.rtt_now = math.nan
         self._meas = None
         rd = self.device.read()
         with np.errstate(all="ignore"):
@@ -330,7 +368,7 @@ class Site:
         if self._q_prev is not None:           # work of the torque held over the last tick (exact for a ZOH)
             self.energy += float(np.dot(self.applied, q - self._q_prev))
         self._q_prev = q
-        if k == 0 and self.mode == "starting":
+        if k >= 0 and self.mode == "starting":       # tick 0 (or the first one reached, if the loop skipped it)
             self.set_mode("engaged" if self.settings.start == "engaged" else "ramp", "start", now)
         self._drain(now)
         if not self.is_controller:
@@ -347,6 +385,7 @@ class Site:
         self.fresh_run = self.fresh_run + 1 if self.fresh else 0
         self.late = not self.current
         self._watch(now)
+        self.fresh = self.current = False      # from here on, packets count for the next tick
         self._overrun = ""
         target = None                          # the controller's torque for this robot, where there is one
         if self.mode in ("engaged", "ramp") and self.peer_packet is not None:
@@ -391,10 +430,10 @@ class Site:
         self._missed = t_end > self._deadline + self.period
         if self._missed:
             self.timing.missed += 1
-        if not math.isnan(self.rtt_now):
-            self.timing.rtt.append(self.rtt_now)
-        if self.log is not None:              # (after the timing: the log's own cost is not in the tick's compute)
-            self.log.row(self.log_row())
+        if self.log is not None:              # the row is built later, in idle time (log_pending)
+            self._pending.append(self.log_parts())
+            if not self.defer_log:
+                self.log_pending(-1)
 
     _deadline = 0.0          #: this tick's deadline (set by the driver)
     _waited = 0.0            #: time spent waiting for the peer in this tick (not compute)
@@ -404,6 +443,14 @@ class Site:
     _overrun = ""            #: why the loop fell behind (set by the driver; cleared each tick)
     _missed = False          #: this tick ended after the next deadline
 
+    def compile_hold(self, notify=None) -> None:
+        """Compile the safe hold (a real-time site: the hold must be cheap when it matters); Python if it cannot."""
+        try:
+            self.hold_kernel = SafeHoldKernel(self.model.traceable_model(), self.n, self.r, notify)
+        except Exception as err:              # no casadi or compiler, or a model without a traceable form
+            if notify is not None:
+                notify(f"the {self.name} site's safe hold runs in Python ({err})")
+
     def overrun(self, ticks: int, now: float) -> None:
         """The driver found this site ``ticks`` ticks late: the next tick enters the safe state."""
         self._overrun = f"overrun: {ticks} ticks late"
@@ -412,7 +459,7 @@ class Site:
         """The safe state's torque at this tick's reading (:func:`safe_torque`)."""
         rd = self.reading
         return safe_torque(self.model, rd.q, rd.qd, rd.force, self.sigma, self.settings.safe_damping_Nms_rad,
-                           self.device.limits)
+                           self.device.limits, self.hold_kernel)
 
     def measurement(self) -> Measurement:
         """The controller's :class:`~bilateral.control.base.Measurement`: the local reading and the peer's packet."""
@@ -425,32 +472,46 @@ class Site:
             return Measurement(t, rd.q, rd.qd, p.q, p.qd, rd.force, p.force, rate_local, rate_peer, np.zeros(0))
         return Measurement(t, p.q, p.qd, rd.q, rd.qd, p.force, rd.force, rate_peer, rate_local, np.zeros(0))
 
-    def log_row(self) -> np.ndarray:
-        """This tick's row of the site log (columns of :meth:`log_columns`), a fresh array."""
-        rd = self.reading
+    def log_parts(self) -> tuple:
+        """What this tick's log row is made of, by reference (cheap: the row is built later, :meth:`log_row`)."""
+        ctl = None
+        if self.is_controller and self._meas is not None:
+            p, meas = self.peer_packet, self._meas
+            ctl = (p.q, p.qd, p.force, meas.dfr_h, meas.dfr_e, self._state_before, self.command)
+        return ((self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now,
+                 self._t_begin - self._deadline, self._compute, self._waited, float(self._missed)),
+                self.reading, self.applied, self.energy, self.reading.time_s, ctl)
+
+    def log_row(self, parts: tuple | None = None) -> np.ndarray:
+        """A row of the site log (columns of :meth:`log_columns`), a fresh array: this tick's, or that of
+        ``parts`` (:meth:`log_parts`)."""
+        head, rd, applied, energy, t_dev, ctl = parts or self.log_parts()
         row = np.empty(self._log_width)
         n, r = self.n, self.r
-        row[:9] = (self.tick, self.tick * self.period, MODES.index(self.mode), float(self.late), self.rtt_now,
-                   self._t_begin - self._deadline, self._compute, self._waited, float(self._missed))
+        row[:9] = head
         o = 9
-        for v, k in ((rd.q, n), (rd.qd, n), (rd.force, r), (self.applied, n)):
+        for v, k in ((rd.q, n), (rd.qd, n), (rd.force, r), (applied, n)):
             row[o:o + k] = v
             o += k
-        row[o] = self.energy
-        d = getattr(self.device, "true_disturbance", None)
-        row[o + 1:o + 1 + n] = d() if d is not None else np.nan
+        row[o] = energy
+        row[o + 1:o + 1 + n] = self.device.true_disturbance(t_dev) if self._knows_d else np.nan
         o += 1 + n
         if self.is_controller:
-            meas = self._meas
-            if meas is None:                  # the controller did not run in this tick
+            if ctl is None:                  # the controller did not run in this tick
                 row[o:] = self._no_control
             else:
-                p, pn = self.peer_packet, self.peer_n
-                for v, k in ((p.q, pn), (p.qd, pn), (p.force, r), (meas.dfr_h, r), (meas.dfr_e, r),
-                             (self._state_before, self.controller.state_size), (self.command, pn)):
+                pn, ss = self.peer_n, self.controller.state_size
+                for v, k in zip(ctl, (pn, pn, r, r, r, ss, pn)):
                     row[o:o + k] = v
                     o += k
         return row
+
+    def log_pending(self, budget: int = 4) -> None:
+        """Build and log up to ``budget`` of the rows waiting (in a site's idle time; all with ``budget`` < 0)."""
+        pending = self._pending
+        while pending and budget != 0:
+            self.log.row(self.log_row(pending.popleft()))
+            budget -= 1
 
     def log_columns(self) -> list:
         cols = [("tick", 1), ("t", 1), ("mode", 1), ("late", 1), ("rtt", 1), ("jitter", 1), ("compute", 1), ("wait", 1),

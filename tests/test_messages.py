@@ -97,3 +97,15 @@ def test_a_packet_from_the_wrong_peer_is_dropped():
     assert rx.accept(encode(packet(n=3)), now_s=10.0) is None
     assert dict(rx.dropped) == {"site": 1, "kind": 1, "size": 1}
     assert rx.accept("not bytes", now_s=10.0) is None
+
+
+def test_the_loop_encoder_writes_the_same_bytes_as_encode():
+    from bilateral.realtime.messages import Encoder
+    rng = np.random.default_rng(5)
+    for n, r, kind in ((2, 2, "measurement"), (7, 3, "command")):
+        enc = Encoder("slave", kind, n, r)
+        for rate in (None, rng.normal(size=r)):
+            p = Packet("slave", kind, 12, 3.5, rng.normal(size=n), rng.normal(size=n), rng.normal(size=r),
+                       rng.normal(size=n), 0.25, "ramp", 9, 11, 3.25, 1.0, rate)
+            assert enc(p.seq, p.tick, p.ack, p.send_time_s, p.ack_time_s, p.epoch_s, p.mode, p.q, p.qd, p.force,
+                       p.force_rate, p.command, p.energy_J) == encode(p)

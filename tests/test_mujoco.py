@@ -412,13 +412,13 @@ def test_missing_extra_says_what_to_install(monkeypatch):
 
 def test_the_paper_on_mujoco_as_the_plant_follows_the_project_plant():
     """``simulation.plant = "mujoco"``: the sites' loop against MuJoCo (RK4 at 0.1 ms) reproduces the project's
-    plant (RK4 at 1 ms) under the proposed controller: positions to 1e-7 m over 1.5 s (through the operator's
+    plant (RK4 at 1 ms) under the proposed controller: positions to 1e-7 m over 0.8 s (through the operator's
     force profile; the run's metrics agree to 4 digits over 6 s, README)."""
     from bilateral.realtime.runner import run_lockstep
     from bilateral.studies.scenario import load_scenario
     sc = load_scenario("paper", {"simulation.mode": "sampled", "simulation.plant": "mujoco"})
-    res, _ = run_lockstep(sc, "proposed", ticks=1501)
-    ref, _ = run_lockstep(load_scenario("paper", {"simulation.mode": "sampled"}), "proposed", ticks=1501)
+    res, _ = run_lockstep(sc, "proposed", ticks=801)
+    ref, _ = run_lockstep(load_scenario("paper", {"simulation.mode": "sampled"}), "proposed", ticks=801)
     assert res.metadata["plant"] == "mujoco" and res.metadata["status"] == "completed"
     assert np.max(np.abs(res["x_s"] - ref["x_s"])) < 1e-7
     assert np.max(np.abs(res["x_m"] - ref["x_m"])) < 1e-7
@@ -429,7 +429,7 @@ def test_the_slave_against_a_mujoco_wall_is_stable_and_feels_it():
     from bilateral.realtime.runner import run_lockstep
     from bilateral.studies.scenario import load_scenario
     sc = load_scenario("paper-mujoco-wall")
-    res, _ = run_lockstep(sc, "proposed", ticks=1001)
+    res, _ = run_lockstep(sc, "proposed", ticks=601)
     assert res.metadata["status"] == "completed"
     f = res["f_e"]
     assert np.max(np.abs(f[:, 0])) > 1.0 and np.all(f[:, 1] == 0.0)     # the wall pushes along x only

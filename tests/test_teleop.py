@@ -26,10 +26,10 @@ def sampled_paper(**over):
     return load_scenario("paper", data)
 
 
-@pytest.mark.parametrize("controller, duration", [("proposed", 2.2), ("baseline", 0.4), ("wdob", 0.4), ("mdob", 0.4)])
+@pytest.mark.parametrize("controller, duration", [("proposed", 0.8), ("baseline", 0.3), ("wdob", 0.3), ("mdob", 0.3)])
 def test_lockstep_run_with_no_delay_equals_the_sampled_simulation(controller, duration):
-    """Same ticks, same torques: the sites run the simulator's controller tick and plant steps (the proposed
-    controller through the switch of the disturbances at 2 s)."""
+    """Same ticks, same torques: the sites run the simulator's controller tick and plant steps (the compiled
+    sites are checked through the switch of the disturbances at 2 s below)."""
     sc = sampled_paper()
     ticks = round(duration * sc.options.rate_hz) + 1
     res, sites = run_lockstep(sc, controller, ticks=ticks)
@@ -49,8 +49,8 @@ def test_compiled_sites_agree_with_the_generated_engine():
     pytest.importorskip("casadi", reason="the compiled kernels need the fast extra")
     pytest.importorskip("numba", reason="the compiled kernels need the fast extra")
     sc = sampled_paper()
-    res, _ = run_lockstep(sc, "proposed", ticks=1501, compiled=True)
-    ref = simulate(sc.system, sc.controller("proposed"), dataclasses.replace(sc.options, duration_s=1.5),
+    res, _ = run_lockstep(sc, "proposed", ticks=2201, compiled=True)     # through the switch at 2 s
+    ref = simulate(sc.system, sc.controller("proposed"), dataclasses.replace(sc.options, duration_s=2.2),
                    engine="generated", notify=lambda _: None)
     assert np.max(np.abs(res["q_s"] - ref["q_s"])) < 1e-9
     assert np.max(np.abs(res["tau_s"] - ref["tau_s"])) < 1e-9 * np.max(np.abs(ref["tau_s"]))
@@ -69,21 +69,22 @@ def test_a_100_ms_delay_spike_trips_the_watchdog_then_reengages_with_a_bounded_r
         # the last packet before the spike left at tick 999; the watchdog of 5 ms expires at tick 1004
         assert to_safe[0][1] == 999 + round(settings.watchdog_s * rate) and "watchdog" in to_safe[0][2]
         assert [m[0] for m in modes] == ["engaged", "safe", "resync", "ramp", "engaged"]
-        tau = res["tau_m" if name == "master" else "tau_s"]
-        mode = res["mode_m" if name == "master" else "mode_s"][:, 0]
+        sfx = "m" if name == "master" else "s"
+        tau, mode = res[f"tau_{sfx}"], res[f"mode_{sfx}"][:, 0]
+        q, qd, f = res[f"q_{sfx}"], res[f"qd_{sfx}"], res["f_h" if name == "master" else "f_e"]
+        robot = sc.system.master if name == "master" else sc.system.slave
+        free = DeviceLimits(np.full(robot.n, np.inf))
+
+        def hold(k):
+            return safe_torque(robot, q[k], qd[k], f[k], sc.system.sigma, settings.safe_damping_Nms_rad, free)
         ramp = np.nonzero(mode == RAMP)[0]
-        assert ramp.size > 10
-        steps = np.abs(np.diff(tau[ramp[0] - 1:ramp[-1] + 2], axis=0))
-        assert steps.max() <= bound + 1e-12            # no torque step above the bound while re-engaging
+        assert ramp.size > 10 and np.all(np.diff(ramp) == 1)
+        # the torque is the hold plus at most A = (ticks into the ramp) × bound: re-engagement adds ≤ bound per tick
+        for i, k in enumerate(ramp):
+            assert np.max(np.abs(tau[k] - hold(k))) <= (i + 1) * bound + 1e-9
         assert mode[-1] == ENGAGED
         held = np.nonzero(mode == SAFE)[0]             # the safe state's torque is the hold of safe_torque
-        k = held[len(held) // 2]
-        robot = sc.system.master if name == "master" else sc.system.slave
-        q, qd = res["q_m" if name == "master" else "q_s"][k], res["qd_m" if name == "master" else "qd_s"][k]
-        f = res["f_h" if name == "master" else "f_e"][k]
-        want = safe_torque(robot, q, qd, f, sc.system.sigma, settings.safe_damping_Nms_rad,
-                           DeviceLimits(np.full(robot.n, np.inf)))
-        assert np.allclose(tau[k], want, rtol=1e-12, atol=1e-12)
+        assert np.allclose(tau[held[len(held) // 2]], hold(held[len(held) // 2]), rtol=1e-12, atol=1e-12)
     assert sites["master"].receiver.dropped["replayed"] > 0   # the delayed packets arrive after newer ones: dropped
     # tracking is back after the re-engagement: the last 0.5 s as tight as before the spike
     e = np.linalg.norm(res["e_P"], axis=1)

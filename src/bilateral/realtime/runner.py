@@ -137,13 +137,14 @@ class ControllerTick:
             meas = self._reconstruct(meas, True)
         return np.asarray(self.controller.init(meas, *self._terms(meas)), dtype=float)
 
-    def step(self, state, meas, applied=None):
+    def step(self, state, meas, applied=None, observers_see_applied: bool = False):
         """``τ_m, τ_s`` and the next state for this tick's measurement; ``applied``: the torques each robot's
-        actuators applied over the last tick (used by the observers where :attr:`applied_to_observers`)."""
+        actuators applied over the last tick, which the observers take where :attr:`applied_to_observers` or
+        ``observers_see_applied`` (a ramp) says so (else the law's own step, the sampled simulator's)."""
         if self.recon is not None:
             meas = self._reconstruct(meas, False)
         self.last_meas = meas
-        if self.applied_to_observers and applied is not None:
+        if (self.applied_to_observers or observers_see_applied) and applied is not None:
             from bilateral.control.base import LAW_PARTS
             parts = LAW_PARTS[type(self.lp)]
             cm, cs = self._terms(meas)

@@ -36,17 +36,19 @@ Safety (each site, each tick; :data:`~bilateral.realtime.messages.MODES`):
     site's model of its robot, f̃ its force reading), within the device's
     limits. Each change is logged with its time and cause.
 ``resync``
-    packets arrive again: after ``resync_ticks`` consecutive ticks each with a
-    fresh packet, the peer also in ``resync`` (or beyond), the handshake is done.
+    packets arrive again: after ``resync_ticks`` ticks without the watchdog
+    expiring, the peer also in ``resync`` (or beyond), the handshake is done.
 ``ramp``
-    the controller restarts from its initial state at the current readings,
-    and each site's torque moves from the safe torque towards the controller's
-    by at most ``reengage_torque_rate_Nm_s / rate`` per joint per tick (the
-    bound on a torque step at re-engagement); ``engaged`` once it has caught up
-    (the controller site: and the remote site is engaged). Until then the
-    observers stay at their initial state (d̂ = its initial estimate): fed
-    torques that are not the ones applied, they would wind up. Their estimate
-    then grows from there at the observer's own rate, without a step.
+    the controller restarts from its initial state at the current readings; each
+    site's torque is the safe hold plus the controller's difference from it
+    clipped to ``±A``, with ``A`` growing from 0 by ``reengage_torque_rate_Nm_s /
+    rate`` per tick: the part of any torque step that re-engagement adds is at
+    most that bound, while the hold keeps following the state (a torque merely
+    slew-limited lags it, and against the paper's negative contact spring that
+    diverged). Its observers are fed the torques actually applied (the last
+    tick's: fed the law's own, which the ramp withholds, they would wind up).
+    ``engaged`` once ``A`` covers the whole difference (the controller site: and
+    the remote site is engaged).
 ``stopped``
     the run ended or was interrupted: safe torque, logs flushed.
 """
@@ -81,7 +83,7 @@ class TeleopSettings:
     safe_damping_Nms_rad: float = setting(5.0, ge=0, unit="N·m·s/rad",
                                           doc="D of the safe state's τ = G(q) + σ Jᵀ f − D q̇")
     resync_ticks: float = setting(50.0, ge=1, unit="ticks",
-                                  doc="consecutive ticks with a fresh packet before re-engagement")
+                                  doc="ticks of the re-synchronisation handshake (no watchdog expiry) before the ramp")
     reengage_torque_rate_Nm_s: float = setting(500.0, gt=0, unit="N·m/s",
                                                doc="slew bound of the re-engagement ramp (a torque step ≤ this / rate)")
     start: str = setting("engaged", choices=("engaged", "ramp"),
@@ -104,7 +106,7 @@ class TeleopSettings:
     same_clock: str = setting("auto", choices=("auto", "yes", "no"),
                               doc="both sites read one monotonic clock (auto: yes when both addresses are loopback); "
                                   "else the slave estimates the offset from the packets' time stamps")
-    overrun_ticks: float = setting(3.0, ge=1, unit="ticks",
+    overrun_ticks: float = setting(10.0, ge=1, unit="ticks",
                                    doc="a site this many ticks behind its deadlines enters the safe state")
     max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
@@ -231,6 +233,8 @@ class Site:
         self.fresh = False            #: a new valid packet arrived since the last tick's end
         self.current = False          #: the peer's packet of this tick (or a newer one) arrived
         self.fresh_run = 0            #: consecutive ticks with a fresh packet
+        self._resync_from = 0         #: the tick the handshake began
+        self.ramp_bound = 0.0         #: the ramp's A: how far the torque may be from the safe hold
         self.heard = 0                #: valid packets so far
         self.state: np.ndarray | None = None     #: the controller's state (controller site)
         self.reading = None
@@ -268,6 +272,10 @@ class Site:
         self.mode, self.cause = mode, cause
         if mode == "safe":
             self.fresh_run = 0                # the handshake counts fresh packets from here
+        if mode == "resync":
+            self._resync_from = self.tick
+        if mode == "ramp":
+            self.ramp_bound = 0.0
         if mode == "ramp" and self.is_controller:
             self.state = None                 # the controller restarts from its initial state
 
@@ -295,10 +303,11 @@ class Site:
         if self.mode == "safe" and not gone and self.fresh_run >= 1 and self.peer_mode in ("safe", "resync", "ramp",
                                                                                            "engaged"):
             self.set_mode("resync", "packets again", now)
-        if self.mode == "resync":                 # a tick without a packet restarts the count (fresh_run)
+        if self.mode == "resync":                 # resync_ticks ticks with no watchdog expiry and the peer ready
             if gone or now - self.last_valid >= self.settings.watchdog_s - 1e-9:
                 self.set_mode("safe", "lost again during the handshake", now)
-            elif self.fresh_run >= self.settings.resync_ticks and self.peer_mode in ("resync", "ramp", "engaged"):
+            elif self.tick - self._resync_from >= self.settings.resync_ticks and \
+                    self.peer_mode in ("resync", "ramp", "engaged"):
                 self.set_mode("ramp", "handshake done", now)
 
     # -- packets -------------------------------------------------------------------------
@@ -396,10 +405,11 @@ class Site:
                 self._state_before = self.state
                 p = self.peer_packet            # the torques applied over the last tick: this site's and the peer's
                 applied = (self.applied, p.command) if self.name == "master" else (p.command, self.applied)
-                tau_m, tau_s, self.state = self.controller.step(self.state, meas, applied)
+                # while ramping, the observers take the torques actually applied (not the law's, which the ramp
+                # withholds: they would wind up)
+                tau_m, tau_s, self.state = self.controller.step(self.state, meas, applied,
+                                                                self.mode == "ramp")
                 self._meas = getattr(self.controller, "last_meas", None) or meas   # (a reconstructed ḟ^r in it)
-                if self.mode == "ramp":          # the observers wait at their initial state until the ramp is done
-                    self.state = self._state_before
                 own, other = (tau_m, tau_s) if self.name == "master" else (tau_s, tau_m)
                 target = np.asarray(own, dtype=float)
                 self.command = np.asarray(other, dtype=float)
@@ -410,12 +420,13 @@ class Site:
             self._send(now, "command")
         if self.mode == "engaged" and target is not None:
             want = target
-        elif self.mode == "ramp":
-            goal = self.safe_torque() if target is None else target
-            step = goal - self.last_torque
-            want = self.last_torque + np.clip(step, -self.max_step, self.max_step)
+        elif self.mode == "ramp" and target is not None:
+            hold = self.safe_torque()          # the hold, plus the controller's difference from it within ±A
+            self.ramp_bound += self.max_step
+            gap = target - hold
+            want = hold + np.clip(gap, -self.ramp_bound, self.ramp_bound)
             peer_ready = not self.is_controller or self.peer_mode == "engaged"
-            if target is not None and np.all(np.abs(step) <= self.max_step) and peer_ready:
+            if np.all(np.abs(gap) <= self.ramp_bound) and peer_ready:
                 self.set_mode("engaged", "ramp done", now)
         else:
             want = self.safe_torque()

@@ -193,16 +193,30 @@ def check_spike(transport):
         _, sl = read_log(Path(out) / "slave.log")
         hdr = json.loads((Path(out) / "master.log").open("rb").readline())
         bound = hdr["settings"]["reengage_torque_rate_Nm_s"] / hdr["rate_hz"]
+        from bilateral.realtime.devices import DeviceLimits
+        from bilateral.realtime.site import safe_torque
+        from bilateral.studies.scenario import load_scenario
+        sc = load_scenario("paper")
+        damping = hdr["settings"]["safe_damping_Nms_rad"]
         for name, cols in (("master", m), ("slave", sl)):
             mode = cols["mode"][:, 0]
             ramp = np.nonzero(mode == 4)[0]
             if ramp.size == 0:
                 print(f"spike: {name}: no ramp")
                 continue
-            tau = cols["tau"]
-            steps = np.abs(np.diff(tau[ramp[0] - 1:ramp[-1] + 2], axis=0)).max()
-            print(f"spike: {name}: largest torque step while re-engaging {steps:.3f} N·m (bound {bound:.3f}); "
-                  f"ramp {len(ramp)} ticks")
+            robot = sc.system.master if name == "master" else sc.system.slave
+            free = DeviceLimits(np.full(robot.n, np.inf))
+            # each ramp: the torque is the safe hold plus at most (ticks into the ramp) × bound
+            starts = np.concatenate(([0], np.nonzero(np.diff(ramp) > 1)[0] + 1))
+            worst, n_ramps = -np.inf, len(starts)
+            for a, b in zip(starts, list(starts[1:]) + [len(ramp)]):
+                for i, k in enumerate(ramp[a:b]):
+                    hold = safe_torque(robot, cols["q"][k], cols["qd"][k], cols["force"][k], sc.system.sigma, damping,
+                                       free)
+                    worst = max(worst, float(np.max(np.abs(cols["tau"][k] - hold))) - (i + 1) * bound)
+            print(f"spike: {name}: {n_ramps} ramp(s), {len(ramp)} ticks; the torque's distance from the hold minus "
+                  f"the ramp's bound (ticks into the ramp × {bound:.3f} N·m): at most {worst:.2e} N·m "
+                  f"({'within' if worst <= 1e-9 else 'OUTSIDE'} the bound)")
         print("spike: " + (p.stdout.strip().splitlines()[-4] if p.stdout.strip() else "no output"))
 
 

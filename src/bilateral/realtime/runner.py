@@ -611,7 +611,8 @@ def warm_up(site: Site) -> None:
 
 
 def status_line(site: Site) -> str:
-    s = site.timing.summary()
+    """The live one-line status: the mode and the last second's timing."""
+    s = site.timing.summary(last=int(site.rate_hz))
     return (f"{site.name}: t = {site.tick * site.period:6.2f} s  {site.mode:8s} " + timing_text(s)
             + f"  dropped {site.receiver.dropped_total}")
 

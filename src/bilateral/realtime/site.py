@@ -168,8 +168,12 @@ class Timing:
         self.skipped = 0
         self.ticks = 0
 
-    def summary(self) -> dict:
+    def summary(self, last: int | None = None) -> dict:
+        """p50 / p99 / max (µs) of jitter, compute and round trip, and the missed deadlines; ``last``: of the
+        last so many ticks only (the live status: cheap enough for a tick)."""
         def pct(v):
+            if last is not None:
+                v = v[-last:]
             if not v:
                 return None
             a = np.asarray(v) * 1e6

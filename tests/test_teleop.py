@@ -60,7 +60,8 @@ def test_a_100_ms_delay_spike_trips_the_watchdog_then_reengages_with_a_bounded_r
     sc = sampled_paper()
     settings = TeleopSettings(transport="inprocess")
     rate = sc.options.rate_hz
-    res, sites = run_lockstep(sc, "proposed", ticks=2501, spike=(1.0, 0.1, 0.1), settings=settings)
+    res, sites = run_lockstep(sc, "proposed", ticks=2501, spike=(1.0, 0.1, 0.1), settings=settings,
+                              compiled=True)      # (the Python steps where the kernels cannot be built)
     bound = settings.reengage_torque_rate_Nm_s / rate
     for name, site in sites.items():
         modes = [(e["to"], e["tick"], e["cause"]) for e in site.events]
@@ -94,7 +95,7 @@ def test_a_100_ms_delay_spike_trips_the_watchdog_then_reengages_with_a_bounded_r
 def test_ten_percent_packet_loss_is_survived_and_counted():
     sc = sampled_paper(**{"network.placement": "master", "network.measurements.loss_probability": 0.1,
                           "network.commands.loss_probability": 0.1})
-    res, sites = run_lockstep(sc, "proposed", ticks=3001)
+    res, sites = run_lockstep(sc, "proposed", ticks=3001, compiled=True)
     assert len(res.t) == 3001
     sent = 3001
     lost = res.metadata["packets_lost"]

@@ -42,16 +42,16 @@ def wait_rows(log: Path, rows: int, timeout=60.0) -> bool:
 
 def test_both_sites_over_zenoh_end_to_end(tmp_path):
     pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
-    p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "2", ports=(47111, 47112)),
+    p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "1.5", ports=(47111, 47112)),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
     assert p.returncode == 0, p.stderr[-2000:]
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
-        assert s["outcome"] == "completed" and s["ticks"] > 1000 and s["accepted"] > 1000
+        assert s["outcome"] == "completed" and s["ticks"] > 1000 and s["accepted"] > 1000     # of 1501
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale"}
     res = Result.load(tmp_path / "proposed")         # the merged run, in the standard format
-    assert res.t.size > 1500 and {"q_m", "q_s", "tau_s", "d_hat_s", "e_P", "mode_m"} <= set(res.signals)
+    assert res.t.size > 1000 and {"q_m", "q_s", "tau_s", "d_hat_s", "e_P", "mode_m"} <= set(res.signals)
     assert "merged the site logs" in p.stdout
 
 

@@ -104,3 +104,42 @@ def test_a_killed_slave_leaves_the_master_in_its_safe_state_within_the_watchdog(
     assert safe[0]["clock_s"] - t_kill < 0.007
     _, cols = read_log(tmp_path / "master.log")
     assert cols["mode"][-1, 0] != 1.0                 # not engaged at the end: it stayed safe
+
+
+DEVICE_MODULE = '''
+from pathlib import Path
+from bilateral.realtime.devices import SimulatedRobot
+
+
+class CountingDevice(SimulatedRobot):
+    """A stand-in for a vendor's device: the simulated robot, counting its reads into a file at the end."""
+
+    def disable(self):
+        super().disable()
+        Path(__file__).with_name("reads.txt").write_text(str(self._reads))
+
+
+def make(scenario, site, clock):
+    return CountingDevice(scenario.system, site, clock, rate_hz=scenario.options.rate_hz, max_step_s=1.5e-3,
+                          compiled=True)
+'''
+
+
+def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
+    (tmp_path / "mydevice.py").write_text(DEVICE_MODULE)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(tmp_path))
+    ports = (47141, 47142)
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "1", "--site", site,
+                                           *(["--device", "mydevice:make"] if site == "slave" else []), ports=ports),
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+             for site in ("slave", "master")}
+    try:
+        errs = {site: p.communicate(timeout=TIMEOUT_S)[1] for site, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert procs["slave"].returncode == 0, errs["slave"][-1500:]
+    assert int((tmp_path / "reads.txt").read_text()) > 900      # the plugged-in device was read every tick
+    s = json.loads((tmp_path / "slave.timing.json").read_text())
+    assert s["outcome"] == "completed" and s["ticks"] > 900

@@ -88,7 +88,7 @@ class TeleopSettings:
                                                doc="slew bound of the re-engagement ramp (a torque step ≤ this / rate)")
     start: str = setting("engaged", choices=("engaged", "ramp"),
                          doc="at tick 0: the controller's torques at once (as the simulator), or ramped from the hold")
-    controller_wait_fraction: float = setting(0.6, ge=0, unit="ticks",
+    controller_wait_fraction: float = setting(0.35, ge=0, unit="ticks",
                                               doc="how long in a tick the controller site waits for the remote "
                                                   "site's measurement of that tick")
     remote_wait_fraction: float = setting(0.0, ge=0, unit="ticks",

@@ -136,12 +136,6 @@ class RobotPlant(NamedTuple):
     friction: JointFriction | None
 
 
-def piece_coefficients(p: Piecewise, t_piece: float) -> tuple:
-    """(offset, amplitude, ω, φ) of the piece of ``p`` holding at ``t_piece``."""
-    i = piece_index(p.starts_s, t_piece)
-    return p.offset[i], p.amplitude[i], p.omega_rad_s[i], p.phase_rad[i]
-
-
 def piece_value(c, t):
     """``offset + amplitude · sin(ω t + φ)`` of piece coefficients ``c`` (as :func:`~bilateral.models.signals.piecewise_value`)."""
     return c[0] + c[1] * np.sin(c[2] * t + c[3])
@@ -149,7 +143,7 @@ def piece_value(c, t):
 
 def robot_derivative(pl: RobotPlant, t, y, tau, fr, d):
     """[q̇, q̈] of one robot under torque ``τ``: eq. (1) with contact (3) and friction; ``fr``, ``d`` the
-    coefficients of the pieces of f^r and d that hold (:func:`piece_coefficients`)."""
+    coefficients of the pieces of f^r and d that hold (:class:`PieceCursor`)."""
     n = pl.n
     q, qd = y[:n], y[n:]
     tt = model_terms(pl.model, q, qd)
@@ -213,7 +207,33 @@ class RobotStepKernel(TracedKernel):
         return self._out(y, u, h)
 
 
-class SimulatedRobot:
+class HeldTorque:
+    """``write`` / ``enable`` / ``disable`` of a simulated device whose torque is held between writes.
+
+    The device has ``n``, ``limits``, ``clock``, ``_advance(t)`` (its physics up to time t under the held
+    torque), ``_a_lag`` (the actuator lag's pole, 0: none), ``applied`` and ``enabled``.
+    """
+
+    def write(self, tau: np.ndarray) -> np.ndarray:
+        """Apply ``τ`` (clipped to the limits, then the actuator lag) from the current time on; returns it."""
+        self._advance(float(self.clock()))
+        if not self.enabled:
+            self.applied = np.zeros(self.n)
+            return self.applied
+        want = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
+        self.applied = want if self._a_lag == 0.0 else lowpass_step(self.applied, want, self._a_lag)
+        return self.applied
+
+    def enable(self) -> None:
+        self.enabled = True
+
+    def disable(self) -> None:
+        self._advance(float(self.clock()))
+        self.enabled = False
+        self.applied = np.zeros(self.n)
+
+
+class SimulatedRobot(HeldTorque):
     """One robot of a scenario as a device: the project's plant in (simulated) real time (module docstring).
 
     Parameters
@@ -385,29 +405,6 @@ class SimulatedRobot:
             return reading
         self._delayed.append(reading)
         return self._delayed[0]
-
-    def write(self, tau: np.ndarray) -> np.ndarray:
-        """Apply ``τ`` (clipped to the limits, then the actuator lag) from the current time on; returns it."""
-        t = float(self.clock())
-        if t > self.t:
-            self._advance(t)
-        if not self.enabled:
-            self.applied = np.zeros(self.n)
-            return self.applied
-        want = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
-        if self._a_lag == 0.0:
-            self.applied = want
-            return want
-        self.applied = want if self._a_lag == 0.0 else lowpass_step(self.applied, want, self._a_lag)
-        return self.applied
-
-    def enable(self) -> None:
-        self.enabled = True
-
-    def disable(self) -> None:
-        self._advance(float(self.clock()))
-        self.enabled = False
-        self.applied = np.zeros(self.n)
 
 
 class HapticDeviceSkeleton:

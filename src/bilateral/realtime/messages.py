@@ -77,18 +77,6 @@ def packet_size(n: int, r: int) -> int:
     return _HEADER.size + 8 * (3 * n + 2 * r + 1)
 
 
-def encode(p: Packet) -> bytes:
-    """The bytes of packet ``p``."""
-    n, r = len(p.q), len(p.force)
-    known = p.force_rate is not None
-    head = _HEADER.pack(MAGIC, VERSION, SITES[p.site], KINDS[p.kind], n, r, MODES.index(p.mode), int(known), 0,
-                        int(p.seq), int(p.tick), int(p.ack), float(p.send_time_s), float(p.ack_time_s),
-                        float(p.epoch_s))
-    rate = p.force_rate if known else np.zeros(r)
-    body = np.concatenate((p.q, p.qd, p.force, rate, p.command, [p.energy_J])).astype("<f8", copy=False)
-    return head + body.tobytes()
-
-
 class Encoder:
     """:func:`encode` for one sender, into a buffer kept between calls (a loop's packets, without allocations)."""
 
@@ -110,6 +98,13 @@ class Encoder:
         b[2 * n + 2 * r:3 * n + 2 * r] = command
         b[-1] = energy_J
         return bytes(self.buf)
+
+
+def encode(p: Packet) -> bytes:
+    """The bytes of packet ``p`` (:class:`Encoder`'s layout)."""
+    return Encoder(p.site, p.kind, len(p.q), len(p.force))(int(p.seq), int(p.tick), int(p.ack), float(p.send_time_s),
+                                                            float(p.ack_time_s), float(p.epoch_s), p.mode, p.q, p.qd,
+                                                            p.force, p.force_rate, p.command, float(p.energy_J))
 
 
 class PacketError(ValueError):

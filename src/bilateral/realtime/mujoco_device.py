@@ -82,10 +82,9 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from bilateral.models.actuators import friction_torque
-from bilateral.models.sensors import lowpass_step
 from bilateral.models.settings import setting
 from bilateral.models.signals import Piecewise
-from bilateral.realtime.devices import DeviceLimits, Reading, clip_torque
+from bilateral.realtime.devices import DeviceLimits, HeldTorque, Reading
 
 #: rotational inertia (kg·m², each principal axis) given to point masses: MuJoCo refuses moving bodies without any
 TINY_INERTIA = 1e-12
@@ -442,7 +441,7 @@ def _torque_limits(torque_limit_Nm, n: int) -> np.ndarray:
     return np.where(lim > 0, lim, np.inf)
 
 
-class MujocoRobot:
+class MujocoRobot(HeldTorque):
     """One robot as a device, its physics MuJoCo's (module docstring).
 
     Parameters
@@ -609,23 +608,6 @@ class MujocoRobot:
         rate = None if self._fr is None else self._fr.rate(t)
         return Reading(t, q, qd, self.contact_force(), rate)
 
-    def write(self, tau: np.ndarray) -> np.ndarray:
-        """Apply ``τ`` (clipped to the limits, then the actuator's lag) from the current time on; returns it."""
-        self._advance(float(self.clock()))
-        if not self.enabled:
-            self.applied = np.zeros(self.n)
-            return self.applied
-        want = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
-        self.applied = want if self._a_lag == 0.0 else lowpass_step(self.applied, want, self._a_lag)
-        return self.applied
-
-    def enable(self) -> None:
-        self.enabled = True
-
-    def disable(self) -> None:
-        self._advance(float(self.clock()))
-        self.enabled = False
-        self.applied = np.zeros(self.n)
 
 
 def _constant(p: Piecewise | None) -> bool:

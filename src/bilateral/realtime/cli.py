@@ -99,6 +99,12 @@ def _both(args, sc, settings, out: Path) -> int:
             base += [flag, str(v)]
     if args.python:
         base.append("--python")
+    if not args.python:                  # the sites' compiled tick: built here once, then both sites load it
+        try:
+            from bilateral.realtime.compiled_site import precompile
+            precompile(lambda msg: print(f"bilateral: {msg}", file=sys.stderr, flush=True))
+        except ImportError:              # no numba: the sites say so and tick in Python
+            pass
     procs = {}
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the sites (same process group)
     old_term = signal.signal(signal.SIGTERM, lambda *a: [p.send_signal(signal.SIGTERM) for p in procs.values()])

@@ -177,7 +177,7 @@ class Receiver:
                 raise PacketError("site")
             if p.kind != self.kind:
                 raise PacketError("kind")
-            if p.seq <= self.last_seq:
+            if p.seq <= self.last_seq or p.seq >= 2 ** 63:   # (a sequence number no sender reaches)
                 raise PacketError("replayed")
             if p.send_time_s < now_s - self.max_age_s:
                 raise PacketError("stale")

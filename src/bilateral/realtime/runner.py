@@ -209,6 +209,29 @@ def site_model(scenario, site: str):
     return view.master if site == "master" else view.slave
 
 
+def build_site(name, placement, device, model, transport, settings, rate_hz, controller, *, peer_n, clock,
+               force_rate: bool, sigma: float, compiled: bool, notify=None) -> Site:
+    """The site: its tick compiled (:class:`~bilateral.realtime.compiled_site.CompiledSite`) where ``compiled``
+    and it can be, else :class:`Site` (with its safe hold compiled where ``compiled``), saying why when it asked."""
+    ctl = controller if placement == name else None
+    if compiled:
+        try:
+            from bilateral.realtime.compiled_site import CompiledSite
+            return CompiledSite(name, placement, device, model, transport, settings, rate_hz, ctl, peer_n=peer_n,
+                                clock=clock, force_rate=force_rate, sigma=sigma, notify=notify)
+        except ImportError as err:
+            reason = f"numba is missing ({err}; the fast extra has it)"
+        except Exception as err:          # a device, controller or model the compiled tick does not cover
+            reason = str(err)
+        if notify is not None:
+            notify(f"the {name} site's tick runs in Python: {reason}")
+    site = Site(name, placement, device, model, transport, settings, rate_hz, ctl, peer_n=peer_n, clock=clock,
+                force_rate=force_rate, sigma=sigma)
+    if compiled:
+        site.compile_hold(notify)
+    return site
+
+
 def _log_header(scenario, site, controller_name, rate_hz, settings, placement) -> dict:
     return {"format": "bilateral site log", "version": 1, "site": site, "placement": placement,
             "controller": controller_name, "scenario": scenario.name, "rate_hz": rate_hz,
@@ -219,7 +242,7 @@ def _log_header(scenario, site, controller_name, rate_hz, settings, placement) -
 
 def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | None = None, compiled: bool = False,
                  ticks: int | None = None, out_dir=None, spike: tuple | None = None, plant: str | None = None,
-                 emulate_network: bool = True, notify=None, progress=None):
+                 emulate_network: bool = True, notify=None, progress=None, compiled_site: bool | None = None):
     """Both sites in one process on a virtual clock (module docstring); returns ``(result, sites)``.
 
     ``ticks``: how many (default: the scenario's rows in sampled mode, duration × rate + 1).
@@ -228,6 +251,7 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
     ``out_dir``: where the site logs go (default: a temporary directory, removed).
     ``progress``: called with the completed fraction now and then.
     ``plant``: ``"project"`` or ``"mujoco"`` (default: the scenario's ``simulation.plant``).
+    ``compiled_site``: run the sites' ticks compiled where they can be (default: as ``compiled``).
     """
     wall0 = time.perf_counter()
     plant = plant or getattr(scenario, "plant", "project")
@@ -256,9 +280,9 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
     for name in SITES:
         dev = make_device(sc, name, clock, compiled=compiled, plant=plant, notify=notify)
         peer_n = (sc.system.slave if name == "master" else sc.system.master).n
-        site = Site(name, placement, dev, site_model(sc, name), link.end(name), settings, rate,
-                    ctl if placement == name else None, peer_n=peer_n, clock=now,
-                    force_rate=sc.options.exogenous_force_rate == "analytic", sigma=sc.system.sigma)
+        site = build_site(name, placement, dev, site_model(sc, name), link.end(name), settings, rate, ctl,
+                          peer_n=peer_n, clock=now, force_rate=sc.options.exogenous_force_rate == "analytic",
+                          sigma=sc.system.sigma, compiled=compiled if compiled_site is None else compiled_site)
         site.log = SiteLog(out / f"{name}.log", _log_header(sc, name, ctl.name, rate, settings, placement),
                            site.log_columns(), settings.log_flush_s)
         site.epoch = 0.0
@@ -457,11 +481,10 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                                     drop_fraction=settings.fault_drop_fraction, spike_at_s=settings.fault_spike_at_s,
                                     spike_s=settings.fault_spike_s, seed=1 + SITES.index(site_name))
     peer_n = (sc.system.slave if site_name == "master" else sc.system.master).n
-    site = Site(site_name, placement, dev, site_model(sc, site_name), transport, settings, rate, ctl, peer_n=peer_n,
-                clock=clock, force_rate=sc.options.exogenous_force_rate == "analytic", sigma=sc.system.sigma)
+    site = build_site(site_name, placement, dev, site_model(sc, site_name), transport, settings, rate, ctl,
+                      peer_n=peer_n, clock=clock, force_rate=sc.options.exogenous_force_rate == "analytic",
+                      sigma=sc.system.sigma, compiled=compiled, notify=lambda msg: say(f"{site_name}: {msg}"))
     site.estimate_offset = not same_clock(settings)
-    if compiled:
-        site.compile_hold(notify=lambda msg: say(f"{site_name}: {msg}"))
     site.last_tick = n_ticks - 1
     out = Path(out_dir)
     site.log = SiteLog(out / f"{site_name}.log", _log_header(sc, site_name, controller_name, rate, settings, placement),
@@ -608,6 +631,8 @@ def warm_up(site: Site) -> None:
             site.controller.step(site.controller.init(meas), meas)
         except (ArithmeticError, ValueError, np.linalg.LinAlgError):      # a zero pose may be singular: only a warm-up
             pass
+    if hasattr(site, "warm_up"):           # a compiled tick: its phases loaded (or compiled once) before the clock
+        site.warm_up()
 
 
 def status_line(site: Site) -> str:

@@ -268,11 +268,7 @@ class Site:
     def set_mode(self, mode: str, cause: str, now: float) -> None:
         if mode == self.mode:
             return
-        ev = {"site": self.name, "tick": self.tick, "time_s": now - self.epoch if self.epoch >= 0 else None,
-              "clock_s": now, "from": self.mode, "to": mode, "cause": cause}
-        self.events.append(ev)
-        if self.log is not None:
-            self.log.event(**ev)
+        self.record_event(self.mode, mode, cause, now, self.tick)
         self.mode, self.cause = mode, cause
         if mode == "safe":
             self.fresh_run = 0                # the handshake counts fresh packets from here
@@ -282,6 +278,14 @@ class Site:
             self.ramp_bound = 0.0
         if mode == "ramp" and self.is_controller:
             self.state = None                 # the controller restarts from its initial state
+
+    def record_event(self, was: str, mode: str, cause: str, now: float, tick: int) -> None:
+        """A mode change, kept in :attr:`events` and written to the log's events."""
+        ev = {"site": self.name, "tick": tick, "time_s": now - self.epoch if self.epoch >= 0 else None,
+              "clock_s": now, "from": was, "to": mode, "cause": cause}
+        self.events.append(ev)
+        if self.log is not None:
+            self.log.event(**ev)
 
     def _watch(self, now: float) -> None:
         """The watchdog and the peer's mode: enter the safe state within this tick when they say so."""

@@ -296,6 +296,15 @@ def loop_stamp() -> str:
     return h.hexdigest()
 
 
+def _file_digest(path) -> str:
+    """The hash of a module's source: a compiled function of a module beyond :data:`LOOP_MODULES` (the compiled
+    site) is stamped with its own file too."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    except OSError:
+        return ""
+
+
 def _install_locator() -> bool:
     """Cache the package's compiled functions in the kernel cache, stamped with :func:`loop_stamp`."""
     try:
@@ -308,12 +317,13 @@ def _install_locator() -> bool:
     class LoopCacheLocator(base):
         def __init__(self, py_func, py_file):
             self._lineno = py_func.__code__.co_firstlineno
+            self._stamp = _STAMP if py_file in _STAMPED else _STAMP + _file_digest(py_file)
 
         def get_cache_path(self):
             return str(cache.loop_dir())
 
         def get_source_stamp(self):
-            return _STAMP
+            return self._stamp
 
         def get_disambiguator(self):
             return str(self._lineno)
@@ -335,6 +345,7 @@ def _install_locator() -> bool:
 
 
 _STAMP = loop_stamp()
+_STAMPED = {str(Path(m.__file__)) for m in LOOP_MODULES + (sys.modules[__name__],)}
 CACHED = _install_locator()
 
 #: :func:`bilateral.sim.loop.run_rows`, compiled without numba's runtime (``_nrt=False``): the loop

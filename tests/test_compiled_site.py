@@ -1,0 +1,171 @@
+"""The compiled site tick equals the Python one: the same packets, torques, modes and log rows, the same drops.
+
+:class:`~bilateral.realtime.compiled_site.CompiledSite` runs a site's tick in numba; :class:`Site` is the
+reference. Both run here side by side on the same scenario, in lock-step, through a delay spike (the
+watchdog, the safe state, the handshake, the ramp and the re-engagement), and on the same malformed packets.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+pytest.importorskip("casadi")
+
+from bilateral.realtime.devices import SimulatedRobot, TickClock  # noqa: E402
+from bilateral.realtime.messages import Packet, encode  # noqa: E402
+from bilateral.realtime.recording import read_log  # noqa: E402
+from bilateral.realtime.runner import build_site, make_device, run_lockstep, site_model, teleop_settings  # noqa: E402
+from bilateral.studies.scenario import load_scenario  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario("paper")
+
+
+def _run(sc, compiled_site, out, sent):
+    """A 2.5 s lock-step run with a 100 ms delay spike at 1 s; every packet sent is kept in ``sent``."""
+    from bilateral.realtime import transport
+
+    original = transport.InProcessLink.end
+
+    def end(link, name):
+        e = original(link, name)
+        send = e.send
+
+        def keep(data, name=name):
+            sent.append((name, bytes(data)))
+            send(data)
+        e.send = keep
+        return e
+    transport.InProcessLink.end = end
+    try:
+        return run_lockstep(sc, "proposed", compiled=True, compiled_site=compiled_site, ticks=2500, out_dir=out,
+                            spike=(1.0, 0.1, 0.1))
+    finally:
+        transport.InProcessLink.end = original
+
+
+def test_the_compiled_tick_equals_the_python_tick_through_a_fault_and_its_recovery(paper, tmp_path):
+    sent_py, sent_c = [], []
+    _, py = _run(paper, False, tmp_path / "py", sent_py)
+    _, cs = _run(paper, True, tmp_path / "c", sent_c)
+    assert {type(s).__name__ for s in py.values()} == {"Site"}
+    assert {type(s).__name__ for s in cs.values()} == {"CompiledSite"}
+    for name in ("master", "slave"):
+        ev_py = [(e["tick"], e["from"], e["to"], e["cause"]) for e in py[name].events]
+        ev_c = [(e["tick"], e["from"], e["to"], e["cause"]) for e in cs[name].events]
+        assert ev_c == ev_py
+        # the fault happened and was recovered from: safe, resync, ramp, engaged again
+        assert [e[2] for e in ev_py] == ["engaged", "safe", "resync", "ramp", "engaged"]
+        _, a = read_log(tmp_path / "py" / f"{name}.log")
+        _, b = read_log(tmp_path / "c" / f"{name}.log")
+        assert a["tick"].shape[0] == b["tick"].shape[0] == 2500
+        for col in a:
+            if col in ("compute", "missed"):          # the wall clock's, not the tick's
+                continue
+            x, y = a[col], b[col]
+            assert np.array_equal(np.isnan(x), np.isnan(y)), col
+            ok = ~np.isnan(x)
+            assert np.allclose(x[ok], y[ok], rtol=0, atol=1e-10), (col, np.max(np.abs(x[ok] - y[ok])))
+        assert np.max(np.abs(a["tau"])) > 1.0           # (torques that are not trivially equal)
+    # the packets: as many, the same headers (but the send-time bits), the same bodies
+    assert len(sent_c) == len(sent_py) > 4000
+    for (na, pa), (nb, pb) in zip(sent_py, sent_c):
+        assert na == nb and len(pa) == len(pb)
+        assert pa[:40] == pb[:40]                       # magic … ack
+        body_a = np.frombuffer(pa, dtype="<f8", offset=64)
+        body_b = np.frombuffer(pb, dtype="<f8", offset=64)
+        assert np.allclose(body_a, body_b, rtol=0, atol=1e-10)
+
+
+class _Inbox:
+    """A transport whose receive hands out prepared packets."""
+
+    peer_gone = False
+
+    def __init__(self):
+        self.inbox: list = []
+
+    def receive(self):
+        out, self.inbox = self.inbox, []
+        return out
+
+    def send(self, data):
+        pass
+
+
+def _master(sc, compiled_site):
+    clock = TickClock(sc.options.rate_hz)
+    clock.tick = 100
+    dev = make_device(sc, "master", clock, compiled=True)
+    from bilateral.realtime.runner import ControllerTick
+    ctl = ControllerTick(sc.controller("proposed"), sc.system, sc.options.rate_hz, compiled=True)
+    tr = _Inbox()
+    site = build_site("master", "master", dev, site_model(sc, "master"), tr, teleop_settings(sc),
+                      sc.options.rate_hz, ctl, peer_n=2, clock=clock, force_rate=True, sigma=sc.system.sigma,
+                      compiled=compiled_site)
+    return site, tr
+
+
+def _malformed(now):
+    """Valid measurements from the slave and every kind of bad packet between them."""
+    def pkt(seq, **kw):
+        fields = dict(site="slave", kind="measurement", seq=seq, send_time_s=now, q=np.array([0.1, 0.2]),
+                      qd=np.array([0.0, 1.0]), force=np.array([2.0, -1.0]), command=np.array([0.5, 0.5]),
+                      energy_J=0.25, tick=5, force_rate=np.array([0.1, 0.0]))
+        fields.update(kw)
+        return encode(Packet(**fields))
+    good = pkt(1)
+    rng = np.random.default_rng(3)
+    bad = [rng.bytes(len(good)), rng.bytes(17), b"", b"XXXX" + good[4:], good[:4] + struct.pack("<H", 9) + good[6:],
+           good[:6] + bytes([7]) + good[7:], good[:7] + bytes([5]) + good[8:], good[:12] + bytes([99]) + good[13:],
+           pkt(2, site="master"), pkt(3, kind="command"), pkt(4, q=np.array([np.nan, 0.0])),
+           pkt(5, send_time_s=float("inf")), pkt(1), pkt(6, send_time_s=now - 10.0), pkt(7, send_time_s=now + 1.0),
+           good[:8] + struct.pack("<H", 3) + good[10:]]
+    return [good] + bad + [pkt(9, q=np.array([0.3, 0.4]))]
+
+
+def test_the_compiled_site_drops_what_the_python_site_drops(paper):
+    results = []
+    for compiled_site in (False, True):
+        site, tr = _master(paper, compiled_site)
+        assert type(site).__name__ == ("CompiledSite" if compiled_site else "Site")
+        now = site.clock()
+        tr.inbox = _malformed(now)
+        site._drain(now)
+        p = site.peer_packet
+        results.append((dict(site.receiver.dropped), site.receiver.accepted, site.heard, p.seq, p.q.tolist(),
+                        p.force_rate.tolist(), p.energy_J, p.tick))
+    assert results[0] == results[1]
+    dropped, accepted = results[0][:2]
+    assert accepted == 2 and sum(dropped.values()) == 16
+    assert set(dropped) == {"size", "magic", "version", "site", "kind", "mode", "shape", "not finite", "replayed",
+                            "stale", "future"}
+
+
+def test_a_site_the_compiled_tick_does_not_cover_ticks_in_python_and_says_why(paper):
+    sc = load_scenario("paper-realistic")
+    clock = TickClock(sc.options.rate_hz)
+    heard = []
+    rw = sc.realism
+    dev = SimulatedRobot(sc.system, "slave", clock, sensors=rw.sensors_slave, actuator=rw.actuator_slave,
+                         compiled=True)
+    site = build_site("slave", "master", dev, site_model(sc, "slave"), _Inbox(), teleop_settings(sc),
+                      sc.options.rate_hz, None, peer_n=2, clock=clock, force_rate=False, sigma=sc.system.sigma,
+                      compiled=True, notify=heard.append)
+    assert type(site).__name__ == "Site"
+    assert any("tick runs in Python" in m and "sensor" in m for m in heard)
+
+    class Custom(SimulatedRobot):
+        pass
+    dev = Custom(paper.system, "slave", clock, compiled=True)
+    heard.clear()
+    site = build_site("slave", "master", dev, site_model(paper, "slave"), _Inbox(), teleop_settings(paper),
+                      paper.options.rate_hz, None, peer_n=2, clock=clock, force_rate=True, sigma=paper.system.sigma,
+                      compiled=True, notify=heard.append)
+    assert type(site).__name__ == "Site" and any("not the simulated robot" in m for m in heard)

@@ -37,15 +37,17 @@ class SiteLog:
         self._f.write((json.dumps(head) + "\n").encode())
         self._f.flush()
         self._events = open(self.path.with_suffix(".events.jsonl"), "w")
-        self._rows: list = []
         self._last = time.monotonic()
         self.rows_written = 0
 
     def row(self, values: np.ndarray) -> None:
-        self._rows.append(values)
+        """Append one row, or several (a flat block of whole rows): into the file's buffer at once (the OS write
+        comes every few kB, a flush every ``flush_s``: no tick pays for a second's rows at once)."""
+        self._f.write(np.ascontiguousarray(values, dtype="<f8").tobytes())
+        self.rows_written += values.size // self.width
         now = time.monotonic()
         if now - self._last >= self.flush_s:
-            self.flush()
+            self._f.flush()
             self._last = now
 
     def event(self, **fields) -> None:
@@ -53,10 +55,6 @@ class SiteLog:
         self._events.flush()
 
     def flush(self) -> None:
-        if self._rows:
-            np.concatenate(self._rows).astype("<f8", copy=False).tofile(self._f)
-            self.rows_written += len(self._rows)
-            self._rows = []
         self._f.flush()
 
     def close(self) -> None:

@@ -40,6 +40,8 @@ from bilateral.sim.result import Result
 
 #: how long before a deadline a site stops sleeping and spins (the scheduler's wake-up latency, with margin)
 SPIN_S = 1.5e-4
+#: idle time a site needs before a deadline to print its live status there (it takes up to ~0.2 ms)
+IDLE_WORK_S = 4e-4
 #: the sleep between two looks for the peer's packet while a site waits for it (sleeping, not spinning, leaves
 #: the transport's own threads the CPU they need to deliver it)
 POLL_SLEEP_S = 2e-5
@@ -391,8 +393,9 @@ def _first_cause(events) -> str:
 # -- real time ----------------------------------------------------------------------------------
 
 def sleep_until(deadline: float, clock=time.monotonic, idle=None, every_s: float = 2e-4) -> None:
-    """Sleep until ``SPIN_S`` before ``deadline``, then spin to it; ``idle()`` is called every ``every_s`` while
-    sleeping (a remote site takes its command as it arrives: the round trip is then measured at receipt)."""
+    """Sleep until ``SPIN_S`` before ``deadline``, then spin to it; ``idle(left)`` is called every ``every_s`` while
+    sleeping, with the time left to the deadline (a remote site takes its command as it arrives: the round trip is
+    then measured at receipt)."""
     while True:
         left = deadline - clock()
         if left <= 0:
@@ -402,7 +405,7 @@ def sleep_until(deadline: float, clock=time.monotonic, idle=None, every_s: float
                 time.sleep(left - SPIN_S)
             else:
                 time.sleep(min(left - SPIN_S, every_s))
-                idle()
+                idle(deadline - clock())
 
 
 def same_clock(settings: TeleopSettings) -> bool:
@@ -491,6 +494,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                        site.log_columns(), settings.log_flush_s)
     pin_cpu(settings.cpu if settings.cpu >= 0 else None, site_name)
     warm_up(site)
+    status_line(site)             # (its first call costs ~20 ms: not in the loop)
     tighten_timer_slack()
     gc.collect()
     gc.freeze()                   # no collector pauses inside the loop: its few cycles wait for the end
@@ -538,10 +542,16 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             wait = settings.controller_wait_fraction if site.is_controller else settings.remote_wait_fraction
             site.defer_log = True
 
-            def idle():
+            def idle(left):
+                nonlocal next_status
                 if not site.is_controller:
                     site._drain(clock())
                 site.log_pending()
+                if left > IDLE_WORK_S:            # the live status: only where it cannot make the next tick late
+                    now = clock()
+                    if now >= next_status:
+                        next_status = now + settings.status_interval_s
+                        say(status_line(site))
             while k < n_ticks:
                 deadline = site.epoch + k * period
                 sleep_until(deadline, idle=idle)
@@ -580,10 +590,6 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                         break
                 else:
                     safe_since = None
-                now = clock()
-                if now >= next_status:
-                    next_status = now + settings.status_interval_s
-                    say(status_line(site))
     finally:
         # -- the end: the safe state, the peer told, the log flushed -----------------------------------
         site.set_mode("stopped", outcome, clock())

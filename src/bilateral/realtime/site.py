@@ -157,26 +157,51 @@ def safe_torque(model, q: np.ndarray, qd: np.ndarray, force: np.ndarray, sigma: 
     return clip_torque(np.asarray(safe_hold(model, q, qd, force, sigma, damping), dtype=float), limits)
 
 
+class Series:
+    """A growing array of floats: ``append`` as a list's, the values as an array view (no conversion)."""
+
+    def __init__(self, capacity: int = 4096):
+        self._a = np.empty(capacity)
+        self.size = 0
+
+    def append(self, v: float) -> None:
+        if self.size == self._a.shape[0]:
+            self._a = np.concatenate((self._a, np.empty(self._a.shape[0])))
+        self._a[self.size] = v
+        self.size += 1
+
+    def values(self, last: int | None = None) -> np.ndarray:
+        """The values (the ``last`` so many only), a view."""
+        return self._a[max(0, self.size - last) if last is not None else 0:self.size]
+
+    def __len__(self) -> int:
+        return self.size
+
+
 class Timing:
     """Per-tick timing of a site: jitter (wake-up after the deadline), compute, round trip, missed deadlines."""
 
     def __init__(self):
-        self.jitter: list = []
-        self.compute: list = []
-        self.rtt: list = []
+        self.jitter = Series()
+        self.compute = Series()
+        self.rtt = Series()
         self.missed = 0
         self.skipped = 0
         self.ticks = 0
 
     def summary(self, last: int | None = None) -> dict:
         """p50 / p99 / max (µs) of jitter, compute and round trip, and the missed deadlines; ``last``: of the
-        last so many ticks only (the live status: cheap enough for a tick)."""
-        def pct(v):
-            if last is not None:
-                v = v[-last:]
-            if not v:
+        last so many ticks only, the percentiles then the nearest ranks of one sort (the live status: a fraction
+        of np.percentile's cost, which is about 0.15 ms a call here)."""
+        def pct(series):
+            v = series.values(last)
+            if not v.size:
                 return None
-            a = np.asarray(v) * 1e6
+            if last is not None:
+                a = np.sort(v) * 1e6
+                m = a.size - 1
+                return {"p50_us": float(a[m // 2]), "p99_us": float(a[int(0.99 * m)]), "max_us": float(a[m])}
+            a = v * 1e6
             return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
                     "max_us": float(a.max())}
         return {"ticks": self.ticks, "missed": self.missed, "skipped": self.skipped,

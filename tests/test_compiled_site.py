@@ -28,7 +28,8 @@ def paper():
 
 
 def _run(sc, compiled_site, out, sent):
-    """A 2.5 s lock-step run with a 100 ms delay spike at 1 s; every packet sent is kept in ``sent``."""
+    """A 2.5 s lock-step run with a 100 ms delay spike at 1 s, the torques written 0.3 ms after the readings;
+    every packet sent is kept in ``sent``."""
     from bilateral.realtime import transport
 
     original = transport.InProcessLink.end
@@ -45,7 +46,7 @@ def _run(sc, compiled_site, out, sent):
     transport.InProcessLink.end = end
     try:
         return run_lockstep(sc, "proposed", compiled=True, compiled_site=compiled_site, ticks=2500, out_dir=out,
-                            spike=(1.0, 0.1, 0.1))
+                            spike=(1.0, 0.1, 0.1), compute_s=3e-4)    # (the plants move between read and write)
     finally:
         transport.InProcessLink.end = original
 

@@ -75,11 +75,11 @@ FIELDS = ("q", "qd", "force", "rate", "q_prev", "applied", "last_torque", "comma
           "peer_q", "peer_qd", "peer_force", "peer_rate", "peer_command",
           "state", "state_before", "meas", "ctl_out", "ctl_w", "ctl_th", "h1",
           "hold_th", "hold_y", "hold_u", "hold_out", "hold_w",
-          "y", "dev_u", "dev_out", "dev_w", "dev_th", "limits", "breaks",
+          "y", "dev_force", "dev_u", "dev_out", "dev_w", "dev_th", "limits", "breaks",
           "fr_starts", "fr_coef", "d_starts", "d_coef", "d_piece", "sent_t", "sent_seq", "rx", "tx")
 (V_Q, V_QD, V_FORCE, V_RATE, V_QPREV, V_APPLIED, V_LAST_TAU, V_COMMAND, V_PQ, V_PQD, V_PF, V_PRATE, V_PCMD,
  V_STATE, V_STATE_BEFORE, V_MEAS, V_CTL_OUT, V_CTL_W, V_CTL_TH, V_H1, V_HOLD_TH, V_HOLD_Y, V_HOLD_U, V_HOLD_OUT,
- V_HOLD_W, V_Y, V_DEV_U, V_DEV_OUT, V_DEV_W, V_DEV_TH, V_LIMITS, V_BREAKS, V_FR_STARTS, V_FR_COEF, V_D_STARTS,
+ V_HOLD_W, V_Y, V_DEV_FORCE, V_DEV_U, V_DEV_OUT, V_DEV_W, V_DEV_TH, V_LIMITS, V_BREAKS, V_FR_STARTS, V_FR_COEF, V_D_STARTS,
  V_D_COEF, V_D_PIECE, V_SENT_T, V_SENT_SEQ, V_RX, V_TX) = range(len(FIELDS))
 SENT_RING = 256        #: the send times kept for round trips (Site keeps the last 256 too)
 
@@ -191,7 +191,8 @@ def device_advance(F, I, t_end):
         s0 = s1
         if s1 == t_end:
             break
-    vec(F, I, V_FORCE)[:] = out[2 * n:2 * n + r]      # the contact force at the end of the last step
+    vec(F, I, V_DEV_FORCE)[:] = out[2 * n:2 * n + r]  # the contact force at the end of the last step (the plant's:
+    #                                                   the reading's is copied from it at a read)
     F[F_DEV_T] = t_end
 
 
@@ -336,6 +337,7 @@ def core_begin(F, I, k, now, t_dev):
     q, qd, force = vec(F, I, V_Q), vec(F, I, V_QD), vec(F, I, V_FORCE)
     q[:] = y[:n]
     qd[:] = y[n:]
+    force[:] = vec(F, I, V_DEV_FORCE)
     F[F_READ_T] = t_dev
     if I[I_DEV_RATE]:                                  # ḟ^r of the piece holding at t
         starts, coef = vec(F, I, V_FR_STARTS), vec(F, I, V_FR_COEF)
@@ -759,7 +761,7 @@ class CompiledSite(Site):
                  "ctl_out": (nm + ns + ss) if ctl is not None else 0,
                  "ctl_w": ck._w.size if ck is not None else 0, "ctl_th": ck.th.size if ck is not None else 0,
                  "h1": 1, "hold_th": hold.th.size, "hold_y": 2 * n, "hold_u": r + 2, "hold_out": n,
-                 "hold_w": hold._w.size, "y": 2 * n, "dev_u": 1 + n + 4 * r + 4 * n, "dev_out": 2 * n + r,
+                 "hold_w": hold._w.size, "y": 2 * n, "dev_force": r, "dev_u": 1 + n + 4 * r + 4 * n, "dev_out": 2 * n + r,
                  "dev_w": dk._w.size, "dev_th": dk.th.size, "limits": n, "breaks": len(device.breaks),
                  "fr_starts": fr.starts_s.size, "fr_coef": 4 * fr.offset.size, "d_starts": d.starts_s.size,
                  "d_coef": 4 * d.offset.size, "d_piece": 4 * n, "sent_t": SENT_RING, "sent_seq": SENT_RING,
@@ -815,7 +817,7 @@ class CompiledSite(Site):
         dev, F, v = self.device, self.F, self.view
         v("y")[:] = dev.y
         v("applied")[:] = dev.applied
-        v("force")[:] = dev.true_force()
+        v("dev_force")[:] = v("force")[:] = dev.true_force()
         F[F_DEV_T] = dev.t
         F[F_PLANT_STEP] = dev.max_step_s
         self.I[I_NEXT_BREAK] = dev._next_break
@@ -826,7 +828,7 @@ class CompiledSite(Site):
         dev, v = self.device, self.view
         dev.y = v("y").copy()
         dev.applied = v("applied").copy()
-        dev._force = v("force").copy()
+        dev._force = v("dev_force").copy()
         dev.t = float(self.F[F_DEV_T])
         dev._next_break = int(self.I[I_NEXT_BREAK])
 

@@ -113,14 +113,16 @@ class PieceCursor:
 
 
 class TickClock:
-    """A clock that reads ``tick / rate_hz``: the lock-step runs' time (and the simulator's)."""
+    """A clock that reads ``tick / rate_hz + within``: the lock-step runs' time (and the simulator's); ``within``
+    (s, 0 by default) is how far into its tick a lock-step run is (its compute time, when it models one)."""
 
     def __init__(self, rate_hz: float):
         self.rate_hz = float(rate_hz)
         self.tick = 0
+        self.within = 0.0
 
     def __call__(self) -> float:
-        return self.tick / self.rate_hz
+        return self.tick / self.rate_hz + self.within
 
 
 class RobotPlant(NamedTuple):

@@ -244,7 +244,8 @@ def _log_header(scenario, site, controller_name, rate_hz, settings, placement) -
 
 def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | None = None, compiled: bool = False,
                  ticks: int | None = None, out_dir=None, spike: tuple | None = None, plant: str | None = None,
-                 emulate_network: bool = True, notify=None, progress=None, compiled_site: bool | None = None):
+                 emulate_network: bool = True, notify=None, progress=None, compiled_site: bool | None = None,
+                 compute_s: float = 0.0):
     """Both sites in one process on a virtual clock (module docstring); returns ``(result, sites)``.
 
     ``ticks``: how many (default: the scenario's rows in sampled mode, duration × rate + 1).
@@ -254,6 +255,8 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
     ``progress``: called with the completed fraction now and then.
     ``plant``: ``"project"`` or ``"mujoco"`` (default: the scenario's ``simulation.plant``).
     ``compiled_site``: run the sites' ticks compiled where they can be (default: as ``compiled``).
+    ``compute_s``: a tick's compute time: each site's torque is written this long after its reading (the devices'
+    plants move on meanwhile, as in real time; 0: at once, as in the sampled simulation).
     """
     wall0 = time.perf_counter()
     plant = plant or getattr(scenario, "plant", "project")
@@ -295,15 +298,17 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
         for k in range(n_ticks):
             clock.tick = k
             link.tick = k
+            clock.within = 0.0
             t = clock()
             for s in (c, r):
                 s._deadline = t
             r.begin(k, t)
             c.begin(k, t)
+            clock.within = compute_s         # the torques are written this long after the readings
             c.poll(t)
-            c.finish(t)
+            c.finish(clock())
             r.poll(t)
-            r.finish(t)
+            r.finish(clock())
             if progress is not None and k % max(1, n_ticks // 20) == 0:
                 progress(k / n_ticks)
     finally:

@@ -126,12 +126,21 @@ def malformed_packets(rng, n=10_000):
     return out
 
 
-def attack(transport, seconds=5.0):
-    """A third process's worth of sending (run here, in this process): 10,000 packets at ~2 kHz."""
+def attack(transport, seconds=5.0, burst=10):
+    """A third process's worth of sending (run here, in this process): 10,000 packets at ~2 kHz, ``burst`` at a
+    time (every 5 ms): the sender wakes 200 times a second, not 10,000, so that on 2 cores it takes little CPU
+    time from the two sites (what is measured is the sites' rejecting, not the sender's own load)."""
     rng = np.random.default_rng(11)
     pkts = malformed_packets(rng)
+    now = time.monotonic()                      # (stale: stamped 10 s before they are sent)
+    pkts = [b if b is not None else encode(Packet("slave", "measurement", 10 ** 9 + i, now - 10.0, np.zeros(2),
+                                                  np.zeros(2), np.zeros(2), np.zeros(2), 0.0))
+            for i, b in enumerate(pkts)]
     if transport == "zenoh":
         import zenoh
+    print("ready", flush=True)
+    sys.stdin.readline()                        # go (the sites run by now)
+    if transport == "zenoh":
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:7447"]')
@@ -147,14 +156,12 @@ def attack(transport, seconds=5.0):
         def send(b):
             sock.sendto(b, ("127.0.0.1", 47001))
     t0 = time.monotonic()
-    for i, b in enumerate(pkts):
-        if b is None:
-            b = encode(Packet("slave", "measurement", 10 ** 9 + i, time.monotonic() - 10.0, np.zeros(2), np.zeros(2),
-                              np.zeros(2), np.zeros(2), 0.0))
-        send(b)
-        target = t0 + (i + 1) * seconds / len(pkts)
-        while time.monotonic() < target:
-            time.sleep(1e-4)
+    for i in range(0, len(pkts), burst):
+        for b in pkts[i:i + burst]:
+            send(b)
+        left = t0 + (i + burst) * seconds / len(pkts) - time.monotonic()
+        if left > 0:
+            time.sleep(left)
     if transport == "zenoh":
         time.sleep(0.2)
         session.close()
@@ -167,14 +174,19 @@ def check_malformed(transport):
         base = timing(out0, "master")
     with tempfile.TemporaryDirectory() as out:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # the third process starts first and prepares its packets (imports, encoding: a second of CPU time) before
+        # the sites run; it sends when told
+        third = subprocess.Popen([sys.executable, __file__, "--attack", transport], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, text=True)
+        third.stdout.readline()
         procs = [subprocess.Popen(site_cmd(s, out, transport, 12), env=env, stderr=subprocess.DEVNULL)
                  for s in ("slave", "master")]
         wait_for_rows(Path(out) / "master.log", 2000)
-        third = subprocess.run([sys.executable, __file__, "--attack", transport], capture_output=True, text=True)
+        sent, _ = third.communicate("go\n", timeout=60)
         for p in procs:
             p.wait(timeout=60)
         s = timing(out, "master")
-    print(f"malformed: third process sent {third.stdout.strip()} packets; master dropped {sum(s['dropped'].values())} "
+    print(f"malformed: third process sent {sent.strip()} packets; master dropped {sum(s['dropped'].values())} "
           f"{s['dropped']}, outcome {s['outcome']}")
     for label, t in (("without", base), ("with", s)):
         print(f"malformed: master {label} them: jitter p99 {t['jitter']['p99_us']:.0f} µs, compute p99 "

@@ -658,4 +658,4 @@ def timing_text(s: dict) -> str:
         v = s.get(key)
         return "-" if not v else f"{v['p50_us']:.0f}/{v['p99_us']:.0f}/{v['max_us']:.0f} µs"
     return (f"jitter {p('jitter')}  compute {p('compute')}  round trip {p('round_trip')} (p50/p99/max)  "
-            f"missed {s['missed']} of {s['ticks']}")
+            f"missed {s['missed']} of {s.get('deadlines', s['ticks'])} deadlines")

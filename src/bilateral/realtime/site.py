@@ -205,7 +205,8 @@ class Timing:
             return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
                     "max_us": float(a.max())}
         return {"ticks": self.ticks, "missed": self.missed, "skipped": self.skipped,
-                "missed_fraction": self.missed / self.ticks if self.ticks else 0.0,
+                "deadlines": self.ticks + self.skipped,   # (a skipped tick is a missed deadline, not a tick run)
+                "missed_fraction": self.missed / (self.ticks + self.skipped) if self.ticks else 0.0,
                 "jitter": pct(self.jitter), "compute": pct(self.compute), "round_trip": pct(self.rtt)}
 
 

@@ -104,9 +104,7 @@ def test_run_device3d_writes_three_axis_figures(tmp_path):
     short = tmp_path / "d.toml"      # 0.3 s, without the phases (which end later)
     short.write_text(src.replace("duration_s = 4.5", "duration_s = 0.3").split("[[phases]]")[0])
     out = tmp_path / "dev"
-    # (the python engine: the figures are what is tested here; the generated engine on device3d is test_engines's)
-    assert main(["run", str(short), "--out", str(out), "--controller", "proposed", "--controller", "baseline",
-                 "--engine", "python"]) == 0
+    assert main(["run", str(short), "--out", str(out), "--controller", "proposed", "--controller", "baseline"]) == 0
     header = (out / "proposed" / "trajectory.csv").read_text().splitlines()[0]
     assert "x_m_3" in header and "tau_s_3" in header
     assert (out / "fig6_trajectories.png").stat().st_size > 10_000

@@ -45,14 +45,20 @@ from numba import njit
 from numba.extending import register_jitable
 
 from bilateral.models.signals import piece_index
+from bilateral.realtime import messages
 from bilateral.realtime.messages import DROP_REASONS, MODES, VERSION, Packet, packet_size
 from bilateral.realtime.site import Site
 from bilateral.sim import cache
 from bilateral.sim.native import CACHED, call_kernel
 
+#: modules whose constants the compiled code holds (the packet layout's version): part of its cache stamp
+COMPILED_DEPENDS = (messages,)
+
 # -- the layout of I (integers) -----------------------------------------------------------------------------------
 #: mode codes (the index in MODES)
-STARTING, ENGAGED, SAFE, RESYNC, RAMP, STOPPED = range(6)
+STARTING, ENGAGED, SAFE, RESYNC, RAMP, STOPPED = (MODES.index(m) for m in ("starting", "engaged", "safe", "resync",
+                                                                       "ramp", "stopped"))
+N_MODES = len(MODES)
 (I_MODE, I_TICK, I_SEQ, I_ACK, I_LAST_SEQ, I_PEER_MODE, I_HAS_PEER, I_FRESH, I_CURRENT, I_FRESH_RUN, I_RESYNC_FROM,
  I_HEARD, I_SAMPLES, I_ESTIMATE, I_CONTROLLER, I_SITE, I_PEER_SITE, I_KIND_IN, I_N, I_R, I_PN, I_SS, I_NM, I_NS,
  I_SITE_RATE, I_DEV_RATE, I_PEER_RATE, I_START, I_LAST_TICK, I_LATE, I_OVERRUN, I_HAS_STATE, I_CTL_PENDING,
@@ -286,7 +292,7 @@ def check_packet(F, I, buf, now):
         return 4                                           # site
     if b[7] > 1:
         return 5                                           # kind
-    if b[12] >= 6:
+    if b[12] >= N_MODES:
         return 6                                           # mode
     if b[8] + 256 * b[9] != n or b[10] + 256 * b[11] != r:
         return 7                                           # shape
@@ -660,8 +666,10 @@ def compilable(device, controller) -> str | None:
 
 
 def _marker():
-    from bilateral.sim.native import _STAMP, _file_digest
-    return cache.loop_dir() / f"site-{_STAMP[:12]}{_file_digest(__file__)}"
+    import sys
+
+    from bilateral.sim.native import _STAMP, module_digest
+    return cache.loop_dir() / f"site-{_STAMP[:12]}{module_digest(sys.modules[__name__])[:32]}"
 
 
 def precompile(notify=None) -> None:

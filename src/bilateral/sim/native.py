@@ -297,12 +297,20 @@ def loop_stamp() -> str:
 
 
 def _file_digest(path) -> str:
-    """The hash of a module's source: a compiled function of a module beyond :data:`LOOP_MODULES` (the compiled
-    site) is stamped with its own file too."""
+    """The hash of a source file (16 hex digits; empty when it cannot be read)."""
     try:
         return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
     except OSError:
         return ""
+
+
+def module_digest(module) -> str:
+    """The hash of a compiled module beyond :data:`LOOP_MODULES` (the compiled site): its source and that of the
+    modules it names in ``COMPILED_DEPENDS`` (whose constants its compiled code holds)."""
+    if module is None:
+        return ""
+    files = [module.__file__] + [m.__file__ for m in getattr(module, "COMPILED_DEPENDS", ())]
+    return "".join(_file_digest(f) for f in files)
 
 
 def _install_locator() -> bool:
@@ -317,7 +325,7 @@ def _install_locator() -> bool:
     class LoopCacheLocator(base):
         def __init__(self, py_func, py_file):
             self._lineno = py_func.__code__.co_firstlineno
-            self._stamp = _STAMP if py_file in _STAMPED else _STAMP + _file_digest(py_file)
+            self._stamp = _STAMP if py_file in _STAMPED else _STAMP + module_digest(sys.modules.get(py_func.__module__))
 
         def get_cache_path(self):
             return str(cache.loop_dir())

@@ -5,15 +5,17 @@ and checked, the safety modes, the controller's inputs, a packet encoded, a log
 row): 150-200 µs a tick with hot caches, 300-600 µs in the real loop, where the
 other site and the transport's threads evict them between ticks. That is too
 slow for the 1 kHz targets. :class:`CompiledSite` keeps all of a tick's state in
-two flat arrays (``F``: floats, ``I``: integers) and does the work in four
-compiled functions, which also call the generated C kernels (the plant step of
-the simulated device, the controller tick, the safe hold) by address:
+two flat arrays (``F``: floats, ``I``: integers) and does the work in the
+phases of one compiled entry, :func:`site_call`, which also call the generated C
+kernels (the plant step of the simulated device, the controller tick, the safe
+hold) by address:
 
 =================  ===================================================================
 ``core_begin``     the device read (its plant integrated up to the read), the finite
                    check, the actuator work, the start
 ``core_receive``   one packet: decoded, checked (as :class:`~bilateral.realtime.messages.Receiver`),
                    the watchdog's clock, the round trip and the clock offset
+``encode_packet``  the site's packet (:class:`~bilateral.realtime.messages.Encoder`'s layout)
 ``core_watch``     the safety modes (watchdog, peer, runaway, overrun, handshake) and
                    the controller's measurement
 ``core_apply``     the controller tick, the ramp or the hold, the torque written to the
@@ -28,8 +30,8 @@ ticks (whose observers take the applied torques: :meth:`ControllerTick.step`).
 It is the same tick as :class:`Site`'s, which stays the reference:
 ``tests/test_compiled_site.py`` runs both side by side in lock-step, through a
 watchdog expiry, the safe state, the handshake and the ramp, and holds every
-packet, torque and log row equal. :func:`compiled_site_or_none` says when a site
-can be compiled: numba installed (the ``fast`` extra), a
+packet, torque and log row equal. :func:`compilable` says when a site can be
+compiled (:func:`~bilateral.realtime.runner.build_site` chooses): numba installed (the ``fast`` extra), a
 :class:`~bilateral.realtime.devices.SimulatedRobot` with a compiled plant step,
 ideal sensors and no actuator lag, the compiled safe hold and, on the controller
 site, the compiled controller tick without a reconstructed force channel; any

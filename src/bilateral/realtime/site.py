@@ -51,6 +51,11 @@ Safety (each site, each tick; :data:`~bilateral.realtime.messages.MODES`):
     the remote site is engaged).
 ``stopped``
     the run ended or was interrupted: safe torque, logs flushed.
+
+This module's :class:`Site` is the reference tick, in Python. A real-time site
+runs the same tick compiled where it can
+(:class:`~bilateral.realtime.compiled_site.CompiledSite`, held equal to this one
+by ``tests/test_compiled_site.py``): a change to the modes belongs in both.
 """
 
 from __future__ import annotations

@@ -75,15 +75,12 @@ def test_engines_stop_alike_at_the_singularity(engine):
 
 
 @needs_numba
-@pytest.mark.parametrize("scenario, controllers", [("device3d", ("proposed", "baseline")),
-                                                   ("redundant", ("proposed", "mdob", "wdob", "baseline"))])
-def test_generated_and_reference_agree_on_urdf_scenarios(scenario, controllers):
-    """Every law on the redundant pair, the paper's and the baseline on device3d (their kernels are those the CLI
-    test builds: the other two there cost a minute of C compilation on a cold cache and check no other code)."""
+@pytest.mark.parametrize("scenario", ["device3d", "redundant"])
+def test_generated_and_reference_agree_on_urdf_scenarios(scenario):
     pytest.importorskip("pinocchio", reason="the reference run uses the Pinocchio model")
     sc = load_scenario(scenario)
     options = replace(sc.options, duration_s=0.3)
-    for name in controllers:
+    for name in sc.run:
         ctl = sc.controller(name)
         fast = simulate(sc.system, ctl, options)              # auto: generated, through the chain model
         ref = simulate(sc.system, ctl, options, engine="python")

@@ -319,11 +319,8 @@ def test_result_files_are_written_atomically(paper, tmp_path, monkeypatch):
 
 
 def test_fuzz_a_thousand_mutations_each_accepted_or_refused_with_one_line():
-    # runs of paper and redundant mutants only: their kernels are built by other tests already (device3d's
-    # other two laws would cost a minute of C compilation on a cold cache; tools/fuzz_scenarios.py runs them all)
     res = fuzz_scenarios.campaign(1000, 8, seed=20261216, names=["paper", "device3d", "redundant"]
-                                  if _have("pinocchio") else ["paper"], timeout=120, out=io.StringIO(),
-                                  run_names=("paper", "redundant"))
+                                  if _have("pinocchio") else ["paper"], timeout=120, out=io.StringIO())
     assert not res["bad"], "\n".join(map(str, res["bad"][:10]))
     assert res["cases"]["accepted"] > 100 and res["cases"]["refused"] > 300
     assert not res["run_bad"], res["run_bad"]

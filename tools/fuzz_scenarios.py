@@ -200,17 +200,16 @@ def run_case(sc, timeout: float):
     return outcome, ""
 
 
-def campaign(cases: int, runs: int, seed: int, names, timeout: float, out=sys.stdout, run_names=None) -> dict:
-    """Run ``cases`` mutations (round-robin over the scenarios ``names``) and ``runs`` of the accepted ones (of
-    the scenarios ``run_names`` only, where given); print the counts and the first defects found; numpy warnings
-    count as defects."""
+def campaign(cases: int, runs: int, seed: int, names, timeout: float, out=sys.stdout) -> dict:
+    """Run ``cases`` mutations (round-robin over the scenarios ``names``) and ``runs`` of the accepted ones;
+    print the counts and the first defects found; numpy warnings count as defects."""
     import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)   # a numpy warning from inside the math is a defect too
-        return _campaign(cases, runs, seed, names, timeout, out, run_names)
+        return _campaign(cases, runs, seed, names, timeout, out)
 
 
-def _campaign(cases, runs, seed, names, timeout, out, run_names=None) -> dict:
+def _campaign(cases, runs, seed, names, timeout, out) -> dict:
     from bilateral.studies.scenario import read_scenario_data
     bases = {n: read_scenario_data(n) for n in names}
     counts: Counter = Counter()
@@ -224,7 +223,7 @@ def _campaign(cases, runs, seed, names, timeout, out, run_names=None) -> dict:
         counts[case.outcome] += 1
         if case.outcome not in ("accepted", "refused"):
             bad.append(case)
-        elif sc is not None and len(accepted) < runs and (run_names is None or name in run_names):
+        elif sc is not None and len(accepted) < runs:
             accepted.append((case, sc))
     t_parse = time.perf_counter() - t0
     print(f"{cases} cases of {', '.join(names)} (seed {seed}) in {t_parse:.1f} s: "

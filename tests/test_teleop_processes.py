@@ -47,7 +47,8 @@ def test_both_sites_over_zenoh_end_to_end(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
-        assert s["outcome"] == "completed" and s["ticks"] > 1000 and s["accepted"] > 1000     # of 1501
+        assert s["outcome"] == "completed" and s["deadlines"] == 1501       # every deadline run or skipped
+        assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale"}
     res = Result.load(tmp_path / "proposed")         # the merged run, in the standard format

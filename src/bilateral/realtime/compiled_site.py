@@ -710,6 +710,19 @@ class _Slot:
         getattr(obj, self.where)[self.index] = MODES.index(value) if self.kind is str else value
 
 
+class _View:
+    """An array attribute of :class:`Site` kept in a vector field of F (read: the view; set: copied in)."""
+
+    def __init__(self, field: str):
+        self.field = field
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else obj.view(self.field)
+
+    def __set__(self, obj, value):
+        obj.view(self.field)[:] = value
+
+
 class CompiledSite(Site):
     """A :class:`Site` whose tick runs compiled (module docstring); the same arguments, and ``rows``: how many log
     rows it keeps before writing them (in idle time, or when full)."""
@@ -731,6 +744,8 @@ class CompiledSite(Site):
     _deadline = _Slot("F", F_DEADLINE)
     _waited = _Slot("F", F_WAITED)
     _t_begin = _Slot("F", F_T_BEGIN)
+    applied = _View("applied")
+    command = _View("command")
 
     def __init__(self, name, placement, device, model, transport, settings, rate_hz, controller=None, *, peer_n,
                  log=None, clock=None, force_rate=True, sigma=1.0, rows: int = 1024, notify=None):
@@ -866,22 +881,6 @@ class CompiledSite(Site):
     @peer_packet.setter
     def peer_packet(self, p) -> None:     # (Site's initial None)
         pass
-
-    @property
-    def applied(self) -> np.ndarray:
-        return self.view("applied")
-
-    @applied.setter
-    def applied(self, value) -> None:
-        self.view("applied")[:] = value
-
-    @property
-    def command(self) -> np.ndarray:
-        return self.view("command")
-
-    @command.setter
-    def command(self, value) -> None:
-        self.view("command")[:] = value
 
     @property
     def state(self):

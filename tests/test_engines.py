@@ -181,16 +181,22 @@ def test_kernels_are_cached_by_their_code_outside_the_package(paper, tmp_path, m
     options = SimulationOptions(duration_s=0.1)
     simulate(paper.system, paper.controller("baseline"), options, engine="generated", notify=lines.append)
     assert any("compiling the baseline kernels" in m for m in lines)
-    libs = cache.libraries()
-    assert len(libs) == 1 and tmp_path in libs[0].parents
+    libs = cache.libraries()             # the two kernels of a fixed-step continuous run: row and step_closed
+    assert len(libs) == 2 and all(tmp_path in lib.parents for lib in libs)
     # a new process (here: a cleared memory) finds the library through the index, and compiles nothing
     monkeypatch.setattr(kernels, "_LOADED", {})
     lines.clear()
     simulate(paper.system, paper.controller("baseline"), options, engine="generated", notify=lines.append)
     assert not any("compil" in m for m in lines) and cache.libraries() == libs
-    assert cache.info()["kernel_libraries"] == 1
+    assert cache.info()["kernel_libraries"] == 2
+    # a sampled run compiles only what it adds (the fused tick and the open-loop step) and shares the row
+    lines.clear()
+    simulate(paper.system, paper.controller("baseline"), replace(options, mode="sampled"), engine="generated",
+             notify=lines.append)
+    assert any("(tick, step_open:" in m for m in lines) and cache.info()["kernel_libraries"] == 4
     # bounded: past the limit the least recently used library goes
-    assert cache.evict(limit=0) == libs and cache.libraries() == []
+    libs = cache.libraries()
+    assert sorted(cache.evict(limit=0)) == libs and cache.libraries() == []
     assert cache.clear() >= 1 and not tmp_path.joinpath("kernels").exists()
 
 
@@ -208,8 +214,9 @@ def test_processes_that_start_cold_at_once_compile_a_kernel_once(tmp_path):
         "from bilateral.sim import kernels, engine\n"
         "sc = load_scenario('paper'); ctl = sc.controller('baseline')\n"
         "pl = engine.build_plant(sc.system, sc.options, ctl, traceable=True)\n"
-        "ks = kernels.kernel_set(ctl.params, pl, ctl.state_size, 0, compiled=True, label='k', notify=print)\n"
-        "print('library', ks.library.path.name)\n")
+        "ks = kernels.kernel_set(ctl.params, pl, ctl.state_size, 0, names=('row', 'step_closed'), compiled=True,\n"
+        "                        label='k', notify=print)\n"
+        "print('library', sorted(lib.path.name for lib in ks.libraries.values()))\n")
     env = dict(__import__("os").environ, BILATERAL_CACHE_DIR=str(tmp_path))
     procs = [subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE, text=True)
              for _ in range(2)]

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bilateral.realtime.recording import read_events, read_log
@@ -45,14 +46,19 @@ def test_both_sites_over_zenoh_end_to_end(tmp_path):
     p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "1.5", ports=(47111, 47112)),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
     assert p.returncode == 0, p.stderr[-2000:]
+    ticks = {}
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        ticks[site] = s["ticks"]
         assert s["outcome"] == "completed" and s["deadlines"] == 1501       # every deadline run or skipped
         assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale"}
     res = Result.load(tmp_path / "proposed")         # the merged run, in the standard format
-    assert res.t.size > 1000 and {"q_m", "q_s", "tau_s", "d_hat_s", "e_P", "mode_m"} <= set(res.signals)
+    # the ticks both sites ran: at least as many as the two sites' runs overlap in the 1501 deadlines
+    assert res.t.size >= max(ticks["master"] + ticks["slave"] - 1501, 1)
+    assert np.all(np.diff(res.t) > 0) and res.t[-1] <= 1.5 + 1e-9
+    assert {"q_m", "q_s", "tau_s", "d_hat_s", "e_P", "mode_m"} <= set(res.signals)
     assert "merged the site logs" in p.stdout
 
 

@@ -256,17 +256,17 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
     lp = controller.params
     label = f"the {controller.name} kernels ({system.master.n}/{system.slave.n} DOF)"
     tableaus = tableaus_of(options)
-    ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, compiled=name == "generated", label=label, notify=notify,
-                            fixed=tableaus[0], adaptive=tableaus[1], sampled=options.mode == "sampled")
+    names = kernels.loop_kernels(options.mode == "sampled", loop_is_adaptive(options))
+    ks = kernels.kernel_set(lp, pl_t, state_size, n_ext, names=names, compiled=name == "generated", label=label,
+                            notify=notify, fixed=tableaus[0], adaptive=tableaus[1])
     th = np.concatenate([ks.th_par, np.zeros(ks.n_th - ks.n_par)])
     lpl = loop_plant(pl_t, ks.n_par)
     if name == "casadi":
-        ks = kernels.ensure_functions(ks, lp, pl_t, state_size, n_ext)
         return loop.run_rows, VirtualMachineKernels(ks.functions), th, lpl
     from bilateral.sim import native
-    a = ks.library.addresses
-    ev = native.NativeKernels(a["row"], a["closed"], a["step_closed"], a["step_open"], a["adaptive"], a.get("tick", 0),
-                              np.zeros(max(ks.library.work, 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
+    a = ks.addresses(names)          # the loop never calls the others (loop_kernels): their address is 0
+    ev = native.NativeKernels(*(a.get(n, 0) for n in native.NativeKernels._fields[:6]),
+                              np.zeros(max(ks.work(names), 1)), loop.piece_cursor(), np.zeros(1), np.zeros(1))
     if not native.loop_compiled() and notify:
         notify("compiling the simulation loop (once per version of the package, about 13 s on a 2-core machine) ...")
     return native.run_rows_marked, ev, th, lpl

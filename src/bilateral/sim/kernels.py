@@ -1,6 +1,6 @@
 """Kernels of the simulation loop: traced with CasADi, compiled as C, cached.
 
-The loop (:func:`bilateral.sim.loop.run_rows`) needs five functions of the
+The loop (:func:`bilateral.sim.loop.run_rows`) calls up to six functions of the
 closed loop per controller and pair of robots; each is traced from the very
 function the reference path runs (:mod:`bilateral.sim.trace`):
 
@@ -15,12 +15,14 @@ adaptive     ``adaptive_step``              th, e, t, h, y, k1 → y(t + h), err
 tick         ``sampled_tick``               th, e, t, h, y → row, ċ, τ_m, τ_s, J_m, J_s, y_plant(t + h)
 ============ ============================== ===================================================
 
-``tick`` (sampled mode only: a structure traced for a sampled run has it) is
-``row`` and ``step_open`` in one: the plant terms at y serve the row and the
-step's first stage, and the loop makes one call per tick instead of two.
+``tick`` (sampled mode) is ``row`` and ``step_open`` in one: the plant terms
+at y serve the row and the step's first stage, and the loop makes one call per
+tick instead of two. A run needs two or three of them (:func:`loop_kernels`):
+only those are traced and compiled.
 
-The two steps are those of the run's tableaus (:mod:`bilateral.sim.integrators`):
-the fixed-step one and the embedded pair, both part of the structure.
+The steps are those of the run's tableaus (:mod:`bilateral.sim.integrators`):
+the fixed-step one (``step_closed``, ``step_open``, ``tick``) or the embedded
+pair (``adaptive``), part of that kernel's key.
 
 ``th`` holds the floats of the law's and the plant's parameters (walk order of
 :func:`bilateral.sim.trace.walk`) and then, per signal (f_h^r, f_e^r, d_m, d_s),
@@ -32,8 +34,9 @@ Every kernel has one C signature, CasADi's
 the compiled loop calls them by address (:mod:`bilateral.sim.native`). Without a C
 compiler the same ``casadi.Function`` objects run on CasADi's virtual machine.
 
-The C code of a structure is compiled once into the kernel cache
-(:mod:`bilateral.sim.cache`), named by the hash of the code itself.
+Each kernel is compiled once into the kernel cache (:mod:`bilateral.sim.cache`),
+as its own library named by the hash of its code; a run that needs several
+compiles them side by side, one compiler per core (:func:`compile_many`).
 """
 
 from __future__ import annotations
@@ -54,8 +57,8 @@ import numpy as np
 from bilateral.sim import cache
 from bilateral.sim.trace import Traced, expression, flat, parameter_values, require_casadi, symbolic_copy, symbols
 
-KERNELS = ("row", "closed", "step_closed", "step_open", "adaptive")
-SAMPLED_KERNELS = KERNELS + ("tick",)
+#: the loop's kernels (the module docstring's table); a run uses those of :func:`loop_kernels`
+KERNELS = ("row", "closed", "step_closed", "step_open", "adaptive", "tick")
 SIGNALS = ("fr_h", "fr_e", "d_m", "d_s")
 
 #: C compiler optimisation for kernels up to / above this many characters of C (large kernels compile
@@ -169,57 +172,66 @@ def _symbolic_plant(lp, pl, n_par):
     return th, lp_s, pl_s._replace(breaks=np.zeros(0), **pieces)
 
 
-def trace_loop(lp, pl, state_size: int, n_ext: int, n_par: int, fixed, adaptive, sampled: bool = False) -> dict:
-    """Trace the loop's functions (see the module docstring) into :class:`~bilateral.sim.trace.Traced` records."""
+def loop_kernels(sampled: bool, adaptive: bool) -> tuple[str, ...]:
+    """The kernels :func:`~bilateral.sim.loop.run_rows` calls in a run of this kind, and no others.
+
+    Sampled mode: ``tick`` (a fused tick), ``row`` (the last row, and ticks with a
+    switching time inside) and ``step_open`` (the plant's steps of those ticks).
+    Continuous mode with an embedded pair: ``row``, ``closed`` (the first stage)
+    and ``adaptive``; with a fixed-step method: ``row`` and ``step_closed``. A run
+    traces and compiles only these (a fixed-step run skips the embedded pair, the
+    largest kernel: 550 of the 1394 kB of C of the 3-DOF proposed controller).
+    """
+    if sampled:
+        return ("row", "tick", "step_open")
+    if adaptive:
+        return ("row", "closed", "adaptive")
+    return ("row", "step_closed")
+
+
+def _kernel_tableau(name: str, fixed, adaptive):
+    """The tableau a kernel is traced with (None: it has no steps)."""
+    return {"step_closed": fixed, "step_open": fixed, "tick": fixed, "adaptive": adaptive}.get(name)
+
+
+def trace_kernel(name: str, lp, pl, state_size: int, n_ext: int, n_par: int, fixed, adaptive) -> Traced:
+    """Trace one of the loop's functions (see the module docstring) into a :class:`~bilateral.sim.trace.Traced`."""
     from bilateral.sim.loop import adaptive_step, derivative, fixed_step, row_values, sampled_tick
 
     n_m, n_s = pl.n_m, pl.n_s
     n_plant = 2 * (n_m + n_s)
-    N = n_plant + state_size
-    out = {}
-
-    def common():
-        th, lp_s, pl_s = _symbolic_plant(lp, pl, n_par)
-        e, e_s = symbols("e", n_ext)
-        t, t_s = symbols("t", 1)
-        return th, lp_s, pl_s, e, e_s, t, t_s[0]
-
-    th, lp_s, pl_s, e, e_s, t, t_s = common()
-    y, y_s = symbols("y", N)
+    th, lp_s, pl_s = _symbolic_plant(lp, pl, n_par)
+    e, e_s = symbols("e", n_ext)
+    t, t_s = symbols("t", 1)
+    h, h_s = symbols("h", 1)
+    y, y_s = symbols("y", n_plant if name == "step_open" else n_plant + state_size)
     zero_m, zero_s = np.zeros(n_m), np.zeros(n_s)
-    out["row"] = Traced([th, e, t, y], ("th", "e", "t", "y"),
-                        expression(flat(row_values(lp_s, pl_s, t_s, 0.0, y_s, e_s))))
-    out["closed"] = Traced([th, e, t, y], ("th", "e", "t", "y"),
-                           expression(flat((derivative(lp_s, pl_s, t_s, 0.0, y_s, e_s, n_plant, True,
-                                                       zero_m, zero_s),))))
-    th, lp_s, pl_s, e, e_s, t, t_s = common()
-    h, h_s = symbols("h", 1)
-    y, y_s = symbols("y", N)
-    out["step_closed"] = Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
-                                expression(flat((fixed_step(fixed, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, True,
-                                                          zero_m, zero_s),))))
-    th, lp_s, pl_s, e, e_s, t, t_s = common()
-    h, h_s = symbols("h", 1)
-    y, y_s = symbols("y", n_plant)
-    tau_m, tau_m_s = symbols("tau_m", n_m)
-    tau_s, tau_s_s = symbols("tau_s", n_s)
-    out["step_open"] = Traced([th, e, t, h, y, tau_m, tau_s], ("th", "e", "t", "h", "y", "tau_m", "tau_s"),
-                              expression(flat((fixed_step(fixed, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, n_plant, False,
-                                                        tau_m_s, tau_s_s),))))
-    th, lp_s, pl_s, e, e_s, t, t_s = common()
-    h, h_s = symbols("h", 1)
-    y, y_s = symbols("y", N)
-    k1, k1_s = symbols("k1", N)
-    out["adaptive"] = Traced([th, e, t, h, y, k1], ("th", "e", "t", "h", "y", "k1"),
-                             expression(flat((adaptive_step(adaptive, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s, k1_s,
-                                                            n_plant),))))
-    if sampled:
-        th, lp_s, pl_s, e, e_s, t, t_s = common()
-        h, h_s = symbols("h", 1)
-        y, y_s = symbols("y", N)
-        out["tick"] = Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
-                             expression(flat(sampled_tick(fixed, lp_s, pl_s, t_s, 0.0, h_s[0], y_s, e_s))))
-    return out
+    if name == "row":
+        return Traced([th, e, t, y], ("th", "e", "t", "y"),
+                      expression(flat(row_values(lp_s, pl_s, t_s[0], 0.0, y_s, e_s))))
+    if name == "closed":
+        return Traced([th, e, t, y], ("th", "e", "t", "y"),
+                      expression(flat((derivative(lp_s, pl_s, t_s[0], 0.0, y_s, e_s, n_plant, True,
+                                                  zero_m, zero_s),))))
+    if name == "step_closed":
+        return Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
+                      expression(flat((fixed_step(fixed, lp_s, pl_s, t_s[0], 0.0, h_s[0], y_s, e_s, n_plant, True,
+                                                  zero_m, zero_s),))))
+    if name == "step_open":
+        tau_m, tau_m_s = symbols("tau_m", n_m)
+        tau_s, tau_s_s = symbols("tau_s", n_s)
+        return Traced([th, e, t, h, y, tau_m, tau_s], ("th", "e", "t", "h", "y", "tau_m", "tau_s"),
+                      expression(flat((fixed_step(fixed, lp_s, pl_s, t_s[0], 0.0, h_s[0], y_s, e_s, n_plant, False,
+                                                  tau_m_s, tau_s_s),))))
+    if name == "adaptive":
+        k1, k1_s = symbols("k1", n_plant + state_size)
+        return Traced([th, e, t, h, y, k1], ("th", "e", "t", "h", "y", "k1"),
+                      expression(flat((adaptive_step(adaptive, lp_s, pl_s, t_s[0], 0.0, h_s[0], y_s, e_s, k1_s,
+                                                     n_plant),))))
+    if name == "tick":
+        return Traced([th, e, t, h, y], ("th", "e", "t", "h", "y"),
+                      expression(flat(sampled_tick(fixed, lp_s, pl_s, t_s[0], 0.0, h_s[0], y_s, e_s))))
+    raise ValueError(f"unknown kernel {name!r} (one of {', '.join(KERNELS)})")
 
 
 # -- C code, compiled and loaded -----------------------------------------------------
@@ -255,34 +267,44 @@ class CompiledLibrary:
             self.work = max(self.work, int(sz[3].value))
 
 
-def compile_c(source: str, label: str, notify=None) -> Path:
-    """The shared library of ``source`` in the kernel cache: found, or compiled once (under a file lock)."""
+def _flags_for(source: str) -> tuple[str, ...]:
     cc = c_compiler()
     if cc is None:
         raise KernelError("no C compiler found (set CC, or install gcc or clang)")
     opt = "-O1" if len(source) > LARGE_KERNEL_CHARS else "-O2"
-    flags = (opt, *host_flags(cc), *EXTRA_CFLAGS)
+    return (opt, *host_flags(cc), *EXTRA_CFLAGS)
+
+
+def compile_c(source: str, label: str, notify=None) -> Path:
+    """The shared library of ``source`` in the kernel cache: found, or compiled once (under a file lock)."""
+    return _compile_c(source, label, notify)[0]
+
+
+def _compile_c(source: str, label: str, notify=None) -> tuple[Path, bool]:
+    """:func:`compile_c`, and whether this call compiled it (False: found, perhaps after waiting for another)."""
+    cc = c_compiler()
+    flags = _flags_for(source)
     tuned = ("-march=native" in flags) and host_cpu()
     digest = hashlib.sha256("\0".join((source, *flags, str(tuned))).encode()).hexdigest()[:24]
     path = cache.kernel_path(digest)
     if path.exists():
         cache.touch(path)
-        return path
+        return path, False
     with cache.lock(digest):
         if path.exists():                # another process compiled it while this one waited
             cache.touch(path)
-            return path
+            return path, False
         t0 = time.perf_counter()
         if notify:
-            notify(f"compiling {label} ({len(source) // 1000} kB of C, {opt}; about "
+            notify(f"compiling {label} ({len(source) // 1000} kB of C, {flags[0]}; about "
                    f"{max(1, round(len(source) / C_BYTES_PER_SECOND))} s on a 2-core machine) ...")
         tmp_dir = Path(tempfile.mkdtemp(dir=path.parent, prefix=".build-"))
         try:
             src = tmp_dir / "kernels.c"
             src.write_text(source)
             lib = tmp_dir / path.name
-            proc = subprocess.run([cc, *flags, "-fPIC", "-shared", "-fno-math-errno", "-o", str(lib), str(src), "-lm"],
-                                  capture_output=True, text=True)
+            proc = subprocess.run([str(cc), *flags, "-fPIC", "-shared", "-fno-math-errno", "-o", str(lib), str(src),
+                                   "-lm"], capture_output=True, text=True)
             if proc.returncode != 0:
                 first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
                 raise KernelError(f"the C compiler failed on {label}: {first}")
@@ -292,80 +314,122 @@ def compile_c(source: str, label: str, notify=None) -> Path:
         if notify:
             notify(f"compiled {label} in {time.perf_counter() - t0:.1f} s")
         cache.evict()
-    return path
+    return path, True
 
 
-# -- a kernel set for one run --------------------------------------------------------
+def compile_many(sources: dict, label: str, notify=None) -> dict:
+    """:func:`compile_c` of each of ``sources`` (name → C code), as many compilers at once as there are cores.
+
+    Reports the whole as one compilation (``label``); returns name → library path.
+    """
+    if not sources:
+        return {}
+    workers = max(1, min(len(sources), os.cpu_count() or 1))
+    sizes = sorted((len(src) for src in sources.values()), reverse=True)
+    t0 = time.perf_counter()
+    if notify:
+        estimate = max(sizes[0], sum(sizes) / min(workers, 2)) / C_BYTES_PER_SECOND
+        notify(f"compiling {label} ({', '.join(sources)}: {sum(sizes) // 1000} kB of C, {workers} at once; "
+               f"about {max(1, round(estimate))} s on a 2-core machine) ...")
+    if workers == 1:
+        done = {name: _compile_c(src, label) for name, src in sources.items()}
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(workers) as pool:    # each compiler is a process: the threads only wait
+            futures = {name: pool.submit(_compile_c, src, f"{label}: {name}") for name, src in sources.items()}
+            done = {name: f.result() for name, f in futures.items()}
+    if notify:
+        built = [name for name, (_, b) in done.items() if b]
+        dt = time.perf_counter() - t0
+        notify(f"compiled {label} in {dt:.1f} s" if built else
+               f"{label}: compiled by another process meanwhile (waited {dt:.1f} s)")
+    return {name: path for name, (path, _) in done.items()}
+
+
+# -- the kernels of a run --------------------------------------------------------------
 
 class KernelSet(NamedTuple):
-    """The kernels of one structure: CasADi functions (virtual machine) and, where compiled, the C library."""
+    """The kernels of one structure loaded in this process: CasADi functions and compiled libraries.
 
-    functions: dict | None     #: name → casadi.Function (None: loaded from the cache as a library only)
-    library: CompiledLibrary | None
+    Each kernel is its own library, traced and compiled the first time a run
+    needs it (:func:`loop_kernels`); ``functions`` and ``libraries`` grow as
+    runs of other kinds ask for more.
+    """
+
+    functions: dict            #: name → casadi.Function (those traced in this process)
+    libraries: dict            #: name → CompiledLibrary (compiled runs)
     n_par: int
     n_th: int
     signal_offset: int         #: index of the first signal slot in th
     th_par: np.ndarray | None = None   #: the parameter part of th for the run that asked (set per call)
-    tableaus: tuple = ()               #: the fixed-step and the adaptive tableau the steps were traced with
-    sampled: bool = False              #: it has the ``tick`` kernel of sampled mode
+
+    def addresses(self, names) -> dict:
+        """name → address of the compiled kernels ``names``."""
+        return {n: self.libraries[n].addresses[n] for n in names}
+
+    def work(self, names) -> int:
+        """The largest CasADi work vector of the kernels ``names``."""
+        return max((self.libraries[n].work for n in names), default=0)
 
 
 _LOADED: dict = {}
 
 
-def kernel_set(lp, pl, state_size: int, n_ext: int, *, compiled: bool, label: str, notify=None,
-               fixed=None, adaptive=None, sampled: bool = False) -> KernelSet:
-    """The kernels for (law, plant): from this process, from the cache, or traced and compiled now.
+def kernel_set(lp, pl, state_size: int, n_ext: int, *, names, compiled: bool, label: str, notify=None,
+               fixed=None, adaptive=None) -> KernelSet:
+    """The kernels ``names`` for (law, plant): from this process, from the cache, or traced and compiled now.
 
-    ``compiled=False`` skips the C compiler (CasADi's virtual machine runs them).
-    Raises :class:`~bilateral.sim.trace.TracingError` when the law or a model cannot
-    be traced, :class:`KernelError` when compilation fails.
+    ``names``: usually :func:`loop_kernels` of the run. ``compiled=False`` skips
+    the C compiler (CasADi's virtual machine runs them). Each kernel is keyed by
+    the structure, its name and the tableau it steps with, so runs with other
+    integrators share the kernels that do not step (``row``, ``closed``).
+    Raises :class:`~bilateral.sim.trace.TracingError` when the law or a model
+    cannot be traced, :class:`KernelError` when compilation fails.
     """
     from bilateral.sim.integrators import INTEGRATORS
     fixed = INTEGRATORS["rk4"] if fixed is None else fixed
     adaptive = INTEGRATORS["dopri5"] if adaptive is None else adaptive
     th_par, key = parameters_and_structure(lp, pl)
-    key = f"{key}|state{state_size}|ext{n_ext}|{fixed.name},{adaptive.name}" + ("|tick" if sampled else "")
-    names = SAMPLED_KERNELS if sampled else KERNELS
+    key = f"{key}|state{state_size}|ext{n_ext}"
     n_par = th_par.size
-    mem_key = (key, compiled)
-    ks = _LOADED.get(mem_key)
-    if ks is not None:
-        return ks._replace(th_par=th_par)
-    digest = hashlib.sha256(f"{key}|{cache.equations_hash()}".encode()).hexdigest()[:24]
-    known = cache.index_get(digest)           # C library already built for this structure and these equations?
-    functions = None
-    library = None
-    n_sig = 4 * sum(signal_sizes(pl))
-    if compiled and known is not None and cache.kernel_path(known).exists():
-        path = cache.kernel_path(known)
-        cache.touch(path)
-        library = CompiledLibrary(path, names)
-    else:
+    ks = _LOADED.get(key)           # this process's functions and libraries of the structure, by kernel key
+    if ks is None:
+        n_sig = 4 * sum(signal_sizes(pl))
+        ks = _LOADED[key] = KernelSet({}, {}, n_par, n_par + n_sig, n_par)
+
+    def kernel_key(name):
+        tab = _kernel_tableau(name, fixed, adaptive)
+        return f"{key}|{name}" + (f"|{tab.name}" if tab is not None else "")
+    wanted = [n for n in names if kernel_key(n) not in (ks.libraries if compiled else ks.functions)]
+    digests = {n: hashlib.sha256(f"{kernel_key(n)}|{cache.equations_hash()}".encode()).hexdigest()[:24]
+               for n in wanted}
+    if compiled:
+        for n in wanted:
+            known = cache.index_get(digests[n])       # compiled already for this structure and these equations?
+            if known is not None and cache.kernel_path(known).exists():
+                path = cache.kernel_path(known)
+                cache.touch(path)
+                ks.libraries[kernel_key(n)] = CompiledLibrary(path, (n,))
+    to_build = [n for n in wanted if kernel_key(n) not in (ks.libraries if compiled else ks.functions)]
+    if to_build:           # (the stored dicts are keyed by kernel key: one structure, several tableaus' steps)
         t0 = time.perf_counter()
         if notify and compiled:
-            notify(f"tracing {label} (the first run of this structure; compiled kernels are cached) ...")
-        traced = trace_loop(lp, pl, state_size, n_ext, n_par, fixed, adaptive, sampled)
-        functions = {name: tr.function(name) for name, tr in traced.items()}
+            notify(f"tracing {label}: {', '.join(to_build)} (the first run of this structure; compiled kernels "
+                   f"are cached) ...")
+        for n in to_build:
+            if kernel_key(n) not in ks.functions:
+                ks.functions[kernel_key(n)] = trace_kernel(n, lp, pl, state_size, n_ext, n_par, fixed,
+                                                           adaptive).function(n)
         if compiled:
-            src = c_source(functions)
+            sources = {n: c_source({n: ks.functions[kernel_key(n)]}) for n in to_build}
             if notify:
                 notify(f"traced {label} in {time.perf_counter() - t0:.1f} s")
-            path = compile_c(src, label, notify)
-            cache.index_put(digest, path.stem)
-            library = CompiledLibrary(path, names)
-    ks = KernelSet(functions, library, n_par, n_par + n_sig, n_par, None, (fixed, adaptive), sampled)
-    _LOADED[mem_key] = ks
-    return ks._replace(th_par=th_par)
-
-
-def ensure_functions(ks: KernelSet, lp, pl, state_size: int, n_ext: int) -> KernelSet:
-    """``ks`` with its CasADi functions (traced now if it came from the cache as a library only)."""
-    if ks.functions is not None:
-        return ks
-    fixed, adaptive = ks.tableaus
-    traced = trace_loop(lp, pl, state_size, n_ext, ks.n_par, fixed, adaptive, ks.sampled)
-    return ks._replace(functions={name: tr.function(name) for name, tr in traced.items()})
+            paths = compile_many(sources, label, notify)
+            for n, path in paths.items():
+                cache.index_put(digests[n], path.stem)
+                ks.libraries[kernel_key(n)] = CompiledLibrary(path, (n,))
+    return ks._replace(th_par=th_par, functions={n: ks.functions.get(kernel_key(n)) for n in names},
+                       libraries={n: ks.libraries[kernel_key(n)] for n in names} if compiled else {})
 
 
 def notify_stderr(message: str) -> None:

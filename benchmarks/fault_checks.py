@@ -1,9 +1,11 @@
 """Scripted fault checks of the real two-site loop (two processes over loopback), each printing its figure.
 
     python benchmarks/fault_checks.py                 # all four, Zenoh
-    python benchmarks/fault_checks.py --only kill --transport udp
+    python benchmarks/fault_checks.py --only kill --transport udp --repeat 5
+    python benchmarks/fault_checks.py --only kill --host-liveness no       # the watchdog alone
 
 kill       the slave process is killed (SIGKILL) mid-run: ticks from the kill to the master's safe state, and why
+           (on one host the master sees the death from the slave's mutex, bilateral.realtime.liveness)
 loss       10 % of the packets each site sends are dropped: the run completes, the losses are counted
 malformed  a third process sends 10,000 malformed packets to the master: all rejected and counted, and the
            master's timing beside a run without them
@@ -67,15 +69,19 @@ def wait_for_rows(log: Path, rows: int, timeout=60.0):
     return False
 
 
-def check_kill(transport, watchdog_s=None):
-    sets = [] if watchdog_s is None else [f"teleop.watchdog_s={watchdog_s}"]
+def check_kill(transport, watchdog_s=None, host_liveness="auto"):
+    sets = ([] if watchdog_s is None else [f"teleop.watchdog_s={watchdog_s}"]) + \
+        [f'teleop.host_liveness="{host_liveness}"']
     with tempfile.TemporaryDirectory() as out:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         slave = subprocess.Popen(site_cmd("slave", out, transport, 8, sets), env=env, stderr=subprocess.DEVNULL)
         master = subprocess.Popen(site_cmd("master", out, transport, 8, sets), env=env, stderr=subprocess.DEVNULL)
         ok = wait_for_rows(Path(out) / "master.log", 1500)      # the log is flushed every second: ≥ 1.5 s in
+        prompt = _prompt()                # the kill's time is only as sharp as this process's scheduling
         t_kill = time.monotonic()
         slave.send_signal(signal.SIGKILL)
+        t_sent = time.monotonic()
+        _prompt(prompt)
         slave.wait()
         master.wait(timeout=60)
         ev = [e for e in read_events(Path(out) / "master.log") if e["to"] == "safe" and e["clock_s"] >= t_kill - 0.01]
@@ -85,9 +91,29 @@ def check_kill(transport, watchdog_s=None):
         e = ev[0]
         dt = e["clock_s"] - t_kill
         wd = json.loads((Path(out) / "master.log").open("rb").readline())["settings"]["watchdog_s"]
+        _, cols = read_log(Path(out) / "master.log")
+        t_run = e["time_s"] - dt                     # the kill on the run's clock
+        ticks = cols["tick"][:, 0]
+        after = ticks[(cols["t"][:, 0] > t_run) & (ticks < e["tick"])]
+        expected = max(0, e["tick"] - int(np.floor(t_run * RATE)) - 1)
         print(f"kill (watchdog {1e3 * wd:g} ms): slave killed at run time ≈ {e['time_s'] - dt:.3f} s; master safe "
-              f"{1e3 * dt:.2f} ms later "
-              f"({dt * RATE:.1f} ticks), cause: {e['cause']}; master exit status {master.returncode}")
+              f"{1e3 * dt:.2f} ms later ({dt * RATE:.1f} ticks; the kill call took {1e6 * (t_sent - t_kill):.0f} µs"
+              f"{'' if prompt is not None else ', at normal priority'}; the master ran {after.size} of the "
+              f"{expected} ticks between), cause: {e['cause']}; "
+              f"master exit status {master.returncode}")
+
+
+def _prompt(restore=None):
+    """This process at real-time priority for the kill (None: not allowed); with ``restore``: back to it."""
+    try:
+        if restore is not None:
+            os.sched_setscheduler(0, restore[0], os.sched_param(restore[1]))
+            return None
+        old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return old
+    except (AttributeError, OSError, TypeError):
+        return None
 
 
 def check_loss(transport):
@@ -238,6 +264,9 @@ def main() -> int:
     ap.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
     ap.add_argument("--attack", choices=("zenoh", "udp"), help=argparse.SUPPRESS)
     ap.add_argument("--watchdog-s", type=float, help="kill: the watchdog's timeout (default: the scenario's, 5 ms)")
+    ap.add_argument("--host-liveness", choices=("auto", "yes", "no"), default="auto",
+                    help="kill: teleop.host_liveness (no: the watchdog alone sees the kill)")
+    ap.add_argument("--repeat", type=int, default=1, help="kill: this many runs")
     args = ap.parse_args()
     if args.attack:
         print(attack(args.attack))
@@ -245,7 +274,11 @@ def main() -> int:
     checks = {"kill": check_kill, "loss": check_loss, "malformed": check_malformed, "spike": check_spike}
     for name, fn in checks.items():
         if args.only in (None, name):
-            fn(args.transport, args.watchdog_s) if name == "kill" else fn(args.transport)
+            if name == "kill":
+                for _ in range(args.repeat):
+                    fn(args.transport, args.watchdog_s, args.host_liveness)
+            else:
+                fn(args.transport)
     return 0
 
 

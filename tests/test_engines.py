@@ -34,7 +34,11 @@ def _max_diff(a, b):
 @needs_numba
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_generated_and_reference_agree_on_the_paper_scenario(paper, mode):
-    options = SimulationOptions(mode=mode, duration_s=6.0 if mode == "continuous" else 3.0)
+    # continuous: the whole study (its three phases and their switching times) with RK4 at 4 ms: the engines'
+    # identity does not depend on the step, the reference path's cost does. Sampled: the paper's 1 kHz ticks
+    # (at 250-500 Hz the wdob loop is so poorly damped that it amplifies rounding past 1e-10)
+    options = (SimulationOptions(duration_s=6.0, max_step_s=4e-3, output_rate_hz=250.0) if mode == "continuous" else
+               SimulationOptions(mode=mode, duration_s=3.0))
     for name in paper.run:
         ctl = paper.controller(name)
         fast = simulate(paper.system, ctl, options, engine="generated")

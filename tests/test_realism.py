@@ -136,11 +136,12 @@ def test_every_effect_ideal_reproduces_the_paper_exactly(short):
              "simulation.seed": 12}
     sc = load_scenario("paper", {**SHORT, **ideal})
     assert sc.realism is None and sc.controller_system is None
+    opts = replace(short.options, duration_s=0.4)         # (an identity, tick by tick: 400 ticks show it)
     for name in ("proposed", "mdob"):
-        a = simulate(short.system, short.controller(name), short.options, engine="python")
-        b = simulate(sc.system, sc.controller(name), sc.options, engine="python")
+        a = simulate(short.system, short.controller(name), opts, engine="python")
+        b = simulate(sc.system, sc.controller(name), replace(sc.options, duration_s=0.4), engine="python")
         assert all(np.array_equal(a[k], b[k]) for k in a.signals)
-        w = simulate(short.system, wrap(short, name), short.options, engine="python")   # the wrapper, all ideal
+        w = simulate(short.system, wrap(short, name), opts, engine="python")   # the wrapper, all ideal
         assert all(np.array_equal(a[k], w[k]) for k in a.signals)
 
 

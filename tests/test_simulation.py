@@ -276,7 +276,8 @@ def test_an_integrator_is_one_tableau(paper):
     try:
         ctl = paper.controller("baseline")
         base = replace(paper.options, duration_s=1.0, integrator="heun")
-        ref = simulate(paper.system, ctl, replace(base, integrator="rk4", max_step_s=1e-4), engine="python")
+        # RK4 at 0.5 ms: its error (~1e-11) is far below Heun's at 0.5-1 ms (~1e-6)
+        ref = simulate(paper.system, ctl, replace(base, integrator="rk4", max_step_s=5e-4), engine="python")
         errs = []
         for h in (1e-3, 5e-4):
             run = simulate(paper.system, ctl, replace(base, max_step_s=h), engine="python")

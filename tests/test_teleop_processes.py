@@ -90,7 +90,8 @@ def test_sigint_on_the_slave_puts_both_sites_in_the_safe_state_and_flushes_both_
         assert cols["tick"][-1, 0] >= ev_s[-1]["tick"] - 2
 
 
-def test_a_killed_slave_leaves_the_master_in_its_safe_state_within_the_watchdog(tmp_path):
+def test_a_killed_slave_puts_the_master_in_its_safe_state_before_the_watchdog_could(tmp_path):
+    """Both sites on one host: the slave's death is seen from its mutex (liveness), not after 5 ms of silence."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "4", "--site", site,
                                            ports=(47131, 47132)),
@@ -106,9 +107,10 @@ def test_a_killed_slave_leaves_the_master_in_its_safe_state_within_the_watchdog(
             if p.poll() is None:
                 p.kill()
     safe = [e for e in read_events(tmp_path / "master.log") if e["to"] == "safe" and e["clock_s"] > t_kill - 0.002]
-    assert safe and "watchdog" in safe[0]["cause"]
-    # the watchdog (5 ms) after the last packet, then at most the tick that notices: ≤ 7 ms after the kill
-    assert safe[0]["clock_s"] - t_kill < 0.007
+    # the kernel's release of the dead owner's mutex, seen in the next tick (benchmarks/fault_checks.py --only kill
+    # measures it in ticks: 0.1-1.2 ms mostly); not the watchdog, which needs 5 ms of silence
+    assert safe and safe[0]["cause"] == "peer gone", safe[:1]
+    assert safe[0]["clock_s"] - t_kill < 0.05         # (a loose bound: this process's kill may itself be late)
     _, cols = read_log(tmp_path / "master.log")
     assert cols["mode"][-1, 0] != 1.0                 # not engaged at the end: it stayed safe
 

@@ -413,15 +413,32 @@ def sleep_until(deadline: float, clock=time.monotonic, idle=None, every_s: float
                 idle(deadline - clock())
 
 
+def _addresses(settings: TeleopSettings) -> tuple[str, str]:
+    """The master's and the slave's address of the run's transport."""
+    if settings.transport == "zenoh":
+        return settings.master_endpoint, settings.slave_endpoint
+    return settings.master_udp, settings.slave_udp
+
+
+def _loopback(settings: TeleopSettings) -> bool:
+    return all(("127.0.0.1" in a or "localhost" in a or "[::1]" in a) for a in _addresses(settings))
+
+
 def same_clock(settings: TeleopSettings) -> bool:
     """Do both sites read one monotonic clock (``teleop.same_clock``; auto: both addresses are loopback)?"""
     if settings.same_clock != "auto":
         return settings.same_clock == "yes"
-    if settings.transport == "zenoh":
-        addrs = (settings.master_endpoint, settings.slave_endpoint)
-    else:
-        addrs = (settings.master_udp, settings.slave_udp)
-    return all(("127.0.0.1" in a or "localhost" in a or "[::1]" in a) for a in addrs)
+    return _loopback(settings)
+
+
+def host_liveness(settings: TeleopSettings) -> str:
+    """Why the sites do not watch each other's process on this host (``teleop.host_liveness``); empty: they do."""
+    from bilateral.realtime import liveness
+    if settings.host_liveness == "no":
+        return "teleop.host_liveness = \"no\""
+    if settings.host_liveness == "auto" and not _loopback(settings):
+        return "the sites' addresses are not both loopback"
+    return liveness.available()
 
 
 def open_transport(site: str, settings: TeleopSettings):
@@ -484,6 +501,19 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
         dev = make_device(sc, site_name, device_clock, compiled=compiled, plant=plant, realtime=True,
                           notify=lambda msg: say(f"{site_name}: {msg}"))
     transport = open_transport(site_name, settings)
+    alive = None
+    why_not = host_liveness(settings)
+    if not why_not:                   # a killed peer seen within a tick, not after the watchdog (liveness)
+        from bilateral.realtime import liveness
+        key = liveness.key_of(settings.transport, *_addresses(settings))
+        try:
+            alive = liveness.Alive(key, site_name)
+            watch = liveness.PeerWatch(key, SITES[1 - SITES.index(site_name)])
+            transport = liveness.WatchedTransport(transport, watch)
+        except OSError as e:
+            say(f"{site_name}: the host liveness could not start ({e}); the watchdog alone watches the peer")
+    elif settings.host_liveness == "yes":
+        say(f"{site_name}: teleop.host_liveness: {why_not}; the watchdog alone watches the peer")
     if settings.fault_drop_fraction > 0 or settings.fault_spike_s > 0:
         transport = FaultyTransport(transport, lambda: clock() - epoch_box[0] if epoch_box[0] >= 0 else -1.0,
                                     drop_fraction=settings.fault_drop_fraction, spike_at_s=settings.fault_spike_at_s,
@@ -604,6 +634,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             except Exception:
                 pass
             time.sleep(period)
+        if alive is not None:
+            alive.close()             # a normal end: the peer hears of it through the packets just sent
         try:
             dev.write(np.zeros(dev.n))
             dev.disable()

@@ -111,6 +111,10 @@ class TeleopSettings:
     same_clock: str = setting("auto", choices=("auto", "yes", "no"),
                               doc="both sites read one monotonic clock (auto: yes when both addresses are loopback); "
                                   "else the slave estimates the offset from the packets' time stamps")
+    host_liveness: str = setting("auto", choices=("auto", "yes", "no"),
+                                 doc="both sites on one host: each sees the other's process die within a tick "
+                                     "(a robust mutex in shared memory, bilateral.realtime.liveness; auto: yes "
+                                     "when both addresses are loopback and the host has them)")
     overrun_ticks: float = setting(10.0, ge=1, unit="ticks",
                                    doc="a site this many ticks behind its deadlines enters the safe state")
     max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",

@@ -8,6 +8,7 @@ p99 jitter < 200 µs, p99 round trip < 1 ms, missed < 0.1 %.
 
     python benchmarks/bench_teleop.py                      # 60 s per case: zenoh and udp at 1 and 4 kHz
     python benchmarks/bench_teleop.py --seconds 10 --rates 1000 --transports zenoh
+    python benchmarks/bench_teleop.py --priorities 0 10     # the normal scheduler beside SCHED_FIFO (needs root)
 """
 
 from __future__ import annotations
@@ -45,25 +46,28 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rates", type=float, nargs="+", default=[1000.0, 4000.0])
     ap.add_argument("--transports", nargs="+", default=["zenoh", "udp"])
+    ap.add_argument("--priorities", type=int, nargs="+", default=[0],
+                    help="teleop.realtime_priority of the sites' loops, one case each (0: the normal scheduler)")
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args()
     rows = []
-    print(f"{'transport':>9s} {'rate':>6s} {'site':>6s} {'jitter p50/p99/max µs':>22s} {'compute p50/p99 µs':>19s} "
+    print(f"{'transport':>9s} {'rate':>6s} {'prio':>4s} {'site':>6s} {'jitter p50/p99/max µs':>22s} {'compute p50/p99 µs':>19s} "
           f"{'round trip p50/p99/max µs':>26s} {'missed':>14s} {'exit':>4s}")
     for rate in args.rates:
-        for tr in args.transports:
-            case = run_case(tr, rate, args.seconds)
+        for tr, prio in [(tr, prio) for tr in args.transports for prio in args.priorities]:
+            case = run_case(tr, rate, args.seconds, ["--set", f"teleop.realtime_priority={prio}"])
+            case["realtime_priority"] = prio
             rows.append(case)
             for site in ("master", "slave"):
                 s = case["sites"][site]
                 if s is None:
-                    print(f"{tr:>9s} {rate:6.0f} {site:>6s}  no timing summary: {case['stderr_tail']}")
+                    print(f"{tr:>9s} {rate:6.0f} {prio:4d} {site:>6s}  no timing summary: {case['stderr_tail']}")
                     continue
                 j, c, r = s["jitter"], s["compute"], s["round_trip"]
                 jit = f"{fmt(j, 'p50_us')}/{fmt(j)}/{fmt(j, 'max_us')}"
                 rt = f"{fmt(r, 'p50_us')}/{fmt(r)}/{fmt(r, 'max_us')}" if r else "-"
                 missed = f"{s['missed']} ({100 * s['missed_fraction']:.3f} %)"
-                print(f"{tr:>9s} {rate:6.0f} {site:>6s} {jit:>22s} {fmt(c, 'p50_us') + '/' + fmt(c):>19s} {rt:>26s} "
+                print(f"{tr:>9s} {rate:6.0f} {prio:4d} {site:>6s} {jit:>22s} {fmt(c, 'p50_us') + '/' + fmt(c):>19s} {rt:>26s} "
                       f"{missed:>14s} {case['exit']:>4d}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

@@ -69,9 +69,9 @@ def wait_for_rows(log: Path, rows: int, timeout=60.0):
     return False
 
 
-def check_kill(transport, watchdog_s=None, host_liveness="auto"):
+def check_kill(transport, watchdog_s=None, host_liveness="auto", extra=()):
     sets = ([] if watchdog_s is None else [f"teleop.watchdog_s={watchdog_s}"]) + \
-        [f'teleop.host_liveness="{host_liveness}"']
+        [f'teleop.host_liveness="{host_liveness}"', *extra]
     with tempfile.TemporaryDirectory() as out:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         slave = subprocess.Popen(site_cmd("slave", out, transport, 8, sets), env=env, stderr=subprocess.DEVNULL)

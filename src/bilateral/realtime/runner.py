@@ -60,6 +60,22 @@ def pin_cpu(cpu, site_name: str) -> None:
         pass
 
 
+def realtime_priority(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1-99); returns why not (empty: done).
+
+    A site's loop sleeps most of each tick, so it leaves its CPU to the other threads; the kernel's real-time
+    throttling (95 % of each second by default) bounds a loop that would not."""
+    if not 1 <= priority <= 99:
+        return f"a SCHED_FIFO priority is 1-99 (got {priority})"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return ""
+    except AttributeError:
+        return "this platform has no SCHED_FIFO"
+    except OSError as e:
+        return f"SCHED_FIFO refused ({e.strerror}: it needs root or CAP_SYS_NICE)"
+
+
 def tighten_timer_slack() -> None:
     """Ask Linux for 1 µs timer slack (default 50 µs) so that short sleeps end when asked; elsewhere nothing."""
     try:
@@ -531,6 +547,10 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     warm_up(site)
     status_line(site)             # (its first call costs ~20 ms: not in the loop)
     tighten_timer_slack()
+    if settings.realtime_priority > 0:       # (after the warm-up, which may compile: not at real-time priority)
+        why = realtime_priority(int(settings.realtime_priority))
+        if why:
+            say(f"{site_name}: teleop.realtime_priority: {why}; the loop runs under the normal scheduler")
     gc.collect()
     gc.freeze()                   # no collector pauses inside the loop: its few cycles wait for the end
     gc.disable()

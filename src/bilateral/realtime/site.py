@@ -121,6 +121,10 @@ class TeleopSettings:
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
     cpu: float = setting(-1.0, ge=-1, doc="the CPU a site process keeps to (−1: the master the first, the slave the "
                                          "last of those allowed)")
+    realtime_priority: float = setting(10.0, ge=0,
+                                       doc="SCHED_FIFO priority (1-99) of each site's loop thread (Linux; needs root or "
+                                           "CAP_SYS_NICE, else the site says so and runs as usual; 0: the normal "
+                                           "scheduler)")
     fault_drop_fraction: float = setting(0.0, ge=0, doc="fault injection: drop this fraction of the packets a site "
                                          "sends (0 in real use)")
     fault_spike_at_s: float = setting(-1.0, doc="fault injection: a delay spike starts at this run time (−1: none)")

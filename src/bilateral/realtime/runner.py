@@ -23,6 +23,7 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -61,19 +62,34 @@ def pin_cpu(cpu, site_name: str) -> None:
 
 
 def realtime_priority(priority: int) -> str:
-    """Put the calling thread under SCHED_FIFO at ``priority`` (1-99); returns why not (empty: done).
+    """Put this process's threads under SCHED_FIFO at ``priority`` (1-99); returns why not (empty: done).
 
-    A site's loop sleeps most of each tick, so it leaves its CPU to the other threads; the kernel's real-time
-    throttling (95 % of each second by default) bounds a loop that would not."""
+    The loop thread, and one below it the transport's workers (Zenoh's runtime, which delivers the packets the
+    loop waits for): with the loop alone at real-time priority the workers waited behind it and everything else,
+    and Zenoh's p99 round trip doubled; with the workers at the loop's priority, a killed peer's teardown (done
+    by whichever of its threads exits last) held the loop for 9 ms. All of them sleep most of each tick, leaving
+    the CPU to the rest of the machine; the kernel's real-time throttling (95 % of each second by default) bounds
+    a thread that would not."""
     if not 1 <= priority <= 99:
         return f"a SCHED_FIFO priority is 1-99 (got {priority})"
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        return ""
     except AttributeError:
         return "this platform has no SCHED_FIFO"
     except OSError as e:
         return f"SCHED_FIFO refused ({e.strerror}: it needs root or CAP_SYS_NICE)"
+    try:      # the process's other threads too: the transport's workers deliver what the loop waits for
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = []
+    me = threading.get_native_id()
+    for tid in tids:           # one below the loop: a dying peer's teardown in one of them cannot hold the loop
+        if tid != me:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(max(1, int(priority) - 1)))
+            except OSError:
+                pass
+    return ""
 
 
 def tighten_timer_slack() -> None:

@@ -226,7 +226,10 @@ def test_processes_that_start_cold_at_once_compile_a_kernel_once(tmp_path):
              for _ in range(2)]
     outs = [p.communicate(timeout=300)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs)
-    assert sum(o.count("compiled k in") for o in outs) == 1, outs
+    # each kernel compiled by one of them (which one is a race: one may take row, the other step_closed)
+    built = [name for o in outs for line in o.splitlines() if line.startswith("compiled k in")
+             for name in line.split(": ", 1)[1].split(";")[0].split(", ")]
+    assert sorted(built) == ["row", "step_closed"], outs
     libs = {line for o in outs for line in o.splitlines() if line.startswith("library")}
     assert len(libs) == 1
 

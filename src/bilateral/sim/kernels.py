@@ -340,9 +340,11 @@ def compile_many(sources: dict, label: str, notify=None) -> dict:
             done = {name: f.result() for name, f in futures.items()}
     if notify:
         built = [name for name, (_, b) in done.items() if b]
+        others = [name for name in done if name not in built]
         dt = time.perf_counter() - t0
-        notify(f"compiled {label} in {dt:.1f} s" if built else
-               f"{label}: compiled by another process meanwhile (waited {dt:.1f} s)")
+        by_other = f"{', '.join(others)} compiled by another process meanwhile"
+        notify(f"compiled {label} in {dt:.1f} s: {', '.join(built)}" + (f"; {by_other}" if others else "")
+               if built else f"{label}: {by_other} (waited {dt:.1f} s)")
     return {name: path for name, (path, _) in done.items()}
 
 

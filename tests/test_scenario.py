@@ -69,6 +69,8 @@ def test_every_notes_default_is_a_visible_key(data):
     (lambda d: d["simulation"].__setitem__("duration_s", float("inf")), "simulation.duration_s must be finite"),
     (lambda d: d["slave"].__setitem__("initial_joint_angles_deg", [60.0, 0.0]),
      "slave.initial_joint_angles_deg is a singular pose"),
+    (lambda d: d.setdefault("teleop", {}).__setitem__("realtime_priority", 150),
+     "teleop.realtime_priority must be <= 99 (got 150)"),
 ])
 def test_mistakes_name_the_key(data, edit, message):
     edit(data)

@@ -27,14 +27,15 @@ class Setting(NamedTuple):
     choices: tuple | None   #: a string setting: the values allowed (None: a number or a vector)
     unit: str
     doc: str
+    le: float | None = None  #: inclusive upper bound
 
 
-def setting(default=REQUIRED, *, size=None, gt=None, ge=None, key=None, initial=False, choices=None, text=False,
-            unit="", doc="") -> Any:
+def setting(default=REQUIRED, *, size=None, gt=None, ge=None, le=None, key=None, initial=False, choices=None,
+            text=False, unit="", doc="") -> Any:
     """A dataclass field that is a scenario key (see :class:`Setting`); ``text=True`` for a free string."""
     if text and choices is None:
         choices = ()
-    return field(default=default, metadata={"setting": Setting(size, gt, ge, key, initial, choices, unit, doc)})
+    return field(default=default, metadata={"setting": Setting(size, gt, ge, key, initial, choices, unit, doc, le)})
 
 
 def declared(settings_cls):

@@ -121,7 +121,7 @@ class TeleopSettings:
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
     cpu: float = setting(-1.0, ge=-1, doc="the CPU a site process keeps to (−1: the master the first, the slave the "
                                          "last of those allowed)")
-    realtime_priority: float = setting(10.0, ge=0,
+    realtime_priority: float = setting(10.0, ge=0, le=99,
                                        doc="SCHED_FIFO priority (1-99) of each site's loop thread (Linux; needs root or "
                                            "CAP_SYS_NICE, else the site says so and runs as usual; 0: the normal "
                                            "scheduler)")

@@ -148,7 +148,7 @@ class _Table:
             return default
         return self.d[k]
 
-    def _num(self, v, where, gt=None, ge=None, integer=False):
+    def _num(self, v, where, gt=None, ge=None, integer=False, le=None):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ScenarioError(f"{where} must be a number (got {_show(v)})")
         v = float(v)
@@ -158,13 +158,15 @@ class _Table:
             raise ScenarioError(f"{where} must be > {gt:g} (got {v:g})")
         if ge is not None and not v >= ge:
             raise ScenarioError(f"{where} must be >= {ge:g} (got {v:g})")
+        if le is not None and not v <= le:
+            raise ScenarioError(f"{where} must be <= {le:g} (got {v:g})")
         return v
 
-    def number(self, k, default=_MISSING, gt=None, ge=None):
+    def number(self, k, default=_MISSING, gt=None, ge=None, le=None):
         v = self.raw(k, default)
-        return v if v is default and default is not _MISSING else self._num(v, self.key(k), gt, ge)
+        return v if v is default and default is not _MISSING else self._num(v, self.key(k), gt, ge, le=le)
 
-    def vector(self, k, default=_MISSING, length=None, gt=None, ge=None):
+    def vector(self, k, default=_MISSING, length=None, gt=None, ge=None, le=None):
         v = self.raw(k, default)
         if v is default and default is not _MISSING:
             return default
@@ -174,7 +176,7 @@ class _Table:
             raise ScenarioError(f"{self.key(k)} must be a list of numbers (got {_show(v)})")
         if length is not None and len(v) != length:
             raise ScenarioError(f"{self.key(k)} must have {length} values (got {len(v)})")
-        return [self._num(x, f"{self.key(k)}[{i}]", gt, ge) for i, x in enumerate(v)]
+        return [self._num(x, f"{self.key(k)}[{i}]", gt, ge, le=le) for i, x in enumerate(v)]
 
     def string(self, k, default=_MISSING, choices=None):
         v = self.raw(k, default)
@@ -267,10 +269,10 @@ def _read_settings(settings_cls, t: _Table, sizes: dict) -> dict:
                 raise ScenarioError(f"{t.key(key)} must be \"initial\" or a list of {n} values (got {v!r})")
             kw[name] = v
         elif n is None:
-            kw[name] = t.number(key, d, gt=spec.gt, ge=spec.ge)
+            kw[name] = t.number(key, d, gt=spec.gt, ge=spec.ge, le=spec.le)
         else:
             fallback = d if d is _MISSING else list(d) if isinstance(d, (list, tuple)) else [d] * n
-            kw[name] = t.vector(key, fallback, length=n, gt=spec.gt, ge=spec.ge)
+            kw[name] = t.vector(key, fallback, length=n, gt=spec.gt, ge=spec.ge, le=spec.le)
     return kw
 
 

@@ -351,19 +351,14 @@ def compile_many(sources: dict, label: str, notify=None) -> dict:
 # -- the kernels of a run --------------------------------------------------------------
 
 class KernelSet(NamedTuple):
-    """The kernels of one structure loaded in this process: CasADi functions and compiled libraries.
+    """The kernels a run asked for, by name: CasADi functions and, where compiled, their libraries."""
 
-    Each kernel is its own library, traced and compiled the first time a run
-    needs it (:func:`loop_kernels`); ``functions`` and ``libraries`` grow as
-    runs of other kinds ask for more.
-    """
-
-    functions: dict            #: name → casadi.Function (those traced in this process)
-    libraries: dict            #: name → CompiledLibrary (compiled runs)
+    functions: dict            #: name → casadi.Function (None where it came from the cache as a library only)
+    libraries: dict            #: name → CompiledLibrary (compiled runs; empty otherwise)
     n_par: int
     n_th: int
     signal_offset: int         #: index of the first signal slot in th
-    th_par: np.ndarray | None = None   #: the parameter part of th for the run that asked (set per call)
+    th_par: np.ndarray | None = None   #: the parameter part of th for the run that asked
 
     def addresses(self, names) -> dict:
         """name → address of the compiled kernels ``names``."""
@@ -374,6 +369,7 @@ class KernelSet(NamedTuple):
         return max((self.libraries[n].work for n in names), default=0)
 
 
+#: this process's kernels by kernel key: ``{"function": casadi.Function, "library": CompiledLibrary}`` (either)
 _LOADED: dict = {}
 
 
@@ -391,47 +387,41 @@ def kernel_set(lp, pl, state_size: int, n_ext: int, *, names, compiled: bool, la
     from bilateral.sim.integrators import INTEGRATORS
     fixed = INTEGRATORS["rk4"] if fixed is None else fixed
     adaptive = INTEGRATORS["dopri5"] if adaptive is None else adaptive
-    th_par, key = parameters_and_structure(lp, pl)
-    key = f"{key}|state{state_size}|ext{n_ext}"
+    th_par, structure = parameters_and_structure(lp, pl)
     n_par = th_par.size
-    ks = _LOADED.get(key)           # this process's functions and libraries of the structure, by kernel key
-    if ks is None:
-        n_sig = 4 * sum(signal_sizes(pl))
-        ks = _LOADED[key] = KernelSet({}, {}, n_par, n_par + n_sig, n_par)
-
-    def kernel_key(name):
-        tab = _kernel_tableau(name, fixed, adaptive)
-        return f"{key}|{name}" + (f"|{tab.name}" if tab is not None else "")
-    wanted = [n for n in names if kernel_key(n) not in (ks.libraries if compiled else ks.functions)]
-    digests = {n: hashlib.sha256(f"{kernel_key(n)}|{cache.equations_hash()}".encode()).hexdigest()[:24]
-               for n in wanted}
+    need = "library" if compiled else "function"
+    keys = {}
+    for n in names:
+        tab = _kernel_tableau(n, fixed, adaptive)
+        keys[n] = f"{structure}|state{state_size}|ext{n_ext}|{n}" + (f"|{tab.name}" if tab is not None else "")
+    got = {n: _LOADED.setdefault(k, {}) for n, k in keys.items()}
+    digests = {n: hashlib.sha256(f"{k}|{cache.equations_hash()}".encode()).hexdigest()[:24] for n, k in keys.items()}
     if compiled:
-        for n in wanted:
-            known = cache.index_get(digests[n])       # compiled already for this structure and these equations?
+        for n in names:
+            known = None if need in got[n] else cache.index_get(digests[n])   # compiled for these equations?
             if known is not None and cache.kernel_path(known).exists():
                 path = cache.kernel_path(known)
                 cache.touch(path)
-                ks.libraries[kernel_key(n)] = CompiledLibrary(path, (n,))
-    to_build = [n for n in wanted if kernel_key(n) not in (ks.libraries if compiled else ks.functions)]
-    if to_build:           # (the stored dicts are keyed by kernel key: one structure, several tableaus' steps)
+                got[n]["library"] = CompiledLibrary(path, (n,))
+    to_build = [n for n in names if need not in got[n]]
+    if to_build:
         t0 = time.perf_counter()
         if notify and compiled:
             notify(f"tracing {label}: {', '.join(to_build)} (the first run of this structure; compiled kernels "
                    f"are cached) ...")
         for n in to_build:
-            if kernel_key(n) not in ks.functions:
-                ks.functions[kernel_key(n)] = trace_kernel(n, lp, pl, state_size, n_ext, n_par, fixed,
-                                                           adaptive).function(n)
+            if "function" not in got[n]:
+                got[n]["function"] = trace_kernel(n, lp, pl, state_size, n_ext, n_par, fixed, adaptive).function(n)
         if compiled:
-            sources = {n: c_source({n: ks.functions[kernel_key(n)]}) for n in to_build}
+            sources = {n: c_source({n: got[n]["function"]}) for n in to_build}
             if notify:
                 notify(f"traced {label} in {time.perf_counter() - t0:.1f} s")
-            paths = compile_many(sources, label, notify)
-            for n, path in paths.items():
+            for n, path in compile_many(sources, label, notify).items():
                 cache.index_put(digests[n], path.stem)
-                ks.libraries[kernel_key(n)] = CompiledLibrary(path, (n,))
-    return ks._replace(th_par=th_par, functions={n: ks.functions.get(kernel_key(n)) for n in names},
-                       libraries={n: ks.libraries[kernel_key(n)] for n in names} if compiled else {})
+                got[n]["library"] = CompiledLibrary(path, (n,))
+    n_th = n_par + 4 * sum(signal_sizes(pl))
+    return KernelSet({n: g.get("function") for n, g in got.items()},
+                     {n: g["library"] for n, g in got.items()} if compiled else {}, n_par, n_th, n_par, th_par)
 
 
 def notify_stderr(message: str) -> None:

@@ -293,40 +293,55 @@ def _latency(f, calls):
 
 
 def p4(calls):
-    from bilateral.control.base import Measurement
-    from bilateral.sim.kernels import TickKernel, measurement_vector
-    from bilateral.sim.loop import controller_step
+    """The controller site's tick: its command and its step (observers), the two kernels of
+    :mod:`bilateral.realtime.native`, called from Python; checked against the reference tick (the equations)."""
+    from bilateral.control.tick import Readings, tick_command, tick_observe, tick_params
+    from bilateral.realtime.native import _tick_kernels
     from bilateral.studies.scenario import load_scenario
-    print(f"P4: controller step latency over {calls} ticks (p50 / p99 / max)")
+    print(f"P4: controller tick latency over {calls} ticks: the command, then the step with the torques applied "
+          "(p50 / p99 / max)")
     sc = load_scenario("paper")
-    ctl, s = sc.controller("proposed"), sc.system
     rng = np.random.default_rng(0)
 
-    def meas_at(n_m, n_s, r, q_m, q_s):
-        return Measurement(0.1, q_m + rng.normal(0, 1e-3, n_m), rng.normal(0, 0.1, n_m),
-                           q_s + rng.normal(0, 1e-3, n_s), rng.normal(0, 0.1, n_s),
-                           rng.normal(0, 5, r), rng.normal(0, 5, r), np.zeros(r), np.zeros(r))
+    def reads_at(n_m, n_s, r, q_m, q_s):
+        return (Readings(q_m + rng.normal(0, 1e-3, n_m), rng.normal(0, 0.1, n_m), rng.normal(0, 5, r),
+                         q_s + rng.normal(0, 1e-3, n_s), rng.normal(0, 0.1, n_s), rng.normal(0, 5, r)),
+                (np.zeros(r), np.zeros(r)))
 
-    def bench(label, c, model_m, model_s, system, ms):
+    def bench(label, c, model_m, model_s, system, rs):
+        ref = tick_params(c, rate_hz=1000.0, force_channel="analytic")
         t0 = time.perf_counter()
-        tick = TickKernel(c.params, model_m, model_s, c.state_size)
+        _, command, step, handed = _tick_kernels(ref._replace(ctl_m=model_m, ctl_s=model_s), c.master.n, c.slave.n, None)
         first = time.perf_counter() - t0
-        us = [measurement_vector(m) for m in ms]
+        nm, ns = c.master.n, c.slave.n
+        us = [np.concatenate(a + b) for a, b in rs]
         dev = 0.0
-        for m, u in list(zip(ms, us))[:20]:
+        for (a, b), u in list(zip(rs, us))[:20]:
             st = rng.normal(0, 1, c.state_size)
-            want = controller_step(c.params, system.master, system.slave, st, m, 1e-3)
-            dev = max(dev, max(float(np.abs(a - b).max()) for a, b in zip(tick(st, u, 1e-3), want) if b.size))
+            tau_m, tau_s, aux = tick_command(ref, st, 0.1, a, b)
+            obs = np.concatenate((tau_m, tau_s))
+            want = tick_observe(ref, aux, tau_m, tau_s)
+            out = command._out(st, u, 0.1)
+            got = step._out(st, np.concatenate((u, out[nm + ns + len(aux.sig):], obs, [1.0])), 0.1)
+            dev = max(dev, float(np.abs(out[:nm + ns] - obs).max()), float(np.abs(got - want).max()) if want.size else 0.0)
         ui = iter(us * 2)
         state = [np.zeros(c.state_size)]
+        k = us[0].size
+        u2 = np.zeros(k + handed + nm + ns + 1)
+        nsig = sum(int(x) for _, x in c.law.signals(c.params))
 
-        def one():
-            tau_m, tau_s, state[0] = tick(state[0], next(ui), 1e-3)
+        def one():                 # the command, the torques applied (here: as commanded), the step
+            u2[:k] = next(ui)
+            out = command._out(state[0], u2[:k], 0.1)
+            u2[k:k + handed] = out[nm + ns + nsig:]
+            u2[k + handed:k + handed + nm + ns] = out[:nm + ns]
+            u2[-1] = 1.0
+            state[0] = step._out(state[0], u2, 0.1)
         one()
         print(f"  {label}: {_latency(one, calls)}")
         print(f"    agrees with the reference tick to {dev:.1e}; trace + compile (or load) {first:.1f} s")
-    bench("2-DOF closed form, generated tick", ctl, s.master.params, s.slave.params, s,
-          [meas_at(2, 2, 2, s.q_m0, s.q_s0) for _ in range(calls)])
+    bench("2-DOF closed form, generated tick", sc.controller("proposed"), sc.system.master.params,
+          sc.system.slave.params, sc.system, [reads_at(2, 2, 2, sc.system.q_m0, sc.system.q_s0) for _ in range(calls)])
     try:
         from bench_robots import arm7_system
         from bilateral.control import build_controller
@@ -336,7 +351,7 @@ def p4(calls):
         return
     c7 = build_controller("proposed", sys7)
     bench("7-DOF URDF arm pair, generated tick (URDF chain model)", c7, sys7.master.traceable_model(),
-          sys7.slave.traceable_model(), sys7, [meas_at(7, 7, 3, sys7.q_m0, sys7.q_s0) for _ in range(calls)])
+          sys7.slave.traceable_model(), sys7, [reads_at(7, 7, 3, sys7.q_m0, sys7.q_s0) for _ in range(calls)])
 
 
 def main():

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bilateral.realtime.messages import VERSION, Packet, encode
+from bilateral.realtime.packets import VERSION, Packet, encode
 from bilateral.realtime.recording import read_events, read_log
 
 RATE = 1000.0

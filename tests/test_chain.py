@@ -78,27 +78,36 @@ def test_chain_from_urdf_reports_what_it_cannot_read(tmp_path):
 
 
 def test_generated_tick_of_a_urdf_pair_matches_the_reference_tick():
+    """The controller site's kernels (traced with the chain models) give the torques and the next state of the
+    controller's tick computed with the Pinocchio models."""
     pytest.importorskip("casadi", reason='needs the optional extra: pip install "bilateral[fast]"')
+    pytest.importorskip("numba", reason='needs the optional extra: pip install "bilateral[fast]"')
     pytest.importorskip("pinocchio", reason="the reference tick uses the Pinocchio model")
-    from bilateral.control.base import Measurement
-    from bilateral.sim.kernels import TickKernel, measurement_vector
-    from bilateral.sim.loop import controller_step
+    from bilateral.control.tick import Readings, tick_command, tick_observe, tick_params
+    from bilateral.realtime.native import _tick_kernels
     from bilateral.studies.scenario import load_scenario
     sc = load_scenario("device3d")
     s, rng = sc.system, np.random.default_rng(5)
     models = [chain_from_urdf(resolve_urdf(f"device3_{side}"), "ee", "xyz") for side in ("master", "slave")]
     for name in ("proposed", "baseline"):
         ctl = sc.controller(name)
-        tick = TickKernel(ctl.params, *models, ctl.state_size)
+        ref = tick_params(ctl, rate_hz=1000.0, force_channel="analytic")
+        traced = ref._replace(ctl_m=models[0], ctl_s=models[1])
+        _, command, step, handed = _tick_kernels(traced, 3, 3, None)
         for _ in range(5):
-            m = Measurement(0.3, s.q_m0 + rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3), s.q_s0 + rng.normal(0, 0.1, 3),
-                            rng.normal(0, 0.5, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3), rng.normal(0, 1, 3),
-                            rng.normal(0, 1, 3))
-            u = measurement_vector(m)
+            reads = Readings(s.q_m0 + rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3), rng.normal(0, 2, 3),
+                             s.q_s0 + rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3), rng.normal(0, 2, 3))
+            dfr = (rng.normal(0, 1, 3), rng.normal(0, 1, 3))
+            obs = rng.normal(0, 20, 6)
+            u = np.concatenate(reads + dfr)
             state = rng.normal(0, 1, ctl.state_size)
-            got = tick(state, u, 1e-3)
-            want = controller_step(ctl.params, s.master, s.slave, state, m, 1e-3)
-            for a, b in zip(got, want):
-                assert a.shape == b.shape
-                if b.size:                               # the baseline has no state
-                    assert np.abs(a - b).max() < 1e-9 * max(1.0, np.abs(b).max()), name
+            tau_m, tau_s, aux = tick_command(ref, state, 0.3, reads, dfr)
+            out = command._out(state, u, 0.3)
+            want = np.concatenate((tau_m, tau_s, aux.sig))
+            got, tail = out[:want.size], out[want.size:]
+            assert tail.size == handed and np.abs(got - want).max() < 1e-9 * max(1.0, np.abs(want).max()), name
+            for flag in (0.0, 1.0):
+                got = step._out(state, np.concatenate((u, tail, obs, [flag])), 0.3)
+                want = tick_observe(ref, aux, obs[:3], obs[3:], flag) if flag else tick_observe(ref, aux)
+                if want.size:                               # the baseline has no state
+                    assert np.abs(got - want).max() < 1e-9 * max(1.0, np.abs(want).max()), name

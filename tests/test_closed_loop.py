@@ -30,7 +30,7 @@ def test_proposed_closed_loop_is_eq39(rng):
     for system, ctl, s in snapshots(rng, "proposed"):
         d_hat_m, d_hat_s = s.signals
         e_dm, e_ds = d_hat_m - s.d_m, d_hat_s - s.d_s
-        g, a, b = ctl.gains, system.alpha, system.beta
+        g, a, b = ctl.params.gains, system.alpha, system.beta
         b_h, b_e = system.operator.damping_Ns_m, system.environment.damping_Ns_m
         np.testing.assert_allclose(s.edd_P, -g.k_PD * s.ed_P - g.k_PP * s.e_P + s.f1 @ e_dm - a * s.f2 @ e_ds, **TOL)
         np.testing.assert_allclose(s.ed_F, -g.k_F * s.e_F - b_h * s.f1 @ e_dm - b * b_e * s.f2 @ e_ds, **TOL)
@@ -39,7 +39,7 @@ def test_proposed_closed_loop_is_eq39(rng):
 def test_baseline_closed_loop_leaves_the_lumped_disturbances(rng):
     """(28) in (25)-(26): ë_P = −K_PD ė_P − K_PP e_P + d_1, ė_F = −K_F e_F + d_2."""
     for system, ctl, s in snapshots(rng, "baseline"):
-        g, a, b = ctl.gains, system.alpha, system.beta
+        g, a, b = ctl.params.gains, system.alpha, system.beta
         b_h, b_e = system.operator.damping_Ns_m, system.environment.damping_Ns_m
         d1 = -s.f1 @ s.d_m + a * s.f2 @ s.d_s
         d2 = b_h * s.f1 @ s.d_m + b * b_e * s.f2 @ s.d_s
@@ -52,8 +52,8 @@ def test_ndob_estimate_obeys_eq32(rng):
     for system, ctl, s in snapshots(rng, "proposed"):
         n = system.master.n
         for side, terms, qd, qdd, d, d_hat, zdot, L in (
-                ("m", s.tm, s.meas.qd_m, s.qdd_m, s.d_m, s.signals[0], s.state_dot[:n], ctl.observer_gains_master),
-                ("s", s.ts, s.meas.qd_s, s.qdd_s, s.d_s, s.signals[1], s.state_dot[n:], ctl.observer_gains_slave)):
+                ("m", s.tm, s.meas.qd_m, s.qdd_m, s.d_m, s.signals[0], s.state_dot[:n], ctl.params.L_m),
+                ("s", s.ts, s.meas.qd_s, s.qdd_s, s.d_s, s.signals[1], s.state_dot[n:], ctl.params.L_s)):
             p_dot = -L * (terms.Mdqd + terms.M @ qdd)
             np.testing.assert_allclose(zdot + p_dot, -L * (d_hat - d), **TOL)
 
@@ -61,8 +61,8 @@ def test_ndob_estimate_obeys_eq32(rng):
 def _wdob_true_fd(system, ctl, s):
     """f_dm, f_ds from their definition under (8)."""
     out = []
-    for terms, qd, f, d, xdd, m_n in ((s.tm, s.meas.qd_m, s.meas.f_h, s.d_m, s.xdd_m, ctl.nominal_masses_master),
-                                      (s.ts, s.meas.qd_s, s.meas.f_e, s.d_s, s.xdd_s, ctl.nominal_masses_slave)):
+    for terms, qd, f, d, xdd, m_n in ((s.tm, s.meas.qd_m, s.meas.f_h, s.d_m, s.xdd_m, ctl.params.mn_m),
+                                      (s.ts, s.meas.qd_s, s.meas.f_e, s.d_s, s.xdd_s, ctl.params.mn_s)):
         m = task_space_inertia(terms)
         tau_d = system.sigma * terms.J.T @ f + terms.Cqd + terms.G + d
         out.append(np.linalg.solve(terms.J.T, tau_d) - m @ terms.Jdqd + (m - np.diag(m_n)) @ xdd)
@@ -72,12 +72,12 @@ def _wdob_true_fd(system, ctl, s):
 def test_wdob_closed_loop_is_eq14(rng):
     for system, ctl, s in snapshots(rng, "wdob"):
         a, b = system.alpha, system.beta
-        g, b_h = ctl.gains, system.operator.damping_Ns_m
+        g, b_h = ctl.params.gains, system.operator.damping_Ns_m
         f_dm, f_ds = _wdob_true_fd(system, ctl, s)
         fh_m, fh_s = s.signals
         e1 = (fh_m - f_dm) - a * (fh_s - f_ds)
         e2 = (fh_m - f_dm) + b * (fh_s - f_ds)
-        m11, m12, m21, m22 = modal_inertia_blocks(a, b, ctl.nominal_masses_master, ctl.nominal_masses_slave)
+        m11, m12, m21, m22 = modal_inertia_blocks(a, b, ctl.params.mn_m, ctl.params.mn_s)
         M1, M2 = m11 - m12 * m21 / m22, m12 / m22
         xdd_X = s.edd_P
         xdd_F = s.xdd_m + b * s.xdd_s
@@ -89,7 +89,7 @@ def test_mdob_closed_loop_is_eq21_with_restored_factors(rng):
     """(21) with the m̄_Xn⁻¹, m̄_Fn⁻¹ factors that the printed equation lacks (NOTES item 6)."""
     for system, ctl, s in snapshots(rng, "mdob"):
         a, b = system.alpha, system.beta
-        g, b_h = ctl.gains, system.operator.damping_Ns_m
+        g, b_h = ctl.params.gains, system.operator.damping_Ns_m
         mm, ms = task_space_inertia(s.tm), task_space_inertia(s.ts)
         m11, m12, m21, m22 = modal_inertia_blocks(a, b, mm, ms)
         xdd_X, xdd_F = s.edd_P, s.xdd_m + b * s.xdd_s
@@ -98,12 +98,12 @@ def test_mdob_closed_loop_is_eq21_with_restored_factors(rng):
             tau_d = system.sigma * terms.J.T @ f + terms.Cqd + terms.G + d
             w.append(-np.linalg.solve(terms.J.T, tau_d) + m @ terms.Jdqd)
         wX, wF = w[0] - a * w[1], w[0] + b * w[1]
-        f_dX = (m11 - np.diag(ctl.nominal_masses_X)) @ xdd_X + m12 @ xdd_F - wX
-        f_dF = (m22 - np.diag(ctl.nominal_masses_F)) @ xdd_F + m21 @ xdd_X - wF
+        f_dX = (m11 - np.diag(ctl.params.m_n[:2])) @ xdd_X + m12 @ xdd_F - wX
+        f_dF = (m22 - np.diag(ctl.params.m_n[2:])) @ xdd_F + m21 @ xdd_X - wF
         fh_X, fh_F = s.signals
-        np.testing.assert_allclose(xdd_X, -g.k_PP * s.e_P - g.k_PD * s.ed_P + (fh_X - f_dX) / ctl.nominal_masses_X,
+        np.testing.assert_allclose(xdd_X, -g.k_PP * s.e_P - g.k_PD * s.ed_P + (fh_X - f_dX) / ctl.params.m_n[:2],
                                    **TOL)
-        np.testing.assert_allclose(xdd_F, g.k_F * s.e_F / b_h + (fh_F - f_dF) / ctl.nominal_masses_F, **TOL)
+        np.testing.assert_allclose(xdd_F, g.k_F * s.e_F / b_h + (fh_F - f_dF) / ctl.params.m_n[2:], **TOL)
 
 
 def test_ldob_estimate_is_first_order_filter_of_the_disturbance():
@@ -133,12 +133,12 @@ def test_default_nominal_masses_follow_notes_item2(rng):
     system = random_system(rng)
     w = build_controller("wdob", system)
     tm = system.master.terms(system.q_m0, system.qd_m0)
-    np.testing.assert_allclose(w.nominal_masses_master, np.diag(task_space_inertia(tm)))
+    np.testing.assert_allclose(w.params.mn_m, np.diag(task_space_inertia(tm)))
     md = build_controller("mdob", system)
     ts = system.slave.terms(system.q_s0, system.qd_s0)
     m11, _, _, m22 = modal_inertia_blocks(system.alpha, system.beta, task_space_inertia(tm), task_space_inertia(ts))
-    np.testing.assert_allclose(md.nominal_masses_X, np.diag(m11))
-    np.testing.assert_allclose(md.nominal_masses_F, np.diag(m22))
+    np.testing.assert_allclose(md.params.m_n[:2], np.diag(m11))
+    np.testing.assert_allclose(md.params.m_n[2:], np.diag(m22))
 
 
 def test_wdob_and_mdob_coincide_with_equal_nominal_masses(rng):

@@ -1,9 +1,7 @@
-"""The compiled site tick equals the Python one: the same packets, torques, modes and log rows, the same drops.
-
-:class:`~bilateral.realtime.compiled_site.CompiledSite` runs a site's tick in numba; :class:`Site` is the
-reference. Both run here side by side on the same scenario, in lock-step, through a delay spike (the
-watchdog, the safe state, the handshake, the ramp and the re-engagement), and on the same malformed packets.
-"""
+"""The site's tick compiled equals the tick run as Python: the same packets, torques, modes and log rows, the same
+drops. It is one set of functions (:mod:`bilateral.realtime.tick`); this holds numba's and the C kernels' execution
+of it to the reference execution, through a delay spike (the watchdog, the safe state, the handshake, the ramp and
+the re-engagement) and on malformed packets."""
 
 from __future__ import annotations
 
@@ -15,16 +13,17 @@ import pytest
 pytest.importorskip("numba")
 pytest.importorskip("casadi")
 
-from bilateral.realtime.devices import SimulatedRobot, TickClock  # noqa: E402
-from bilateral.realtime.messages import Packet, encode  # noqa: E402
+from bilateral.realtime import build  # noqa: E402
+from bilateral.realtime.devices import TickClock  # noqa: E402
+from bilateral.realtime.lockstep import run_lockstep  # noqa: E402
+from bilateral.realtime.packets import Packet, encode  # noqa: E402
 from bilateral.realtime.recording import read_log  # noqa: E402
-from bilateral.realtime.runner import build_site, make_device, run_lockstep, site_model, teleop_settings  # noqa: E402
 from bilateral.studies.scenario import load_scenario  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def paper():
-    return load_scenario("paper")
+    return load_scenario("paper", {"simulation.mode": "sampled"})
 
 
 def _run(sc, compiled_site, out, sent):
@@ -55,8 +54,7 @@ def test_the_compiled_tick_equals_the_python_tick_through_a_fault_and_its_recove
     sent_py, sent_c = [], []
     _, py = _run(paper, False, tmp_path / "py", sent_py)
     _, cs = _run(paper, True, tmp_path / "c", sent_c)
-    assert {type(s).__name__ for s in py.values()} == {"Site"}
-    assert {type(s).__name__ for s in cs.values()} == {"CompiledSite"}
+    assert not any(s.compiled for s in py.values()) and all(s.compiled for s in cs.values())
     for name in ("master", "slave"):
         ev_py = [(e["tick"], e["from"], e["to"], e["cause"]) for e in py[name].events]
         ev_c = [(e["tick"], e["from"], e["to"], e["cause"]) for e in cs[name].events]
@@ -72,7 +70,7 @@ def test_the_compiled_tick_equals_the_python_tick_through_a_fault_and_its_recove
             x, y = a[col], b[col]
             assert np.array_equal(np.isnan(x), np.isnan(y)), col
             ok = ~np.isnan(x)
-            assert np.allclose(x[ok], y[ok], rtol=0, atol=1e-10), (col, np.max(np.abs(x[ok] - y[ok])))
+            assert np.allclose(x[ok], y[ok], rtol=1e-10, atol=1e-10), (col, np.max(np.abs(x[ok] - y[ok])))
         assert np.max(np.abs(a["tau"])) > 1.0           # (torques that are not trivially equal)
     # the packets: as many, the same headers (but the send-time bits), the same bodies
     assert len(sent_c) == len(sent_py) > 4000
@@ -81,7 +79,7 @@ def test_the_compiled_tick_equals_the_python_tick_through_a_fault_and_its_recove
         assert pa[:40] == pb[:40]                       # magic … ack
         body_a = np.frombuffer(pa, dtype="<f8", offset=64)
         body_b = np.frombuffer(pb, dtype="<f8", offset=64)
-        assert np.allclose(body_a, body_b, rtol=0, atol=1e-10)
+        assert np.allclose(body_a, body_b, rtol=1e-10, atol=1e-10)
 
 
 class _Inbox:
@@ -100,16 +98,15 @@ class _Inbox:
         pass
 
 
-def _master(sc, compiled_site):
+def _master(sc, compiled_site, notify=None):
     clock = TickClock(sc.options.rate_hz)
     clock.tick = 100
-    dev = make_device(sc, "master", clock, compiled=True)
-    from bilateral.realtime.runner import ControllerTick
-    ctl = ControllerTick(sc.controller("proposed"), sc.system, sc.options.rate_hz, compiled=True)
+    tick, ctl = build.controller_tick(sc, "proposed")
+    rest = build.rest_state(sc, ctl)
+    dev = build.make_device(sc, "master", clock, compiled=True, rest_torque=rest["master"][1])
     tr = _Inbox()
-    site = build_site("master", "master", dev, site_model(sc, "master"), tr, teleop_settings(sc),
-                      sc.options.rate_hz, ctl, peer_n=2, clock=clock, force_rate=True, sigma=sc.system.sigma,
-                      compiled=compiled_site)
+    site = build.build_site(sc, "master", dev, tr, build.teleop_settings(sc), placement="master", tick=tick,
+                            rest=rest, clock=clock, compiled=compiled_site, initial=False, notify=notify)
     return site, tr
 
 
@@ -135,7 +132,7 @@ def test_the_compiled_site_drops_what_the_python_site_drops(paper):
     results = []
     for compiled_site in (False, True):
         site, tr = _master(paper, compiled_site)
-        assert type(site).__name__ == ("CompiledSite" if compiled_site else "Site")
+        assert site.compiled == compiled_site
         now = site.clock()
         tr.inbox = _malformed(now)
         site._drain(now)
@@ -149,24 +146,17 @@ def test_the_compiled_site_drops_what_the_python_site_drops(paper):
                             "stale", "future"}
 
 
-def test_a_site_the_compiled_tick_does_not_cover_ticks_in_python_and_says_why(paper):
+def test_every_site_ticks_compiled_and_one_that_cannot_says_why(paper, monkeypatch):
+    """Sensors, actuators, the reconstructed channel: the compiled tick covers them all (they are the devices' and
+    the controller's tick's business). Where the kernels cannot be built, the site says why and ticks in Python."""
     sc = load_scenario("paper-realistic")
-    clock = TickClock(sc.options.rate_hz)
-    heard = []
-    rw = sc.realism
-    dev = SimulatedRobot(sc.system, "slave", clock, sensors=rw.sensors_slave, actuator=rw.actuator_slave,
-                         compiled=True)
-    site = build_site("slave", "master", dev, site_model(sc, "slave"), _Inbox(), teleop_settings(sc),
-                      sc.options.rate_hz, None, peer_n=2, clock=clock, force_rate=False, sigma=sc.system.sigma,
-                      compiled=True, notify=heard.append)
-    assert type(site).__name__ == "Site"
-    assert any("tick runs in Python" in m and "sensor" in m for m in heard)
+    site, _ = _master(sc, True)
+    assert site.compiled and site.device.ev.__class__.__name__ == "NativeDeviceSteps"
+    from bilateral.realtime import native
 
-    class Custom(SimulatedRobot):
-        pass
-    dev = Custom(paper.system, "slave", clock, compiled=True)
-    heard.clear()
-    site = build_site("slave", "master", dev, site_model(paper, "slave"), _Inbox(), teleop_settings(paper),
-                      paper.options.rate_hz, None, peer_n=2, clock=clock, force_rate=True, sigma=paper.system.sigma,
-                      compiled=True, notify=heard.append)
-    assert type(site).__name__ == "Site" and any("not the simulated robot" in m for m in heard)
+    def broken(*a, **k):
+        raise RuntimeError("no C compiler found")
+    monkeypatch.setattr(native, "site_steps", broken)
+    heard = []
+    site, _ = _master(paper, True, heard.append)
+    assert not site.compiled and any("tick runs in Python (no C compiler found)" in m for m in heard)

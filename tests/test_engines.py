@@ -113,14 +113,15 @@ def test_model_mismatch_runs_on_every_engine(paper, engine):
 @pytest.fixture
 def nonsmooth_scenario(monkeypatch):
     """The paper's scenario with a controller added as a user would: one module, one registry line."""
-    from bilateral.control import CONTROLLERS
+    from bilateral.control import register, unregister
     from bilateral.studies.scenario import parse_scenario, read_scenario_data
     from nonsmooth_controller import NonsmoothController
-    monkeypatch.setitem(CONTROLLERS, "nonsmooth", NonsmoothController)
+    register(NonsmoothController)
     data, source = read_scenario_data("paper")
     data["controllers"]["run"] = ["nonsmooth"]
     data["controllers"]["nonsmooth"] = {"torque_limit_Nm": 25.0, "dead_band_Nm": 3.0, "quantum_Nm": 0.5}
-    return parse_scenario(data, source)
+    yield parse_scenario(data, source)
+    unregister("nonsmooth")
 
 
 @pytest.mark.parametrize("engine", FAST)

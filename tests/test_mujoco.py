@@ -17,7 +17,7 @@ from bilateral.models.robots import Planar2Link  # noqa: E402
 from bilateral.models.robots.base import model_terms  # noqa: E402
 from bilateral.models.sensors import Sensors  # noqa: E402
 from bilateral.models.signals import Piecewise  # noqa: E402
-from bilateral.realtime.devices import Device, SimulatedRobot, TickClock  # noqa: E402
+from bilateral.realtime.devices import Device, TickClock, simulated_robot  # noqa: E402
 from bilateral.realtime.mujoco_device import MujocoRobot, Obstacle, free_motion, mujoco_device, mujoco_xml  # noqa: E402
 from bilateral.studies.scenario import load_scenario  # noqa: E402
 
@@ -150,13 +150,13 @@ def test_urdf_model_agrees_with_pinocchio(fname, extra, rng):
     worst = dict.fromkeys(("M", "G", "h", "J"), 0.0)
     for _ in range(10):
         q = rng.uniform(-np.pi, np.pi, robot.n)
-        d.qpos[dev._qadr], d.qvel[:] = q, 0.0
+        d.qpos[dev.plant._qadr], d.qvel[:] = q, 0.0
         mujoco.mj_forward(m, d)
         M = np.zeros((m.nv, m.nv))
         mujoco.mj_fullM(m, d, M)
         jac = np.zeros((3, m.nv))
         mujoco.mj_jacSite(m, d, jac, None, m.site("ee").id)
-        idx = dev._dadr
+        idx = dev.plant._dadr
         worst["M"] = max(worst["M"], np.abs(M[np.ix_(idx, idx)] - robot.M(q)).max())
         worst["G"] = max(worst["G"], np.abs(d.qfrc_bias[idx] - robot.G(q)).max())      # q̇ = 0: bias = gravity
         worst["h"] = max(worst["h"], np.abs(dev.end_effector() - robot.h(q)).max())
@@ -290,9 +290,9 @@ def _against_the_project(scenario, site, ticks=300):
     ``τ = G + σ Jᵀ f − 20 q̇ + 30 sin(3t + j)`` from its own readings; the worst differences (q, q̇, f, ḟ^r, τ)."""
     c1, c2 = TickClock(1000.0), TickClock(1000.0)
     rw = scenario.realism
-    sim = SimulatedRobot(scenario.system, site, c1, actuator=None if rw is None else getattr(rw, "actuator_" + site))
+    sim = simulated_robot(scenario.system, site, c1, actuator=None if rw is None else getattr(rw, "actuator_" + site))
     mj = mujoco_device(scenario, site, c2)
-    robot, sigma = sim.robot, scenario.system.sigma
+    robot, sigma = getattr(scenario.system, site), scenario.system.sigma
     worst = np.zeros(5)
     sim.enable()
     mj.enable()
@@ -354,14 +354,27 @@ def test_friction_and_lag_on_mujoco():
     resolves it no better (over 0.5 s, |Δq̇| reaches 7e-4 rad/s).
     """
     sc = load_scenario("paper-realistic")
-    with pytest.raises(ValueError, match=r"\[master.sensors\] must be ideal"):
-        mujoco_device(sc, "master", TickClock(1000.0))
     sc = replace(sc, realism=replace(sc.realism, sensors_master=Sensors.ideal(2), sensors_slave=Sensors.ideal(2)))
     dev = mujoco_device(sc, "slave", TickClock(1000.0))
     np.testing.assert_array_equal(dev.limits.torque_Nm, sc.realism.actuator_slave.torque_limit_Nm)
     np.testing.assert_array_equal(dev.model.dof_damping, sc.system.friction_slave.viscous)
     dq, dqd, df, dfr, dtau = _against_the_project(sc, "slave")
     assert dq < 1e-5 and dqd < 5e-4 and df < 1e-2 and dtau < 1e-2, (dq, dqd, df, dtau)
+
+
+def test_a_mujoco_device_reads_through_the_scenarios_sensors():
+    """The sensor chain is the project's (:mod:`bilateral.models.chain`), whatever the plant: quantised angles, the
+    sensor's bias, the same noise samples as the project's device of the same seed."""
+    sc = load_scenario("paper-realistic")
+    c1, c2 = TickClock(1000.0), TickClock(1000.0)
+    mj = mujoco_device(sc, "slave", c2)
+    own = simulated_robot(sc.system, "slave", c1, sensors=sc.realism.sensors_slave, seed=sc.options.seed)
+    a, b = mj.read(), own.read()
+    step = 2 * np.pi / 65536
+    assert np.allclose(a.q / step, np.round(a.q / step), atol=1e-6)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-12)
+    np.testing.assert_allclose(a.force, b.force, atol=1e-9)        # same bias, same noise, same filter at rest
+    assert not np.allclose(a.force, mj.true_force())
 
 
 # -- the device contract --------------------------------------------------------------------------------------------
@@ -379,7 +392,7 @@ def test_write_enforces_the_limits_and_disable_gives_zero_torque():
     np.testing.assert_array_equal(dev.write(np.array([-4.0, 2.0])), [-4.0, 2.0])
     clock.tick = 1
     dev.read()
-    np.testing.assert_array_equal(dev.data.qfrc_applied[dev._dadr], [-4.0, 2.0])
+    np.testing.assert_array_equal(dev.data.qfrc_applied[dev.plant._dadr], [-4.0, 2.0])
     dev.disable()
     assert not dev.enabled
     np.testing.assert_array_equal(dev.applied, [0.0, 0.0])
@@ -414,7 +427,7 @@ def test_the_paper_on_mujoco_as_the_plant_follows_the_project_plant():
     """``simulation.plant = "mujoco"``: the sites' loop against MuJoCo (RK4 at 0.1 ms) reproduces the project's
     plant (RK4 at 1 ms) under the proposed controller: positions to 1e-7 m over 0.8 s (through the operator's
     force profile; the run's metrics agree to 4 digits over 6 s, README)."""
-    from bilateral.realtime.runner import run_lockstep
+    from bilateral.realtime.lockstep import run_lockstep
     from bilateral.studies.scenario import load_scenario
     sc = load_scenario("paper", {"simulation.mode": "sampled", "simulation.plant": "mujoco"})
     res, _ = run_lockstep(sc, "proposed", ticks=801)
@@ -426,7 +439,7 @@ def test_the_paper_on_mujoco_as_the_plant_follows_the_project_plant():
 
 
 def test_the_slave_against_a_mujoco_wall_is_stable_and_feels_it():
-    from bilateral.realtime.runner import run_lockstep
+    from bilateral.realtime.lockstep import run_lockstep
     from bilateral.studies.scenario import load_scenario
     sc = load_scenario("paper-mujoco-wall")
     res, _ = run_lockstep(sc, "proposed", ticks=601)

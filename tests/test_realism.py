@@ -11,7 +11,7 @@ import pytest
 from bilateral.control.realistic import RealisticController
 from bilateral.models.actuators import Actuator, JointFriction, friction_torque, saturate
 from bilateral.models.network import Channel, Network, arrival_ticks, receive_ages
-from bilateral.models.noise import standard_normal, uniform
+from bilateral.models.noise import sensor_noise, standard_normal, uniform
 from bilateral.models.sensors import Sensors, filter_factor, lowpass_step, quantise, velocity_step
 from bilateral.models.system import joint_acceleration
 from bilateral.sim.engine import simulate
@@ -163,7 +163,7 @@ def test_force_noise_is_the_seeded_samples(short):
     sm = Sensors(np.zeros(2), force_noise_N=sigma, force_bias_N=bias)
     res = simulate(short.system, wrap(short, "baseline", sm=sm, seed=9), replace(short.options, duration_s=0.2),
                    engine="python")
-    w = standard_normal(9, 1, np.arange(len(res.t)), 2)
+    w = sensor_noise(9, "master", np.arange(len(res.t)), 2)
     assert np.allclose(res["f_h_meas"] - res["f_h"], bias + sigma * w, rtol=0, atol=1e-12)
 
 
@@ -181,7 +181,8 @@ class _FedCommand(RealisticController):
 
     @property
     def params(self):
-        return super().params._replace(observer_sees_command=True)
+        p = super().params
+        return p._replace(tick=p.tick._replace(sees_command=True))
 
 
 def test_saturated_torque_equals_the_limit_and_the_observer_sees_it(short):

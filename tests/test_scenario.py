@@ -32,7 +32,7 @@ def test_paper_scenario_carries_tables_1_to_3(paper):
     np.testing.assert_allclose(s.anchor_h, s.master.h(s.q_m0))     # NOTES item 1 default
     assert [p.name for p in paper.phases] == ["disturbance-free", "time-varying", "constant"]
     assert paper.run == ("proposed", "mdob", "wdob", "baseline")
-    assert paper.controller("proposed").gains == (40.0, 400.0, 20.0)
+    assert paper.controller("proposed").params.gains == (40.0, 400.0, 20.0)
     assert "paper" in shipped_scenarios()
 
 
@@ -98,5 +98,5 @@ def test_explicit_nominal_masses_are_used(data):
     data["controllers"]["wdob"]["nominal_masses_master_kg"] = [1.5, 2.5]
     data["controllers"]["mdob"]["nominal_masses_X_kg"] = [3.0, 4.0]
     sc = parse_scenario(data)
-    np.testing.assert_array_equal(sc.controller("wdob").nominal_masses_master, [1.5, 2.5])
-    np.testing.assert_array_equal(sc.controller("mdob").nominal_masses_X, [3.0, 4.0])
+    np.testing.assert_array_equal(sc.controller("wdob").params.mn_m, [1.5, 2.5])
+    np.testing.assert_array_equal(sc.controller("mdob").params.m_n[:2], [3.0, 4.0])

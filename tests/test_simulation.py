@@ -93,7 +93,7 @@ def test_sampled_mode_holds_torques_and_steps_the_observer_with_forward_euler(pa
     assert res.completed and res.metadata["rate_hz"] == rate
     np.testing.assert_allclose(np.diff(res.t), 1 / rate, rtol=1e-9)
     m = paper.system.master
-    L = ctl.observer_gains_master
+    L = ctl.params.L_m
     # z_k = d̂_k − p_k; z_{k+1} = z_k + T ż(z_k, measurements at tick k, τ_k)
     for k in (10, 700, 1000, 1200):
         tm_k = m.terms(res["q_m"][k], res["qd_m"][k])

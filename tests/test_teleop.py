@@ -9,11 +9,12 @@ import pytest
 
 from bilateral.models.actuators import Actuator
 from bilateral.models.robots.base import model_terms
-from bilateral.realtime.devices import DeviceLimits, SimulatedRobot, TickClock, clip_torque
-from bilateral.realtime.messages import MODES
+from bilateral.realtime.devices import DeviceLimits, TickClock, clip_torque, simulated_robot
+from bilateral.realtime.lockstep import run_lockstep
 from bilateral.realtime.recording import SiteLog, read_log
-from bilateral.realtime.runner import run_lockstep
-from bilateral.realtime.site import TeleopSettings, safe_torque
+from bilateral.realtime.settings import TeleopSettings
+from bilateral.realtime.site import safe_torque
+from bilateral.realtime.tick import MODES
 from bilateral.sim.engine import simulate
 from bilateral.studies.scenario import load_scenario
 
@@ -41,8 +42,82 @@ def test_lockstep_run_with_no_delay_equals_the_sampled_simulation(controller, du
         assert np.max(np.abs(res[key] - ref[key])) < 1e-9, key
     for key in ("tau_m", "tau_s"):                    # torques of 10-300 N·m
         assert np.max(np.abs(res[key] - ref[key])) < 1e-9 * max(1.0, np.max(np.abs(ref[key]))), key
-    for name in sites["master"].controller.signal_names:
+    for name in sc.controller(controller).signal_names:
         assert np.max(np.abs(res[name] - ref[name])) < 1e-8, name
+
+
+#: every real-world effect of the chain and the network on the paper's arms: quantisation, filtered velocities, a
+#: biased, noisy, filtered force sensor, a measurement delay, torque limits, lag, friction, model mismatch, the
+#: reconstructed force channel, a network with delay, jitter and loss (limits the linear DOBs survive: they
+#: clip in the paper-realistic case below)
+EVERY_EFFECT = {
+    "simulation.mode": "sampled", "simulation.exogenous_force_rate": "reconstructed",
+    "network": {"placement": "master",
+                "measurements": {"delay_s": 0.002, "jitter_bound_s": 0.001, "loss_probability": 0.02},
+                "commands": {"delay_s": 0.002, "jitter_bound_s": 0.001, "loss_probability": 0.02}},
+    "master.sensors": {"encoder_counts": 65536, "velocity": "filtered", "velocity_cutoff_rad_s": 1000.0,
+                       "force_noise_N": 0.05, "force_bias_N": 0.02, "force_cutoff_rad_s": 1000.0},
+    "slave.sensors": {"encoder_counts": 65536, "velocity": "filtered", "velocity_cutoff_rad_s": 1000.0,
+                      "force_noise_N": 0.05, "force_bias_N": 0.02, "force_cutoff_rad_s": 1000.0, "delay_ticks": 1},
+    "master.actuator": {"torque_limit_Nm": [1000.0, 1000.0], "lag_time_constant_s": 0.0002,
+                        "viscous_friction_Nms_rad": 0.1, "coulomb_friction_Nm": 0.2},
+    "slave.actuator": {"torque_limit_Nm": [1000.0, 1000.0], "lag_time_constant_s": 0.0002,
+                       "viscous_friction_Nms_rad": 0.1, "coulomb_friction_Nm": 0.2},
+    "master.controller_model": {"mass_scale": 0.98},
+    "controllers.model": {"operator_damping_Ns_m": 118.0, "environment_stiffness_N_m": 1010.0},
+}
+
+
+#: the linear DOBs with every effect on are chaotic: a rounding difference (numpy's against the C kernels') grows
+#: about tenfold every 30 ms (measured), so on the compiled sites they are held to their first 150 ticks; the Python
+#: sites compute what the simulator computes and are held to every tick
+CHAOTIC = {"mdob", "wdob"}
+
+
+def _equal_to_the_simulation(sc, controller, duration, compiled, cap=None):
+    ticks = round(duration * sc.options.rate_hz) + 1
+    res, sites = run_lockstep(sc, controller, ticks=ticks, compiled=compiled, notify=lambda _: None)
+    assert all(s.compiled == compiled for s in sites.values())
+    ref = simulate(sc.system, sc.controller(controller), dataclasses.replace(sc.options, duration_s=duration),
+                   engine="python")
+    # compare while the simulated run goes on and both sites are engaged (a linear DOB that runs away is
+    # stopped by the simulator and put in its safe state by the sites: from there on they differ by design)
+    engaged = (res["mode_m"][:, 0] == ENGAGED) & (res["mode_s"][:, 0] == ENGAGED)
+    rows = min(len(ref.t) - (0 if ref.completed else 1), int(np.argmin(engaged)) if not engaged.all() else len(res.t))
+    assert rows >= 150, (controller, rows)
+    rows = min(rows, cap or rows)
+    assert set(ref.signals) <= set(res.signals)
+    for key in ref.signals:
+        a, b = res[key][:rows], ref[key][:rows]
+        scale = 1.0 if key in ("q_m", "q_s", "x_m", "x_s", "e_P", "q_m_meas", "q_s_meas") else max(1.0, np.abs(b).max())
+        assert np.max(np.abs(a - b)) <= 1e-9 * scale, (key, np.max(np.abs(a - b)))
+    return res, ref
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["python sites", "compiled sites"])
+@pytest.mark.parametrize("controller", ["proposed", "mdob", "wdob", "baseline"])
+def test_a_lockstep_run_with_every_effect_equals_the_sampled_simulation(controller, compiled):
+    """The two sites (devices with the scenario's sensors and actuators, the network through the in-process
+    link) reproduce the sampled simulation: true state, forces and torques, the controller's readings, its
+    commands and estimates, tick for tick."""
+    if compiled:
+        pytest.importorskip("numba", reason="the compiled sites need the fast extra")
+        pytest.importorskip("casadi", reason="the compiled sites need the fast extra")
+    sc = load_scenario("paper", EVERY_EFFECT)
+    res, _ = _equal_to_the_simulation(sc, controller, 0.3, compiled, 150 if compiled and controller in CHAOTIC else None)
+    assert res.metadata["packets_lost"]["master"] > 0 and res.metadata["packets_lost"]["slave"] > 0
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["python sites", "compiled sites"])
+@pytest.mark.parametrize("controller", ["proposed", "baseline"])
+def test_paper_realistic_in_lockstep_equals_its_sampled_simulation(controller, compiled):
+    """paper-realistic as shipped: its torque limits clip, its network delays 5-6 ticks."""
+    if compiled:
+        pytest.importorskip("numba", reason="the compiled sites need the fast extra")
+        pytest.importorskip("casadi", reason="the compiled sites need the fast extra")
+    sc = load_scenario("paper-realistic")
+    res, ref = _equal_to_the_simulation(sc, controller, 0.4, compiled)
+    assert ref["saturated_m"].any() or ref["saturated_s"].any()
 
 
 def test_compiled_sites_agree_with_the_generated_engine():
@@ -111,7 +186,7 @@ def test_ten_percent_packet_loss_is_survived_and_counted():
 def test_torque_limits_are_enforced_by_the_device_whatever_is_asked():
     sc = sampled_paper()
     clock = TickClock(1000.0)
-    dev = SimulatedRobot(sc.system, "slave", clock, actuator=Actuator(np.array([50.0, 20.0])))
+    dev = simulated_robot(sc.system, "slave", clock, actuator=Actuator(np.array([50.0, 20.0])))
     dev.enable()
     assert np.array_equal(dev.write(np.array([1e9, -1e9])), [50.0, -20.0])
     assert np.array_equal(dev.write(np.array([math.nan, 3.0])), [0.0, 3.0])

@@ -117,20 +117,34 @@ def test_a_killed_slave_puts_the_master_in_its_safe_state_before_the_watchdog_co
 
 DEVICE_MODULE = '''
 from pathlib import Path
-from bilateral.realtime.devices import SimulatedRobot
+from bilateral.realtime.devices import simulated_robot
 
 
-class CountingDevice(SimulatedRobot):
-    """A stand-in for a vendor's device: the simulated robot, counting its reads into a file at the end."""
+class CountingDevice:
+    """A stand-in for a vendor's device (the Device protocol only): the simulated robot inside, its reads counted
+    into a file at the end."""
+
+    def __init__(self, inner):
+        self.inner, self.n, self.r, self.limits, self.reads = inner, inner.n, inner.r, inner.limits, 0
+
+    def read(self):
+        self.reads += 1
+        return self.inner.read()
+
+    def write(self, tau):
+        return self.inner.write(tau)
+
+    def enable(self):
+        self.inner.enable()
 
     def disable(self):
-        super().disable()
-        Path(__file__).with_name("reads.txt").write_text(str(self._reads))
+        self.inner.disable()
+        Path(__file__).with_name("reads.txt").write_text(str(self.reads))
 
 
 def make(scenario, site, clock):
-    return CountingDevice(scenario.system, site, clock, rate_hz=scenario.options.rate_hz, max_step_s=1.5e-3,
-                          compiled=True)
+    return CountingDevice(simulated_robot(scenario.system, site, clock, rate_hz=scenario.options.rate_hz,
+                                          max_step_s=1.5e-3))
 '''
 
 

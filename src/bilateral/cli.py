@@ -237,7 +237,7 @@ def main(argv=None) -> int:
         if args.command == "cache":
             return _cache(args.action)
         if args.command == "teleop":
-            from bilateral.realtime.cli import teleop
+            from bilateral.cli_teleop import teleop
             return teleop(args)
         from bilateral.studies.study import run_study
         t0 = time.perf_counter()

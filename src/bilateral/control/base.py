@@ -1,8 +1,9 @@
 """What every controller sees and how it is called.
 
-A controller is a frozen parameter object. Its state is an explicit flat array
-(observer / filter states; empty for the baseline). Per tick it is called as a
-pure function::
+A controller is a registered :class:`Law` (its scenario keys and the static
+functions of its parameters) built for a system into a :class:`Controller`. Its
+state is an explicit flat array (observer / filter states; empty for the
+baseline). Per tick it is called as a pure function::
 
     tau_m, tau_s, state_dot, signals = controller.evaluate(state, meas, tm, ts)
 
@@ -16,12 +17,13 @@ continuous mode, one forward-Euler step per tick in sampled mode) and
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from bilateral.models.ops import mv
-from bilateral.models.robots.base import Robot, RobotTerms
+from bilateral.models.robots.base import Robot
 
 
 class Measurement(NamedTuple):
@@ -114,31 +116,178 @@ def default_postures(system, kp=NULL_SPACE_KP, kd=NULL_SPACE_KD):
     return tuple(out)
 
 
-#: The parts of each registered law, by the class of its parameters: the controller class, whose
-#: ``command``, ``observer_input`` and ``observe`` split its law so that its observers can be fed the
-#: torque actually applied (:mod:`bilateral.control.realistic`). Filled in by the controller modules.
-LAW_PARTS: dict = {}
-
-
 def split_signals(controller, flat) -> tuple:
     """The flat signal array of ``evaluate`` as one array per name in ``signal_names``."""
     edges = np.cumsum((0,) + tuple(controller.signal_sizes))
     return tuple(flat[..., a:b] for a, b in zip(edges[:-1], edges[1:]))
 
 
-class Controller(Protocol):
-    name: str
+# -- the contract of a controller, and its registry ---------------------------------------------
+
+class Law:
+    """What a registered controller is: its scenario keys and static functions of its parameters.
+
+    A controller module subclasses this once and registers it (:func:`register`);
+    nothing else in the package names it. The class holds
+
+    ``name``, ``style``
+        its name in scenarios, results and figures; its line style in the figures;
+    ``settings``
+        the frozen dataclass of its scenario keys (:mod:`bilateral.control.settings`):
+        defaults, sizes, bounds and units, from which the scenario reader validates
+        ``[controllers.<name>]`` and the gains come;
+    ``Params``, :meth:`params`
+        the per-tick parameters (a ``NamedTuple`` the tracer can walk) and how they
+        are made from the settings, the system and the null-space postures;
+    :meth:`signals`, :meth:`state_size`, :meth:`init`
+        the logged signals ``(name, size)``, the observer state's size and its
+        initial value;
+    :meth:`command`, :meth:`observer_input`, :meth:`observe`
+        the law, split where the observers take the torque: ``command`` gives the
+        torques, what the observers take for them (``u``) and the logged signals;
+        ``observer_input`` what they take for torques the actuators applied instead
+        (saturated, lagged, delayed); ``observe`` the state derivative for ``u``.
+
+    Every function is written with numpy and :mod:`bilateral.models.ops`, so that
+    every engine traces it. The defaults suit a stateless law.
+    """
+
+    name: str = ""
+    settings: type | None = None
+    Params: type | None = None
+    style: dict = {}
+    order: float = 100.0          #: position among the registered controllers (the figures' order)
+
+    @staticmethod
+    def params(s, system, postures):
+        """The :attr:`Params` of settings ``s`` for ``system``; ``postures``: the null-space posture controllers
+        of the master and the slave (:class:`NullSpacePosture`, None where n = r)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def signals(p) -> tuple:
+        """``(name, size)`` of each logged signal, in the order of ``command``'s flat signal array."""
+        return ()
+
+    @staticmethod
+    def state_size(p) -> int:
+        return 0
+
+    @staticmethod
+    def init(p, meas, tm, ts):
+        """The observer state at the first measurement (NOTES item 10)."""
+        return np.zeros(0)
+
+    @staticmethod
+    def command(p, state, meas, tm, ts):
+        """``τ_m, τ_s, u, signals`` at one instant: torques, the observers' input for them, logged signals (flat)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def observer_input(p, meas, tm, ts, tau_m, tau_s):
+        """What the observers take for joint torques ``τ_m, τ_s`` actually applied."""
+        return tau_m, tau_s
+
+    @staticmethod
+    def observe(p, state, meas, tm, ts, u, sig):
+        """The observer state's derivative for the input ``u`` (default: a stateless law, nothing changes)."""
+        return 0.0 * state
+
+
+def run_law(law, p, state, meas, tm, ts):
+    """The whole law at one instant: ``τ_m, τ_s, ẋ, signals`` (its observers fed the torques it commands)."""
+    tau_m, tau_s, u, sig = law.command(p, state, meas, tm, ts)
+    return tau_m, tau_s, law.observe(p, state, meas, tm, ts, u, sig), sig
+
+
+#: The registry: controller name → its :class:`Law`, in the figures' order (the paper's: Figs. 5-8). Filled by
+#: :func:`register`.
+CONTROLLERS: dict = {}
+_BY_PARAMS: dict = {}
+
+
+def register(law):
+    """Register a :class:`Law` subclass (a class decorator): the one line that adds a controller."""
+    missing = [a for a in ("name", "settings", "Params") if not getattr(law, a, None)]
+    if missing or law.command is Law.command or law.params is Law.params:
+        raise TypeError(f"{law.__name__} is not a complete controller: it needs name, settings, Params, params() "
+                        f"and command(){' (missing ' + ', '.join(missing) + ')' if missing else ''}")
+    entries = dict(CONTROLLERS, **{law.name: law})
+    CONTROLLERS.clear()
+    CONTROLLERS.update(sorted(entries.items(), key=lambda kv: kv[1].order))
+    _BY_PARAMS[law.Params] = law
+    return law
+
+
+def unregister(name: str) -> None:
+    """Remove a controller from the registry (a test's controller, after the test)."""
+    law = CONTROLLERS.pop(name, None)
+    if law is not None:
+        _BY_PARAMS.pop(law.Params, None)
+
+
+def law_of(params):
+    """The registered :class:`Law` whose parameters are ``params`` (None: no registered controller's)."""
+    return _BY_PARAMS.get(type(params))
+
+
+#: laws around a registered one (sensors, actuators, a network: :mod:`bilateral.control.realistic`), by the class
+#: of their parameters: ``law(params, state, meas, tm, ts) -> τ_m, τ_s, next state or ẋ, signals``
+WRAPPERS: dict = {}
+
+
+def has_law(params) -> bool:
+    """True when ``params`` are those of a registered controller or of a wrapper around one."""
+    return type(params) in _BY_PARAMS or type(params) in WRAPPERS
+
+
+def evaluate_law(params, state, meas, tm, ts):
+    """The law whose parameters are ``params`` at one instant: ``τ_m, τ_s, ẋ (or the next state), signals``."""
+    law = _BY_PARAMS.get(type(params))
+    if law is not None:
+        return run_law(law, params, state, meas, tm, ts)
+    return WRAPPERS[type(params)](params, state, meas, tm, ts)
+
+
+@dataclass(frozen=True)
+class Controller:
+    """One controller built for a system: its :class:`Law`, the parameters and the robot models it assumes.
+
+    ``init(meas, tm, ts)`` returns the observer state; ``evaluate(state, meas,
+    tm, ts)`` the torques, the state derivative and the logged signals (flat);
+    ``signal_names``, ``signal_sizes`` and ``state_size`` say what they hold.
+    """
+
+    law: type
+    params: object
     master: Robot
     slave: Robot
-    signal_names: tuple[str, ...]
-    signal_sizes: tuple[int, ...]
 
     @property
-    def state_size(self) -> int: ...
+    def name(self) -> str:
+        return self.law.name
 
-    def init(self, meas: Measurement, tm: RobotTerms, ts: RobotTerms) -> np.ndarray: ...
+    @property
+    def style(self) -> dict:
+        return self.law.style
 
-    def evaluate(self, state: np.ndarray, meas: Measurement, tm: RobotTerms, ts: RobotTerms): ...
+    @property
+    def signal_names(self) -> tuple:
+        return tuple(name for name, _ in self.law.signals(self.params))
+
+    @property
+    def signal_sizes(self) -> tuple:
+        return tuple(int(size) for _, size in self.law.signals(self.params))
+
+    @property
+    def state_size(self) -> int:
+        return int(self.law.state_size(self.params))
+
+    def init(self, meas, tm, ts) -> np.ndarray:
+        return np.asarray(self.law.init(self.params, meas, tm, ts), dtype=float)
+
+    def evaluate(self, state, meas, tm, ts):
+        return run_law(self.law, self.params, state, meas, tm, ts)
 
 
 def positive_vector(name: str, value, size: int) -> np.ndarray:
@@ -147,5 +296,14 @@ def positive_vector(name: str, value, size: int) -> np.ndarray:
     for i, x in enumerate(v):
         if not (np.isfinite(x) and x > 0):
             raise ValueError(f"{name}[{i}] must be > 0 (got {x})")
+    v.setflags(write=False)
+    return v
+
+
+def finite_vector(name: str, value, size: int) -> np.ndarray:
+    """A vector of ``size`` finite values (a scalar is broadcast)."""
+    v = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite")
     v.setflags(write=False)
     return v

@@ -7,13 +7,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.base import BilateralModel, FeedbackGains, Law, finite_vector, positive_vector, register
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia, to_modal
 from bilateral.control.nfl import task_force, task_force_torque, tracking_errors
 from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
-from bilateral.models.robots.base import Robot
 
 
 def initial_modal_inertia_diagonals(system):
@@ -45,6 +44,7 @@ class MDOBParams(NamedTuple):
     gains: FeedbackGains
     g: np.ndarray        #: ḡ_1 … ḡ_2r of (19)
     m_n: np.ndarray      #: diag[m̄_Xn, m̄_Fn] of (19), as a vector
+    f0: np.ndarray       #: [f̂_dX(0), f̂_dF(0)] (NOTES item 10)
     r: int
     posture_master: object
     posture_slave: object
@@ -82,15 +82,6 @@ def mdob_observe(p: MDOBParams, state, meas, tm, ts, u, sig):
     return ldob_derivative(state, p.g, p.m_n, _modal_velocity(p, meas, tm, ts), u)
 
 
-def mdob_law(p: MDOBParams, state, meas, tm, ts):
-    """The MDOB composite controller at one instant: (13), (19), (20), ``τ = Jᵀ f``.
-
-    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dX, f̂_dF]`` (flat).
-    """
-    tau_m, tau_s, u, sig = mdob_command(p, state, meas, tm, ts)
-    return tau_m, tau_s, mdob_observe(p, state, meas, tm, ts, u, sig), sig
-
-
 @dataclass(frozen=True)
 class MDOBSettings(FeedbackSettings):
     """Keys of ``[controllers.mdob]``."""
@@ -105,83 +96,47 @@ class MDOBSettings(FeedbackSettings):
                                        doc="[f̂_dX(0), f̂_dF(0)] (NOTES item 10)")
 
 
-@dataclass(frozen=True)
-class MDOBComposite:
-    """MDOB-based composite bilateral controller.
+@register
+class MDOBComposite(Law):
+    """MDOB-based composite bilateral controller: (13), (19), (20), ``τ = Jᵀ f``.
 
     State: the modal LDOB filter states ``w (2r)`` of (19), X channel first.
-
-    Parameters
-    ----------
-    nominal_masses_X, nominal_masses_F : diagonals of m̄_Xn, m̄_Fn in (18), kg.
-        :meth:`from_system` defaults them to the diagonals of m̄_11, m̄_22 at the
-        initial poses (NOTES item 2).
-    observer_gains : ḡ_1 … ḡ_2r of (19) (Table 2: 100); a scalar is broadcast.
-    initial_estimate : [f̂_dX(0); f̂_dF(0)], N (default 0).
+    Settings (:class:`MDOBSettings`): the diagonals of m̄_Xn, m̄_Fn in (18), kg
+    ("initial": the diagonals of m̄_11, m̄_22 at the initial poses, NOTES item 2);
+    ḡ_1 … ḡ_2r of (19) (Table 2: 100; a scalar is broadcast); [f̂_dX(0); f̂_dF(0)], N
+    (default 0).
     """
 
-    master: Robot
-    slave: Robot
-    model: BilateralModel
-    nominal_masses_X: object
-    nominal_masses_F: object
-    gains: FeedbackGains = FeedbackGains()
-    observer_gains: object = 100.0
-    initial_estimate: object = 0.0
-    posture_master: object = None
-    posture_slave: object = None
-    name: str = "mdob"
-    signal_names: tuple = ("f_hat_X", "f_hat_F")
+    name = "mdob"
+    order = 1
+    settings = MDOBSettings
+    Params = MDOBParams
+    style = {"ls": "--", "color": "C0", "label": "MDOB"}         #: line style in the figures (the paper's)
 
-    def __post_init__(self):
-        self.gains.check()
-        r = self.master.r
-        object.__setattr__(self, "nominal_masses_X", positive_vector("nominal_masses_X", self.nominal_masses_X, r))
-        object.__setattr__(self, "nominal_masses_F", positive_vector("nominal_masses_F", self.nominal_masses_F, r))
-        object.__setattr__(self, "observer_gains", positive_vector("observer_gains", self.observer_gains, 2 * r))
-        object.__setattr__(self, "initial_estimate",
-                           np.broadcast_to(np.asarray(self.initial_estimate, float), (2 * r,)).copy())
-
-    @classmethod
-    def from_system(cls, system, nominal_masses_X="initial", nominal_masses_F="initial", **kw):
-        if isinstance(nominal_masses_X, str) or isinstance(nominal_masses_F, str):
+    @staticmethod
+    def params(s: MDOBSettings, system, postures) -> MDOBParams:
+        r = system.master.r
+        m_X, m_F = s.nominal_masses_X, s.nominal_masses_F
+        if isinstance(m_X, str) or isinstance(m_F, str):
             dX, dF = initial_modal_inertia_diagonals(system)
-            nominal_masses_X = dX if isinstance(nominal_masses_X, str) else nominal_masses_X
-            nominal_masses_F = dF if isinstance(nominal_masses_F, str) else nominal_masses_F
-        return cls(system.master, system.slave, BilateralModel.of(system), nominal_masses_X, nominal_masses_F, **kw)
+            m_X = dX if isinstance(m_X, str) else m_X
+            m_F = dF if isinstance(m_F, str) else m_F
+        m_n = np.concatenate([positive_vector("nominal_masses_X", m_X, r), positive_vector("nominal_masses_F", m_F, r)])
+        return MDOBParams(BilateralModel.of(system), s.gains, positive_vector("observer_gains", s.observer_gains, 2 * r),
+                          m_n, finite_vector("initial_estimate", s.initial_estimate, 2 * r), r, *postures)
 
-    @property
-    def state_size(self) -> int:
-        return 2 * self.master.r
+    @staticmethod
+    def signals(p: MDOBParams) -> tuple:
+        return (("f_hat_X", p.r), ("f_hat_F", p.r))
 
-    @property
-    def signal_sizes(self) -> tuple:
-        return (self.master.r, self.master.r)
+    @staticmethod
+    def state_size(p: MDOBParams) -> int:
+        return 2 * p.r
 
-    @property
-    def nominal_masses(self):
-        """m̄_n = diag[m̄_Xn, m̄_Fn] of (19), as a vector."""
-        return np.concatenate([self.nominal_masses_X, self.nominal_masses_F])
+    @staticmethod
+    def init(p: MDOBParams, meas, tm, ts):
+        return ldob_init(p.g, p.m_n, _modal_velocity(p, meas, tm, ts), p.f0)
 
-    law = staticmethod(mdob_law)
     command = staticmethod(mdob_command)
     observe = staticmethod(mdob_observe)
     observer_input = staticmethod(mdob_observer_input)
-    Params = MDOBParams
-    settings = MDOBSettings
-    style = {"ls": "--", "color": "C0", "label": "MDOB"}         #: line style in the figures (the paper's)
-
-    @property
-    def params(self) -> MDOBParams:
-        return MDOBParams(self.model, self.gains, self.observer_gains, self.nominal_masses, self.master.r,
-                          self.posture_master, self.posture_slave)
-
-    def init(self, meas, tm, ts):
-        xd = np.concatenate(to_modal(self.model.alpha, self.model.beta, tm.J @ meas.qd_m, ts.J @ meas.qd_s))
-        return ldob_init(self.observer_gains, self.nominal_masses, xd, self.initial_estimate)
-
-    def evaluate(self, state, meas, tm, ts):
-        return mdob_law(self.params, state, meas, tm, ts)
-
-
-LAW_PARTS[MDOBParams] = MDOBComposite

@@ -6,15 +6,13 @@ proposed (NDOB composite) controller.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, Measurement, posture_torque
+from bilateral.control.base import BilateralModel, FeedbackGains, Law, Measurement, posture_torque, register
 from bilateral.control.settings import FeedbackSettings  # noqa: I001
 from bilateral.models.ops import mm, mv, solve
-from bilateral.models.robots.base import Robot
 
 
 def tracking_errors(model: BilateralModel, meas: Measurement, tm, ts):
@@ -150,61 +148,26 @@ def baseline_command(p: BaselineParams, state, meas, tm, ts):
     return tau_m, tau_s, (), np.zeros(0)
 
 
-def baseline_observer_input(p: BaselineParams, meas, tm, ts, tau_m, tau_s):
-    """The baseline has no observer: nothing."""
-    return ()
-
-
-def baseline_observe(p: BaselineParams, state, meas, tm, ts, u, sig):
-    """The baseline has no state: an empty derivative."""
-    return state
-
-
-def baseline_law(p: BaselineParams, state, meas, tm, ts):
-    """Baseline NFL controller: (24)-(26), (28), then (27). Stateless; no logged estimates."""
-    tau_m, tau_s, _, sig = baseline_command(p, state, meas, tm, ts)
-    return tau_m, tau_s, state, sig
-
-
-@dataclass(frozen=True)
-class BaselineNFL:
+@register
+class BaselineNFL(Law):
     """Baseline nonlinear feedback-linearising bilateral controller: (28) then (27).
 
-    Stateless. Parameters: the robots the controller assumes, the bilateral
-    model (scaling, contact impedances, contact sign) and the gains of Table 2.
+    Stateless. Parameters: the bilateral model (scaling, contact impedances,
+    contact sign) and the gains of Table 2.
     """
 
-    master: Robot
-    slave: Robot
-    model: BilateralModel
-    gains: FeedbackGains = FeedbackGains()
-    posture_master: object = None
-    posture_slave: object = None
-    name: str = "baseline"
-    signal_names: tuple = ()
-
-    def __post_init__(self):
-        self.gains.check()
-
-    state_size = 0
-    signal_sizes = ()
-    law = staticmethod(baseline_law)
-    command = staticmethod(baseline_command)
-    observe = staticmethod(baseline_observe)
-    observer_input = staticmethod(baseline_observer_input)
-    Params = BaselineParams
+    name = "baseline"
+    order = 3
     settings = FeedbackSettings
+    Params = BaselineParams
     style = {"ls": "-.", "color": "k", "label": "baseline NFL"}  #: line style in the figures (the paper's)
 
-    @property
-    def params(self) -> BaselineParams:
-        return BaselineParams(self.model, self.gains, self.posture_master, self.posture_slave)
+    @staticmethod
+    def params(s: FeedbackSettings, system, postures) -> BaselineParams:
+        return BaselineParams(BilateralModel.of(system), s.gains, *postures)
 
-    def init(self, meas, tm, ts):
-        return np.zeros(0)
+    command = staticmethod(baseline_command)
 
-    def evaluate(self, state, meas, tm, ts):
-        return baseline_law(self.params, state, meas, tm, ts)
-
-
-LAW_PARTS[BaselineParams] = BaselineNFL
+    @staticmethod
+    def observer_input(p, meas, tm, ts, tau_m, tau_s):
+        return ()

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.base import BilateralModel, FeedbackGains, Law, finite_vector, positive_vector, register
 from bilateral.control.ndob import ndob_derivative, ndob_estimate, ndob_init
 from bilateral.control.nfl import (
     baseline_virtual_controls,
@@ -18,7 +18,6 @@ from bilateral.control.nfl import (
 )
 from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
-from bilateral.models.robots.base import Robot
 
 
 def lumped_disturbance_estimates(model: BilateralModel, f1, f2, d_hat_m, d_hat_s):
@@ -46,7 +45,8 @@ class ProposedParams(NamedTuple):
     gains: FeedbackGains
     L_m: np.ndarray          #: diagonal of L_mc, eq. (30)
     L_s: np.ndarray          #: diagonal of L_sc
-    n_m: int
+    d0_m: np.ndarray         #: d̂_m(0) (NOTES item 10)
+    d0_s: np.ndarray         #: d̂_s(0)
     posture_master: object
     posture_slave: object
 
@@ -58,7 +58,8 @@ def proposed_command(p: ProposedParams, state, meas, tm, ts):
     and the logged estimates ``[d̂_m, d̂_s]`` as one flat array.
     """
     model = p.model
-    z_m, z_s = state[:p.n_m], state[p.n_m:]
+    n_m = p.L_m.shape[0]
+    z_m, z_s = state[:n_m], state[n_m:]
     d_hat_m = ndob_estimate(z_m, p.L_m, tm, meas.qd_m)
     d_hat_s = ndob_estimate(z_s, p.L_s, ts, meas.qd_s)
     e_P, ed_P, e_F = tracking_errors(model, meas, tm, ts)
@@ -70,25 +71,11 @@ def proposed_command(p: ProposedParams, state, meas, tm, ts):
     return tau_m, tau_s, (tau_m, tau_s), np.concatenate((d_hat_m, d_hat_s))
 
 
-def proposed_observer_input(p: ProposedParams, meas, tm, ts, tau_m, tau_s):
-    """What the NDOBs (30) take as control input for joint torques τ_m, τ_s: the torques themselves."""
-    return tau_m, tau_s
-
-
 def proposed_observe(p: ProposedParams, state, meas, tm, ts, u, sig):
     """ż of the two NDOBs, eq. (30), for the torques ``u = (τ_m, τ_s)`` and the estimates ``sig`` = [d̂_m, d̂_s]."""
-    return np.concatenate((ndob_derivative(sig[:p.n_m], p.L_m, tm, u[0], meas.f_h, p.model.sigma),
-                           ndob_derivative(sig[p.n_m:], p.L_s, ts, u[1], meas.f_e, p.model.sigma)))
-
-
-def proposed_law(p: ProposedParams, state, meas, tm, ts):
-    """The proposed controller at one instant: NDOB (30), (37), (38), then (27).
-
-    Returns ``τ_m, τ_s, ż`` (the NDOB state derivative, the observers fed the
-    commanded torques) and the logged estimates ``[d̂_m, d̂_s]`` as one flat array.
-    """
-    tau_m, tau_s, u, sig = proposed_command(p, state, meas, tm, ts)
-    return tau_m, tau_s, proposed_observe(p, state, meas, tm, ts, u, sig), sig
+    n_m = p.L_m.shape[0]
+    return np.concatenate((ndob_derivative(sig[:n_m], p.L_m, tm, u[0], meas.f_h, p.model.sigma),
+                           ndob_derivative(sig[n_m:], p.L_s, ts, u[1], meas.f_e, p.model.sigma)))
 
 
 @dataclass(frozen=True)
@@ -104,81 +91,42 @@ class ProposedSettings(FeedbackSettings):
                                              doc="d̂_s(0)")
 
 
-@dataclass(frozen=True)
-class ProposedNDOB:
-    """NDOB-based nonlinear composite bilateral controller (the paper's proposal).
+@register
+class ProposedNDOB(Law):
+    """NDOB-based nonlinear composite bilateral controller (the paper's proposal): (30), (37), (38), (27).
 
-    State: the NDOB internal states ``[z_1 (n_m), z_2 (n_s)]`` of (30).
-
-    Parameters
-    ----------
-    master, slave : the robot models the controller assumes.
-    model : scaling, contact impedances and contact sign.
-    gains : k_PD, k_PP, k_F (Table 2: 40, 400, 20).
-    observer_gains_master, observer_gains_slave : diagonals of L_mc, L_sc
-        (Table 2: 100); a scalar is broadcast.
-    initial_estimate_master, initial_estimate_slave : d̂(0), N·m (default 0,
-        NOTES item 10).
-    posture_master, posture_slave : null-space posture controllers of redundant
-        robots (:class:`~bilateral.control.base.NullSpacePosture`; None for n = r).
+    State: the NDOB internal states ``[z_1 (n_m), z_2 (n_s)]`` of (30). Settings
+    (:class:`ProposedSettings`): k_PD, k_PP, k_F (Table 2: 40, 400, 20); the
+    diagonals of L_mc, L_sc (Table 2: 100; a scalar is broadcast); d̂(0), N·m
+    (default 0, NOTES item 10).
     """
 
-    master: Robot
-    slave: Robot
-    model: BilateralModel
-    gains: FeedbackGains = FeedbackGains()
-    observer_gains_master: object = 100.0
-    observer_gains_slave: object = 100.0
-    initial_estimate_master: object = 0.0
-    initial_estimate_slave: object = 0.0
-    posture_master: object = None
-    posture_slave: object = None
-    name: str = "proposed"
-    signal_names: tuple = ("d_hat_m", "d_hat_s")
-    n_m: int = field(init=False, repr=False)
-
-    def __post_init__(self):
-        self.gains.check()
-        n_m, n_s = self.master.n, self.slave.n
-        object.__setattr__(self, "n_m", n_m)
-        object.__setattr__(self, "observer_gains_master",
-                           positive_vector("observer_gains_master", self.observer_gains_master, n_m))
-        object.__setattr__(self, "observer_gains_slave",
-                           positive_vector("observer_gains_slave", self.observer_gains_slave, n_s))
-        for key, n in (("initial_estimate_master", n_m), ("initial_estimate_slave", n_s)):
-            v = np.broadcast_to(np.asarray(getattr(self, key), dtype=float), (n,)).copy()
-            if not np.all(np.isfinite(v)):
-                raise ValueError(f"{key} must be finite")
-            object.__setattr__(self, key, v)
-
-    @property
-    def state_size(self) -> int:
-        return self.master.n + self.slave.n
-
-    @property
-    def signal_sizes(self) -> tuple:
-        return (self.master.n, self.slave.n)
-
-    def init(self, meas, tm, ts):
-        return np.concatenate((
-            ndob_init(self.observer_gains_master, tm, meas.qd_m, self.initial_estimate_master),
-            ndob_init(self.observer_gains_slave, ts, meas.qd_s, self.initial_estimate_slave)))
-
-    law = staticmethod(proposed_law)
-    command = staticmethod(proposed_command)
-    observe = staticmethod(proposed_observe)
-    observer_input = staticmethod(proposed_observer_input)
-    Params = ProposedParams
+    name = "proposed"
+    order = 0
     settings = ProposedSettings
+    Params = ProposedParams
     style = {"ls": "-", "color": "C3", "label": "proposed"}      #: line style in the figures (the paper's)
 
-    @property
-    def params(self) -> ProposedParams:
-        return ProposedParams(self.model, self.gains, self.observer_gains_master, self.observer_gains_slave,
-                              self.n_m, self.posture_master, self.posture_slave)
+    @staticmethod
+    def params(s: ProposedSettings, system, postures) -> ProposedParams:
+        n_m, n_s = system.master.n, system.slave.n
+        return ProposedParams(BilateralModel.of(system), s.gains,
+                              positive_vector("observer_gains_master", s.observer_gains_master, n_m),
+                              positive_vector("observer_gains_slave", s.observer_gains_slave, n_s),
+                              finite_vector("initial_estimate_master", s.initial_estimate_master, n_m),
+                              finite_vector("initial_estimate_slave", s.initial_estimate_slave, n_s), *postures)
 
-    def evaluate(self, state, meas, tm, ts):
-        return proposed_law(self.params, state, meas, tm, ts)
+    @staticmethod
+    def signals(p: ProposedParams) -> tuple:
+        return (("d_hat_m", p.L_m.shape[0]), ("d_hat_s", p.L_s.shape[0]))
 
+    @staticmethod
+    def state_size(p: ProposedParams) -> int:
+        return p.L_m.shape[0] + p.L_s.shape[0]
 
-LAW_PARTS[ProposedParams] = ProposedNDOB
+    @staticmethod
+    def init(p: ProposedParams, meas, tm, ts):
+        return np.concatenate((ndob_init(p.L_m, tm, meas.qd_m, p.d0_m), ndob_init(p.L_s, ts, meas.qd_s, p.d0_s)))
+
+    command = staticmethod(proposed_command)
+    observe = staticmethod(proposed_observe)

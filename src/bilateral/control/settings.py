@@ -1,10 +1,11 @@
 """Scenario settings of the controllers (:mod:`bilateral.models.settings`), and the gains they share.
 
-Each controller class carries ``settings``: a frozen dataclass whose fields are
-its keys in a scenario's ``[controllers.<name>]`` table. The scenario reader
-validates any controller's table from this declaration alone, so adding a
-controller needs no change there. ``settings(...).options()`` gives the keyword
-arguments of the controller's constructor.
+Each controller (:class:`~bilateral.control.base.Law`) carries ``settings``: a
+frozen dataclass whose fields are its keys in a scenario's ``[controllers.<name>]``
+table. The scenario reader validates any controller's table from this
+declaration alone, so adding a controller needs no change there; the
+controller's parameters are made from an instance of it
+(:func:`bilateral.control.build_controller`).
 """
 
 from __future__ import annotations
@@ -25,10 +26,7 @@ class FeedbackSettings:
     k_PP: float = setting(400.0, gt=0, unit="1/s²", doc="position proportional gain (Table 2: 400)")
     k_F: float = setting(20.0, gt=0, unit="1/s", doc="force gain (Table 2: 20)")
 
-    def options(self) -> dict:
-        """Keyword arguments of the controller's constructor."""
-        out = {"gains": FeedbackGains(self.k_PD, self.k_PP, self.k_F)}
-        for name, _, _ in declared(type(self)):
-            if name not in ("k_PD", "k_PP", "k_F"):
-                out[name] = getattr(self, name)
-        return out
+    @property
+    def gains(self) -> FeedbackGains:
+        """k_PD, k_PP, k_F as the laws take them (checked: each > 0)."""
+        return FeedbackGains(float(self.k_PD), float(self.k_PP), float(self.k_F)).check()

@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import LAW_PARTS, BilateralModel, FeedbackGains, positive_vector
+from bilateral.control.base import BilateralModel, FeedbackGains, Law, finite_vector, positive_vector, register
 from bilateral.control.ldob import ldob_derivative, ldob_estimate, ldob_init
 from bilateral.control.modal import from_modal, modal_inertia_blocks, task_space_inertia
 from bilateral.control.nfl import task_force, task_force_torque, tracking_errors
 from bilateral.control.settings import FeedbackSettings, setting
 from bilateral.models.ops import mv
-from bilateral.models.robots.base import Robot
 
 
-def initial_task_inertia_diagonal(robot: Robot, q0) -> np.ndarray:
+def initial_task_inertia_diagonal(robot, q0) -> np.ndarray:
     """Default nominal masses of the WDOB (NOTES item 2): diag(J⁻ᵀ M J⁻¹) at q(0) (Λ for n > r)."""
     return np.diag(task_space_inertia(robot.terms(np.asarray(q0, float), np.zeros(robot.n)))).copy()
 
@@ -45,6 +44,8 @@ class WDOBParams(NamedTuple):
     M1: np.ndarray       #: M_1 of (12) (diagonal)
     M2: np.ndarray       #: M_2 of (12) (diagonal)
     m22: np.ndarray      #: m̃_22 of (11) (diagonal)
+    f0_m: np.ndarray     #: f̂_dm(0) (NOTES item 10)
+    f0_s: np.ndarray     #: f̂_ds(0)
     r: int
     posture_master: object
     posture_slave: object
@@ -80,15 +81,6 @@ def wdob_observe(p: WDOBParams, state, meas, tm, ts, u, sig):
                            ldob_derivative(state[p.r:], p.g_s, p.mn_s, mv(ts.J, meas.qd_s), u[1])))
 
 
-def wdob_law(p: WDOBParams, state, meas, tm, ts):
-    """The WDOB composite controller at one instant: (9), (12), (13), ``τ = Jᵀ f``.
-
-    Returns ``τ_m, τ_s, ẇ`` and the logged estimates ``[f̂_dm, f̂_ds]`` (flat).
-    """
-    tau_m, tau_s, u, sig = wdob_command(p, state, meas, tm, ts)
-    return tau_m, tau_s, wdob_observe(p, state, meas, tm, ts, u, sig), sig
-
-
 @dataclass(frozen=True)
 class WDOBSettings(FeedbackSettings):
     """Keys of ``[controllers.wdob]``."""
@@ -105,91 +97,53 @@ class WDOBSettings(FeedbackSettings):
     initial_estimate_slave: object = setting(0.0, size="r", key="initial_estimate_slave_N", unit="N", doc="f̂_ds(0)")
 
 
-@dataclass(frozen=True)
-class WDOBComposite:
-    """WDOB-based composite bilateral controller.
+@register
+class WDOBComposite(Law):
+    """WDOB-based composite bilateral controller: (9), (12), (13), ``τ = Jᵀ f``.
 
-    State: the LDOB filter states ``[w_m (r), w_s (r)]`` of (9).
-
-    Parameters
-    ----------
-    nominal_masses_master, nominal_masses_slave : diagonals of m_mn, m_sn in (8), kg.
-        :meth:`from_system` defaults them to diag(J⁻ᵀ M J⁻¹) at the initial pose
-        (NOTES item 2; unit masses make the loop unstable).
-    observer_gains_master, observer_gains_slave : g_m^i, g_s^i of (9) (Table 2: 100).
-    initial_estimate_master, initial_estimate_slave : f̂_d(0), N (default 0).
+    State: the LDOB filter states ``[w_m (r), w_s (r)]`` of (9). Settings
+    (:class:`WDOBSettings`): the diagonals of m_mn, m_sn in (8), kg ("initial":
+    diag(J⁻ᵀ M J⁻¹) at the initial pose, NOTES item 2; unit masses make the loop
+    unstable); g_m^i, g_s^i of (9) (Table 2: 100); f̂_d(0), N (default 0).
     """
 
-    master: Robot
-    slave: Robot
-    model: BilateralModel
-    nominal_masses_master: object
-    nominal_masses_slave: object
-    gains: FeedbackGains = FeedbackGains()
-    observer_gains_master: object = 100.0
-    observer_gains_slave: object = 100.0
-    initial_estimate_master: object = 0.0
-    initial_estimate_slave: object = 0.0
-    posture_master: object = None
-    posture_slave: object = None
-    name: str = "wdob"
-    signal_names: tuple = ("f_hat_m", "f_hat_s")
-    _blocks: tuple = field(init=False, repr=False)
+    name = "wdob"
+    order = 2
+    settings = WDOBSettings
+    Params = WDOBParams
+    style = {"ls": ":", "color": "C2", "label": "WDOB"}          #: line style in the figures (the paper's)
 
-    def __post_init__(self):
-        self.gains.check()
-        r = self.master.r
-        for key in ("nominal_masses_master", "nominal_masses_slave",
-                    "observer_gains_master", "observer_gains_slave"):
-            object.__setattr__(self, key, positive_vector(key, getattr(self, key), r))
-        for key in ("initial_estimate_master", "initial_estimate_slave"):
-            object.__setattr__(self, key, np.broadcast_to(np.asarray(getattr(self, key), float), (r,)).copy())
-        m11, m12, m21, m22 = modal_inertia_blocks(self.model.alpha, self.model.beta,
-                                                  self.nominal_masses_master, self.nominal_masses_slave)
+    @staticmethod
+    def params(s: WDOBSettings, system, postures) -> WDOBParams:
+        r = system.master.r
+        m_m, m_s = s.nominal_masses_master, s.nominal_masses_slave
+        if isinstance(m_m, str):
+            m_m = initial_task_inertia_diagonal(system.master, system.q_m0)
+        if isinstance(m_s, str):
+            m_s = initial_task_inertia_diagonal(system.slave, system.q_s0)
+        mn_m, mn_s = positive_vector("nominal_masses_master", m_m, r), positive_vector("nominal_masses_slave", m_s, r)
+        model = BilateralModel.of(system)
+        m11, m12, m21, m22 = modal_inertia_blocks(model.alpha, model.beta, mn_m, mn_s)
         # M_1 = m̃11 − m̃12 m̃22⁻¹ m̃21, M_2 = m̃12 m̃22⁻¹ (eq. (12)); all diagonal.
-        object.__setattr__(self, "_blocks", (m11 - m12 * m21 / m22, m12 / m22, m22))
+        return WDOBParams(model, s.gains, positive_vector("observer_gains_master", s.observer_gains_master, r),
+                          positive_vector("observer_gains_slave", s.observer_gains_slave, r), mn_m, mn_s,
+                          m11 - m12 * m21 / m22, m12 / m22, m22,
+                          finite_vector("initial_estimate_master", s.initial_estimate_master, r),
+                          finite_vector("initial_estimate_slave", s.initial_estimate_slave, r), r, *postures)
 
-    @classmethod
-    def from_system(cls, system, nominal_masses_master="initial", nominal_masses_slave="initial", **kw):
-        if isinstance(nominal_masses_master, str):
-            nominal_masses_master = initial_task_inertia_diagonal(system.master, system.q_m0)
-        if isinstance(nominal_masses_slave, str):
-            nominal_masses_slave = initial_task_inertia_diagonal(system.slave, system.q_s0)
-        return cls(system.master, system.slave, BilateralModel.of(system),
-                   nominal_masses_master, nominal_masses_slave, **kw)
+    @staticmethod
+    def signals(p: WDOBParams) -> tuple:
+        return (("f_hat_m", p.r), ("f_hat_s", p.r))
 
-    @property
-    def state_size(self) -> int:
-        return 2 * self.master.r
+    @staticmethod
+    def state_size(p: WDOBParams) -> int:
+        return 2 * p.r
 
-    @property
-    def signal_sizes(self) -> tuple:
-        return (self.master.r, self.master.r)
+    @staticmethod
+    def init(p: WDOBParams, meas, tm, ts):
+        return np.concatenate((ldob_init(p.g_m, p.mn_m, mv(tm.J, meas.qd_m), p.f0_m),
+                               ldob_init(p.g_s, p.mn_s, mv(ts.J, meas.qd_s), p.f0_s)))
 
-    def init(self, meas, tm, ts):
-        return np.concatenate((
-            ldob_init(self.observer_gains_master, self.nominal_masses_master, tm.J @ meas.qd_m,
-                      self.initial_estimate_master),
-            ldob_init(self.observer_gains_slave, self.nominal_masses_slave, ts.J @ meas.qd_s,
-                      self.initial_estimate_slave)))
-
-    law = staticmethod(wdob_law)
     command = staticmethod(wdob_command)
     observe = staticmethod(wdob_observe)
     observer_input = staticmethod(wdob_observer_input)
-    Params = WDOBParams
-    settings = WDOBSettings
-    style = {"ls": ":", "color": "C2", "label": "WDOB"}          #: line style in the figures (the paper's)
-
-    @property
-    def params(self) -> WDOBParams:
-        M1, M2, m22 = self._blocks
-        return WDOBParams(self.model, self.gains, self.observer_gains_master, self.observer_gains_slave,
-                          self.nominal_masses_master, self.nominal_masses_slave, M1, M2, m22, self.master.r,
-                          self.posture_master, self.posture_slave)
-
-    def evaluate(self, state, meas, tm, ts):
-        return wdob_law(self.params, state, meas, tm, ts)
-
-
-LAW_PARTS[WDOBParams] = WDOBComposite

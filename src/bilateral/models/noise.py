@@ -19,10 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-#: stream numbers of a run's random quantities
-#: (the force sensors' noise is one stream: the master's axes, then the slave's, of the sensors that have noise;
-#: a channel's stream gives two uniforms per packet: its jitter, then its loss)
-STREAMS = {"force": 1, "measurements": 3, "commands": 5}
+#: stream numbers of a run's random quantities: each robot's force sensor has its own (r components per tick,
+#: :func:`sensor_noise`); a channel's stream gives two uniforms per packet: its jitter, then its loss
+STREAMS = {"force_master": 1, "force_slave": 2, "measurements": 3, "commands": 5}
 
 #: 64-bit outputs per Philox counter step (numpy's Philox4x64 advances by blocks of four)
 _BLOCK = 4
@@ -56,3 +55,12 @@ def standard_normal(seed: int, stream: int, ticks, components: int) -> np.ndarra
     rad = np.sqrt(-2.0 * np.log(1.0 - u[:, :pairs]))         # 1 − u in (0, 1]: the logarithm is finite
     ang = 2.0 * np.pi * u[:, pairs:]
     return np.concatenate((rad * np.cos(ang), rad * np.sin(ang)), axis=1)[:, :components]
+
+
+def sensor_noise(seed: int, robot: str, ticks, r: int) -> np.ndarray:
+    """The unit force noise of ``robot``'s sensor ("master" or "slave") at ``ticks``: shape ``(len(ticks), r)``.
+
+    The one place a run's sensor noise is drawn: the simulator takes every tick's at once, a device the one of
+    the tick it reads, and both get the same numbers.
+    """
+    return standard_normal(seed, STREAMS[f"force_{robot}"], ticks, r)

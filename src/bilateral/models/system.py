@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from bilateral.models.actuators import friction_torque
 from bilateral.models.interaction import CONTACT_SIGNS, Contact
 from bilateral.models.ops import mv, solve
 from bilateral.models.robots.base import Robot
@@ -102,3 +103,11 @@ def controller_view(system: TeleoperationSystem, master=None, slave=None, operat
 def joint_acceleration(terms, tau, d, f, sigma):
     """Forward dynamics of eq. (1): ``q̈ = M⁻¹ (τ − C q̇ − G − d − σ Jᵀ f)``."""
     return solve(terms.M, tau - terms.Cqd - terms.G - d - sigma * mv(terms.J.T, f))
+
+
+def robot_acceleration(terms, tau, d, f, sigma, friction, qd):
+    """One robot of the plant: eq. (1) with its joints' friction, ``q̈ = M⁻¹ (τ − τ_f(q̇) − C q̇ − G − d − σ Jᵀ f)``
+    (``friction``: a :class:`~bilateral.models.actuators.JointFriction`, or None: none, the paper)."""
+    if friction is not None:
+        tau = tau - friction_torque(friction, qd)
+    return joint_acceleration(terms, tau, d, f, sigma)

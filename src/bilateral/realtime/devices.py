@@ -2,51 +2,47 @@
 
 A **device** (:class:`Device`) is one robot as its site's loop sees it::
 
-    read()     -> Reading(time_s, q, qd, force, force_rate)   the sensors, now
+    read()     -> Reading(time_s, q, qd, force, force_rate, paired)   the sensors, now
     write(tau) -> the torque actually applied (limits enforced here, whatever was asked)
-    enable() / disable()                                       motors on / off (off: zero torque)
-    limits                                                     DeviceLimits: torque per joint, N·m
+    enable() / disable()                                              motors on / off (off: zero torque)
+    limits                                                            DeviceLimits: torque per joint, N·m
 
 Implementations:
 
-:class:`SimulatedRobot`
-    the project's plant of one robot (eq. (1) with its contact (3), disturbance
-    and friction) integrated up to the time of each ``read`` under the torque
-    last written (zero-order hold), with the scenario's sensor and actuator
-    models (:mod:`bilateral.models.sensors`, :mod:`bilateral.models.actuators`).
-    On the master the contact is the simulated operator, eq. (3) with its
-    ``f_h^r`` profile; on the slave, the environment.
-:class:`~bilateral.realtime.mujoco_device.MujocoRobot`
-    MuJoCo physics (extra ``bilateral[mujoco]``).
+:class:`SimulatedDevice`
+    a robot of a scenario in (simulated) real time: its plant advanced to the
+    time of each read and write under the torque last applied (zero-order
+    hold), its sensors and actuators the scenario's
+    (:mod:`bilateral.models.chain`, the functions the simulator traces). The
+    plant is the project's (:func:`simulated_robot`: one robot of eq. (1) with
+    its contact (3), disturbance and friction, stepped by the scenario's own
+    integrator) or MuJoCo's (:mod:`bilateral.realtime.mujoco_device`). A
+    lock-step run of two such devices reproduces the sampled simulation.
 :class:`HapticDeviceSkeleton`
     the methods a real device must fill in (for example through a vendor's SDK).
 
-The integration of :class:`SimulatedRobot` is the simulator's, step for step
-(the same RK4 steps of at most ``max_step_s``, split at every switching time),
-so that a lock-step run of two sites reproduces a sampled simulation.
+A simulated device keeps its state in a :class:`DeviceState` and runs
+:func:`device_read` and :func:`device_write`, written in the subset numba
+compiles: as Python with the equations (:class:`ProjectSteps`), or compiled
+with the plant step and the chain as C kernels (:mod:`bilateral.realtime.native`).
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+from enum import IntEnum
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from bilateral.models.actuators import Actuator, JointFriction, friction_torque
-from bilateral.models.interaction import contact_force
-from bilateral.models.noise import standard_normal
-from bilateral.models.ops import mv
-from bilateral.models.robots.base import model_terms
-from bilateral.models.sensors import Sensors, filter_factor, lowpass_step, quantise, velocity_step
-from bilateral.models.signals import Piecewise, piece_index
-from bilateral.models.system import TeleoperationSystem, joint_acceleration
-from bilateral.sim.integrators import INTEGRATORS, rk_step
-from bilateral.sim.kernels import TracedKernel
+from bilateral.models.chain import actuate, chain_of, initial_state, layout, packet_width, sense
+from bilateral.models.chain import state_size as chain_size
+from bilateral.models.noise import sensor_noise
+from bilateral.models.signals import piece_index
+from bilateral.sim.plants.project import piece_rate, robot_force, robot_plant, robot_step
 
-#: noise stream of the simulated force sensors (:mod:`bilateral.models.noise`), per site
-FORCE_STREAMS = {"master": 11, "slave": 12}
+#: the run time whose sensor noise a simulated device draws at once (a longer run draws more as it goes)
+NOISE_PLANNED_S = 60.0
 
 
 class DeviceError(ValueError):
@@ -61,6 +57,8 @@ class Reading(NamedTuple):
     qd: np.ndarray            #: joint speeds (or their estimate), rad/s
     force: np.ndarray         #: measured contact force at the end effector, N (r): f_h on the master, f_e on the slave
     force_rate: np.ndarray | None = None   #: d/dt f^r where the device knows it (a simulation); None: unknown
+    paired: np.ndarray | None = None       #: the torque applied over the tick before the reading (None: the last one
+    #:                                        written, for a device that reads at once)
 
 
 class DeviceLimits(NamedTuple):
@@ -94,24 +92,6 @@ def clip_torque(tau: np.ndarray, limits: DeviceLimits) -> np.ndarray:
     return np.array(out)
 
 
-class PieceCursor:
-    """The piece of a profile holding at a time, remembered with the interval on which it holds (fast repeat reads)."""
-
-    def __init__(self, p: Piecewise):
-        self.p = p
-        self.lo, self.hi = 1.0, 0.0
-        self.c: tuple = ()
-
-    def at(self, t_piece: float) -> tuple:
-        if not (self.lo < t_piece <= self.hi):
-            p = self.p
-            i = piece_index(p.starts_s, t_piece)
-            self.c = (p.offset[i], p.amplitude[i], p.omega_rad_s[i], p.phase_rad[i])
-            self.lo = p.starts_s[i] if i > 0 else -math.inf
-            self.hi = p.starts_s[i + 1] if i + 1 < p.starts_s.shape[0] else math.inf
-        return self.c
-
-
 class TickClock:
     """A clock that reads ``tick / rate_hz + within``: the lock-step runs' time (and the simulator's); ``within``
     (s, 0 by default) is how far into its tick a lock-step run is (its compute time, when it models one)."""
@@ -125,288 +105,353 @@ class TickClock:
         return self.tick / self.rate_hz + self.within
 
 
-class RobotPlant(NamedTuple):
-    """The plant of one robot as numbers (traceable): its model, contact (3) impedance and anchor, σ, friction."""
+# -- a simulated device's state and tick, written once ---------------------------------------------------------------
 
-    n: int
-    r: int
-    model: object            #: what ``model_terms`` takes: the robot object, or its traceable parameters
-    b: float
-    k: float
-    anchor: np.ndarray
-    sigma: float
-    friction: JointFriction | None
+#: the integer scalars of a :class:`DeviceState`
+DI = IntEnum("DI", ["N", "R", "LAST_TICK", "NEXT_BREAK", "ENABLED", "APPLIED_AT", "NOISY"], start=0)
+#: its float scalars
+DF = IntEnum("DF", ["T", "MAX_STEP", "RATE", "READ_T"], start=0)
 
 
-def piece_value(c, t):
-    """``offset + amplitude · sin(ω t + φ)`` of piece coefficients ``c`` (as :func:`~bilateral.models.signals.piecewise_value`)."""
-    return c[0] + c[1] * np.sin(c[2] * t + c[3])
+class DeviceState(NamedTuple):
+    """A simulated device's state (named arrays; scalars in ``i``, ``f`` indexed by :data:`DI`, :data:`DF`)."""
+
+    i: np.ndarray
+    f: np.ndarray
+    y: np.ndarray             #: the plant's q, q̇ (2n) at its time ``f[DF.T]``
+    force: np.ndarray         #: the true contact force there (r)
+    chain: np.ndarray         #: the sensors' and actuators' state (:func:`bilateral.models.chain.layout`)
+    packet: np.ndarray        #: the last reading: q̃, v, f̃, τ paired (3n + r)
+    rate: np.ndarray          #: ḟ^r at the last reading (r)
+    flags: np.ndarray         #: per joint, 1.0 where the last write was clipped
+    breaks: np.ndarray        #: the switching times of the robot's signals inside the run
+    fr_starts: np.ndarray     #: the contact's f^r pieces: starts, then rows [offset | amplitude | ω | φ] (4 r each)
+    fr_coef: np.ndarray
+    d_starts: np.ndarray      #: the disturbance's pieces, likewise (4 n each)
+    d_coef: np.ndarray
+    noise: np.ndarray         #: the force sensor's unit noise per tick (ticks, r), flat
+    u: np.ndarray             #: a plant step's input: t, h, τ, the f^r piece, the d piece
+    out: np.ndarray           #: its output: q, q̇, the contact force at the step's end
 
 
-def robot_derivative(pl: RobotPlant, t, y, tau, fr, d):
-    """[q̇, q̈] of one robot under torque ``τ``: eq. (1) with contact (3) and friction; ``fr``, ``d`` the
-    coefficients of the pieces of f^r and d that hold (:class:`PieceCursor`)."""
-    n = pl.n
-    q, qd = y[:n], y[n:]
-    tt = model_terms(pl.model, q, qd)
-    f = contact_force(piece_value(fr, t), tt.x, mv(tt.J, qd), pl.b, pl.k, pl.anchor)
-    if pl.friction is not None:
-        tau = tau - friction_torque(pl.friction, qd)
-    return np.concatenate((qd, joint_acceleration(tt, tau, piece_value(d, t), f, pl.sigma)))
+def _select_piece(starts, coef, k, t, out):
+    """The coefficients of the piece holding at t (4 k values: offset, amplitude, ω, φ) into ``out``."""
+    i = piece_index(starts, t)
+    for j in range(4 * k):
+        out[j] = coef[i * 4 * k + j]
 
 
-def robot_force(pl: RobotPlant, t, y, fr):
-    """The contact force (3) of one robot at (t, y); ``fr`` the coefficients of the f^r piece that holds."""
-    n = pl.n
-    tt = model_terms(pl.model, y[:n], y[n:])
-    return contact_force(piece_value(fr, t), tt.x, mv(tt.J, y[n:]), pl.b, pl.k, pl.anchor)
+def advance_project(ev, ds: DeviceState, t_end):
+    """The project's plant from its time to ``t_end`` under the torque it holds: steps of the run's fixed-step
+    tableau of at most ``max_step``, split at every switching time, the signals of the piece in the middle (the
+    simulator's :func:`~bilateral.sim.loop.integrate`, for one robot)."""
+    i, f = ds.i, ds.f
+    t0 = f[DF.T]
+    if not t_end > t0:
+        return
+    n, r = i[DI.N], i[DI.R]
+    nb = i[DI.NEXT_BREAK]
+    while nb < ds.breaks.shape[0] and ds.breaks[nb] <= t0:
+        nb += 1
+    i[DI.NEXT_BREAK] = nb
+    a = i[DI.APPLIED_AT]
+    u = ds.u
+    for j in range(n):
+        u[2 + j] = ds.chain[a + j]
+    s0 = t0
+    jb = nb
+    while True:
+        s1 = t_end
+        if jb < ds.breaks.shape[0] and ds.breaks[jb] < t_end:     # a switching time inside: split there
+            s1 = ds.breaks[jb]
+            jb += 1
+        tp = 0.5 * (s0 + s1)
+        _select_piece(ds.fr_starts, ds.fr_coef, r, tp, u[2 + n:2 + n + 4 * r])
+        _select_piece(ds.d_starts, ds.d_coef, n, tp, u[2 + n + 4 * r:2 + 5 * n + 4 * r])
+        steps = max(1, int(math.ceil((s1 - s0) / f[DF.MAX_STEP] - 1e-9)))
+        h = (s1 - s0) / steps
+        for k in range(steps):
+            u[0] = s0 + k * h
+            u[1] = h
+            eval_plant_step(ev, ds)
+            for j in range(2 * n):
+                ds.y[j] = ds.out[j]
+        for j in range(r):
+            ds.force[j] = ds.out[2 * n + j]
+        s0 = s1
+        if s1 == t_end:
+            break
+    f[DF.T] = t_end
 
 
-def robot_steps(pl: RobotPlant, y, t, tau, fr, d, h, steps: int):
-    """``steps`` RK4 steps of length h of one robot from (t, y) under the held torque τ (the simulator's steps)."""
-    tab = INTEGRATORS["rk4"]
-    for i in range(steps):
-        y = rk_step(tab, lambda s, x: robot_derivative(pl, s, x, tau, fr, d), t + i * h, h, y)[0]
-    return y
+def device_read(ev, ds: DeviceState, t, k) -> int:
+    """The plant advanced to ``t``, then, for tick ``k``, the sensors (:func:`bilateral.models.chain.sense`): the
+    reading into ``packet`` and ḟ^r into ``rate``. A tick is sensed once (a second read at its tick gives the same
+    reading: before the run, during the handshake, the device's time stands at 0). Returns 1 when it sensed."""
+    eval_advance(ev, ds, t)
+    i = ds.i
+    if k == i[DI.LAST_TICK]:
+        return 0
+    i[DI.LAST_TICK] = k
+    ds.f[DF.READ_T] = t
+    eval_sense(ev, ds, k)
+    eval_rate(ev, ds, t)
+    return 1
 
 
-def step_input(t, tau, fr, d) -> np.ndarray:
-    """The ``u`` of :class:`RobotStepKernel`: ``[t, τ, f^r piece (offset, amplitude, ω, φ), d piece]``."""
-    return np.concatenate(([t], tau, *fr, *d))
+def device_write(ev, ds: DeviceState, t, tau):
+    """The plant advanced to ``t`` under the old torque, then ``τ`` through the actuators
+    (:func:`bilateral.models.chain.actuate`: limits, lag); a non-finite request is zero torque on that joint, a
+    disabled device applies none. The torque applied is the chain's ``applied`` (held from ``t`` on)."""
+    eval_advance(ev, ds, t)
+    n = ds.i[DI.N]
+    a = ds.i[DI.APPLIED_AT]
+    if not ds.i[DI.ENABLED]:
+        for j in range(n):
+            ds.chain[a + j] = 0.0
+            ds.flags[j] = 0.0
+        return
+    for j in range(n):
+        if not math.isfinite(tau[j]):
+            tau[j] = 0.0
+    eval_actuate(ev, ds, tau)
 
 
-def split_step_input(u, n: int, r: int) -> tuple:
-    """``(t, τ, fr, d)`` from a :func:`step_input` vector (numbers or symbols)."""
-    o = 1 + n
-    fr = tuple(u[o + i * r:o + (i + 1) * r] for i in range(4))
-    o += 4 * r
-    d = tuple(u[o + i * n:o + (i + 1) * n] for i in range(4))
-    return u[0], u[1:1 + n], fr, d
+class ProjectSteps:
+    """The reference evaluator of a device on the project's plant: the equations themselves, in Python."""
+
+    def __init__(self, plant, chain, tableau):
+        self.plant, self.chain, self.tableau = plant, chain, tableau
+
+    def advance(self, ds, t):
+        advance_project(self, ds, t)
+
+    def plant_step(self, ds):
+        n, r = self.plant.n, self.plant.r
+        u = ds.u
+        t, h, tau = float(u[0]), float(u[1]), u[2:2 + n].copy()
+        fr = tuple(u[2 + n + j * r:2 + n + (j + 1) * r].copy() for j in range(4))
+        d = tuple(u[2 + n + 4 * r + j * n:2 + n + 4 * r + (j + 1) * n].copy() for j in range(4))
+        y1 = robot_step(self.tableau, self.plant, t, h, ds.y.copy(), tau, fr, d)
+        ds.out[:2 * n] = y1
+        ds.out[2 * n:] = robot_force(self.plant, t + h, y1, fr)
+
+    def rate(self, ds, t):
+        r = self.plant.r
+        c = np.zeros(4 * r)
+        _select_piece(ds.fr_starts, ds.fr_coef, r, t, c)
+        ds.rate[:] = piece_rate(tuple(c[j * r:(j + 1) * r] for j in range(4)), t)
 
 
-class RobotStepKernel(TracedKernel):
-    """``steps`` plant steps of one robot (:func:`robot_steps`) as one compiled kernel.
+class ChainSteps:
+    """The sensors and actuators of a device, in Python (:mod:`bilateral.models.chain`); a plant's evaluator
+    adds ``advance(ds, t)`` and ``rate(ds, t)``."""
 
-    Built from a :class:`RobotPlant` whose model is the robot's traceable model;
-    called with ``(y, u, h)``, ``u`` = :func:`step_input`, it returns ``y`` after
-    the steps and the contact force there (with the same f^r piece), flat.
-    Needs the ``fast`` extra and a C compiler (the kernels' cache
-    keeps it across runs).
+    def sense(self, ds, k):
+        c = self.chain
+        n, r = c.n, c.r
+        w = ds.noise[k * r:(k + 1) * r].copy() if c.noisy else None
+        packet, nxt = sense(c, ds.chain.copy(), ds.y[:n].copy(), ds.y[n:].copy(), ds.force.copy(), w)
+        ds.packet[:] = packet
+        ds.chain[:] = nxt
+
+    def actuate(self, ds, tau):
+        applied, flags, nxt = actuate(self.chain, ds.chain.copy(), np.asarray(tau, dtype=float).copy())
+        ds.flags[:] = flags
+        ds.chain[:] = nxt
+
+
+class PythonProjectSteps(ProjectSteps, ChainSteps):
+    """The project's plant and the chain, in Python: a simulated device's reference path."""
+
+
+def eval_advance(ev, ds, t):
+    ev.advance(ds, t)
+
+
+def eval_plant_step(ev, ds):
+    ev.plant_step(ds)
+
+
+def eval_sense(ev, ds, k):
+    ev.sense(ds, k)
+
+
+def eval_actuate(ev, ds, tau):
+    ev.actuate(ds, tau)
+
+
+def eval_rate(ev, ds, t):
+    ev.rate(ds, t)
+
+
+def device_state(chain, y0, force0, chain0, *, breaks, fr, d, noise, max_step_s: float) -> DeviceState:
+    """A :class:`DeviceState` at time 0: the plant at ``y0`` with contact force ``force0``, the chain's state
+    ``chain0``; ``fr``, ``d`` the :class:`~bilateral.models.signals.Piecewise` profiles of its contact's f^r and its
+    disturbance; ``noise`` the unit force noise per tick ((ticks, r), or None)."""
+    n, r = chain.n, chain.r
+    i = np.zeros(len(DI), dtype=np.int64)
+    f = np.zeros(len(DF))
+    i[DI.N], i[DI.R], i[DI.LAST_TICK] = n, r, -(2 ** 62)
+    i[DI.APPLIED_AT] = sum(size for name, size in layout(chain)[:3])
+    i[DI.NOISY] = 1 if chain.noisy else 0
+    f[DF.MAX_STEP], f[DF.RATE] = float(max_step_s), chain.rate
+
+    def table(p):
+        return np.ascontiguousarray(np.concatenate([p.offset, p.amplitude, p.omega_rad_s, p.phase_rad], axis=1).ravel())
+    return DeviceState(i, f, np.array(y0, dtype=float), np.array(force0, dtype=float), np.array(chain0, dtype=float),
+                       np.zeros(packet_width(chain)), np.zeros(r), np.zeros(n), np.array(breaks, dtype=float),
+                       np.array(fr.starts_s, dtype=float), table(fr), np.array(d.starts_s, dtype=float), table(d),
+                       np.zeros(0) if noise is None else np.ascontiguousarray(noise, dtype=float).ravel(),
+                       np.zeros(2 + 5 * n + 4 * r), np.zeros(2 * n + r))
+
+
+class SimulatedDevice:
+    """A simulated robot as a device (module docstring): a :class:`DeviceState` and the evaluator that steps it.
+
+    ``ev`` evaluates the plant and the chain (:class:`PythonProjectSteps`, a
+    compiled one of :mod:`bilateral.realtime.native`, or MuJoCo's);
+    ``calls``: ``(read, write)``, the functions that run :func:`device_read` and
+    :func:`device_write` (the Python ones, or the same compiled). ``clock``
+    gives the site's time in s; ``profiles``: the contact's f^r and the
+    disturbance, for the truth the log records.
     """
 
-    def __init__(self, pl: RobotPlant, steps: int, notify=None):
-        n, r = pl.n, pl.r
+    def __init__(self, ds: DeviceState, ev, chain, clock, *, rate_hz: float, force_rate: bool, seed: int, site: str,
+                 profiles, calls=None):
+        self.ds, self.ev, self.chain, self.clock = ds, ev, chain, clock
+        self.n, self.r = chain.n, chain.r
+        self.site = site
+        self.rate_hz = float(rate_hz)
+        self.delay_ticks = int(chain.delay)
+        self._force_rate = bool(force_rate)
+        self._seed = int(seed)
+        self._read, self._write = calls or (device_read, device_write)
+        self.fr, self.disturbance = profiles
+        lim = chain.limit
+        self.limits = DeviceLimits(np.where(np.asarray(chain.limited), lim, np.inf))
+        self._tau = np.zeros(self.n)
+        self.enabled = False
 
-        def build(pl_s, y_s, u_s, h_s):
-            t, tau, fr, d = split_step_input(u_s, n, r)
-            y1 = robot_steps(pl_s, y_s, t, tau, fr, d, h_s, steps)
-            return y1, robot_force(pl_s, t + steps * h_s, y1, fr)
-        super().__init__(pl, build, 2 * n, 1 + n + 4 * r + 4 * n,
-                         f"the plant of one {n}-DOF robot ({steps} RK4 step{'s' if steps > 1 else ''} per call)",
-                         f"robot steps {steps}", notify)
+    def _tick_of(self, t: float) -> int:
+        k = int(math.floor(t * self.rate_hz + 0.5))
+        if self.chain.noisy and (k + 1) * self.r > self.ds.noise.shape[0]:   # a run longer than planned: more noise
+            self._grow_noise(k)
+        return k
 
-    def __call__(self, y, u, h):
-        return self._out(y, u, h)
+    def _grow_noise(self, k: int) -> None:
+        have = self.ds.noise.shape[0] // self.r
+        more = sensor_noise(self._seed, self.site, np.arange(have, max(k + 1, 2 * have)), self.r).ravel()
+        self.ds = self.ds._replace(noise=np.concatenate((self.ds.noise, more)))
 
+    # -- the device ---------------------------------------------------------------------------------
+    def read(self) -> Reading:
+        t = float(self.clock())
+        self._read(self.ev, self.ds, t, self._tick_of(t))
+        n, r = self.n, self.r
+        p = self.ds.packet
+        return Reading(float(self.ds.f[DF.READ_T]), p[:n].copy(), p[n:2 * n].copy(), p[2 * n:2 * n + r].copy(),
+                       self.ds.rate.copy() if self._force_rate else None, p[2 * n + r:].copy())
 
-class HeldTorque:
-    """``write`` / ``enable`` / ``disable`` of a simulated device whose torque is held between writes.
-
-    The device has ``n``, ``limits``, ``clock``, ``_advance(t)`` (its physics up to time t under the held
-    torque), ``_a_lag`` (the actuator lag's pole, 0: none), ``applied`` and ``enabled``.
-    """
-
-    def write(self, tau: np.ndarray) -> np.ndarray:
-        """Apply ``τ`` (clipped to the limits, then the actuator lag) from the current time on; returns it."""
-        self._advance(float(self.clock()))
-        if not self.enabled:
-            self.applied = np.zeros(self.n)
-            return self.applied
-        want = clip_torque(np.asarray(tau, dtype=float).reshape(self.n), self.limits)
-        self.applied = want if self._a_lag == 0.0 else lowpass_step(self.applied, want, self._a_lag)
+    def write(self, tau) -> np.ndarray:
+        """Apply ``τ`` (the actuators' limits and lag) from the current time on; returns the torque applied."""
+        self._tau[:] = np.asarray(tau, dtype=float).reshape(self.n)
+        self._write(self.ev, self.ds, float(self.clock()), self._tau)
         return self.applied
+
+    @property
+    def applied(self) -> np.ndarray:
+        a = int(self.ds.i[DI.APPLIED_AT])
+        return self.ds.chain[a:a + self.n].copy()
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Per joint, 1.0 where the last write was clipped to the limits."""
+        return self.ds.flags.copy()
 
     def enable(self) -> None:
         self.enabled = True
+        self.ds.i[DI.ENABLED] = 1
 
     def disable(self) -> None:
-        self._advance(float(self.clock()))
+        """Motors off from now: the plant moves on under the old torque up to now, then under none."""
         self.enabled = False
-        self.applied = np.zeros(self.n)
+        self.ds.i[DI.ENABLED] = 0
+        self._write(self.ev, self.ds, float(self.clock()), np.zeros(self.n))
 
-
-class SimulatedRobot(HeldTorque):
-    """One robot of a scenario as a device: the project's plant in (simulated) real time (module docstring).
-
-    Parameters
-    ----------
-    system : the scenario's :class:`~bilateral.models.system.TeleoperationSystem` (the plant's truth).
-    site : ``"master"`` (with the simulated operator) or ``"slave"`` (with the environment).
-    clock : a callable giving the site's time in s; ``read`` integrates the plant up to it.
-    sensors, actuator : the scenario's models for this robot (default: ideal).
-    rate_hz : the loop's nominal rate (the sensors' filters and velocity estimate are discretised at it).
-    max_step_s : the plant's largest RK4 step (the simulator's ``max_step_s``).
-    duration_s : the run's length (switching times beyond it are ignored, as in the simulator).
-    force_rate : report the analytic ``ḟ^r`` of the profile (the simulator's ``"analytic"``) or not.
-    seed : the force sensor's noise seed.
-    compiled : step the plant with a compiled kernel (:class:`RobotStepKernel`; about 100× faster than the
-        Python steps, which are too slow for a 1 kHz loop); falls back to Python, saying why, when it cannot.
-    """
-
-    def __init__(self, system: TeleoperationSystem, site: str, clock, *, sensors: Sensors | None = None,
-                 actuator: Actuator | None = None, rate_hz: float = 1000.0, max_step_s: float = 1e-3,
-                 duration_s: float = math.inf, force_rate: bool = True, seed: int = 0, compiled: bool = False,
-                 notify=None):
-        if site not in ("master", "slave"):
-            raise ValueError(f"site must be 'master' or 'slave' (got {site!r})")
-        robot = system.master if site == "master" else system.slave
-        contact = system.operator if site == "master" else system.environment
-        self.site, self.robot, self.clock = site, robot, clock
-        self.n, self.r = robot.n, robot.r
-        self.plant = RobotPlant(robot.n, robot.r, robot, contact.damping_Ns_m, contact.stiffness_N_m,
-                                system.anchor_h if site == "master" else system.anchor_e, system.sigma,
-                                system.friction_master if site == "master" else system.friction_slave)
-        self.fr = contact.exogenous_force
-        self.disturbance = system.disturbance_master if site == "master" else system.disturbance_slave
-        self._fr_at, self._d_at = PieceCursor(self.fr), PieceCursor(self.disturbance)
-        self.breaks = np.array([b for b in system.breakpoints if 0 < b < duration_s], dtype=float)
-        self._breaks = self.breaks.tolist()
-        self._next_break = 0
-        self.max_step_s, self.rate_hz = float(max_step_s), float(rate_hz)
-        self.kernel = None
-        self._u = np.zeros(1 + robot.n + 4 * robot.r + 4 * robot.n)
-        self._u_fr: tuple | None = None
-        self._u_d: tuple | None = None
-        if compiled:
-            self.kernel = self._compile(notify)
-        q0 = system.q_m0 if site == "master" else system.q_s0
-        qd0 = system.qd_m0 if site == "master" else system.qd_s0
-        self.y = np.concatenate((q0, qd0)).astype(float)
-        self.t = 0.0
-        self._force: np.ndarray | None = None
-        self.sensors = sensors or Sensors.ideal(self.n)
-        self.actuator = actuator or Actuator.ideal(self.n)
-        lim = np.broadcast_to(self.actuator.torque_limit_Nm, (self.n,))
-        self.limits = DeviceLimits(np.where(lim > 0, lim, np.inf))
-        self._a_lag = self.actuator.lag_factor(1.0 / self.rate_hz)
-        self._force_rate, self._seed = bool(force_rate), int(seed)
-        self.enabled = False
-        self.applied = np.zeros(self.n)
-        self._step, self._quantised = self.sensors.encoder(self.n)
-        self._any_quantised = any(self._quantised)
-        self._biased = bool(np.any(self.sensors.force_bias_N))
-        self._noisy = self.sensors.noisy
-        self._a_v = filter_factor(self.sensors.velocity_cutoff_rad_s, 1.0 / self.rate_hz) \
-            if self.sensors.velocity == "filtered" else 0.0
-        self._a_f = filter_factor(self.sensors.force_cutoff_rad_s, 1.0 / self.rate_hz)
-        self._reads = 0
-        self._q_prev: np.ndarray | None = None
-        self._v_prev = qd0.astype(float)
-        self._f_prev: np.ndarray | None = None
-        self._delayed: deque = deque(maxlen=self.sensors.delay_ticks + 1)
-
-    # -- the plant ----------------------------------------------------------------------
-    def _compile(self, notify):
-        """The compiled step of this robot's plant, or None when it cannot be built (the Python steps then run)."""
-        try:
-            model = self.robot.traceable_model()
-            return RobotStepKernel(self.plant._replace(model=model), 1, notify)
-        except Exception as err:          # no casadi, no compiler, a model that cannot be traced
-            if notify is not None:
-                notify(f"the {self.site} device steps its plant in Python ({err})")
-            return None
-
-    def _advance(self, t_end: float) -> None:
-        """Integrate from self.t to t_end under the held torque, as the simulator's ``integrate``: RK4 steps of
-        at most ``max_step_s``, split at every switching time, the signals of the piece in the middle."""
-        t0 = self.t
-        if not t_end > t0:
-            return
-        s0 = t0
-        tau = self.applied
-        breaks = self._breaks
-        nb = self._next_break
-        while nb < len(breaks) and breaks[nb] <= t0:
-            nb += 1
-        self._next_break = nb
-        edges = [t_end]
-        if nb < len(breaks) and breaks[nb] < t_end:         # switching times inside: split there
-            edges = [b for b in breaks[nb:] if b < t_end] + [t_end]
-        for s1 in edges:
-            tp = 0.5 * (s0 + s1)
-            fr, d = self._fr_at.at(tp), self._d_at.at(tp)
-            steps = max(1, int(math.ceil((s1 - s0) / self.max_step_s - 1e-9)))
-            h = (s1 - s0) / steps
-            if self.kernel is not None:
-                u = self._u
-                if not (self._u_fr is fr and self._u_d is d):   # new pieces (the cursors' tuples change only then)
-                    u[:] = step_input(0.0, tau, fr, d)
-                    self._u_fr, self._u_d = fr, d
-                u[1:1 + self.n] = tau
-            for i in range(steps):
-                if self.kernel is not None:
-                    u[0] = s0 + i * h
-                    out = self.kernel(self.y, u, h)
-                    self.y, self._force = out[:2 * self.n], out[2 * self.n:]
-                else:
-                    self.y = robot_steps(self.plant, self.y, s0 + i * h, tau, fr, d, h, 1)
-            s0 = s1
-        self.t = t_end
-        if self.kernel is None:
-            self._force = None
-
-    def warm_up(self) -> None:
-        """Call the compiled step once (its first call loads it), leaving the plant as it is."""
-        if self.kernel is not None:
-            self.kernel(self.y.copy(), step_input(0.0, np.zeros(self.n), self._fr_at.at(0.0), self._d_at.at(0.0)),
-                        self.max_step_s)
-
+    # -- what no real device gives ------------------------------------------------------------------
     def true_state(self) -> tuple:
-        """(q, q̇) of the plant at its current time (what no real sensor gives)."""
+        """(q, q̇) of the plant at its current time."""
         n = self.n
-        return self.y[:n].copy(), self.y[n:].copy()
+        return self.ds.y[:n].copy(), self.ds.y[n:].copy()
 
     def true_force(self) -> np.ndarray:
-        """The contact force (3) at the plant's current time and state."""
-        if self._force is not None:            # the compiled step's, at its end
-            return self._force.copy()
-        return robot_force(self.plant, self.t, self.y, self._fr_at.at(self.t))
+        """The contact force at the plant's current time and state."""
+        return self.ds.force.copy()
 
     def true_disturbance(self, t: float | None = None) -> np.ndarray:
-        t = self.t if t is None else t
-        return piece_value(self._d_at.at(t), t)
+        t = float(self.ds.f[DF.T]) if t is None else t
+        return self.disturbance.value(t)
 
-    # -- the device ---------------------------------------------------------------------
-    def read(self) -> Reading:
-        t = float(self.clock())
-        self._advance(t)
-        n, s = self.n, self.sensors
-        q = quantise(self.y[:n], self._step, self._quantised) if self._any_quantised else self.y[:n].copy()
-        if s.velocity == "exact":
-            qd = self.y[n:].copy()
-        else:
-            q_prev = q if self._q_prev is None else self._q_prev
-            qd = velocity_step(q_prev, self._v_prev, q, self.rate_hz, self._a_v)
-        self._q_prev, self._v_prev = q, qd
-        f = self.true_force()
-        if self._biased:
-            f = f + s.force_bias_N
-        if self._noisy:
-            f = f + s.force_noise_N * standard_normal(self._seed, FORCE_STREAMS[self.site], np.array([self._reads]),
-                                                      self.r)[0]
-        if s.force_cutoff_rad_s > 0:
-            f = f if self._f_prev is None else lowpass_step(self._f_prev, f, self._a_f)
-            self._f_prev = f
-        self._reads += 1
-        rate = None
-        if self._force_rate:
-            c = self._fr_at.at(t)
-            rate = c[1] * c[2] * np.cos(c[2] * t + c[3])
-        reading = Reading(t, q, qd, f, rate)
-        if not self.sensors.delay_ticks:
-            return reading
-        self._delayed.append(reading)
-        return self._delayed[0]
+    def truth_into(self, out: np.ndarray, t: float) -> None:
+        """The true q, q̇, contact force and disturbance at the last read (time ``t``) into ``out`` (3n + r)."""
+        n, r, ds = self.n, self.r, self.ds
+        out[:2 * n] = ds.y
+        out[2 * n:2 * n + r] = ds.force
+        out[2 * n + r:] = self.true_disturbance(t)
+
+    def warm_up(self) -> None:
+        """Run the read and the write once on a copy of the state (their first calls load them, or compile them
+        once), leaving the device as it is."""
+        ds = DeviceState(*(a.copy() for a in self.ds))
+        self._read(self.ev, ds, float(ds.f[DF.T]) + 1e-3, int(ds.i[DI.LAST_TICK]) + 1)
+        ds.i[DI.ENABLED] = 1
+        self._write(self.ev, ds, float(ds.f[DF.T]) + 2e-3, np.zeros(self.n))
+
+
+def simulated_robot(system, site: str, clock, *, sensors=None, actuator=None, rate_hz: float = 1000.0,
+                    max_step_s: float = 1e-3, duration_s: float = math.inf, force_rate: bool = True, seed: int = 0,
+                    tableau=None, rest_torque=None, compiled=None) -> SimulatedDevice:
+    """One robot of a scenario's system as a device on the project's plant (module docstring).
+
+    ``site``: ``"master"`` (with the simulated operator) or ``"slave"`` (with the
+    environment). ``sensors``, ``actuator``: the robot's models (default: ideal).
+    ``rate_hz``: the loop's nominal rate (the chain is discretised at it).
+    ``max_step_s``, ``tableau``: the plant's largest step and fixed-step tableau
+    (default RK4: the simulator's). ``duration_s``: the run's length (switching
+    times beyond it are ignored, as in the simulator; the noise is drawn for
+    it). ``rest_torque``: ``τ₋₁``, the torque that held the robot before tick 0
+    (default zero). ``compiled``: a function ``(system, site, chain, tableau) →
+    (evaluator, (read, write))`` that gives the compiled plant step, chain and
+    calls (:func:`bilateral.realtime.native.compiled_device`); None: Python.
+    """
+    from bilateral.models.actuators import Actuator
+    from bilateral.models.sensors import Sensors
+    from bilateral.sim.integrators import INTEGRATORS
+    if site not in ("master", "slave"):
+        raise ValueError(f"site must be 'master' or 'slave' (got {site!r})")
+    robot = system.master if site == "master" else system.slave
+    contact = system.operator if site == "master" else system.environment
+    chain = chain_of(sensors or Sensors.ideal(robot.n), actuator or Actuator.ideal(robot.n), robot.n, robot.r, rate_hz)
+    tab = tableau or INTEGRATORS["rk4"]
+    plant = robot_plant(system, site)
+    q0 = system.q_m0 if site == "master" else system.q_s0
+    qd0 = system.qd_m0 if site == "master" else system.qd_s0
+    y0 = np.concatenate((q0, qd0)).astype(float)
+    fr, d = contact.exogenous_force, (system.disturbance_master if site == "master" else system.disturbance_slave)
+    c0 = tuple(np.asarray(a[0], dtype=float) for a in (fr.offset, fr.amplitude, fr.omega_rad_s, fr.phase_rad))
+    f0 = np.asarray(robot_force(plant, 0.0, y0, c0), dtype=float)
+    tau0 = np.zeros(robot.n) if rest_torque is None else np.asarray(rest_torque, dtype=float)
+    breaks = [b for b in system.breakpoints if 0 < b < duration_s]
+    ticks = int(min(duration_s, NOISE_PLANNED_S) * rate_hz) + 2 if chain.noisy else 0
+    noise = sensor_noise(seed, site, np.arange(ticks), robot.r) if chain.noisy else None
+    ds = device_state(chain, y0, f0, initial_state(chain, q0, qd0, f0, tau0), breaks=breaks, fr=fr, d=d, noise=noise,
+                      max_step_s=max_step_s)
+    ev, calls = PythonProjectSteps(plant, chain, tab), None
+    if compiled is not None:
+        ev, calls = compiled(system, site, chain, tab)
+    return SimulatedDevice(ds, ev, chain, clock, rate_hz=rate_hz, force_rate=force_rate, seed=seed, site=site,
+                           profiles=(fr, d), calls=calls)
 
 
 class HapticDeviceSkeleton:
@@ -419,6 +464,7 @@ class HapticDeviceSkeleton:
     device's force sensor expressed at the end effector in the task axes of the
     robot model the scenario gives for this site; without a sensor, return the
     estimate the site can afford (and say so in the scenario's description).
+    ``paired`` may stay None (the site takes the torque it wrote last).
     """
 
     def __init__(self, n: int, r: int, torque_limit_Nm: np.ndarray, clock):
@@ -437,3 +483,7 @@ class HapticDeviceSkeleton:
 
     def disable(self) -> None:
         raise NotImplementedError("zero the torques and engage the brakes")
+
+
+__all__ = ["Device", "DeviceError", "DeviceLimits", "Reading", "SimulatedDevice", "simulated_robot", "TickClock",
+           "clip_torque", "HapticDeviceSkeleton", "chain_size"]

@@ -1,6 +1,6 @@
 """How the two sites' packets travel: Zenoh, plain UDP, or an in-process link with emulated delay and loss.
 
-A transport of one site is three methods::
+A transport of one site (:class:`Transport`) is three methods::
 
     send(data: bytes)          publish one packet to the peer (never blocks for long)
     receive() -> list[bytes]   every packet that arrived since the last call (non-blocking)
@@ -8,7 +8,13 @@ A transport of one site is three methods::
 
 plus ``peer_gone``: True once the transport knows the peer's process ended (Zenoh's
 liveliness; None where the transport cannot tell, UDP). Transports move bytes
-only; :class:`~bilateral.realtime.messages.Receiver` validates them.
+only; the site's tick validates them (:func:`bilateral.realtime.tick.receive`).
+
+:data:`TRANSPORTS` is the registry (``teleop.transport``, ``--transport``): a
+name and a class. A class that two site processes use has
+``open(site, settings)`` (this site's end, from the ``[teleop]`` settings) and
+``addresses(settings)`` (the master's and the slave's); adding a transport is
+its class and one line in the registry.
 
 ``zenoh`` (extra ``bilateral[realtime]``)
     a Zenoh session in peer mode: each site listens on its own endpoint and
@@ -29,13 +35,25 @@ only; :class:`~bilateral.realtime.messages.Receiver` validates them.
 from __future__ import annotations
 
 import socket
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from bilateral.models.network import Channel, arrival_ticks
 from bilateral.models.noise import STREAMS
 
-TRANSPORTS = ("zenoh", "udp", "inprocess")
+
+@runtime_checkable
+class Transport(Protocol):
+    """One site's end of the link (module docstring)."""
+
+    peer_gone: bool | None
+
+    def send(self, data: bytes) -> None: ...
+
+    def receive(self) -> list: ...
+
+    def close(self) -> None: ...
 
 
 class TransportError(RuntimeError):
@@ -45,6 +63,8 @@ class TransportError(RuntimeError):
 # -- in-process: deterministic, by tick ---------------------------------------------------------
 
 class InProcessLink:
+    open = None            #: no site process opens it: both sites run in one process (lock-step)
+
     """Two ends in one process; a packet sent at tick j is delivered at tick ``arrive[j]`` of its channel.
 
     ``arrival_ticks`` of :mod:`bilateral.models.network` gives those ticks from the
@@ -171,6 +191,15 @@ class UdpTransport:
 
     peer_gone = None
 
+    @staticmethod
+    def addresses(settings) -> tuple:
+        return settings.master_udp, settings.slave_udp
+
+    @classmethod
+    def open(cls, site: str, settings) -> UdpTransport:
+        m, s = cls.addresses(settings)
+        return cls(*((m, s) if site == "master" else (s, m)))
+
     def __init__(self, own: str, peer: str):
         self.peer = _address(peer)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -219,6 +248,16 @@ class ZenohTransport:
     Received samples wait in a Zenoh ring channel (the oldest dropped beyond 4096)
     drained by :meth:`receive`; the peer's liveliness token tells when its session ends.
     """
+
+    @staticmethod
+    def addresses(settings) -> tuple:
+        return settings.master_endpoint, settings.slave_endpoint
+
+    @classmethod
+    def open(cls, site: str, settings) -> ZenohTransport:
+        m, s = cls.addresses(settings)
+        own, peer = (m, s) if site == "master" else (s, m)
+        return cls(site, own, peer, scouting=settings.multicast_scouting == "on")
 
     def __init__(self, site: str, listen: str, connect: str, *, prefix: str = "bilateral", scouting: bool = False):
         zenoh = _zenoh()
@@ -279,3 +318,26 @@ class ZenohTransport:
             self.session.close()
         except Exception:
             pass
+
+
+#: the registry: ``teleop.transport`` name → class (a class with ``open`` serves site processes)
+TRANSPORTS: dict = {"zenoh": ZenohTransport, "udp": UdpTransport, "inprocess": InProcessLink}
+
+
+def open_transport(site: str, settings):
+    """This site's end of the transport ``settings.transport`` (a site process's: zenoh or udp)."""
+    cls = TRANSPORTS[settings.transport]
+    if cls.open is None:
+        raise TransportError(f"a site process needs a network transport ({', '.join(process_transports())}; got "
+                             f"teleop.transport = {settings.transport!r}, which runs both sites in one process)")
+    return cls.open(site, settings)
+
+
+def process_transports() -> tuple:
+    """The transports two site processes can use."""
+    return tuple(name for name, cls in TRANSPORTS.items() if cls.open is not None)
+
+
+def addresses(settings) -> tuple:
+    """The master's and the slave's address of the run's transport (a network transport's)."""
+    return TRANSPORTS[settings.transport].addresses(settings)

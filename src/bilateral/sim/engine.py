@@ -31,7 +31,8 @@ from typing import NamedTuple
 import numpy as np
 
 from bilateral._version import __version__
-from bilateral.control import law_for
+from bilateral.control.base import has_law
+from bilateral.control.realistic import READING_SIGNALS
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop
 from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure, work_views
@@ -57,8 +58,15 @@ def signal_layout(system, controller) -> dict:
     sizes = {"q_m": m.n, "qd_m": m.n, "q_s": s.n, "qd_s": s.n, "x_m": m.r, "x_s": s.r, "f_h": m.r,
              "f_e": s.r, "tau_m": m.n, "tau_s": s.n, "e_P": m.r, "e_F": m.r, "d_m": m.n, "d_s": s.n}
     sizes.update(zip(controller.signal_names, controller.signal_sizes))
+    if exact_readings(controller):            # the readings are the true state (row_values repeats it)
+        sizes.update(zip(READING_SIGNALS, (m.n, m.n, m.r, s.n, s.n, s.r)))
     sizes.update(sv_min_m=1, sv_min_s=1)      # appended by run_rows after row_values
     return sizes
+
+
+def exact_readings(controller) -> bool:
+    """True when the controller reads the true state (it logs no readings of its own)."""
+    return READING_SIGNALS[0] not in controller.signal_names
 
 
 def _own_models(system, controller):
@@ -84,7 +92,7 @@ def build_plant(system: TeleoperationSystem, options: SimulationOptions, control
                  system.beta, op.exogenous_force.arrays, env.exogenous_force.arrays,
                  system.disturbance_master.arrays, system.disturbance_slave.arrays, breaks,
                  options.exogenous_force_rate == "analytic", ctl_m, ctl_s, system.friction_master,
-                 system.friction_slave)
+                 system.friction_slave, controller is None or exact_readings(controller))
 
 
 class _NotTraceable(Exception):
@@ -129,7 +137,7 @@ def loop_is_adaptive(options: SimulationOptions) -> bool:
 
 def reference_params(system, controller):
     """What ``call_law`` takes for ``controller`` on the reference path: its parameters, or an adapter."""
-    if law_for(getattr(controller, "params", None)) is not None:
+    if has_law(getattr(controller, "params", None)):
         return controller.params
     return EvaluateAdapter(controller.evaluate)
 
@@ -174,7 +182,7 @@ def _have(module: str) -> bool:
 
 def _structural_obstacle(system, controller) -> str | None:
     """Why the kernels cannot be traced for this system and controller (None: they can be tried)."""
-    if law_for(getattr(controller, "params", None)) is None:
+    if not has_law(getattr(controller, "params", None)):
         return f"the controller {getattr(controller, 'name', type(controller).__name__)!r} has no registered law"
     ctl_m, ctl_s = _own_models(system, controller)
     for robot, side in ((system.master, "master"), (system.slave, "slave"), (ctl_m, "controller's master"),

@@ -430,24 +430,7 @@ def notify_stderr(message: str) -> None:
 
 
 
-# -- one controller tick of a real loop ------------------------------------------------
-
-def measurement_vector(meas) -> np.ndarray:
-    """A :class:`~bilateral.control.base.Measurement` as the flat input ``u`` of :class:`TickKernel`:
-    ``[t, q_m, q̇_m, q_s, q̇_s, f_h, f_e, ḟ_h^r, ḟ_e^r, ext]``."""
-    return np.concatenate(([meas.t], meas.q_m, meas.qd_m, meas.q_s, meas.qd_s, meas.f_h, meas.f_e,
-                           meas.dfr_h, meas.dfr_e, meas.ext))
-
-
-def _symbolic_measurement(u_s, n_m, n_s, r, n_ext):
-    from bilateral.control.base import Measurement
-    sizes = (n_m, n_m, n_s, n_s, r, r, r, r, n_ext)
-    parts, o = [], 1
-    for k in sizes:
-        parts.append(u_s[o:o + k])
-        o += k
-    return Measurement(u_s[0], *parts)
-
+# -- a traced function called from Python ---------------------------------------------------------
 
 class TracedKernel:
     """A traced function ``(th, state, u, period) → out`` compiled as C and called from Python.
@@ -509,36 +492,3 @@ class TracedKernel:
                               ctypes.c_int)(self.library.addresses["tick"])
         fn(args, res, None, self._w.ctypes.data, 0)
         return out
-
-
-class TickKernel(TracedKernel):
-    """One controller tick of a real loop as one compiled kernel: measurements in, torques and next state out.
-
-    ``TickKernel(lp, model_m, model_s, state_size)`` traces
-    :func:`~bilateral.sim.loop.controller_step` with the controller's traceable
-    robot models (``robot.traceable_model()``). Calling it with
-    ``(state, u, period)``, ``u`` = :func:`measurement_vector`, returns
-    ``τ_m, τ_s`` and the next controller state. The call goes through the
-    compiled loop's kernel call when numba is installed, else through ctypes.
-    """
-
-    def __init__(self, lp, model_m, model_s, state_size: int, n_ext: int = 0, notify=None):
-        from bilateral.models.robots.base import model_terms
-        from bilateral.sim.loop import controller_step
-        n_m, n_s = model_m.n, model_s.n
-        r = len(model_terms(model_m, np.zeros(n_m), np.zeros(n_m)).x)
-
-        def build(params, state_s, u_s, period_s):
-            lp_s, mm_s, ms_s = params
-            meas = _symbolic_measurement(u_s, n_m, n_s, r, n_ext)
-            return controller_step(lp_s, mm_s, ms_s, state_s, meas, period_s)
-        super().__init__((lp, model_m, model_s), build, state_size, 1 + 2 * n_m + 2 * n_s + 4 * r + n_ext,
-                         f"the {type(lp).__name__} tick ({n_m}/{n_s} DOF)",
-                         f"{type(lp).__module__}.{type(lp).__qualname__}", notify)
-        self.sizes = (n_m, n_s, state_size)
-        self._split = (n_m, n_m + n_s)
-
-    def __call__(self, state, u, period):
-        out = self._out(state, u, period)
-        a, b = self._split
-        return out[:a], out[a:b], out[b:]

@@ -37,15 +37,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control import law_for
-from bilateral.control.base import Measurement
-from bilateral.models.actuators import friction_torque
+from bilateral.control.base import Measurement, evaluate_law
 from bilateral.models.interaction import contact_force
 from bilateral.models.numeric import all_finite, det_sign, max_abs
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms, smallest_singular_value
 from bilateral.models.signals import piece_index, piecewise_rate, piecewise_value
-from bilateral.models.system import joint_acceleration
+from bilateral.models.system import robot_acceleration
 from bilateral.sim.integrators import rk_step
 from bilateral.sim.options import StopCode
 
@@ -82,6 +80,7 @@ class Plant(NamedTuple):
     ctl_s: object = None  #: likewise for the slave
     friction_m: object = None  #: the master's joint friction (:class:`~bilateral.models.actuators.JointFriction`), or None
     friction_s: object = None  #: likewise for the slave
+    exact_readings: bool = True  #: the controller reads the true state: a row's reading columns repeat it
 
 
 class LoopOptions(NamedTuple):
@@ -116,7 +115,7 @@ def call_law(params, state, meas, tm, ts):
     """The controller law of ``params`` at one instant (``params`` may also be an :class:`EvaluateAdapter`)."""
     if type(params) is EvaluateAdapter:
         return params.evaluate(state, meas, tm, ts)
-    return law_for(params)(params, state, meas, tm, ts)
+    return evaluate_law(params, state, meas, tm, ts)
 
 
 class EvaluateAdapter:
@@ -160,12 +159,8 @@ def disturbances(pl, t, tp):
 def plant_derivative(pl, t, tp, meas, tm, ts, tau_m, tau_s):
     """[q̇_m, q̈_m, q̇_s, q̈_s] from eq. (1), with the joints' friction where the plant has it."""
     d_m, d_s = disturbances(pl, t, tp)
-    if pl.friction_m is not None:
-        tau_m = tau_m - friction_torque(pl.friction_m, meas.qd_m)
-    if pl.friction_s is not None:
-        tau_s = tau_s - friction_torque(pl.friction_s, meas.qd_s)
-    qdd_m = joint_acceleration(tm, tau_m, d_m, meas.f_h, pl.sigma)
-    qdd_s = joint_acceleration(ts, tau_s, d_s, meas.f_e, pl.sigma)
+    qdd_m = robot_acceleration(tm, tau_m, d_m, meas.f_h, pl.sigma, pl.friction_m, meas.qd_m)
+    qdd_s = robot_acceleration(ts, tau_s, d_s, meas.f_e, pl.sigma, pl.friction_s, meas.qd_s)
     return np.concatenate((meas.qd_m, qdd_m, meas.qd_s, qdd_s))
 
 
@@ -336,8 +331,9 @@ def row_values(lp, pl, t, tp, y, e):
     cm, cs = controller_terms(pl, meas, tm, ts)
     tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, cm, cs)
     d_m, d_s = disturbances(pl, t, tp)
+    readings = (meas.q_m, meas.qd_m, meas.f_h, meas.q_s, meas.qd_s, meas.f_e) if pl.exact_readings else ()
     row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
-                          tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s, sig))
+                          tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s, sig) + readings)
     return row, cdot, tau_m, tau_s, tm.J, ts.J
 
 
@@ -623,18 +619,3 @@ def select_pieces(cur, th, pl, tp):
 def piece_cursor():
     """A fresh ``cur`` of :func:`select_pieces`: nothing selected yet."""
     return np.array([-1.0, -1.0, -1.0, -1.0, 0.0, -1.0])
-
-
-def controller_step(lp, model_m, model_s, state, meas, period):
-    """One tick of a sampled-data controller, as in a real loop: measurements in, torques out.
-
-    Evaluates the controller's robot models at the measured joint states, the law
-    of ``lp``, and advances the observer state by one forward-Euler step of length
-    ``period``. Returns ``τ_m, τ_s`` (to hold until the next tick) and the next state.
-    """
-    tm = model_terms(model_m, meas.q_m, meas.qd_m)
-    ts = model_terms(model_s, meas.q_s, meas.qd_s)
-    tau_m, tau_s, state_dot, _ = call_law(lp, state, meas, tm, ts)
-    return tau_m, tau_s, state + period * state_dot
-
-

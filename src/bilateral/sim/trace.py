@@ -237,6 +237,41 @@ def flat(parts) -> list:
     return [x for p in parts for x in np.asarray(p, dtype=object).ravel()]
 
 
+def tree_leaves(obj) -> list:
+    """The arrays and numbers of a nest of tuples, named tuples and dicts (sorted keys), in order: what one
+    kernel hands another (:func:`tree_like` rebuilds the nest)."""
+    if isinstance(obj, dict):
+        return [x for k in sorted(obj) for x in tree_leaves(obj[k])]
+    if isinstance(obj, tuple):
+        return [x for v in obj for x in tree_leaves(v)]
+    return [obj]
+
+
+def tree_size(obj) -> int:
+    """The number of values in :func:`tree_leaves` of ``obj``."""
+    return sum(int(np.asarray(x, dtype=object).size) for x in tree_leaves(obj))
+
+
+def tree_like(template, values, start: int = 0):
+    """A nest shaped as ``template`` (:func:`tree_leaves`) holding ``values[start:]`` in order (numbers or
+    traced values); returns it and the next index."""
+    if isinstance(template, dict):
+        out = {}
+        for k in sorted(template):
+            out[k], start = tree_like(template[k], values, start)
+        return out, start
+    if isinstance(template, tuple):
+        items = []
+        for v in template:
+            x, start = tree_like(v, values, start)
+            items.append(x)
+        return (type(template)(*items) if hasattr(template, "_fields") else tuple(items)), start
+    a = np.asarray(template, dtype=object)
+    if a.ndim == 0:
+        return values[start], start + 1
+    return np.asarray(values[start:start + a.size], dtype=object).reshape(a.shape), start + a.size
+
+
 # -- parameters: the same walk for symbols and for numbers -----------------------------
 
 def walk(obj, leaf, describe, copy=True):

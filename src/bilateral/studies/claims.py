@@ -187,7 +187,7 @@ def ndob_deviation(scenario, result, phase, window_s=THEOREM_WINDOW_S):
     i0 = int(np.searchsorted(t, phase.start_s + 1e-12))   # first row after the switch
     sel = (t >= t[i0]) & (t <= t[i0] + window_s + 1e-12)
     dev, ends = [], []
-    for side, L in (("m", ctl.observer_gains_master), ("s", ctl.observer_gains_slave)):
+    for side, L in (("m", ctl.params.L_m), ("s", ctl.params.L_s)):
         e = result[f"d_hat_{side}"] - result[f"d_{side}"]
         pred = e[i0] * np.exp(-np.outer(t[sel] - t[i0], L))
         scale = np.abs(e[i0]).max()
@@ -204,7 +204,7 @@ def closed_loop_deviation(scenario, result, phase, controller="proposed"):
     deviations ``(e_P in m, e_F in N)`` over the phase.
     """
     ctl, sys = scenario.controller(controller), scenario.system
-    g = getattr(ctl, "inner", ctl).gains
+    g = getattr(ctl, "inner", ctl).params.gains
     t = result.t
     sel = phase_window(t, phase.start_s, phase.end_s)
     i0 = int(np.argmax(sel))

@@ -26,16 +26,13 @@ from bilateral.models.sensors import Sensors, SensorSettings
 from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem, controller_view
-from bilateral.realtime.mujoco_device import MujocoSettings
-from bilateral.realtime.site import TeleopSettings
+from bilateral.realtime.settings import TeleopSettings
 from bilateral.sim.integrators import INTEGRATORS
 from bilateral.sim.options import FORCE_RATE_SOURCES, MAX_ROWS, MAX_STEPS, MODES, SimulationOptions
+from bilateral.sim.plants import PLANTS
+from bilateral.sim.plants.mujoco import MujocoSettings
 
 _MISSING = object()
-
-
-#: the physics a scenario's controllers run against (``simulation.plant``)
-PLANTS = ("project", "mujoco")
 
 
 class ScenarioError(ValueError):
@@ -390,11 +387,12 @@ def _contact(t: _Table, r):
                    t.string("anchor", "initial", ANCHORS))
 
 
-def _controller_options(cls, t: _Table, sizes: dict) -> dict:
-    """The constructor options of controller class ``cls`` from its table, as its ``settings`` declare them."""
+def _controller_settings(cls, t: _Table, sizes: dict):
+    """The settings of controller ``cls`` (its :class:`~bilateral.control.base.Law`) from its table, as they are
+    declared."""
     values = _read_settings(cls.settings, t, sizes)
     t.finish()
-    return cls.settings(**values).options()
+    return cls.settings(**values)
 
 
 def parse_scenario(data: dict, source: str = "<dict>", *, copy: bool = True) -> Scenario:
@@ -489,7 +487,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
     null_space = dict(null_space_kp=ct.number("null_space_kp_1_s2", NULL_SPACE_KP, ge=0),
                       null_space_kd=ct.number("null_space_kd_1_s", NULL_SPACE_KD, ge=0))
     sizes = {"n_m": m.n, "n_s": s.n, "r": m.r, "2r": 2 * m.r}
-    controller_options = {name: dict(_controller_options(cls, ct.table(name), sizes), **null_space)
+    controller_options = {name: dict(null_space, settings=_controller_settings(cls, ct.table(name), sizes))
                           for name, cls in CONTROLLERS.items()}
     ct.finish()
 

@@ -1,4 +1,4 @@
-"""``bilateral teleop``: both sites as two processes (or one site), then the merged result and the timing."""
+"""``bilateral teleop``: both sites as two processes (or one site), then the merged result and the timing (glue)."""
 
 from __future__ import annotations
 
@@ -12,15 +12,10 @@ import time
 import tomllib
 from pathlib import Path
 
-from bilateral.realtime.runner import (
-    EXIT,
-    ControllerTick,
-    merge_logs,
-    run_lockstep,
-    run_site,
-    teleop_settings,
-    timing_text,
-)
+from bilateral.realtime.build import teleop_settings
+from bilateral.realtime.lockstep import run_lockstep
+from bilateral.realtime.merge import merge_logs
+from bilateral.realtime.process import EXIT, run_site, timing_text
 from bilateral.studies.scenario import ScenarioError, load_scenario
 
 
@@ -99,12 +94,6 @@ def _both(args, sc, settings, out: Path) -> int:
             base += [flag, str(v)]
     if args.python:
         base.append("--python")
-    if not args.python:                  # the sites' compiled tick: built here once, then both sites load it
-        try:
-            from bilateral.realtime.compiled_site import precompile
-            precompile(lambda msg: print(f"bilateral: {msg}", file=sys.stderr, flush=True))
-        except ImportError:              # no numba: the sites say so and tick in Python
-            pass
     procs = {}
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the sites (same process group)
     old_term = signal.signal(signal.SIGTERM, lambda *a: [p.send_signal(signal.SIGTERM) for p in procs.values()])
@@ -126,8 +115,7 @@ def _both(args, sc, settings, out: Path) -> int:
         else:
             print(f"{site}: exited with status {codes[site]} ({names.get(codes[site], 'error')}) and no timing summary")
     if (out / "master.log").exists() and (out / "slave.log").exists():
-        ctl = ControllerTick(sc.controller(args.controller), sc.controller_system or sc.system, sc.options.rate_hz)
-        res = merge_logs(out / "master.log", out / "slave.log", sc, ctl)
+        res = merge_logs(out / "master.log", out / "slave.log", sc, sc.controller(args.controller))
         res.metadata["exit_status"] = codes
         res.save(out / args.controller)
         print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"

@@ -1,22 +1,56 @@
-"""Packets between the sites: the binary layout round-trips, and every malformed, stale or replayed packet is
-dropped and counted, never raised."""
+"""Packets between the sites: the declared layout round-trips, and every malformed, stale or replayed packet is
+dropped by the site's tick (:func:`bilateral.realtime.tick.receive`) and counted, never raised."""
 
 import math
+from collections import Counter
 
 import numpy as np
 import pytest
 
-from bilateral.realtime.messages import (
+from bilateral.realtime.packets import (
     DROP_REASONS,
+    HEADER,
     MAGIC,
+    OFFSET,
     VERSION,
     Packet,
     PacketError,
-    Receiver,
     decode,
     encode,
     packet_size,
 )
+from bilateral.realtime.tick import F, I, receive, site_state
+
+
+class Receiver:
+    """The receiving half of a site's tick on its own state: a controller site (the master) taking the slave's
+    measurements, or the slave taking the master's commands."""
+
+    def __init__(self, site, kind, n, r, max_age_s=0.5):
+        own = "slave" if site == "master" else "master"
+        self.s = site_state(controller=kind == "measurement", site=0 if own == "master" else 1, n=n, pn=n, r=r, ss=0,
+                            nsig=0, words=packet_size(n, r) // 8 + 1)
+        self.s.f[F.MAX_AGE], self.s.f[F.MAX_SKEW] = max_age_s, 0.05
+        self.dropped, self.accepted = Counter(), 0
+
+    def accept(self, buf, now_s):
+        if not isinstance(buf, (bytes, bytearray)):
+            self.dropped["size"] += 1
+            return None
+        code = receive(self.s, np.frombuffer(bytes(buf), dtype=np.uint8), now_s)
+        if code:
+            self.dropped[DROP_REASONS[code - 1]] += 1
+            return None
+        self.accepted += 1
+        return True
+
+    @property
+    def dropped_total(self):
+        return sum(self.dropped.values())
+
+    @property
+    def last_seq(self):
+        return int(self.s.i[I.LAST_SEQ])
 
 
 def packet(seq=1, t=10.0, n=2, r=2, site="slave", kind="measurement", rng=None):
@@ -99,13 +133,9 @@ def test_a_packet_from_the_wrong_peer_is_dropped():
     assert rx.accept("not bytes", now_s=10.0) is None
 
 
-def test_the_loop_encoder_writes_the_same_bytes_as_encode():
-    from bilateral.realtime.messages import Encoder
-    rng = np.random.default_rng(5)
-    for n, r, kind in ((2, 2, "measurement"), (7, 3, "command")):
-        enc = Encoder("slave", kind, n, r)
-        for rate in (None, rng.normal(size=r)):
-            p = Packet("slave", kind, 12, 3.5, rng.normal(size=n), rng.normal(size=n), rng.normal(size=r),
-                       rng.normal(size=n), 0.25, "ramp", 9, 11, 3.25, 1.0, rate)
-            assert enc(p.seq, p.tick, p.ack, p.send_time_s, p.ack_time_s, p.epoch_s, p.mode, p.q, p.qd, p.force,
-                       p.force_rate, p.command, p.energy_J) == encode(p)
+def test_the_layout_is_the_declared_one():
+    """The offsets the tick uses are those of the declared header; the header is the documented 64 bytes."""
+    assert HEADER.itemsize == 64 and OFFSET["seq"] == 16 and OFFSET["epoch_s"] == 56
+    b = encode(packet(seq=77)._replace(tick=-5, ack=9))
+    head = np.frombuffer(b[:64], dtype=HEADER)[0]
+    assert (int(head["seq"]), int(head["tick"]), int(head["ack"]), int(head["version"])) == (77, -5, 9, VERSION)

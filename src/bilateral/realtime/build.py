@@ -1,0 +1,166 @@
+"""What a scenario's two sites are made of: their devices, their controller's tick, what they hold before tick 0.
+
+Every driver (lock-step, the site processes) builds its sites here, so that
+they run what the simulator runs: the same chains of sensors and actuators
+(:mod:`bilateral.models.chain`), the same controller's tick
+(:mod:`bilateral.control.tick`), the same rest packets before the first
+arrival (:mod:`bilateral.control.realistic`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from bilateral.control.realistic import RealisticController
+from bilateral.control.tick import tick_params
+from bilateral.models.chain import chain_of, rest_packet
+from bilateral.models.robots.base import model_terms
+from bilateral.realtime.devices import DeviceError, simulated_robot
+from bilateral.realtime.settings import SITES, TeleopSettings
+from bilateral.realtime.site import Site
+from bilateral.sim.plants import PlantError, require_plant
+from bilateral.sim.plants.project import robot_force, robot_plant
+
+
+def teleop_settings(scenario, **overrides) -> TeleopSettings:
+    """The scenario's ``[teleop]`` settings (validated when the scenario was read), with overrides."""
+    base = getattr(scenario, "teleop", None) or TeleopSettings()
+    return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def placement_of(scenario) -> str:
+    """Where the controller runs: the scenario's ``network.placement``, the master when it says none."""
+    rw = scenario.realism
+    p = rw.network.placement if rw is not None else "none"
+    return "master" if p == "none" else p
+
+
+def site_model(scenario, site: str):
+    """The site's model of its own robot (the controllers' view where it differs: model mismatch)."""
+    view = scenario.controller_system or scenario.system
+    return view.master if site == "master" else view.slave
+
+
+def controller_tick(scenario, controller_name: str):
+    """The controller's tick of a scenario (:class:`~bilateral.control.tick.TickParams`): the realistic
+    controller's where the scenario has sensors, actuators or a network, else the bare law's (its observers fed
+    its own torques, ḟ^r as ``simulation.exogenous_force_rate`` says)."""
+    ctl = scenario.controller(controller_name)
+    if isinstance(ctl, RealisticController):
+        return ctl.params.tick, ctl
+    opt = scenario.options
+    return tick_params(ctl, rate_hz=opt.rate_hz, force_channel=opt.exogenous_force_rate), ctl
+
+
+def chains(scenario) -> dict:
+    """Each robot's :class:`~bilateral.models.chain.Chain` at the scenario's rate."""
+    from bilateral.models.actuators import Actuator
+    from bilateral.models.sensors import Sensors
+    rw, sysm, rate = scenario.realism, scenario.system, scenario.options.rate_hz
+    out = {}
+    for site, robot in (("master", sysm.master), ("slave", sysm.slave)):
+        sens = Sensors.ideal(robot.n) if rw is None else (rw.sensors_master if site == "master" else rw.sensors_slave)
+        act = Actuator.ideal(robot.n) if rw is None else (rw.actuator_master if site == "master" else rw.actuator_slave)
+        out[site] = chain_of(sens, act, robot.n, robot.r, rate)
+    return out
+
+
+def rest_state(scenario, ctl) -> dict:
+    """Per robot ``(packet, τ₋₁)``: its packet at rest at the initial state (q̃₀, q̇₀, f₀ + bias, τ₋₁) and τ₋₁, the
+    gravity torque of the controller's model at the initial reading (what held it before tick 0)."""
+    sysm, cs = scenario.system, chains(scenario)
+    out = {}
+    for site in SITES:
+        chain = cs[site]
+        q0 = sysm.q_m0 if site == "master" else sysm.q_s0
+        qd0 = sysm.qd_m0 if site == "master" else sysm.qd_s0
+        if isinstance(ctl, RealisticController):
+            tau0 = ctl.rest_torque(site, chain, q0)
+        else:
+            qt = rest_packet(chain, q0, qd0, np.zeros(chain.r), np.zeros(chain.n))[:chain.n]
+            model = ctl.master if site == "master" else ctl.slave
+            tau0 = np.asarray(model_terms(model, qt, np.zeros(chain.n)).G, dtype=float)
+        pl = robot_plant(sysm, site)
+        fr = (sysm.operator if site == "master" else sysm.environment).exogenous_force
+        c0 = tuple(np.asarray(a[0], dtype=float) for a in (fr.offset, fr.amplitude, fr.omega_rad_s, fr.phase_rad))
+        f0 = np.asarray(robot_force(pl, 0.0, np.concatenate((q0, qd0)), c0), dtype=float)
+        out[site] = (rest_packet(chain, q0, qd0, f0, tau0), tau0)
+    return out
+
+
+def make_device(scenario, site: str, clock, *, compiled: bool, plant: str | None = None, notify=None,
+                realtime: bool = False, rest_torque=None):
+    """The device of one site: the scenario's plant (``simulation.plant``: the project's or MuJoCo's) with the
+    robot's sensors and actuators. ``realtime``: a tick a little longer than ``max_step_s`` takes one plant step."""
+    sc, rw = scenario, scenario.realism
+    plant = plant or getattr(sc.options, "plant", None) or getattr(sc, "plant", "project")
+    try:
+        require_plant(plant)
+    except PlantError as err:
+        raise DeviceError(str(err)) from None
+    rate = sc.options.rate_hz
+    if plant == "mujoco":
+        from bilateral.realtime.mujoco_device import mujoco_device
+        try:
+            return mujoco_device(sc, site, clock, rest_torque=rest_torque)
+        except ValueError as err:
+            raise DeviceError(f"the {site}'s MuJoCo device: {err}") from None
+    from bilateral.sim.engine import tableaus_of
+    max_step = sc.options.max_step_s
+    if realtime:
+        max_step = max(max_step, 1.5 / rate)
+    sens = act = None
+    if rw is not None:
+        sens = rw.sensors_master if site == "master" else rw.sensors_slave
+        act = rw.actuator_master if site == "master" else rw.actuator_slave
+    kw = dict(sensors=sens, actuator=act, rate_hz=rate, max_step_s=max_step, duration_s=sc.options.duration_s,
+              force_rate=sc.options.exogenous_force_rate == "analytic", seed=sc.options.seed,
+              tableau=tableaus_of(sc.options)[0], rest_torque=rest_torque)
+    if compiled:
+        try:
+            from bilateral.realtime.native import compiled_device
+            return simulated_robot(sc.system, site, clock, compiled=compiled_device(notify), **kw)
+        except Exception as err:          # no numba, casadi or compiler, or a model that cannot be traced
+            if notify is not None:
+                notify(f"the {site} device runs in Python ({err})")
+    return simulated_robot(sc.system, site, clock, **kw)
+
+
+def build_site(scenario, name: str, device, transport, settings, *, placement: str, tick, rest, clock,
+               compiled: bool, initial: bool, notify=None) -> Site:
+    """The site ``name`` of a scenario: the controller site (``placement``) with the controller's ``tick``, or the
+    remote site. ``rest``: :func:`rest_state`; ``initial``: hold the peer's rest packet (or command) before the
+    first arrival (lock-step; the site processes learn it in the handshake)."""
+    sc = scenario
+    peer = SITES[1 - SITES.index(name)]
+    rw = sc.realism
+    net = rw.network if rw is not None else None
+    controller = placement == name
+    if initial:
+        initial_peer = rest[peer][0] if controller else rest[name][1]
+    else:
+        initial_peer = None
+    peer_n = (sc.system.slave if name == "master" else sc.system.master).n
+    kw = dict(tick=tick if controller else None, model=site_model(sc, name), peer_n=peer_n, sigma=sc.system.sigma,
+              force_rate=sc.options.exogenous_force_rate == "analytic",
+              hold_measurements=net is None or net.measurements.on_loss == "hold",
+              hold_commands=net is None or net.commands.on_loss == "hold", initial_peer=initial_peer, clock=clock)
+    if compiled:
+        try:
+            from bilateral.realtime.native import compiled_site
+            return Site(name, device, transport, settings, sc.options.rate_hz, compiled=compiled_site(notify), **kw)
+        except Exception as err:          # no numba, casadi or compiler, or a model that cannot be traced
+            if notify is not None:
+                notify(f"the {name} site's tick runs in Python ({err})")
+    return Site(name, device, transport, settings, sc.options.rate_hz, **kw)
+
+
+def log_header(scenario, site: str, controller_name: str, settings, placement: str, device=None) -> dict:
+    """What a site log's header line says of the run (``truth``: the device knows its true state)."""
+    from bilateral._version import __version__
+    return {"format": "bilateral site log", "version": 2, "site": site, "placement": placement,
+            "truth": device is None or hasattr(device, "truth_into"),
+            "controller": controller_name, "scenario": scenario.name, "rate_hz": scenario.options.rate_hz,
+            "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__}, "package": __version__}

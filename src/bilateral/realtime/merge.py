@@ -1,0 +1,111 @@
+"""The two site logs of a run as one :class:`~bilateral.sim.result.Result`, in the simulator's trajectory format.
+
+The merged trajectory has the columns the simulator gives the same scenario and
+controller (:func:`bilateral.sim.engine.signal_layout`), so that metrics,
+figures and claims work on a teleoperation run unchanged:
+
+- ``q_m, qd_m, q_s, qd_s``, ``f_h, f_e``, ``d_m, d_s``: the true state, contact
+  forces and disturbances where the device knows them (a simulated plant); a
+  real device's readings otherwise (``metadata["true_state"]`` says which);
+- ``tau_m, tau_s``: the torques each device applied;
+- the controller's readings (``q_m_meas`` … ``f_e_meas``: what it used, the
+  remote robot's through the network), its commands and the actuators'
+  saturation flags (``tau_cmd_*``, ``saturated_*``, where the scenario has
+  sensors, actuators or a network) and its logged signals (``d_hat_*``, …), from
+  the controller site's log;
+- ``mode_m, mode_s``: each site's safety mode (:class:`~bilateral.realtime.tick.Mode`).
+
+Ticks present in both logs are kept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bilateral._version import __version__
+from bilateral.control.realistic import READING_SIGNALS
+from bilateral.models.robots.base import smallest_singular_value
+from bilateral.realtime.recording import read_events, read_log
+from bilateral.realtime.tick import Mode
+from bilateral.sim.engine import signal_layout
+from bilateral.sim.result import Result
+
+
+def merge_logs(master_log, slave_log, scenario, controller) -> Result:
+    """The two site logs of a run (module docstring); ``controller``: the scenario's built controller (its
+    signal layout names the columns)."""
+    hm, m = read_log(master_log)
+    hs, s = read_log(slave_log)
+    placement = hm["placement"]
+    cl = m if placement == "master" else s
+    ticks = np.intersect1d(m["tick"][:, 0], s["tick"][:, 0])
+    idx = {"m": np.searchsorted(m["tick"][:, 0], ticks), "s": np.searchsorted(s["tick"][:, 0], ticks)}
+    ic = idx["m"] if placement == "master" else idx["s"]
+    logs = {"m": m, "s": s}
+
+    def col(tag, key):
+        return np.ascontiguousarray(logs[tag][key][idx[tag]])
+    sysm = scenario.system
+    signals, truth = {}, {}
+    for tag, robot in (("m", sysm.master), ("s", sysm.slave)):
+        n = robot.n
+        q, qd = col(tag, "true_q"), col(tag, "true_qd")
+        known = bool((hm if tag == "m" else hs).get("truth", True))
+        truth["master" if tag == "m" else "slave"] = known
+        signals[f"q_{tag}"] = q if known else col(tag, "q")
+        signals[f"qd_{tag}"] = qd if known else col(tag, "qd")
+        force = col(tag, "true_force") if known else col(tag, "force")
+        signals["f_h" if tag == "m" else "f_e"] = force
+        signals[f"tau_{tag}"] = col(tag, "tau")
+        signals[f"d_{tag}"] = col(tag, "d")
+        del n
+    x_m = np.array([sysm.master.h(q) for q in signals["q_m"]]).reshape(len(ticks), -1)
+    x_s = np.array([sysm.slave.h(q) for q in signals["q_s"]]).reshape(len(ticks), -1)
+    layout = signal_layout(sysm, controller)
+    out = {}
+    derived = {"x_m": x_m, "x_s": x_s, "e_P": x_m - sysm.alpha * x_s, "e_F": signals["f_h"] + sysm.beta * signals["f_e"]}
+    reads = cl["reads"][ic]
+    nm, ns, r = sysm.master.n, sysm.slave.n, sysm.master.r
+    o = np.cumsum([0, nm, nm, r, ns, ns, r])
+    reading = {name: reads[:, o[j]:o[j + 1]] for j, name in enumerate(READING_SIGNALS)}
+    cmd = cl["tau_cmd"][ic]
+    sig = cl["signals"][ic]
+    own = dict(zip(controller.signal_names, controller.signal_sizes))
+    inner = getattr(controller, "inner", controller)
+    so = 0
+    for name, size in zip(inner.signal_names, inner.signal_sizes):
+        own[name] = sig[:, so:so + size]
+        so += size
+    extra = {"tau_cmd_m": cmd[:, :nm], "tau_cmd_s": cmd[:, nm:nm + ns],
+             "saturated_m": col("m", "saturated"), "saturated_s": col("s", "saturated")}
+    for name in layout:
+        if name in signals:
+            out[name] = signals[name]
+        elif name in derived:
+            out[name] = derived[name]
+        elif name in reading:
+            out[name] = np.ascontiguousarray(reading[name])
+        elif name in extra:
+            out[name] = np.ascontiguousarray(extra[name])
+        elif name == "sv_min_m":
+            out[name] = np.array([[smallest_singular_value(sysm.master.J(q))] for q in out["q_m"]]).reshape(-1, 1)
+        elif name == "sv_min_s":
+            out[name] = np.array([[smallest_singular_value(sysm.slave.J(q))] for q in out["q_s"]]).reshape(-1, 1)
+        else:
+            out[name] = np.ascontiguousarray(own[name])
+    out["mode_m"], out["mode_s"] = col("m", "mode"), col("s", "mode")
+    complete = len(ticks) > 0 and bool(np.all(out["mode_m"] == Mode.ENGAGED) and np.all(out["mode_s"] == Mode.ENGAGED))
+    events = read_events(master_log) + read_events(slave_log)
+    meta = {"controller": controller.name, "mode": "sampled", "rate_hz": hm["rate_hz"],
+            "status": "completed" if complete else "stopped", "stop_reason": None if complete else _first_cause(events),
+            "engine": "teleop", "version": __version__, "placement": placement, "events": events,
+            "true_state": truth, "teleop": {"master": hm.get("settings"), "ticks": int(len(ticks))}}
+    return Result(ticks / hm["rate_hz"], out, scenario.data, meta)
+
+
+def _first_cause(events) -> str:
+    for ev in events:
+        if ev.get("to") in ("safe", "stopped") and ev.get("cause") != "completed":
+            when = ev.get("time_s")
+            return f"{ev['site']} site: {ev['to']} at t = {when if when is None else round(when, 4)} s ({ev['cause']})"
+    return "a site was not engaged throughout"

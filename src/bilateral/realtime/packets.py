@@ -1,0 +1,214 @@
+"""The packets two sites exchange: one declared layout, and the functions that write and check it.
+
+The layout is declared once, :data:`HEADER` (a numpy structured type, little-endian)
+and :data:`BODY` (float64 fields whose sizes are the sender's joint count n and
+task dimensions r)::
+
+    offset  size  field
+    0       4     magic  b"BLTP"
+    4       2     version (uint16, :data:`VERSION`)
+    6       1     site   (uint8: 0 master, 1 slave: the sender)
+    7       1     kind   (uint8: 0 measurement, 1 command)
+    8       2     n      (uint16: joints)
+    10      2     r      (uint16: task dimensions)
+    12      1     mode   (uint8: the sender's safety mode, :class:`~bilateral.realtime.tick.Mode`)
+    13      1     flags  (uint8: bit 0, force_rate is known)
+    14      2     reserved (zero)
+    16      8     seq    (uint64: the sender's packet counter, one per tick)
+    24      8     tick   (int64: the tick of the run the packet belongs to; negative before the start)
+    32      8     ack    (uint64: the newest seq received from the peer: the round trip)
+    40      8     send_time_s (float64: the sender's monotonic clock)
+    48      8     ack_time_s  (float64: when the packet ``ack`` arrived, sender's clock: the clock offset)
+    56      8     epoch_s     (float64: the run's tick 0 on the master's clock; −1 until agreed)
+    64      8 n   q       (rad)
+    ..      8 n   qd      (rad/s)
+    ..      8 r   force   (N: f_h from the master, f_e from the slave)
+    ..      8 r   force_rate (N/s: d/dt f^r where the sender's device knows it, else zeros)
+    ..      8 n   command (N·m: the torque applied over the tick before the reading (measurement), or to
+                           apply (command))
+    ..      8     energy  (J: the sender's actuator work so far)
+
+:func:`write_packet` and :func:`check_packet` are the only code that writes and
+reads these bytes: the site's tick calls them (in Python, or compiled with it by
+numba), and :func:`encode` / :func:`decode` wrap them for Python callers (tests,
+tools). The offsets they use are computed from the declaration
+(:data:`OFFSET`), never written by hand. :func:`check_packet` drops a packet
+that fails (size, magic, version, site, kind, mode, shape, finite values),
+returning the reason's code (:data:`DROP_REASONS`); it never raises on bytes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+MAGIC = b"BLTP"
+VERSION = 2
+SITES = {"master": 0, "slave": 1}
+KINDS = {"measurement": 0, "command": 1}
+
+#: the header, as a structured type (little-endian, no padding)
+HEADER = np.dtype([("magic", "u1", (4,)), ("version", "<u2"), ("site", "u1"), ("kind", "u1"), ("n", "<u2"),
+                   ("r", "<u2"), ("mode", "u1"), ("flags", "u1"), ("reserved", "<u2"), ("seq", "<u8"),
+                   ("tick", "<i8"), ("ack", "<u8"), ("send_time_s", "<f8"), ("ack_time_s", "<f8"),
+                   ("epoch_s", "<f8")])
+#: the body's float64 fields, with their sizes: a joint count ("n"), the task dimensions ("r") or a number
+BODY = (("q", "n"), ("qd", "n"), ("force", "r"), ("force_rate", "r"), ("command", "n"), ("energy", 1))
+#: byte offset of each header field
+OFFSET = {name: HEADER.fields[name][1] for name in HEADER.names}
+HEADER_BYTES = HEADER.itemsize
+
+# the offsets as module constants (numba compiles them as literals); the float and 64-bit ones are 8-aligned
+O_VERSION, O_SITE, O_KIND, O_N, O_R, O_MODE, O_FLAGS = (OFFSET[k] for k in ("version", "site", "kind", "n", "r",
+                                                                           "mode", "flags"))
+W_SEQ, W_TICK, W_ACK, W_SENT, W_ACK_TIME, W_EPOCH = (OFFSET[k] // 8 for k in ("seq", "tick", "ack", "send_time_s",
+                                                                             "ack_time_s", "epoch_s"))
+W_BODY = HEADER_BYTES // 8
+M0, M1, M2, M3 = MAGIC
+
+#: the reasons a packet is dropped, in the order :func:`check_packet` tests them (its code is 1 + the index)
+DROP_REASONS = ("size", "magic", "version", "site", "kind", "mode", "shape", "not finite", "replayed", "stale",
+                "future")
+
+#: the safety modes a packet can carry (the names of :class:`~bilateral.realtime.tick.Mode`, in order)
+MODE_NAMES = ("starting", "engaged", "safe", "resync", "ramp", "stopped")
+
+
+def body_words(n: int, r: int) -> int:
+    """float64 values of the body for n joints and r task dimensions."""
+    return 3 * n + 2 * r + 1
+
+
+def packet_size(n: int, r: int) -> int:
+    """Bytes of a packet for n joints and r task dimensions."""
+    return HEADER_BYTES + 8 * body_words(n, r)
+
+
+def write_packet(buf, n, r, site, kind, mode, seq, tick, ack, send_time, ack_time, epoch, q, qd, force, rate,
+                 rate_known, command, energy):
+    """The packet for n joints and r task dimensions into ``buf`` (a float64 array of at least its size in
+    words); returns its size in bytes. An empty vector is sent as zeros (a command packet's readings, an
+    unknown ``rate``, the command of a site that is not engaged)."""
+    b = buf.view(np.uint8)
+    ints = buf.view(np.int64)
+    b[0], b[1], b[2], b[3] = M0, M1, M2, M3
+    b[O_VERSION], b[O_VERSION + 1] = VERSION & 255, VERSION >> 8
+    b[O_SITE], b[O_KIND] = site, kind
+    b[O_N], b[O_N + 1], b[O_R], b[O_R + 1] = n & 255, n >> 8, r & 255, r >> 8
+    b[O_MODE], b[O_FLAGS], b[O_FLAGS + 1], b[O_FLAGS + 2] = mode, 1 if rate_known else 0, 0, 0
+    ints[W_SEQ], ints[W_TICK], ints[W_ACK] = seq, tick, ack
+    buf[W_SENT], buf[W_ACK_TIME], buf[W_EPOCH] = send_time, ack_time, epoch
+    o = _put(buf, W_BODY, q, n)
+    o = _put(buf, o, qd, n)
+    o = _put(buf, o, force, r)
+    o = _put(buf, o, rate if rate_known else rate[:0], r)
+    o = _put(buf, o, command, n)
+    buf[o] = energy
+    return 8 * (o + 1)
+
+
+def _put(buf, o, v, k):
+    """``v`` (k values, or empty: zeros) into ``buf`` from word ``o``; returns the next word."""
+    for i in range(k):
+        buf[o + i] = v[i] if v.shape[0] > 0 else 0.0
+    return o + k
+
+
+def _u16(b, o):
+    """The little-endian uint16 at byte ``o`` of ``b``, as an int."""
+    return int(b[o]) | (int(b[o + 1]) << 8)
+
+
+def check_packet(raw, words, n, r, site, kind) -> int:
+    """0 when the bytes ``raw`` are a well-formed packet of ``site`` and ``kind`` for n joints and r task
+    dimensions (copied into ``words``, a float64 array of its size), else 1 + the index of the reason in
+    :data:`DROP_REASONS` (the sequence number and the time stamps are the receiver's to judge)."""
+    size = HEADER_BYTES + 8 * body_words(n, r)
+    if raw.shape[0] != size:
+        return 1                                       # size
+    b = words.view(np.uint8)
+    b[:size] = raw
+    if not (b[0] == M0 and b[1] == M1 and b[2] == M2 and b[3] == M3):
+        return 2                                       # magic
+    if _u16(b, O_VERSION) != VERSION:
+        return 3                                       # version
+    if b[O_SITE] > 1:
+        return 4                                       # site
+    if b[O_KIND] > 1:
+        return 5                                       # kind
+    if b[O_MODE] >= len(MODE_NAMES):
+        return 6                                       # mode
+    if _u16(b, O_N) != n or _u16(b, O_R) != r:
+        return 7                                       # shape
+    s = words[W_SENT] + words[W_ACK_TIME] + words[W_EPOCH]
+    for i in range(W_BODY, size // 8):
+        s += words[i]
+    if not np.isfinite(s):
+        return 8                                       # not finite
+    if b[O_SITE] != site:
+        return 4                                       # site
+    if b[O_KIND] != kind:
+        return 5                                       # kind
+    return 0
+
+
+# -- for Python callers ---------------------------------------------------------------------------
+
+class Packet(NamedTuple):
+    """One packet's contents (see the module docstring)."""
+
+    site: str
+    kind: str
+    seq: int
+    send_time_s: float
+    q: np.ndarray
+    qd: np.ndarray
+    force: np.ndarray
+    command: np.ndarray
+    energy_J: float
+    mode: str = "engaged"
+    tick: int = 0
+    ack: int = 0
+    ack_time_s: float = -1.0
+    epoch_s: float = -1.0
+    force_rate: np.ndarray | None = None   #: None: the sender's device does not know it (sent as zeros)
+
+
+class PacketError(ValueError):
+    """Why a packet was dropped (its ``reason`` is one of :data:`DROP_REASONS`)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def encode(p: Packet) -> bytes:
+    """The bytes of packet ``p`` (:func:`write_packet`)."""
+    n, r = len(p.command), len(p.force)
+    buf = np.zeros(packet_size(n, r) // 8)
+    known = p.force_rate is not None
+    rate = np.asarray(p.force_rate if known else np.zeros(r), dtype=float)
+    size = write_packet(buf, n, r, SITES[p.site], KINDS[p.kind], MODE_NAMES.index(p.mode), int(p.seq), int(p.tick),
+                        int(p.ack), float(p.send_time_s), float(p.ack_time_s), float(p.epoch_s),
+                        np.asarray(p.q, dtype=float), np.asarray(p.qd, dtype=float), np.asarray(p.force, dtype=float),
+                        rate, known, np.asarray(p.command, dtype=float), float(p.energy_J))
+    return buf.view(np.uint8)[:size].tobytes()
+
+
+def decode(buf: bytes, n: int, r: int, site: str | None = None, kind: str | None = None) -> Packet:
+    """The packet in ``buf`` for n joints and r task dimensions; :class:`PacketError` names what is wrong."""
+    raw = np.frombuffer(buf, dtype=np.uint8)
+    words = np.zeros(max(packet_size(n, r), len(buf)) // 8 + 1)
+    head = np.frombuffer(bytes(buf[:HEADER_BYTES]).ljust(HEADER_BYTES, b"\0"), dtype=HEADER)[0]
+    code = check_packet(raw, words, n, r, SITES[site] if site else int(head["site"]),
+                        KINDS[kind] if kind else int(head["kind"]))
+    if code:
+        raise PacketError(DROP_REASONS[code - 1])
+    body = words[W_BODY:W_BODY + body_words(n, r)].copy()
+    o = 2 * n + r
+    rate = body[o:o + r] if int(head["flags"]) & 1 else None
+    return Packet("master" if head["site"] == 0 else "slave", "measurement" if head["kind"] == 0 else "command",
+                  int(head["seq"]), float(head["send_time_s"]), body[:n], body[n:2 * n], body[2 * n:o],
+                  body[o + r:o + r + n], float(body[-1]), MODE_NAMES[int(head["mode"])], int(head["tick"]),
+                  int(head["ack"]), float(head["ack_time_s"]), float(head["epoch_s"]), rate)

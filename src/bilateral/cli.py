@@ -11,7 +11,8 @@ from bilateral._version import __version__
 from bilateral.control import CONTROLLERS
 from bilateral.sim.engine import ENGINES, EngineError
 from bilateral.sim.options import MODES, SimulationError
-from bilateral.studies.effects import STUDIES
+from bilateral.sim.plants import PlantError
+from bilateral.studies.effects import STUDIES, StudyError
 from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
 
 
@@ -62,6 +63,8 @@ def _parser():
     st = sub.add_parser("study", help="one of five studies of real-world effects on all four controllers "
                                       "(delay, mismatch, noise, rate, torque-limit), figure and CSV")
     st.add_argument("name", choices=list(STUDIES) + ["all"])
+    st.add_argument("--scenario", default="paper",
+                    help="the scenario the study varies (default paper; its simulation.plant runs every run)")
     st.add_argument("--out", help="output directory (default: results/study-<name>)")
     st.add_argument("--processes", type=int, help="worker processes (default: all cores)")
 
@@ -208,7 +211,7 @@ def _study(args) -> int:
             nonlocal bar
             bar = bar or Progress(f"study {name}: {total} runs")
             bar(done / total)
-        outcome = run_effect_study(name, out, processes=args.processes, progress=progress)
+        outcome = run_effect_study(name, out, processes=args.processes, progress=progress, scenario=args.scenario)
         if bar:
             bar.done()
         print(f"study {name}: stability along the values (× marks in the figure)")
@@ -256,7 +259,7 @@ def main(argv=None) -> int:
             code = _report(study, out, args.claims)
         print(f"total wall time {time.perf_counter() - t0:.1f} s")
         return code
-    except (ScenarioError, EngineError, SimulationError) as err:
+    except (ScenarioError, EngineError, SimulationError, PlantError, StudyError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:       # a sweep says what it kept and how to resume

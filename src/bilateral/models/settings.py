@@ -28,14 +28,17 @@ class Setting(NamedTuple):
     unit: str
     doc: str
     le: float | None = None  #: inclusive upper bound
+    whole: bool = False      #: a whole number (an int)
+    required: bool = False   #: a scenario must give it (the class's default serves the Python API)
 
 
 def setting(default=REQUIRED, *, size=None, gt=None, ge=None, le=None, key=None, initial=False, choices=None,
-            text=False, unit="", doc="") -> Any:
+            text=False, unit="", doc="", whole=False, required=False) -> Any:
     """A dataclass field that is a scenario key (see :class:`Setting`); ``text=True`` for a free string."""
     if text and choices is None:
         choices = ()
-    return field(default=default, metadata={"setting": Setting(size, gt, ge, key, initial, choices, unit, doc, le)})
+    return field(default=default, metadata={"setting": Setting(size, gt, ge, key, initial, choices, unit, doc, le,
+                                                               whole, required)})
 
 
 def declared(settings_cls):

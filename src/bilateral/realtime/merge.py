@@ -28,7 +28,7 @@ from bilateral.models.robots.base import smallest_singular_value
 from bilateral.realtime.recording import read_events, read_log
 from bilateral.realtime.tick import Mode
 from bilateral.sim.engine import signal_layout
-from bilateral.sim.result import Result
+from bilateral.sim.result import Result, RunStatus
 
 
 def merge_logs(master_log, slave_log, scenario, controller) -> Result:
@@ -97,7 +97,8 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
     complete = len(ticks) > 0 and bool(np.all(out["mode_m"] == Mode.ENGAGED) and np.all(out["mode_s"] == Mode.ENGAGED))
     events = read_events(master_log) + read_events(slave_log)
     meta = {"controller": controller.name, "mode": "sampled", "rate_hz": hm["rate_hz"],
-            "status": "completed" if complete else "stopped", "stop_reason": None if complete else _first_cause(events),
+            "status": RunStatus.COMPLETED if complete else RunStatus.STOPPED,
+            "stop_reason": None if complete else _first_cause(events),
             "engine": "teleop", "version": __version__, "placement": placement, "events": events,
             "true_state": truth, "teleop": {"master": hm.get("settings"), "ticks": int(len(ticks))}}
     return Result(ticks / hm["rate_hz"], out, scenario.data, meta)

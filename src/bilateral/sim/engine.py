@@ -37,7 +37,7 @@ from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop
 from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure, work_views
 from bilateral.sim.options import SimulationError, SimulationOptions, StopCode, stop_message
-from bilateral.sim.result import Result
+from bilateral.sim.result import Result, RunStatus
 
 ENGINES = ("auto", "generated", "casadi", "python")
 
@@ -97,6 +97,10 @@ def build_plant(system: TeleoperationSystem, options: SimulationOptions, control
 
 class _NotTraceable(Exception):
     pass
+
+
+class _Done(Exception):
+    """The stepped plant's loop has written its rows."""
 
 
 def _traceable(robot, side):
@@ -284,8 +288,15 @@ def _prepare_kernels(name, system, controller, options, state_size, n_ext, notif
 
 def simulate(system: TeleoperationSystem, controller, options: SimulationOptions = SimulationOptions(), *,
              scenario: dict | None = None, progress=None, engine: str = "auto", external_inputs=None,
-             notify=None) -> Result:
+             notify=None, plant_settings=None) -> Result:
     """Simulate ``controller`` on ``system``; see :mod:`bilateral.sim.loop` for the two modes.
+
+    The plant is ``options.plant`` (:mod:`bilateral.sim.plants`): the project's
+    equations, integrated inside the loop, or MuJoCo, stepped between the ticks
+    of sampled mode (:mod:`bilateral.sim.plants.stepped`; ``plant_settings``: its
+    :class:`~bilateral.sim.plants.mujoco.MujocoSettings`, default the table's
+    defaults); ``result.metadata["plant"]`` says which ran. A plant that cannot
+    run here raises :class:`~bilateral.sim.plants.PlantError` (one line).
 
     ``engine``: ``"auto"``, ``"generated"``, ``"casadi"`` or ``"python"`` (module
     docstring). ``external_inputs``: an array (rows, k) whose row k the
@@ -298,8 +309,15 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     ``metadata["status"]`` is ``"stopped"`` and whose ``metadata["stop_reason"]``
     says when and why.
     """
+    from bilateral.sim.plants import require_plant
     from bilateral.sim.trace import TracingError
-    choice = choose_engine(system, controller, engine)
+    require_plant(options.plant)
+    stepped = options.plant != "project"
+    if stepped and engine not in ("auto", "python"):
+        raise EngineError(f"the {engine} engine cannot run this system: on the {options.plant} plant the law runs on "
+                          "the python engine (the plant steps itself between the ticks)")
+    choice = EngineChoice("python", f"the {options.plant} plant steps itself") if stepped else \
+        choose_engine(system, controller, engine)
     wall0 = time.perf_counter()
     layout = signal_layout(system, controller)
     width = sum(layout.values())
@@ -327,15 +345,26 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     info = np.zeros(8)
     y = np.concatenate([system.q_m0, system.qd_m0, system.q_s0, system.qd_s0])
     opt = loop_options(options, discrete)
-    status, reason, t_stop = "completed", None, None
+    status, reason, t_stop = RunStatus.COMPLETED, None, None
     used = choice
     with np.errstate(all="ignore"):
         try:
             pl = build_plant(system, options, controller)
-            tm, ts, meas = measure(pl, 0.0, 0.0, y, E[0])
+            if stepped:
+                from bilateral.models.robots.base import model_terms
+                from bilateral.sim.plants.stepped import run_stepped, stepped_measurement, stepped_plants
+                plants = stepped_plants(system, options, plant_settings)
+                y, meas = stepped_measurement(plants, 0.0, pl.force_rate, E[0])
+                tm, ts = model_terms(pl.model_m, meas.q_m, meas.qd_m), model_terms(pl.model_s, meas.q_s, meas.qd_s)
+            else:
+                tm, ts, meas = measure(pl, 0.0, 0.0, y, E[0])
             cm, cs = loop.controller_terms(pl, meas, tm, ts)
             y = np.concatenate([y, np.asarray(controller.init(meas, cm, cs), dtype=float)])
             run, lp = loop.run_rows, reference_params(system, controller)
+            if stepped:
+                run_stepped(lp, pl, opt, plants, y[2 * (system.master.n + system.slave.n):], T, D, E, info,
+                            pl.force_rate, progress)
+                raise _Done
             ev = loop.ReferenceSteps(*tableaus_of(options))
             state_size = y.size - 2 * (system.master.n + system.slave.n)
             if choice.name != "python":
@@ -370,18 +399,20 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
                 k = k1
                 if progress is not None:
                     progress(k / rows)
+        except _Done:
+            pass
         except np.linalg.LinAlgError as err:
             k_done = int(info[6])
             t_now = T[k_done - 1] if k_done else 0.0
             info[0] = float(StopCode.LINALG)
-            status, reason, t_stop = "stopped", f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now
+            status, reason, t_stop = RunStatus.STOPPED, f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now
     code = int(info[0])
     if code > 0:
         t_stop = float(info[3])
         msg = stop_message(code, int(info[1]), float(info[2]), options)
         if options.mode != "sampled" and code in (StopCode.RUNAWAY, StopCode.NON_FINITE):
             msg += f" (if the loop should be stable, a smaller max_step_s than {options.max_step_s:g} s may help)"
-        status, reason = "stopped", f"t = {t_stop:.4f} s: {msg}"
+        status, reason = RunStatus.STOPPED, f"t = {t_stop:.4f} s: {msg}"
     k_done = int(info[6])
     signals, col = {}, 0
     for name, size in layout.items():
@@ -393,7 +424,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             "rate_hz": options.rate_hz if options.mode == "sampled" else None,
             "output_rate_hz": None if options.mode == "sampled" else options.output_rate_hz,
             "options": vars(options).copy(),      # scalar fields: what asdict gives, 10x faster
-            "engine": used.name, "engine_reason": used.reason, "version": __version__,
+            "engine": used.name, "engine_reason": used.reason, "plant": options.plant, "version": __version__,
             "wall_time_s": time.perf_counter() - wall0}
     return Result(T[:k_done], signals, scenario, meta)
 

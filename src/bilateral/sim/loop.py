@@ -326,11 +326,17 @@ def row_values(lp, pl, t, tp, y, e):
     ``ċ``, the torques ``τ_m, τ_s`` to hold in sampled mode and the Jacobians
     ``J_m, J_s``.
     """
-    n_plant = 2 * pl.n_m + 2 * pl.n_s
     tm, ts, meas = measure(pl, t, tp, y, e)
+    d_m, d_s = disturbances(pl, t, tp)
+    return law_row(lp, pl, y, tm, ts, meas, d_m, d_s)
+
+
+def law_row(lp, pl, y, tm, ts, meas, d_m, d_s):
+    """The law at a measurement ``meas`` of the plant's state ``y`` (terms ``tm``, ``ts``; disturbances ``d_m``,
+    ``d_s``), and the row it makes: what :func:`row_values` returns, whatever plant gave the measurement."""
+    n_plant = 2 * pl.n_m + 2 * pl.n_s
     cm, cs = controller_terms(pl, meas, tm, ts)
     tau_m, tau_s, cdot, sig = call_law(lp, y[n_plant:], meas, cm, cs)
-    d_m, d_s = disturbances(pl, t, tp)
     readings = (meas.q_m, meas.qd_m, meas.f_h, meas.q_s, meas.qd_s, meas.f_e) if pl.exact_readings else ()
     row = np.concatenate((y[:n_plant], tm.x, ts.x, meas.f_h, meas.f_e, tau_m, tau_s,
                           tm.x - pl.alpha * ts.x, meas.f_h + pl.beta * meas.f_e, d_m, d_s, sig) + readings)
@@ -472,22 +478,8 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
         D[k, a] = sv_m
         D[k, a + 1] = sv_s
         info[6] = k + 1
-        # checks after recording: the offending row is kept, so the report can be seen
-        for i in range(2):
-            sv = sv_m if i == 0 else sv_s
-            if sv < opt.min_sv:
-                info[0], info[1], info[2], info[3] = STOP_NEAR_SINGULAR, i, sv, t
-                return
-            if pl.r == (pl.n_m if i == 0 else pl.n_s):
-                sign = det_sign(J_m, sq) if i == 0 else det_sign(J_s, sq)
-                if info[4 + i] != 0.0 and sign != info[4 + i]:
-                    info[0], info[1], info[2], info[3] = STOP_DET_SIGN, i, 0.0, t
-                    return
-                info[4 + i] = sign
-            speed = max_abs(qd_m) if i == 0 else max_abs(qd_s)
-            if speed > opt.max_speed:
-                info[0], info[1], info[2], info[3] = STOP_RUNAWAY, i, speed, t
-                return
+        if row_stops(opt, pl, info, t, sv_m, sv_s, J_m, J_s, qd_m, qd_s, sq):    # (the offending row is kept)
+            return
         if k == last:
             return
         if opt.sampled:
@@ -516,6 +508,27 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
         if not all_finite(y):
             info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t_next
             return
+
+
+def row_stops(opt, pl, info, t, sv_m, sv_s, J_m, J_s, qd_m, qd_s, sq) -> bool:
+    """The checks after a row is recorded: a near-singular Jacobian, det J changing sign, a runaway joint. True
+    (and the stop's code, robot, value and time in ``info``) when the run stops there."""
+    for i in range(2):
+        sv = sv_m if i == 0 else sv_s
+        if sv < opt.min_sv:
+            info[0], info[1], info[2], info[3] = STOP_NEAR_SINGULAR, i, sv, t
+            return True
+        if pl.r == (pl.n_m if i == 0 else pl.n_s):
+            sign = det_sign(J_m, sq) if i == 0 else det_sign(J_s, sq)
+            if info[4 + i] != 0.0 and sign != info[4 + i]:
+                info[0], info[1], info[2], info[3] = STOP_DET_SIGN, i, 0.0, t
+                return True
+            info[4 + i] = sign
+        speed = max_abs(qd_m) if i == 0 else max_abs(qd_s)
+        if speed > opt.max_speed:
+            info[0], info[1], info[2], info[3] = STOP_RUNAWAY, i, speed, t
+            return True
+    return False
 
 
 # -- how the loop evaluates its functions: the reference path, or kernels ------------------

@@ -88,7 +88,7 @@ def call_kernel(typingctx, addr, inputs, out, w):
 
 for _f in (simulate.run_rows, simulate.integrate, simulate.adaptive_advance, simulate.step_error,
            simulate.dense_output, simulate.step_covers, simulate.work_views, simulate.copy_into, simulate.select_pieces,
-           simulate.one_step_tick, signals.piece_index):
+           simulate.one_step_tick, simulate.row_stops, signals.piece_index):
     register_jitable(_f)
 
 

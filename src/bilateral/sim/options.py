@@ -8,7 +8,9 @@ from enum import IntEnum
 
 MODES = ("continuous", "sampled")
 
+from bilateral.models.settings import setting  # noqa: E402
 from bilateral.sim.integrators import INTEGRATORS as _REGISTRY  # noqa: E402
+from bilateral.sim.plants import PLANTS  # noqa: E402
 
 #: names of the integrators (:mod:`bilateral.sim.integrators`)
 INTEGRATORS = tuple(_REGISTRY)
@@ -57,32 +59,42 @@ class SimulationOptions:
         (:mod:`bilateral.control.realistic`).
     seed : seed of the run's random numbers (sensor noise, network jitter and
         losses; :mod:`bilateral.models.noise`), a whole number in [0, 2**63).
+    plant : the physics the controller acts on (:mod:`bilateral.sim.plants`):
+        ``"project"`` (eq. (1) integrated here) or ``"mujoco"`` (sampled mode).
     max_rows, max_steps : bounds on the rows (``duration_s × output_rate_hz``, or
         ``× rate_hz`` in sampled mode) and the integration steps a run may ask for
         (:data:`MAX_ROWS`, :data:`MAX_STEPS`); a larger run is refused before it
         starts, so raising them is the explicit confirmation.
     """
 
-    duration_s: float = 6.0
-    mode: str = "continuous"
-    rate_hz: float = 1000.0
-    max_step_s: float = 1e-3
-    output_rate_hz: float = 1000.0
-    min_singular_value: float = 1e-2
-    max_joint_speed_rad_s: float = 100.0
-    exogenous_force_rate: str = "analytic"
-    integrator: str = "rk4"
-    rtol: float = 1e-6
-    atol: float = 1e-8
-    max_rows: float = MAX_ROWS
-    max_steps: float = MAX_STEPS
-    seed: int = 0
+    duration_s: float = setting(6.0, gt=0, unit="s", required=True, doc="simulated time")
+    mode: str = setting("continuous", choices=MODES, doc="continuous (the paper's analysis) or sampled (a digital "
+                                                         "controller, zero-order hold)")
+    rate_hz: float = setting(1000.0, gt=0, unit="Hz", doc="controller rate in sampled mode")
+    max_step_s: float = setting(1e-3, gt=0, unit="s", doc="largest integration step (NOTES item 9)")
+    output_rate_hz: float = setting(1000.0, gt=0, unit="Hz", doc="rows per second in continuous mode")
+    min_singular_value: float = setting(1e-2, gt=0, doc="a Jacobian with a smaller singular value stops the run")
+    max_joint_speed_rad_s: float = setting(100.0, gt=0, unit="rad/s", doc="a faster joint stops the run (runaway)")
+    exogenous_force_rate: str = setting("analytic", choices=FORCE_RATE_SOURCES,
+                                        doc="d/dt f^r fed to F_F of (26) (NOTES item 4)")
+    integrator: str = setting("rk4", choices=INTEGRATORS, doc="rk4 (fixed step) or dopri5 (adaptive, rtol/atol)")
+    rtol: float = setting(1e-6, gt=0, doc="relative error tolerance of an embedded pair")
+    atol: float = setting(1e-8, gt=0, doc="absolute error tolerance of an embedded pair")
+    max_rows: float = setting(MAX_ROWS, gt=0, doc="a run asking for more rows is refused (raise it to confirm)")
+    max_steps: float = setting(MAX_STEPS, gt=0, doc="a run asking for more integration steps is refused")
+    seed: int = setting(0, ge=0, whole=True, doc="seed of the run's noise, jitter and losses")
+    plant: str = setting("project", choices=PLANTS, doc="the physics: the project's equations of motion, or MuJoCo's "
+                                                        "(sampled mode; bilateral[mujoco])")
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES} (got {self.mode!r})")
         if self.integrator not in _REGISTRY:
             raise ValueError(f"integrator must be one of {tuple(_REGISTRY)} (got {self.integrator!r})")
+        if self.plant not in PLANTS:
+            raise ValueError(f"plant must be one of {PLANTS} (got {self.plant!r})")
+        if self.plant != "project" and self.mode != "sampled":
+            raise ValueError(f'plant = "{self.plant}" needs mode = "sampled" (the controller ticks against its physics)')
         if self.exogenous_force_rate not in FORCE_RATE_SOURCES:
             raise ValueError(f"exogenous_force_rate must be one of {FORCE_RATE_SOURCES} "
                              f"(got {self.exogenous_force_rate!r})")

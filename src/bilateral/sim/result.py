@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,14 @@ from bilateral._files import atomic_path
 
 TRAJECTORY_FILE = "trajectory.csv"
 META_FILE = "result.json"
+
+
+class RunStatus(StrEnum):
+    """How a run ended (``metadata["status"]``; a string, as ``result.json`` holds it)."""
+
+    COMPLETED = "completed"     #: every row (tick) was computed
+    STOPPED = "stopped"         #: it stopped early: ``metadata["stop_reason"]`` says when and why
+    INVALID = "invalid"         #: it could not be made (a sweep's variant that is not a valid scenario)
 
 
 @dataclass
@@ -36,8 +45,12 @@ class Result:
             raise KeyError(f"no signal {name!r}; signals are {', '.join(self.signals)}") from None
 
     @property
+    def status(self) -> RunStatus:
+        return RunStatus(self.metadata.get("status", "stopped"))
+
+    @property
     def completed(self) -> bool:
-        return self.metadata.get("status") == "completed"
+        return self.metadata.get("status") == RunStatus.COMPLETED
 
     @property
     def stop_reason(self) -> str | None:

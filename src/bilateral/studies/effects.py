@@ -1,8 +1,10 @@
 """Five studies of what real-world effects do to the four controllers: ``bilateral study NAME``.
 
-Each study takes the paper's scenario (Section 5) run as a digital controller at
-1 kHz (``simulation.mode = "sampled"``), changes **one** effect over a range with
-every other effect ideal, and runs all four controllers at every value:
+Each study takes a scenario (``--scenario``; the paper's, Section 5, by default)
+run as a digital controller at 1 kHz (``simulation.mode = "sampled"``) on its own
+plant (``simulation.plant``: the project's, or MuJoCo's), changes **one** effect
+over a range with every other effect as the scenario has it, and runs all four
+controllers at every value:
 
 ============== ===================================================================================
 study          what is varied
@@ -39,6 +41,8 @@ from bilateral._files import atomic_path
 from bilateral.control import CONTROLLERS
 from bilateral.sim.engine import simulate
 from bilateral.sim.options import SimulationError
+from bilateral.sim.plants import PlantError, require_plant
+from bilateral.sim.result import RunStatus
 from bilateral.studies.scenario import ScenarioError, load_scenario
 
 #: the base of every study: the paper's scenario as a 1 kHz digital controller
@@ -95,15 +99,17 @@ class StudyError(ValueError):
 
 
 def _run_one(task):
-    """One run of a study: ``(panel, value, controller, overrides)`` → a table row."""
-    panel, value, name, overrides = task
+    """One run of a study: ``(scenario, panel, value, controller, overrides)`` → a table row."""
+    scenario, panel, value, name, overrides = task
     row = {"panel": panel, "value": value, "controller": name}
     try:
-        sc = load_scenario("paper", {**BASE, **overrides})
-        res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None)
-    except (ScenarioError, SimulationError) as err:
-        return {**row, "status": "invalid", "stop_time_s": "", "e_P_last_rms_m": "", "e_F_last_rms_N": "",
-                "reason": str(err)}
+        sc = load_scenario(scenario, {**BASE, **overrides})
+        res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None,
+                       plant_settings=sc.plant_settings)
+    except (ScenarioError, SimulationError, PlantError) as err:
+        return {**row, "status": RunStatus.INVALID, "stop_time_s": "", "e_P_last_rms_m": "", "e_F_last_rms_N": "",
+                "reason": str(err), "plant": ""}
+    row["plant"] = res.metadata["plant"]
     stable = res.completed
     last = res.t >= res.t[-1] - LAST_S + 1e-12
     rms = {}
@@ -115,21 +121,23 @@ def _run_one(task):
             "e_P_last_rms_m": rms["e_P"], "e_F_last_rms_N": rms["e_F"], "reason": res.stop_reason or ""}
 
 
-def ideal_peaks(name: str) -> tuple:
-    """Per joint, the peak |τ| of controller ``name``'s ideal 1 kHz run of the paper (master, slave)."""
-    sc = load_scenario("paper", BASE)
-    res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None)
+def ideal_peaks(name: str, scenario: str = "paper") -> tuple:
+    """Per joint, the peak |τ| of controller ``name``'s ideal 1 kHz run of the scenario (master, slave)."""
+    sc = load_scenario(scenario, BASE)
+    res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None, plant_settings=sc.plant_settings)
     return (np.abs(res["tau_m"]).max(axis=0).tolist(), np.abs(res["tau_s"]).max(axis=0).tolist())
 
 
-def tasks_of(study: Study, controllers) -> list:
-    peaks = {name: ideal_peaks(name) for name in controllers} if study.name == "torque-limit" else {}
-    return [(panel, v, name, study.overrides(panel, v, name, peaks.get(name)))
+def tasks_of(study: Study, controllers, scenario: str = "paper") -> list:
+    peaks = {name: ideal_peaks(name, scenario) for name in controllers} if study.name == "torque-limit" else {}
+    return [(scenario, panel, v, name, study.overrides(panel, v, name, peaks.get(name)))
             for panel in study.panels for v in study.values for name in controllers]
 
 
-def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, progress=None) -> dict:
-    """Run study ``name`` (:data:`STUDIES`), write ``study.csv`` and ``study.png`` into ``out_dir``.
+def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, progress=None,
+                     scenario: str = "paper") -> dict:
+    """Run study ``name`` (:data:`STUDIES`) on ``scenario`` (the paper's by default; its plant runs every run),
+    write ``study.csv`` and ``study.png`` into ``out_dir``.
 
     Returns ``{"rows": [...], "table": path, "figure": path, "limits": {...}}``
     where ``limits[(panel, controller)]`` is ``(largest stable value, first
@@ -139,9 +147,14 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
         raise StudyError(f"unknown study {name!r}; choose from {', '.join(STUDIES)}")
     study = STUDIES[name]
     controllers = tuple(controllers or CONTROLLERS)
+    try:
+        base = load_scenario(scenario, BASE)
+        require_plant(base.options.plant)            # every run needs it: refused before the first
+    except (ScenarioError, PlantError) as err:
+        raise StudyError(str(err)) from None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = tasks_of(study, controllers)
+    tasks = tasks_of(study, controllers, scenario)
     workers = max(1, min(processes or os.cpu_count() or 1, len(tasks)))
     rows = []
     if workers == 1:
@@ -159,7 +172,7 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
         r["study"] = name
     table = out / "study.csv"
     cols = ["study", "panel", "value", "controller", "status", "stop_time_s", "e_P_last_rms_m", "e_F_last_rms_N",
-            "reason"]
+            "plant", "reason"]
     with atomic_path(table) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()

@@ -27,9 +27,7 @@ from bilateral.models.settings import REQUIRED, SettingError, declared
 from bilateral.models.signals import Piecewise
 from bilateral.models.system import TeleoperationSystem, controller_view
 from bilateral.realtime.settings import TeleopSettings
-from bilateral.sim.integrators import INTEGRATORS
-from bilateral.sim.options import FORCE_RATE_SOURCES, MAX_ROWS, MAX_STEPS, MODES, SimulationOptions
-from bilateral.sim.plants import PLANTS
+from bilateral.sim.options import SimulationOptions
 from bilateral.sim.plants.mujoco import MujocoSettings
 
 _MISSING = object()
@@ -68,8 +66,17 @@ class Scenario:
     controller_system: TeleoperationSystem | None = None   #: the system as the controllers believe it (model mismatch)
     realism: RealWorld | None = None                        #: sensors, actuators, network (None: the paper's ideal)
     teleop: TeleopSettings | None = None                    #: the ``[teleop]`` table: the real-time sites
-    plant: str = "project"                                  #: ``simulation.plant``: "project" or "mujoco"
     mujoco: MujocoSettings | None = None                    #: the ``[mujoco]`` table (MuJoCo as the plant)
+
+    @property
+    def plant(self) -> str:
+        """``simulation.plant``: "project" or "mujoco"."""
+        return self.options.plant
+
+    @property
+    def plant_settings(self):
+        """What the plant needs beyond the system and the options (the ``[mujoco]`` table; None: nothing)."""
+        return self.mujoco if self.options.plant == "mujoco" else None
 
     def controller(self, name: str):
         """Build controller ``name`` with this scenario's settings for it, on the controllers' view of the
@@ -252,11 +259,14 @@ def _profile(tables, size, where, default_zero=True):
 
 def _read_settings(settings_cls, t: _Table, sizes: dict) -> dict:
     """The values of a settings dataclass (:mod:`bilateral.models.settings`) from table ``t``, validated."""
-    kw = {}
+    kw: dict = {}
     for name, default, spec in declared(settings_cls):
         key = spec.key or name
         n = sizes[spec.size] if isinstance(spec.size, str) else spec.size
-        d = _MISSING if default is REQUIRED else default
+        d = _MISSING if default is REQUIRED or spec.required else default
+        if spec.whole:
+            kw[name] = _whole(t, key, d, spec.ge, spec.le)
+            continue
         if spec.choices is not None:
             kw[name] = t.string(key, d, spec.choices or None)
             continue
@@ -416,22 +426,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
     description = top.string("description", "")
 
     sim = top.table("simulation")
-    options_kw = dict(
-        duration_s=sim.number("duration_s", gt=0),
-        mode=sim.string("mode", "continuous", MODES),
-        rate_hz=sim.number("rate_hz", 1000.0, gt=0),
-        max_step_s=sim.number("max_step_s", 1e-3, gt=0),
-        output_rate_hz=sim.number("output_rate_hz", 1000.0, gt=0),
-        min_singular_value=sim.number("min_singular_value", 1e-2, gt=0),
-        max_joint_speed_rad_s=sim.number("max_joint_speed_rad_s", 100.0, gt=0),
-        exogenous_force_rate=sim.string("exogenous_force_rate", "analytic", FORCE_RATE_SOURCES),
-        integrator=sim.string("integrator", "rk4", tuple(INTEGRATORS)),
-        rtol=sim.number("rtol", 1e-6, gt=0),
-        atol=sim.number("atol", 1e-8, gt=0),
-        max_rows=sim.number("max_rows", MAX_ROWS, gt=0),
-        max_steps=sim.number("max_steps", MAX_STEPS, gt=0),
-        seed=_whole(sim, "seed", 0))
-    plant = sim.string("plant", "project", PLANTS)
+    options_kw = _read_settings(SimulationOptions, sim, {})
     sim.finish()
     try:
         options = SimulationOptions(**options_kw)
@@ -471,9 +466,6 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
     mujoco = _built(top.table("mujoco"), MujocoSettings, {}, MujocoSettings)
     if mujoco.wall_normal not in (1.0, -1.0):
         raise ScenarioError(f"mujoco.wall_normal must be 1 or -1 (got {mujoco.wall_normal:g})")
-    if plant == "mujoco" and options.mode != "sampled":
-        raise ScenarioError('simulation.plant = "mujoco" needs simulation.mode = "sampled" (the controller ticks '
-                            "against MuJoCo's physics)")
     ct = top.table("controllers")
     assumed = _assumed_contacts(ct, contacts)
     run = ct.raw("run", list(CONTROLLERS))
@@ -527,14 +519,17 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
                             "tick by tick)")
     ideal = not effective
     return Scenario(name, description, system, options, controller_options, tuple(run), tuple(phases),
-                    _copy_data(data) if copy else data, source, view, None if ideal else realism, teleop, plant,
-                    mujoco)
+                    _copy_data(data) if copy else data, source, view, None if ideal else realism, teleop, mujoco)
 
 
-def _whole(t: _Table, key: str, default: int) -> int:
+def _whole(t: _Table, key: str, default, ge=0, le=None) -> int:
+    """A whole number in [ge, le] (le: below 2**63 when not given)."""
     v = t.raw(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2 ** 63:
-        raise ScenarioError(f"{t.key(key)} must be a whole number in [0, 2**63) (got {_show(v)})")
+    lo = 0 if ge is None else ge
+    ok = isinstance(v, int) and not isinstance(v, bool) and lo <= v and (v < 2 ** 63 if le is None else v <= le)
+    if not ok:
+        span = f"[{lo:g}, 2**63)" if le is None else f"[{lo:g}, {le:g}]"
+        raise ScenarioError(f"{t.key(key)} must be a whole number in {span} (got {_show(v)})")
     return v
 
 

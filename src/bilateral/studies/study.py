@@ -64,16 +64,8 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
     for i, name in enumerate(names):
         ctl = scenario.controller(name)
         bar = Progress(f"[{i + 1}/{len(names)}] {name:<9s}") if progress else None
-        if scenario.plant == "mujoco":        # the controller ticks against MuJoCo's physics (both sites in one process)
-            from bilateral.realtime.devices import DeviceError
-            from bilateral.realtime.runner import run_lockstep
-            from bilateral.studies.scenario import ScenarioError
-            try:
-                res = run_lockstep(scenario, name, plant="mujoco", compiled=engine != "python", progress=bar)[0]
-            except (DeviceError, ImportError) as err:
-                raise ScenarioError(str(err)) from None
-        else:
-            res = simulate(scenario.system, ctl, scenario.options, scenario=scenario.data, progress=bar, engine=engine)
+        res = simulate(scenario.system, ctl, scenario.options, scenario=scenario.data, progress=bar, engine=engine,
+                       plant_settings=scenario.plant_settings)
         res.metadata["scenario_name"] = scenario.name
         if bar:
             bar.done("" if res.completed else f" — STOPPED: {res.stop_reason}")

@@ -46,6 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from bilateral._files import LockBusy, atomic_path, file_lock
+from bilateral.sim.plants import PlantError, require_plant
+from bilateral.sim.result import RunStatus
 from bilateral.studies.metrics import run_metrics
 from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
@@ -269,6 +271,7 @@ def run_chunk(args) -> list[dict]:
     """
     from bilateral.sim.engine import simulate
     from bilateral.sim.options import SimulationError
+    from bilateral.sim.plants import PlantError
     base, source, controllers, (first, last), spec, engine = args
     rows = []
     for index in range(first, last):
@@ -282,19 +285,21 @@ def run_chunk(args) -> list[dict]:
         try:
             sc = parse_scenario(with_values(base, var), source, copy=False)    # a fresh dict, never changed
         except ScenarioError as err:       # e.g. a draw that made a mass negative: record it, go on
-            rows.extend(row(name, status="invalid", stop_reason=str(err)) for name in controllers)
+            rows.extend(row(name, status=RunStatus.INVALID, stop_reason=str(err)) for name in controllers)
             continue
         for name in controllers:
             try:
-                res = simulate(sc.system, sc.controller(name), sc.options, engine=engine)
-            except (ScenarioError, SimulationError) as err:
-                rows.append(row(name, status="invalid", stop_reason=str(err)))
+                res = simulate(sc.system, sc.controller(name), sc.options, engine=engine,
+                               plant_settings=sc.plant_settings)
+            except (ScenarioError, SimulationError, PlantError) as err:
+                rows.append(row(name, status=RunStatus.INVALID, stop_reason=str(err)))
                 continue
             metrics = {}
             for phase, m in run_metrics(res, sc.phases).items():
                 for mk, mv in m.items():
                     metrics.update(_flat(f"{phase}.{mk}", mv))     # per-joint lists: one column per joint
-            rows.append(row(name, status=res.metadata["status"], stop_reason=res.stop_reason or "", **metrics))
+            rows.append(row(name, status=res.metadata["status"], stop_reason=res.stop_reason or "",
+                            plant=res.metadata["plant"], **metrics))
     return rows
 
 
@@ -354,7 +359,13 @@ def prepare(spec: SweepSpec, out_dir):
     if spec.chunk_size < 1 or spec.monte_carlo < 0:
         raise SweepError("--chunk-size must be >= 1 and --monte-carlo >= 0")
     base, source = read_scenario_data(spec.scenario)
-    parse_scenario(copy.deepcopy(base), source)        # the base scenario itself must be valid
+    first = parse_scenario(copy.deepcopy(base), source)        # the base scenario itself must be valid
+    plants = {first.options.plant} | {str(v) for k, values in spec.grid if k == "simulation.plant" for v in values}
+    for name in sorted(plants):
+        try:
+            require_plant(name)                        # every run needs it: refused before the first
+        except PlantError as err:
+            raise SweepError(str(err)) from None
     if spec.monte_carlo and not spec.vary:
         raise SweepError("--monte-carlo needs at least one --vary KEY=DIST(a,b)")
     if spec.vary and not spec.monte_carlo:

@@ -26,6 +26,7 @@ def require_plant(name: str) -> None:
     if name not in PLANTS:
         raise PlantError(f"simulation.plant must be one of {', '.join(PLANTS)} (got {name!r})")
     if name == "mujoco":
-        import importlib.util
-        if importlib.util.find_spec("mujoco") is None:
-            raise PlantError('simulation.plant = "mujoco" needs MuJoCo: pip install "bilateral[mujoco]"')
+        try:
+            import mujoco  # noqa: F401
+        except ImportError:
+            raise PlantError('simulation.plant = "mujoco" needs MuJoCo: pip install "bilateral[mujoco]"') from None

@@ -37,3 +37,30 @@ def test_no_source_copies_or_signature_strings():
         text = p.read_text()
         assert "getsource" not in text, p               # no copied function source
         assert "exec(" not in text, p                   # no Python source generated and run
+
+
+#: the layers, lowest first: a module imports only from its own layer and those below (lazy imports included);
+#: ``_files`` and ``_version`` serve every layer; the top-level modules (``cli``, ``cli_teleop``) sit above all
+LAYERS = ("models", "control", "sim", "realtime", "studies")
+
+
+def test_every_import_runs_down_the_layers():
+    import ast
+    order = {name: i for i, name in enumerate(LAYERS)}
+    order.update(_files=-1, _version=-1)
+    root = ROOT / "src" / "bilateral"
+    upward = []
+    for f in root.rglob("*.py"):
+        layer = order.get(f.relative_to(root).parts[0].removesuffix(".py"), len(LAYERS))
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                parts = name.split(".")
+                if parts[0] == "bilateral" and len(parts) > 1 and order.get(parts[1], len(LAYERS)) > layer:
+                    upward.append(f"{f.relative_to(root)} imports {name}")
+    assert not upward, upward

@@ -35,7 +35,7 @@ from bilateral.control.base import has_law
 from bilateral.control.realistic import READING_SIGNALS
 from bilateral.models.system import TeleoperationSystem
 from bilateral.sim import loop
-from bilateral.sim.loop import EvaluateAdapter, LoopOptions, LoopPlant, Plant, loop_work, measure, work_views
+from bilateral.sim.loop import EvaluateAdapter, Info, LoopOptions, LoopPlant, Plant, loop_work, measure, work_views
 from bilateral.sim.options import SimulationError, SimulationOptions, StopCode, stop_message
 from bilateral.sim.result import Result, RunStatus
 
@@ -336,7 +336,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     if notify is None:
         from bilateral.sim.kernels import notify_stderr as notify
     try:
-        T = np.empty(rows)              # only the rows written (info[6]) are returned
+        T = np.empty(rows)              # only the rows written (info[Info.ROWS]) are returned
         D = np.empty((rows, width))
     except MemoryError:
         raise SimulationError(f"a run of {rows:,} rows × {width + 1} columns needs {rows * (width + 1) * 8 / 1e9:.3g} GB, "
@@ -393,7 +393,7 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
             y_loop[:] = y                                     # the loop's state
             chunk = max(1, rows // 20) if progress is not None else rows
             k = 0
-            while k < rows and info[0] == 0:
+            while k < rows and info[Info.CODE] == 0:
                 k1 = min(rows, k + chunk)
                 run(ev, lp, pl, opt, y.size, k, k1, T, D, E, info, work)
                 k = k1
@@ -402,18 +402,18 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
         except _Done:
             pass
         except np.linalg.LinAlgError as err:
-            k_done = int(info[6])
+            k_done = int(info[Info.ROWS])
             t_now = T[k_done - 1] if k_done else 0.0
-            info[0] = float(StopCode.LINALG)
+            info[Info.CODE] = float(StopCode.LINALG)
             status, reason, t_stop = RunStatus.STOPPED, f"t ≈ {t_now:.4f} s: singular matrix ({err})", t_now
-    code = int(info[0])
+    code = int(info[Info.CODE])
     if code > 0:
-        t_stop = float(info[3])
-        msg = stop_message(code, int(info[1]), float(info[2]), options)
+        t_stop = float(info[Info.TIME])
+        msg = stop_message(code, int(info[Info.ROBOT]), float(info[Info.VALUE]), options)
         if options.mode != "sampled" and code in (StopCode.RUNAWAY, StopCode.NON_FINITE):
             msg += f" (if the loop should be stable, a smaller max_step_s than {options.max_step_s:g} s may help)"
         status, reason = RunStatus.STOPPED, f"t = {t_stop:.4f} s: {msg}"
-    k_done = int(info[6])
+    k_done = int(info[Info.ROWS])
     signals, col = {}, 0
     for name, size in layout.items():
         signals[name] = D[:k_done, col:col + size]     # views of one fresh array: no copies

@@ -33,6 +33,7 @@ How a run picks its engine is :mod:`bilateral.sim.engine`.
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -100,6 +101,19 @@ class LoopOptions(NamedTuple):
     err_exponent: float  #: −1 / (order + 1), the step-size controller's exponent
     max_steps: float    #: bound on the adaptive steps tried (accepted or not) in a run
     discrete: bool = False  #: sampled mode: the controller returns its next state (copied), not its derivative
+
+
+class Info(IntEnum):
+    """What outlives one call of :func:`run_rows`: the entries of its ``info`` array."""
+
+    CODE = 0        #: the stop code (:class:`~bilateral.sim.options.StopCode`; 0: going on)
+    ROBOT = 1       #: the robot it concerns (0 master, 1 slave, −1 the state)
+    VALUE = 2       #: the value that stopped it (a singular value, a speed)
+    TIME = 3        #: when
+    DET_M = 4       #: the sign of det J of the master's last row (0: none yet); DET_M + 1 the slave's
+    DET_S = 5
+    ROWS = 6        #: rows written
+    STEPS = 7       #: adaptive steps tried in the run
 
 
 # the codes as the loop writes them into its float buffer (module constants: compiled as literals)
@@ -248,7 +262,7 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, info, n_plant, N):
     the step covers is then read from its continuous extension
     (:func:`dense_output`). Returns 0.0, or the stop code: the step size
     collapsed (``STOP_STEP_SIZE``), or more than ``opt.max_steps`` steps were
-    tried in the run (``STOP_WORK``; ``info[7]`` counts them).
+    tried in the run (``STOP_WORK``; ``info[Info.STEPS]`` counts them).
     """
     S = opt.stages
     ya, yb, K, _, _, y0, k1, out, _, _, _ = work_views(work, N, S, pl.r)
@@ -271,8 +285,8 @@ def adaptive_advance(ev, lp, pl, opt, t_target, e, work, info, n_plant, N):
         if t_stop - t0 - h < 1e-9 * h:      # land on the switching time instead of stopping just before it
             h = t_stop - t0
         while True:
-            info[7] += 1
-            if info[7] > opt.max_steps:
+            info[Info.STEPS] += 1
+            if info[Info.STEPS] > opt.max_steps:
                 return STOP_WORK
             eval_adaptive(ev, lp, pl, t0, t0 + 0.5 * h, h, y0, e, k1, n_plant, out)
             err = step_error(out, y0, N, opt.rtol, opt.atol)
@@ -434,8 +448,7 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
     then controller state, ``N`` values) is the ``y`` of ``work``
     (:func:`work_views`): at row k0 when called, at the last row reached on
     return. ``E[k]`` is the external input vector of row k, held until the next
-    row. ``info`` carries what outlives a call: ``[stop code, robot, value, stop
-    time, det sign master, det sign slave, rows written, adaptive steps tried]`` (stop codes:
+    row. ``info`` carries what outlives a call (:class:`Info`; stop codes:
     :class:`StopCode`); ``work`` (:func:`loop_work`), the integrator's state and
     the loop's buffers.
 
@@ -471,13 +484,13 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
         sv_m = smallest_singular_value(J_m, sq)
         sv_s = smallest_singular_value(J_s, sq)
         if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
-            info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t
+            info[Info.CODE], info[Info.ROBOT], info[Info.TIME] = STOP_NON_FINITE, -1.0, t
             return
         T[k] = t
         copy_into(D[k, :a], row)
         D[k, a] = sv_m
         D[k, a + 1] = sv_s
-        info[6] = k + 1
+        info[Info.ROWS] = k + 1
         if row_stops(opt, pl, info, t, sv_m, sv_s, J_m, J_s, qd_m, qd_s, sq):    # (the offending row is kept)
             return
         if k == last:
@@ -497,7 +510,7 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
             code = 0.0 if step_covers(work[0], work[1], t_next) else \
                 adaptive_advance(ev, lp, pl, opt, t_next, e, work, info, n_plant, N)
             if code != 0.0:
-                info[0], info[1], info[3] = code, -1.0, work[0] + work[1]
+                info[Info.CODE], info[Info.ROBOT], info[Info.TIME] = code, -1.0, work[0] + work[1]
                 return
             if work[1] == 0.0:
                 copy_into(y, yb)
@@ -506,7 +519,7 @@ def run_rows(ev, lp, pl, opt, N, k0, k1, T, D, E, info, work):
         else:
             integrate(ev, lp, pl, y, e, t, t_next, opt.max_step, n_plant, True, tau_m, tau_s, tmp)
         if not all_finite(y):
-            info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t_next
+            info[Info.CODE], info[Info.ROBOT], info[Info.TIME] = STOP_NON_FINITE, -1.0, t_next
             return
 
 
@@ -516,17 +529,17 @@ def row_stops(opt, pl, info, t, sv_m, sv_s, J_m, J_s, qd_m, qd_s, sq) -> bool:
     for i in range(2):
         sv = sv_m if i == 0 else sv_s
         if sv < opt.min_sv:
-            info[0], info[1], info[2], info[3] = STOP_NEAR_SINGULAR, i, sv, t
+            info[Info.CODE], info[Info.ROBOT], info[Info.VALUE], info[Info.TIME] = STOP_NEAR_SINGULAR, i, sv, t
             return True
         if pl.r == (pl.n_m if i == 0 else pl.n_s):
             sign = det_sign(J_m, sq) if i == 0 else det_sign(J_s, sq)
-            if info[4 + i] != 0.0 and sign != info[4 + i]:
-                info[0], info[1], info[2], info[3] = STOP_DET_SIGN, i, 0.0, t
+            if info[Info.DET_M + i] != 0.0 and sign != info[Info.DET_M + i]:
+                info[Info.CODE], info[Info.ROBOT], info[Info.VALUE], info[Info.TIME] = STOP_DET_SIGN, i, 0.0, t
                 return True
-            info[4 + i] = sign
+            info[Info.DET_M + i] = sign
         speed = max_abs(qd_m) if i == 0 else max_abs(qd_s)
         if speed > opt.max_speed:
-            info[0], info[1], info[2], info[3] = STOP_RUNAWAY, i, speed, t
+            info[Info.CODE], info[Info.ROBOT], info[Info.VALUE], info[Info.TIME] = STOP_RUNAWAY, i, speed, t
             return True
     return False
 

@@ -31,8 +31,7 @@ from numba.extending import intrinsic, overload, register_jitable
 
 from bilateral.models import numeric, signals
 from bilateral.models.robots import base as robot_base
-from bilateral.sim import cache, options
-from bilateral.sim import loop as simulate
+from bilateral.sim import cache, loop, options
 
 
 class NativeKernels(NamedTuple):
@@ -86,9 +85,9 @@ def call_kernel(typingctx, addr, inputs, out, w):
 
 # -- the loop's helpers, compiled as written -------------------------------------------
 
-for _f in (simulate.run_rows, simulate.integrate, simulate.adaptive_advance, simulate.step_error,
-           simulate.dense_output, simulate.step_covers, simulate.work_views, simulate.copy_into, simulate.select_pieces,
-           simulate.one_step_tick, simulate.row_stops, signals.piece_index):
+for _f in (loop.run_rows, loop.integrate, loop.adaptive_advance, loop.step_error,
+           loop.dense_output, loop.step_covers, loop.work_views, loop.copy_into, loop.select_pieces,
+           loop.one_step_tick, loop.row_stops, signals.piece_index):
     register_jitable(_f)
 
 
@@ -214,10 +213,10 @@ def _is_native(ev):
 def _select(ev, lp, pl, tp):
     """:func:`~bilateral.sim.loop.select_pieces`, called only when ``tp`` leaves the interval of the pieces in ``lp``."""
     if not (ev.cur[4] < tp <= ev.cur[5]):
-        simulate.select_pieces(ev.cur, lp, pl, tp)
+        loop.select_pieces(ev.cur, lp, pl, tp)
 
 
-@overload(simulate.eval_row, inline="always")
+@overload(loop.eval_row, inline="always")
 def _eval_row(ev, lp, pl, t, y, e, out):
     if not _is_native(ev):
         return None
@@ -229,7 +228,7 @@ def _eval_row(ev, lp, pl, t, y, e, out):
     return impl
 
 
-@overload(simulate.eval_derivative, inline="always")
+@overload(loop.eval_derivative, inline="always")
 def _eval_derivative(ev, lp, pl, t, tp, y, e, n_plant, out):
     if not _is_native(ev):
         return None
@@ -241,7 +240,7 @@ def _eval_derivative(ev, lp, pl, t, tp, y, e, n_plant, out):
     return impl
 
 
-@overload(simulate.eval_step, inline="always")
+@overload(loop.eval_step, inline="always")
 def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):
     if not _is_native(ev):
         return None
@@ -257,7 +256,7 @@ def _eval_step(ev, lp, pl, t, tp, h, y, e, n_plant, closed, tau_m, tau_s, out):
     return impl
 
 
-@overload(simulate.eval_tick, inline="always")
+@overload(loop.eval_tick, inline="always")
 def _eval_tick(ev, lp, pl, t, tp, h, y, e, out):
     if not _is_native(ev):
         return None
@@ -270,7 +269,7 @@ def _eval_tick(ev, lp, pl, t, tp, h, y, e, out):
     return impl
 
 
-@overload(simulate.eval_adaptive, inline="always")
+@overload(loop.eval_adaptive, inline="always")
 def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant, out):
     if not _is_native(ev):
         return None
@@ -286,7 +285,7 @@ def _eval_adaptive(ev, lp, pl, t, tp, h, y, e, k1, n_plant, out):
 # -- where the compiled loop is cached ---------------------------------------------------
 
 #: modules whose source the compiled loop depends on (this one too)
-LOOP_MODULES = (simulate, numeric, signals, robot_base, options)   # options: the stop codes
+LOOP_MODULES = (loop, numeric, signals, robot_base, options)   # options: the stop codes
 
 
 def loop_stamp() -> str:
@@ -360,14 +359,14 @@ CACHED = _install_locator()
 #: allocates nothing, so no array carries a reference count and none is updated (an atomic operation
 #: each time an array is passed on, dozens per step otherwise). Allocating code in the loop is a
 #: compile error ("NRT required but not enabled"), which keeps it allocation-free.
-run_rows = njit(cache=CACHED, _nrt=False)(simulate.run_rows)
+run_rows = njit(cache=CACHED, _nrt=False)(loop.run_rows)
 
 
 @njit(cache=CACHED)
 def tick(addr, th, state, u, period, out, w):
-    """One generated controller tick (:class:`bilateral.sim.kernels.TickKernel`) into ``out``: ``[τ_m, τ_s, next
-    state]``. Returns nothing: handing an array back to Python would double the cost of the call. The last
-    entry of ``w`` (beyond what the kernel uses) holds the period."""
+    """One call of a traced kernel (:class:`bilateral.sim.kernels.TracedKernel`) into ``out``. Returns nothing:
+    handing an array back to Python would double the cost of the call. The last entry of ``w`` (beyond what the
+    kernel uses) holds the scalar input."""
     p = w[w.shape[0] - 1:]
     p[0] = period
     call_kernel(addr, (th, state, u, p), out, w)

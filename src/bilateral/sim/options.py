@@ -148,7 +148,7 @@ class SimulationOptions:
 
 
 class StopCode(IntEnum):
-    """Why :func:`run_rows` stopped a run (``info[0]``)."""
+    """Why :func:`~bilateral.sim.loop.run_rows` stopped a run (``info[Info.CODE]``)."""
 
     NONE = 0
     NEAR_SINGULAR = 1      #: a Jacobian's smallest singular value fell below min_singular_value

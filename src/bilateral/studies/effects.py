@@ -53,7 +53,7 @@ LAST_S = 1.0
 
 
 @dataclass(frozen=True)
-class Study:
+class EffectStudy:
     """One study: a parameter, its values, and the scenario overrides of each value (see the module docstring)."""
 
     name: str
@@ -85,12 +85,12 @@ class Study:
 
 
 STUDIES = {
-    "delay": Study("delay", "round-trip delay [ms]", (0, 2, 4, 6, 8, 10, 12, 16, 20, 30, 50, 100, 200)),
-    "mismatch": Study("mismatch", "controller's value / true value", (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3,
+    "delay": EffectStudy("delay", "round-trip delay [ms]", (0, 2, 4, 6, 8, 10, 12, 16, 20, 30, 50, 100, 200)),
+    "mismatch": EffectStudy("mismatch", "controller's value / true value", (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3,
                                                                        1.4, 1.5), panels=("masses", "stiffness")),
-    "noise": Study("noise", "force noise σ [N]", (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)),
-    "rate": Study("rate", "controller rate [Hz]", (250, 500, 1000, 2000, 5000, 10000), log_x=True),
-    "torque-limit": Study("torque-limit", "torque limit / ideal peak |τ|", (0.3, 0.5, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5)),
+    "noise": EffectStudy("noise", "force noise σ [N]", (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)),
+    "rate": EffectStudy("rate", "controller rate [Hz]", (250, 500, 1000, 2000, 5000, 10000), log_x=True),
+    "torque-limit": EffectStudy("torque-limit", "torque limit / ideal peak |τ|", (0.3, 0.5, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5)),
 }
 
 
@@ -128,7 +128,7 @@ def ideal_peaks(name: str, scenario: str = "paper") -> tuple:
     return (np.abs(res["tau_m"]).max(axis=0).tolist(), np.abs(res["tau_s"]).max(axis=0).tolist())
 
 
-def tasks_of(study: Study, controllers, scenario: str = "paper") -> list:
+def tasks_of(study: EffectStudy, controllers, scenario: str = "paper") -> list:
     peaks = {name: ideal_peaks(name, scenario) for name in controllers} if study.name == "torque-limit" else {}
     return [(scenario, panel, v, name, study.overrides(panel, v, name, peaks.get(name)))
             for panel in study.panels for v in study.values for name in controllers]
@@ -182,7 +182,7 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
     return {"rows": rows, "table": table, "figure": figure, "limits": limits}
 
 
-def stability_limits(study: Study, rows, controllers) -> dict:
+def stability_limits(study: EffectStudy, rows, controllers) -> dict:
     """Per (panel, controller): the largest value at which the run is stable before the first unstable one
     (going away from the ideal value: up for delay, noise; both ways for mismatch; down for rate and limits)."""
     out = {}
@@ -193,7 +193,7 @@ def stability_limits(study: Study, rows, controllers) -> dict:
     return out
 
 
-def _limit(study: Study, status: dict):
+def _limit(study: EffectStudy, status: dict):
     ideal = {"delay": 0, "noise": 0.0, "rate": 10000, "torque-limit": 1.5}.get(study.name, 1.0)
     values = sorted(status)
     if study.name == "mismatch":         # both directions from 1.0: (lowest stable, highest stable)
@@ -218,7 +218,7 @@ def _limit(study: Study, status: dict):
     return last_stable, first_unstable
 
 
-def plot_effect_study(study: Study, rows, controllers, limits, path) -> Path:
+def plot_effect_study(study: EffectStudy, rows, controllers, limits, path) -> Path:
     """RMS ‖e_P‖ and ‖e_F‖ over the last second against the study's value, one line per controller; a cross
     at each controller's first unstable value (its runs stop from there on)."""
     import matplotlib.pyplot as plt
@@ -263,7 +263,7 @@ def _bottom(rows, col):
     return min(vals) / 3 if vals else 1e-6
 
 
-def format_limits(study: Study, limits: dict) -> str:
+def format_limits(study: EffectStudy, limits: dict) -> str:
     """The stability limits as lines of text, one per panel and controller."""
     lines = []
     for (panel, name), (a, b) in limits.items():

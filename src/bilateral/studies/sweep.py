@@ -49,58 +49,14 @@ from bilateral._files import LockBusy, atomic_path, file_lock
 from bilateral.sim.plants import PlantError, require_plant
 from bilateral.sim.result import RunStatus
 from bilateral.studies.metrics import run_metrics
+from bilateral.studies.reader import get_key, parse_key, set_key
 from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
 DISTRIBUTIONS = ("uniform", "normal", "scale", "offset")
-_TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 
 
-class SweepError(ValueError):
+class SweepError(ScenarioError):
     """A sweep that cannot be run; the message says why."""
-
-
-# -- keys -----------------------------------------------------------------------------
-
-def parse_key(key: str) -> list:
-    """``"a.b[1].c"`` → ``["a", "b", 1, "c"]``."""
-    out = []
-    for part in key.split("."):
-        m = _TOKEN.fullmatch(part)
-        if not m:
-            raise SweepError(f"bad key {key!r}: {part!r} is not a name or name[index]")
-        out.append(m.group(1))
-        out.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
-    return out
-
-
-def get_key(data, key):
-    node = data
-    for tok in parse_key(key):
-        try:
-            node = node[tok]
-        except (KeyError, IndexError, TypeError):
-            raise SweepError(f"the scenario has no value at {key!r}") from None
-    return node
-
-
-def set_key(data, key, value):
-    """Set a key; missing tables on the way are created (the scenario's validation judges the result)."""
-    toks = parse_key(key)
-    node = data
-    for tok in toks[:-1]:
-        if isinstance(node, dict) and isinstance(tok, str) and tok not in node:
-            node[tok] = {}
-        try:
-            node = node[tok]
-        except (KeyError, IndexError, TypeError):
-            raise SweepError(f"the scenario has no value at {key!r}") from None
-    last = toks[-1]
-    if isinstance(node, list):
-        if not isinstance(last, int) or last >= len(node):
-            raise SweepError(f"the scenario has no value at {key!r}")
-    elif not isinstance(node, dict):
-        raise SweepError(f"cannot set {key!r}: its parent is not a table")
-    node[last] = value
 
 
 # -- specification ------------------------------------------------------------------------
@@ -373,7 +329,7 @@ def prepare(spec: SweepSpec, out_dir):
     for key, dist, _ in spec.vary:
         try:
             value = get_key(base, key)
-        except SweepError:
+        except ScenarioError:
             if dist in ("scale", "offset"):      # these act on the scenario's own value
                 raise
             _known_key(base, source, key)       # a key the file leaves at its default: it must exist

@@ -2,7 +2,7 @@
 
 The same model as :class:`~bilateral.models.robots.urdf.URDFRobot` (which evaluates it
 with Pinocchio), written as plain equation functions so that it can also be
-traced into generated kernels (:mod:`bilateral.codegen`). World-frame
+traced into generated kernels (:mod:`bilateral.sim.kernels`). World-frame
 quantities, per joint j and link i (the child of joint i):
 
 - axis ``z_j`` and origin ``o_j`` of joint j, link frames by forward kinematics

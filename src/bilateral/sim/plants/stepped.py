@@ -16,7 +16,7 @@ import numpy as np
 from bilateral.control.base import Measurement
 from bilateral.models.numeric import all_finite
 from bilateral.models.robots.base import model_terms, smallest_singular_value
-from bilateral.sim.loop import STOP_NON_FINITE, law_row, row_stops
+from bilateral.sim.loop import STOP_NON_FINITE, Info, law_row, row_stops
 
 
 def stepped_plants(system, options, settings=None) -> tuple:
@@ -57,12 +57,12 @@ def run_stepped(lp, pl, opt, plants, state, T, D, E, info, force_rate: bool, pro
         row, cdot, tau_m, tau_s, J_m, J_s = law_row(lp, pl, y, tm, ts, meas, d_m, d_s)
         sv_m, sv_s = smallest_singular_value(J_m), smallest_singular_value(J_s)
         if not (all_finite(row) and np.isfinite(sv_m) and np.isfinite(sv_s)):
-            info[0], info[1], info[3] = STOP_NON_FINITE, -1.0, t
+            info[Info.CODE], info[Info.ROBOT], info[Info.TIME] = STOP_NON_FINITE, -1.0, t
             return
         T[k] = t
         D[k, :a] = row
         D[k, a], D[k, a + 1] = sv_m, sv_s
-        info[6] = k + 1
+        info[Info.ROWS] = k + 1
         if row_stops(opt, pl, info, t, sv_m, sv_s, J_m, J_s, meas.qd_m, meas.qd_s, sq) or k == rows - 1:
             return
         state = np.asarray(cdot, dtype=float) if opt.discrete else state + np.asarray(cdot, dtype=float) / opt.rate

@@ -28,8 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.models.ops import clip
-from bilateral.models.sensors import filter_factor
+from bilateral.models.ops import absolute, clip, greater, select
+from bilateral.models.sensors import filter_factor, lowpass_step
 from bilateral.models.settings import setting
 
 #: default width of the smooth Coulomb friction, rad/s
@@ -77,10 +77,39 @@ class Actuator:
         """Per joint: is its torque limited (a structural flag)."""
         return tuple(bool(x > 0) for x in np.broadcast_to(self.torque_limit_Nm, (n,)))
 
+    def params(self, n: int, rate_hz: float) -> ActuatorParams:
+        """The actuators of a robot of n joints as :func:`apply_actuators` takes them, at the tick rate ``rate_hz``."""
+        return ActuatorParams(n, np.broadcast_to(self.torque_limit_Nm, (n,)).astype(float), self.limited(n),
+                              self.lag_time_constant_s > 0, self.lag_factor(1.0 / rate_hz))
+
     def lag_factor(self, period_s: float) -> float:
         """``a = exp(−T / T_lag)`` (0 without lag): the lag is the first-order low-pass of cutoff 1 / T_lag,
         one tick of which is :func:`~bilateral.models.sensors.lowpass_step`."""
         return filter_factor(1.0 / self.lag_time_constant_s, period_s) if self.lag_time_constant_s > 0 else 0.0
+
+
+class ActuatorParams(NamedTuple):
+    """A robot's actuators as :func:`apply_actuators` takes them (the flags are structure)."""
+
+    n: int
+    limit: np.ndarray         #: torque limits (0 where unlimited)
+    limited: tuple            #: per joint: is its torque limited
+    lagged: bool
+    a_lag: float              #: pole of the actuator lag
+
+    @property
+    def ideal(self) -> bool:
+        return not any(self.limited) and not self.lagged
+
+
+def apply_actuators(p: ActuatorParams, applied, tau_c):
+    """One tick of the actuators (module docstring): the torque applied ``τ_a`` (``applied``: the last tick's, the
+    lag's state) and, per joint, 1.0 where the command was clipped (else 0.0)."""
+    sat = saturate(tau_c, p.limit, p.limited)
+    tau_a = lowpass_step(applied, sat, p.a_lag) if p.lagged else sat
+    over = select(greater(absolute(tau_c), p.limit), np.ones(p.n), np.zeros(p.n))
+    flags = np.array([over[i] if p.limited[i] else 0.0 for i in range(p.n)], dtype=over.dtype)
+    return tau_a, flags
 
 
 def saturate(tau, limit, limited):

@@ -1,8 +1,10 @@
 """The chain of one tick around a robot: what its sensors read and what its actuators apply.
 
-One robot's site runs, per tick k of period T, the functions of this module
-(:mod:`bilateral.models.sensors` and :mod:`bilateral.models.actuators` give the
-parts). The simulator traces them into its kernels for both robots
+One robot's site runs, per tick k of period T, the functions of this module;
+the effects themselves are :mod:`bilateral.models.sensors` (one tick of the
+sensors, :func:`~bilateral.models.sensors.read_sensors`) and
+:mod:`bilateral.models.actuators` (:func:`~bilateral.models.actuators.apply_actuators`),
+so that a new effect is written in one of those two modules. The simulator traces them into its kernels for both robots
 (:mod:`bilateral.control.realistic`), a simulated device calls them on its own
 robot (:mod:`bilateral.realtime.devices`), and both take the same numbers.
 
@@ -37,51 +39,55 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.models.actuators import saturate
-from bilateral.models.ops import absolute, greater, select
-from bilateral.models.sensors import filter_factor, lowpass_step, quantise, velocity_step
+from bilateral.models.actuators import ActuatorParams, apply_actuators
+from bilateral.models.sensors import SensorParams, read_sensors, rest_reading, sensor_layout
 
 
 class Chain(NamedTuple):
-    """One robot's sensors and actuators as the functions take them (flags, sizes and the delay are structure)."""
+    """One robot's sensors and actuators as the functions take them (:meth:`Sensors.params
+    <bilateral.models.sensors.Sensors.params>`, :meth:`Actuator.params <bilateral.models.actuators.Actuator.params>`)."""
 
-    n: int
-    r: int
-    rate: float               #: the tick rate, Hz
-    step: np.ndarray          #: encoder Δ per joint (1 where exact)
-    quantised: tuple          #: per joint: is it quantised
-    velocity: str             #: "exact", "backward_difference" or "filtered"
-    a_v: float                #: pole of the filtered derivative, exp(−g T)
-    noisy: bool
-    noise: np.ndarray         #: σ of the force noise per axis
-    bias: np.ndarray          #: force bias per axis
-    force_filtered: bool
-    a_f: float                #: pole of the force low-pass
-    delay: int                #: measurement delay, ticks
-    limit: np.ndarray         #: torque limits (0 where unlimited)
-    limited: tuple            #: per joint: is its torque limited
-    lagged: bool
-    a_lag: float              #: pole of the actuator lag
+    sensors: SensorParams
+    actuators: ActuatorParams
+
+    @property
+    def n(self) -> int:
+        return self.sensors.n
+
+    @property
+    def r(self) -> int:
+        return self.sensors.r
+
+    @property
+    def rate(self) -> float:
+        return self.sensors.rate
+
+    @property
+    def noisy(self) -> bool:
+        return self.sensors.noisy
+
+    @property
+    def delay(self) -> int:
+        return self.sensors.delay
+
+    @property
+    def limit(self) -> np.ndarray:
+        return self.actuators.limit
+
+    @property
+    def limited(self) -> tuple:
+        return self.actuators.limited
 
     @property
     def ideal(self) -> bool:
         """Exact readings at once and every command applied as given."""
-        return (not any(self.quantised) and self.velocity == "exact" and not self.noisy and not np.any(self.bias)
-                and not self.force_filtered and not self.delay and not any(self.limited) and not self.lagged)
+        return self.sensors.ideal and self.actuators.ideal
 
 
 def chain_of(sensors, actuator, n: int, r: int, rate_hz: float) -> Chain:
     """The :class:`Chain` of a robot's :class:`~bilateral.models.sensors.Sensors` and
     :class:`~bilateral.models.actuators.Actuator` at the tick rate ``rate_hz``."""
-    T = 1.0 / rate_hz
-    step, quantised = sensors.encoder(n)
-    return Chain(n, r, float(rate_hz), step, quantised, sensors.velocity,
-                 filter_factor(sensors.velocity_cutoff_rad_s, T) if sensors.velocity == "filtered" else 0.0,
-                 sensors.noisy, np.broadcast_to(sensors.force_noise_N, (r,)).astype(float),
-                 np.broadcast_to(sensors.force_bias_N, (r,)).astype(float), sensors.force_cutoff_rad_s > 0,
-                 filter_factor(sensors.force_cutoff_rad_s, T), int(sensors.delay_ticks),
-                 np.broadcast_to(actuator.torque_limit_Nm, (n,)).astype(float), actuator.limited(n),
-                 actuator.lag_time_constant_s > 0, actuator.lag_factor(T))
+    return Chain(sensors.params(n, r, rate_hz), actuator.params(n, rate_hz))
 
 
 def packet_width(c: Chain) -> int:
@@ -91,8 +97,7 @@ def packet_width(c: Chain) -> int:
 
 def layout(c: Chain) -> list:
     """``(name, size)`` of the parts of the chain's state, in order."""
-    return [("enc", c.n if c.velocity != "exact" else 0), ("vel", c.n if c.velocity == "filtered" else 0),
-            ("force", c.r if c.force_filtered else 0), ("applied", c.n), ("delayed", c.delay * packet_width(c))]
+    return sensor_layout(c.sensors) + [("applied", c.n), ("delayed", c.delay * packet_width(c))]
 
 
 def state_size(c: Chain) -> int:
@@ -120,11 +125,9 @@ def unpack(c: Chain, packet) -> tuple:
 
 
 def rest_packet(c: Chain, q0, qd0, f0, tau0) -> np.ndarray:
-    """The packet of a robot at rest at its initial state: exact encoders but quantised, its initial speed, the
-    force with the sensor's bias, and the torque ``tau0`` that held it before tick 0."""
-    q0 = np.asarray(q0, dtype=float)
-    return np.concatenate((quantise(q0, c.step, c.quantised), np.asarray(qd0, dtype=float),
-                           np.asarray(f0, dtype=float) + c.bias, np.asarray(tau0, dtype=float)))
+    """The packet of a robot at rest at its initial state (:func:`~bilateral.models.sensors.rest_reading`) with the
+    torque ``tau0`` that held it before tick 0."""
+    return np.concatenate(rest_reading(c.sensors, q0, qd0, f0) + (np.asarray(tau0, dtype=float),))
 
 
 def initial_state(c: Chain, q0, qd0, f0, tau0) -> np.ndarray:
@@ -143,23 +146,9 @@ def sense(c: Chain, state, q, qd, f, w=None):
     """
     parts = layout(c)
     s = split(state, parts)
-    nxt = dict(s)
-    qt = quantise(q, c.step, c.quantised) if any(c.quantised) else q
-    if c.velocity == "exact":
-        v = qd
-    else:
-        filtered = c.velocity == "filtered"
-        v = velocity_step(s["enc"], s["vel"] if filtered else 0.0, qt, c.rate, c.a_v)
-        nxt["enc"] = qt
-        if filtered:
-            nxt["vel"] = v
-    u = f + c.bias + c.noise * w if c.noisy else f + c.bias
-    if c.force_filtered:
-        ft = lowpass_step(s["force"], u, c.a_f)
-        nxt["force"] = ft
-    else:
-        ft = u
-    now = np.concatenate((qt, v, ft, s["applied"]))
+    reading, filters = read_sensors(c.sensors, s, q, qd, f, w)
+    nxt = dict(s, **filters)
+    now = np.concatenate(reading + (s["applied"],))
     if not c.delay:
         return now, join(nxt, parts)
     w_p = packet_width(c)
@@ -169,12 +158,9 @@ def sense(c: Chain, state, q, qd, f, w=None):
 
 
 def actuate(c: Chain, state, tau_c):
-    """One tick of the actuators: the applied torque ``τ_a``, per joint 1.0 where ``τ_c`` was clipped (else 0.0),
-    and the chain's next state (module docstring)."""
+    """One tick of the actuators (:func:`~bilateral.models.actuators.apply_actuators`): the applied torque
+    ``τ_a``, per joint 1.0 where ``τ_c`` was clipped (else 0.0), and the chain's next state."""
     parts = layout(c)
     s = split(state, parts)
-    sat = saturate(tau_c, c.limit, c.limited)
-    tau_a = lowpass_step(s["applied"], sat, c.a_lag) if c.lagged else sat
-    over = select(greater(absolute(tau_c), c.limit), np.ones(c.n), np.zeros(c.n))
-    flags = np.array([over[i] if c.limited[i] else 0.0 for i in range(c.n)], dtype=over.dtype)
+    tau_a, flags = apply_actuators(c.actuators, s["applied"], tau_c)
     return tau_a, flags, join(dict(s, applied=tau_a), parts)

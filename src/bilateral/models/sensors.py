@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -104,6 +105,17 @@ class Sensors:
     def noisy(self) -> bool:
         return bool(np.any(self.force_noise_N))
 
+    def params(self, n: int, r: int, rate_hz: float) -> SensorParams:
+        """The sensors of a robot of n joints and r task dimensions as :func:`read_sensors` takes them, discretised at
+        the tick rate ``rate_hz``."""
+        T = 1.0 / rate_hz
+        step, quantised = self.encoder(n)
+        return SensorParams(n, r, float(rate_hz), step, quantised, self.velocity,
+                            filter_factor(self.velocity_cutoff_rad_s, T) if self.velocity == "filtered" else 0.0,
+                            self.noisy, np.broadcast_to(self.force_noise_N, (r,)).astype(float),
+                            np.broadcast_to(self.force_bias_N, (r,)).astype(float), self.force_cutoff_rad_s > 0,
+                            filter_factor(self.force_cutoff_rad_s, T), int(self.delay_ticks))
+
     def encoder(self, n: int) -> tuple:
         """What :func:`quantise` takes for n joints: Δ = 2π / counts per joint (1 where the encoder is exact)
         and, per joint, whether it is quantised."""
@@ -137,3 +149,64 @@ def velocity_step(q_prev, v_prev, q, rate_hz, a):
     ``a = 0`` gives the backward difference.
     """
     return a * v_prev + (1.0 - a) * ((q - q_prev) * rate_hz)
+
+
+# -- one tick of the sensors: what :mod:`bilateral.models.chain` runs --------------------------------------------
+
+class SensorParams(NamedTuple):
+    """A robot's sensors as :func:`read_sensors` takes them (flags, sizes and the delay are structure)."""
+
+    n: int
+    r: int
+    rate: float               #: the tick rate, Hz
+    step: np.ndarray          #: encoder Δ per joint (1 where exact)
+    quantised: tuple          #: per joint: is it quantised
+    velocity: str             #: "exact", "backward_difference" or "filtered"
+    a_v: float                #: pole of the filtered derivative, exp(−g T)
+    noisy: bool
+    noise: np.ndarray         #: σ of the force noise per axis
+    bias: np.ndarray          #: force bias per axis
+    force_filtered: bool
+    a_f: float                #: pole of the force low-pass
+    delay: int                #: measurement delay, ticks (the packets' delay: :mod:`bilateral.models.chain`)
+
+    @property
+    def ideal(self) -> bool:
+        return (not any(self.quantised) and self.velocity == "exact" and not self.noisy and not np.any(self.bias)
+                and not self.force_filtered and not self.delay)
+
+
+def sensor_layout(p: SensorParams) -> list:
+    """``(name, size)`` of the sensors' filter states: the last encoder reading and velocity estimate (where the
+    velocity is estimated), the force filter (where filtered)."""
+    return [("enc", p.n if p.velocity != "exact" else 0), ("vel", p.n if p.velocity == "filtered" else 0),
+            ("force", p.r if p.force_filtered else 0)]
+
+
+def rest_reading(p: SensorParams, q0, qd0, f0) -> tuple:
+    """``(q̃, v, f̃)`` of a robot at rest at its initial state: quantised angles, its initial speed, the force with the
+    sensor's bias; every filter starts there (module docstring)."""
+    q0 = np.asarray(q0, dtype=float)
+    return quantise(q0, p.step, p.quantised), np.asarray(qd0, dtype=float), np.asarray(f0, dtype=float) + p.bias
+
+
+def read_sensors(p: SensorParams, s: dict, q, qd, f, w=None):
+    """One tick of the sensors (module docstring): ``(q̃, v, f̃)`` and the filter states of the next tick (``s``
+    the parts of :func:`sensor_layout`; ``w`` the tick's unit force noise, where noisy)."""
+    nxt = {}
+    qt = quantise(q, p.step, p.quantised) if any(p.quantised) else q
+    if p.velocity == "exact":
+        v = qd
+    else:
+        filtered = p.velocity == "filtered"
+        v = velocity_step(s["enc"], s["vel"] if filtered else 0.0, qt, p.rate, p.a_v)
+        nxt["enc"] = qt
+        if filtered:
+            nxt["vel"] = v
+    u = f + p.bias + p.noise * w if p.noisy else f + p.bias
+    if p.force_filtered:
+        ft = lowpass_step(s["force"], u, p.a_f)
+        nxt["force"] = ft
+    else:
+        ft = u
+    return (qt, v, ft), nxt

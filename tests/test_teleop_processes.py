@@ -41,9 +41,11 @@ def wait_rows(log: Path, rows: int, timeout=60.0) -> bool:
     return False
 
 
-def test_both_sites_over_zenoh_end_to_end(tmp_path):
-    pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
-    p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "1.5", ports=(47111, 47112)),
+@pytest.mark.parametrize("transport, ports", [("zenoh", (47111, 47112)), ("udp", (47113, 47114))])
+def test_both_sites_end_to_end(tmp_path, transport, ports):
+    if transport == "zenoh":
+        pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
+    p = subprocess.run(teleop(tmp_path, "--transport", transport, "--duration", "1.5", ports=ports),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
     assert p.returncode == 0, p.stderr[-2000:]
     ticks = {}

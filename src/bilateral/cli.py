@@ -9,6 +9,7 @@ from pathlib import Path
 
 from bilateral._version import __version__
 from bilateral.control import CONTROLLERS
+from bilateral.realtime.transport import TRANSPORTS
 from bilateral.sim.engine import ENGINES, EngineError
 from bilateral.sim.options import MODES, SimulationError
 from bilateral.sim.plants import PlantError
@@ -90,7 +91,7 @@ def _parser():
     tp.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
     tp.add_argument("--site", choices=("master", "slave"), help="run only this site (the other runs elsewhere)")
     tp.add_argument("--controller", choices=list(CONTROLLERS), default="proposed", help="default: proposed")
-    tp.add_argument("--transport", choices=("zenoh", "udp", "inprocess"),
+    tp.add_argument("--transport", choices=list(TRANSPORTS),
                     help="default: the scenario's teleop.transport (zenoh); inprocess: both sites in lock-step")
     tp.add_argument("--rate-hz", type=_positive, help="the sites' rate (default: the scenario's simulation.rate_hz)")
     tp.add_argument("--duration", type=_positive, help="seconds (default: the scenario's duration_s)")

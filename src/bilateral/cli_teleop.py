@@ -14,7 +14,7 @@ from pathlib import Path
 
 from bilateral.realtime.build import teleop_settings
 from bilateral.realtime.lockstep import run_lockstep
-from bilateral.realtime.merge import merge_logs
+from bilateral.realtime.merge import MergeError, merge_logs
 from bilateral.realtime.process import EXIT, run_site, timing_text
 from bilateral.studies.scenario import ScenarioError, load_scenario
 
@@ -115,7 +115,11 @@ def _both(args, sc, settings, out: Path) -> int:
         else:
             print(f"{site}: exited with status {codes[site]} ({names.get(codes[site], 'error')}) and no timing summary")
     if (out / "master.log").exists() and (out / "slave.log").exists():
-        res = merge_logs(out / "master.log", out / "slave.log", sc, sc.controller(args.controller))
+        try:
+            res = merge_logs(out / "master.log", out / "slave.log", sc, sc.controller(args.controller))
+        except MergeError as e:
+            print(f"bilateral teleop: {e}; the site logs are in {out}", file=sys.stderr)
+            return max(max(codes.values()), 1)
         res.metadata["exit_status"] = codes
         res.save(out / args.controller)
         print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"

@@ -217,6 +217,38 @@ def device_write(ev, ds: DeviceState, t, tau):
     eval_actuate(ev, ds, tau)
 
 
+def device_read_into(ev, ds: DeviceState, t, k, q, qd, force, rate, paired, truth):
+    """:func:`device_read`, the reading then copied into a site's arrays, and the truth (the plant's q, q̇, contact
+    force and disturbance at the read, ``truth``: 3n + r)."""
+    device_read(ev, ds, t, k)
+    n, r = ds.i[DI.N], ds.i[DI.R]
+    p = ds.packet
+    for j in range(n):
+        q[j] = p[j]
+        qd[j] = p[n + j]
+        paired[j] = p[2 * n + r + j]
+        truth[j] = ds.y[j]
+        truth[n + j] = ds.y[n + j]
+    for j in range(r):
+        force[j] = p[2 * n + j]
+        rate[j] = ds.rate[j]
+        truth[2 * n + j] = ds.force[j]
+    i = piece_index(ds.d_starts, t)                    # d(t), the piece holding at t
+    for j in range(n):
+        c = ds.d_coef[i * 4 * n:(i + 1) * 4 * n]
+        truth[2 * n + r + j] = c[j] + c[n + j] * math.sin(c[2 * n + j] * t + c[3 * n + j])
+
+
+def device_write_from(ev, ds: DeviceState, t, tau, applied, saturated):
+    """:func:`device_write` of a site's torque ``tau``, the torque applied and the saturation flags copied back."""
+    device_write(ev, ds, t, tau)
+    n = ds.i[DI.N]
+    a = ds.i[DI.APPLIED_AT]
+    for j in range(n):
+        applied[j] = ds.chain[a + j]
+        saturated[j] = ds.flags[j]
+
+
 class ProjectSteps:
     """The reference evaluator of a device on the project's plant: the equations themselves, in Python."""
 
@@ -327,6 +359,7 @@ class SimulatedDevice:
         self._force_rate = bool(force_rate)
         self._seed = int(seed)
         self._read, self._write = calls or (device_read, device_write)
+        self.compiled = calls is not None            #: the read and write are compiled (their evaluator's kernels)
         self.fr, self.disturbance = profiles
         lim = chain.limit
         self.limits = DeviceLimits(np.where(np.asarray(chain.limited), lim, np.inf))

@@ -31,14 +31,21 @@ from bilateral.sim.engine import signal_layout
 from bilateral.sim.result import Result, RunStatus
 
 
+class MergeError(ValueError):
+    """The two site logs cannot be merged (they share no tick)."""
+
+
 def merge_logs(master_log, slave_log, scenario, controller) -> Result:
     """The two site logs of a run (module docstring); ``controller``: the scenario's built controller (its
-    signal layout names the columns)."""
+    signal layout names the columns). :class:`MergeError` when the logs share no tick."""
     hm, m = read_log(master_log)
     hs, s = read_log(slave_log)
     placement = hm["placement"]
     cl = m if placement == "master" else s
     ticks = np.intersect1d(m["tick"][:, 0], s["tick"][:, 0])
+    if not len(ticks):
+        raise MergeError(f"the site logs share no tick (the master logged {len(m['tick'])}, the slave "
+                         f"{len(s['tick'])}): nothing to merge")
     idx = {"m": np.searchsorted(m["tick"][:, 0], ticks), "s": np.searchsorted(s["tick"][:, 0], ticks)}
     ic = idx["m"] if placement == "master" else idx["s"]
     logs = {"m": m, "s": s}
@@ -47,8 +54,7 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
         return np.ascontiguousarray(logs[tag][key][idx[tag]])
     sysm = scenario.system
     signals, truth = {}, {}
-    for tag, robot in (("m", sysm.master), ("s", sysm.slave)):
-        n = robot.n
+    for tag in ("m", "s"):
         q, qd = col(tag, "true_q"), col(tag, "true_qd")
         known = bool((hm if tag == "m" else hs).get("truth", True))
         truth["master" if tag == "m" else "slave"] = known
@@ -58,7 +64,6 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
         signals["f_h" if tag == "m" else "f_e"] = force
         signals[f"tau_{tag}"] = col(tag, "tau")
         signals[f"d_{tag}"] = col(tag, "d")
-        del n
     x_m = np.array([sysm.master.h(q) for q in signals["q_m"]]).reshape(len(ticks), -1)
     x_s = np.array([sysm.slave.h(q) for q in signals["q_s"]]).reshape(len(ticks), -1)
     layout = signal_layout(sysm, controller)

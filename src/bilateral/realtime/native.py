@@ -45,7 +45,8 @@ from bilateral.sim.native import CACHED, call_kernel
 
 for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_words, T.set_mode, T.enter_mode, T.watch_modes, T.all_finite,
            T.begin, T.receive, T.send, T.watch, T.command, T.observe, T.log_row, T.clip_into,
-           D._select_piece, D.advance_project, D.device_read, D.device_write):
+           D._select_piece, D.advance_project, D.device_read, D.device_write, D.device_read_into,
+           D.device_write_from):
     register_jitable(_f)
 
 
@@ -244,22 +245,53 @@ def _eval_hold(ev, s, out):
     return impl
 
 
+register_jitable(S.site_call)
+
+
+class TypedCall:
+    """A compiled function called with the argument types of its first call.
+
+    numba's dispatcher resolves the type of every argument at every call; for a
+    site's state (named tuples of arrays) that takes about 25 µs, several times
+    what the tick computes. The types never change within a site, so the first
+    call dispatches as usual (compiling, or loading from the cache) and the ones
+    after it call the compiled wrapper of that signature (numba's
+    ``CompileResult.entry_point``) directly.
+    """
+
+    def __init__(self, dispatcher):
+        self.dispatcher = dispatcher
+        self.entry = None
+
+    def __call__(self, *args):
+        if self.entry is not None:
+            return self.entry(*args)
+        out = self.dispatcher(*args)
+        sig = tuple(self.dispatcher.typeof_pyval(a) for a in args)
+        cres = self.dispatcher.overloads.get(sig)
+        if cres is not None:
+            self.entry = cres.entry_point
+        return out
+
+
 #: :func:`bilateral.realtime.site.site_call` compiled (on its first call: once per version of the package, then from
 #: the cache)
 SITE_CALL = njit(cache=CACHED)(S.site_call)
+#: :func:`bilateral.realtime.site.site_call_device` compiled: the site's tick with its simulated device's read and write
+SITE_CALL_DEVICE = njit(cache=CACHED)(S.site_call_device)
 
 
 def compiled_site(notify=None):
     """What :class:`~bilateral.realtime.site.Site` takes as ``compiled``: its tick's kernels and the compiled entry."""
     def make(tick, model, n, r, limits):
-        return site_steps(tick, model, n, r, limits, notify), SITE_CALL
+        return site_steps(tick, model, n, r, limits, notify), TypedCall(SITE_CALL), TypedCall(SITE_CALL_DEVICE)
     return make
 
 
 def compiled_device(notify=None):
     """What :func:`~bilateral.realtime.devices.simulated_robot` takes as ``compiled``: the kernels and calls."""
     def make(system, site, chain, tableau):
-        return device_steps(system, site, chain, tableau, notify), DEVICE_CALLS
+        return device_steps(system, site, chain, tableau, notify), tuple(TypedCall(f) for f in DEVICE_CALLS)
     return make
 
 

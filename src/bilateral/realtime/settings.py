@@ -14,7 +14,9 @@ SITES = ("master", "slave")
 class TeleopSettings:
     """Keys of a scenario's ``[teleop]`` table (every one optional)."""
 
-    transport: str = setting("zenoh", choices=tuple(TRANSPORTS), doc="zenoh, udp or inprocess (one process, lock-step)")
+    transport: str = setting("zenoh", choices=tuple(TRANSPORTS),
+                             doc="a transport of bilateral.realtime.transport.TRANSPORTS: zenoh, udp, or inprocess "
+                                 "(both sites in one process, lock-step)")
     watchdog_s: float = setting(0.005, gt=0, unit="s", doc="no valid packet for this long: the safe state")
     safe_damping_Nms_rad: float = setting(5.0, ge=0, unit="N·m·s/rad",
                                           doc="D of the safe state's τ = G(q) + σ Jᵀ f − D q̇")

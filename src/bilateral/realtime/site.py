@@ -63,6 +63,7 @@ import numpy as np
 
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms
+from bilateral.realtime import devices as D
 from bilateral.realtime import packets
 from bilateral.realtime import tick as T
 from bilateral.realtime.packets import DROP_REASONS, packet_size
@@ -214,10 +215,10 @@ class _Float:
 
 
 #: modules whose functions the compiled :func:`site_call` holds (part of its cache stamp)
-COMPILED_DEPENDS = (T, packets)
+COMPILED_DEPENDS = (T, packets, D)
 
-#: the tick's phases, as :func:`site_call` takes them
-BEGIN, RECEIVE, SEND, WATCH, COMMAND, OBSERVE = range(6)
+#: the tick's phases, as :func:`site_call` takes them (the last two: :func:`site_call_device`'s)
+BEGIN, RECEIVE, SEND, WATCH, COMMAND, OBSERVE, READ_BEGIN, FINISH = range(8)
 NO_BYTES = np.frombuffer(b"", dtype=np.uint8)
 NO_ROW = np.empty(0)
 
@@ -236,6 +237,27 @@ def site_call(ev, s, phase, k, now, flag, raw, row):
         return T.command(ev, s, now)
     T.observe(ev, s, row)
     return 0
+
+
+def site_call_device(ev, s, dev, ds, phase, k, k_dev, now, t_dev, flag, raw, row):
+    """:func:`site_call` for a site whose device is simulated in the same way as the site ticks (both in Python,
+    or both compiled): its read and write join the phases, so that a tick is two calls and the packets'.
+
+    READ_BEGIN: the device read at ``t_dev`` (the device's tick ``k_dev``) into the state, then
+    :func:`~bilateral.realtime.tick.begin` of the site's tick ``k``.
+    FINISH: watch, command, the device's write at ``t_dev``, observe; returns the size of the command packet.
+    """
+    if phase == READ_BEGIN:
+        D.device_read_into(dev, ds, t_dev, k_dev, s.q, s.qd, s.force, s.rate, s.paired, s.truth)
+        s.f[F.READ_T] = t_dev
+        return T.begin(s, k, now)
+    if phase == FINISH:
+        T.watch(s, now, flag)
+        size = T.command(ev, s, now)
+        D.device_write_from(dev, ds, t_dev, s.want, s.applied, s.saturated)
+        T.observe(ev, s, row)
+        return size
+    return site_call(ev, s, phase, k, now, flag, raw, row)
 
 
 class Site:
@@ -322,6 +344,11 @@ class Site:
         self.defer_log = False            #: log rows in idle time (a real-time site) rather than at once
         self._truth = getattr(device, "truth_into", None)
         self._saturated = hasattr(device, "saturated")
+        # a compiled site on a compiled simulated device: the device's read and write join the site's phases
+        # (:func:`site_call_device`), two compiled calls a tick rather than six
+        self._fused = self.compiled and isinstance(device, D.SimulatedDevice) and device.compiled
+        if self._fused:
+            self.s.i[I.RATE_KNOWN] = int(device._force_rate)
         self._width = T.row_width(s)
         self.rows = np.empty((rows, self._width))
         self._nrows = 0
@@ -338,10 +365,11 @@ class Site:
         s.i[I.PEER_KNOWN] = 1
 
     def _steps(self, compiled) -> None:
-        """The tick's evaluator and entry: the compiled ones where given, else the Python ones."""
+        """The tick's evaluator and entries: the compiled ones where given, else the Python ones."""
         from functools import partial
         if compiled is not None:
-            self.ev, self._call = compiled(self.tick_params, self.model, self.n, self.r, self.limits)
+            self.ev, self._call, self._fused_compiled = compiled(self.tick_params, self.model, self.n, self.r,
+                                                                 self.limits)
         else:
             self.ev, self._call = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.limits), site_call
         self.compiled = compiled is not None
@@ -413,11 +441,17 @@ class Site:
 
     def begin(self, k: int, now: float) -> None:
         """Start tick k: read the device; the remote site sends its measurement."""
-        self._read()
         s = self.s
         if self._overrun:
             s.i[I.OVERRUN], self._overrun = self._overrun, 0
-        self._call(self.ev, s, BEGIN, k, now, False, NO_BYTES, NO_ROW)
+        if self._fused:
+            dev = self.device
+            t = float(dev.clock())
+            k_dev = dev._tick_of(t)                  # (may grow the device's noise: its state is taken after)
+            self._fused_compiled(self.ev, s, dev.ev, dev.ds, READ_BEGIN, k, k_dev, now, t, False, NO_BYTES, NO_ROW)
+        else:
+            self._read()
+            self._call(self.ev, s, BEGIN, k, now, False, NO_BYTES, NO_ROW)
         if s.i[I.N_EVENTS]:
             self._events_out()
         self._drain(now)
@@ -433,18 +467,26 @@ class Site:
         """End the tick: the modes, the controller, the torque written, the packet sent, the observers, the log."""
         s, call, ev = self.s, self._call, self.ev
         self._drain(now)
-        call(ev, s, WATCH, 0, now, bool(self.transport.peer_gone), NO_BYTES, NO_ROW)
-        size = call(ev, s, COMMAND, 0, now, False, NO_BYTES, NO_ROW)
-        if size:
-            self.transport.send(bytes(self._tx_bytes[:size]))
-        s.applied[:] = self.device.write(s.want)
-        if self._saturated:
-            s.saturated[:] = self.device.saturated
         logged = s.i[I.TICK] >= 0 and self.log is not None
         if logged and self._nrows >= self.rows.shape[0]:
             self.log_pending(-1)
         row = self.rows[self._nrows] if logged else NO_ROW
-        call(ev, s, OBSERVE, 0, now, False, NO_BYTES, row)
+        gone = bool(self.transport.peer_gone)
+        if self._fused:
+            dev = self.device
+            size = self._fused_compiled(ev, s, dev.ev, dev.ds, FINISH, 0, 0, now, float(dev.clock()), gone, NO_BYTES,
+                                        row)
+            if size:
+                self.transport.send(bytes(self._tx_bytes[:size]))
+        else:
+            call(ev, s, WATCH, 0, now, gone, NO_BYTES, NO_ROW)
+            size = call(ev, s, COMMAND, 0, now, False, NO_BYTES, NO_ROW)
+            if size:
+                self.transport.send(bytes(self._tx_bytes[:size]))
+            s.applied[:] = self.device.write(s.want)
+            if self._saturated:
+                s.saturated[:] = self.device.saturated
+            call(ev, s, OBSERVE, 0, now, False, NO_BYTES, row)
         if s.i[I.N_EVENTS]:
             self._events_out()
         if s.i[I.TICK] < 0:                      # the handshake's ticks are not the run's

@@ -3,7 +3,7 @@
 
 The tick and the device are written once, in the subset numba compiles; where
 they evaluate equations they call ``eval_*`` functions. This module compiles
-them as they are (:func:`compiled_site_call`, :data:`DEVICE_CALLS`) and gives
+them as they are (:data:`SITE_CALL`, :data:`SITE_CALL_DEVICE`, :data:`DEVICE_CALLS`) and gives
 the ``eval_*`` functions, for the evaluators built here, implementations that
 call the kernels traced from the equations themselves (through
 :func:`bilateral.sim.native.call_kernel`):

@@ -1,4 +1,4 @@
-"""Each site's log, written as it runs, and the merge of both into the standard trajectory format.
+"""Each site's log, written as it runs (and read back for the merge into the standard trajectory format).
 
 A site log is one JSON header line (the site, its columns, the run's sizes and
 settings) followed by rows of float64, one per tick, appended to the file and
@@ -7,7 +7,7 @@ a partly written last row is ignored on reading. Events (mode changes with their
 time and cause) go to the header's companion file ``<site>.events.jsonl``, one
 line each, flushed at once.
 
-:func:`merge_logs` turns the two logs of a run into a
+:func:`bilateral.realtime.merge.merge_logs` turns the two logs of a run into a
 :class:`~bilateral.sim.result.Result` with the signals of
 :func:`~bilateral.sim.engine.signal_layout`, so that metrics, figures and
 claims work on a real-time run unchanged.

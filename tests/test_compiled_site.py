@@ -135,7 +135,7 @@ def test_the_compiled_site_drops_what_the_python_site_drops(paper):
         assert site.compiled == compiled_site
         now = site.clock()
         tr.inbox = _malformed(now)
-        site._drain(now)
+        site._drain()
         p = site.peer_packet
         results.append((dict(site.receiver.dropped), site.receiver.accepted, site.heard, p.seq, p.q.tolist(),
                         p.force_rate.tolist(), p.energy_J, p.tick))

@@ -32,6 +32,7 @@ EFFECTS = {
     "master.sensors": {"velocity": "filtered", "velocity_cutoff_rad_s": 1000.0, "force_bias_N": 0.02},
     "slave.sensors": {"force_noise_N": 0.05, "force_cutoff_rad_s": 1000.0},
     "slave.actuator": {"torque_limit_Nm": [1000.0, 1000.0], "lag_time_constant_s": 0.0002},
+    "simulation.exogenous_force_rate": "reconstructed",     # ḟ^r from the readings, with the assumed impedances
 }
 
 ALL = list(CONTROLLERS) + ["nonsmooth"]

@@ -376,6 +376,9 @@ def test_a_mujoco_device_reads_through_the_scenarios_sensors():
     np.testing.assert_allclose(a.force, b.force, atol=1e-9)        # same bias, same noise, same filter at rest
     assert not np.allclose(a.force, mj.true_force())
 
+    mj.warm_up()                                # before a real-time run: MuJoCo's time and state stay where they are
+    assert mj.time_s == 0.0 and mj.read().time_s == a.time_s
+
 
 # -- the device contract --------------------------------------------------------------------------------------------
 

@@ -92,6 +92,14 @@ def test_each_defect_is_named(mutate, reason):
     assert err.value.reason == reason and reason in DROP_REASONS
 
 
+def test_large_finite_values_are_finite():
+    """Each word is checked on its own: values whose sum overflows (a faulted reading held at ±DBL_MAX) pass."""
+    big = np.finfo(float).max
+    p = packet()._replace(q=np.array([big, big]), energy_J=big)
+    q = decode(encode(p), 2, 2)
+    assert np.array_equal(q.q, p.q) and q.energy_J == big
+
+
 def test_ten_thousand_malformed_packets_are_all_dropped_and_counted():
     rng = np.random.default_rng(7)
     rx = Receiver("slave", "measurement", 2, 2)

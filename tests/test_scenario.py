@@ -70,7 +70,11 @@ def test_every_notes_default_is_a_visible_key(data):
     (lambda d: d["slave"].__setitem__("initial_joint_angles_deg", [60.0, 0.0]),
      "slave.initial_joint_angles_deg is a singular pose"),
     (lambda d: d.setdefault("teleop", {}).__setitem__("realtime_priority", 150),
-     "teleop.realtime_priority must be <= 99 (got 150)"),
+     "teleop.realtime_priority must be a whole number in [0, 99] (got 150)"),
+    (lambda d: d.setdefault("mujoco", {}).__setitem__("wall_axis", 5),
+     "mujoco.wall_axis must be a task axis of the slave, 0 to 1 (got 5)"),
+    (lambda d: d.setdefault("mujoco", {}).__setitem__("wall_axis", 0.5), "mujoco.wall_axis must be a whole number"),
+    (lambda d: d.setdefault("teleop", {}).__setitem__("cpu", 0.5), "teleop.cpu must be a whole number"),
 ])
 def test_mistakes_name_the_key(data, edit, message):
     edit(data)

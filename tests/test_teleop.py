@@ -120,6 +120,18 @@ def test_paper_realistic_in_lockstep_equals_its_sampled_simulation(controller, c
     assert ref["saturated_m"].any() or ref["saturated_s"].any()
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["python sites", "compiled sites"])
+def test_a_redundant_pair_of_different_joint_counts_runs_in_lockstep_as_simulated(compiled):
+    """A 2-DOF master and a 3-DOF slave: the packets carry the remote robot's joints both ways, and the run is
+    the sampled simulation's."""
+    if compiled:
+        pytest.importorskip("numba", reason="the compiled sites need the fast extra")
+        pytest.importorskip("casadi", reason="the compiled sites need the fast extra")
+    sc = load_scenario("redundant", {"simulation.mode": "sampled"})
+    assert (sc.system.master.n, sc.system.slave.n) == (2, 3)
+    _equal_to_the_simulation(sc, "proposed", 0.3, compiled)
+
+
 def test_compiled_sites_agree_with_the_generated_engine():
     pytest.importorskip("casadi", reason="the compiled kernels need the fast extra")
     pytest.importorskip("numba", reason="the compiled kernels need the fast extra")
@@ -218,3 +230,46 @@ def test_a_site_log_cut_mid_row_loses_only_that_row(tmp_path):
     (tmp_path / "m.log").write_bytes(raw[:-12])       # a crash in the middle of the last row
     _, cols = read_log(tmp_path / "m.log")
     assert cols["a"][:, 0].tolist() == [0, 1, 2, 3] and cols["b"].shape == (4, 2)
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["python device", "compiled device"])
+def test_a_device_warm_up_with_a_noisy_sensor_leaves_the_device_as_it_was(compiled):
+    """The warm-up before a real-time run (its first calls load the compiled read and write) at a tick the noise
+    covers, on a copy of the state."""
+    if compiled:
+        pytest.importorskip("numba", reason="the compiled device needs the fast extra")
+        pytest.importorskip("casadi", reason="the compiled device needs the fast extra")
+    from bilateral.realtime.build import make_device
+    sc = load_scenario("paper-realistic")
+    dev = make_device(sc, "slave", lambda: 0.0, compiled=compiled, notify=lambda _: None)
+    assert dev.chain.noisy and dev.compiled == compiled
+    before = [a.copy() for a in dev.ds]
+    dev.warm_up()
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(before, dev.ds))
+    assert np.all(np.isfinite(dev.read().q))
+
+
+def _rewrite_log(path, keep):
+    """The site log at ``path`` with only the rows ``keep`` (a boolean mask over its rows) left."""
+    head, _ = read_log(path)
+    raw = path.read_bytes()
+    at = raw.index(b"\n") + 1
+    rows = np.frombuffer(raw[at:], dtype="<f8").reshape(-1, head["width"])
+    path.write_bytes(raw[:at] + rows[keep].tobytes())
+
+
+@pytest.mark.parametrize("cut", ["short", "gap"])
+def test_a_run_missing_ticks_of_its_plan_is_not_called_completed(tmp_path, cut):
+    """A site log that ends early (a site that crashed) or skips ticks (a late loop): the merged run is stopped,
+    and says which ticks are missing."""
+    from bilateral.realtime.merge import merge_logs
+    sc = sampled_paper()
+    res, _ = run_lockstep(sc, "baseline", ticks=300, out_dir=tmp_path)
+    assert res.completed and res.metadata["teleop"]["planned_ticks"] == 300
+    keep = np.arange(300) < 200 if cut == "short" else (np.arange(300) < 100) | (np.arange(300) >= 110)
+    _rewrite_log(tmp_path / "slave.log", keep)
+    again = merge_logs(tmp_path / "master.log", tmp_path / "slave.log", sc, sc.controller("baseline"))
+    assert not again.completed and again.metadata["status"] == "stopped"
+    missing, first = (100, 200) if cut == "short" else (10, 100)
+    assert f"ticks not run by both sites: {missing} of the 300 planned" in again.stop_reason
+    assert f"the first: tick {first})" in again.stop_reason

@@ -94,6 +94,8 @@ def _both(args, sc, settings, out: Path) -> int:
             base += [flag, str(v)]
     if args.python:
         base.append("--python")
+    else:
+        _prepare(sc, args.controller, settings)
     procs = {}
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the sites (same process group)
     old_term = signal.signal(signal.SIGTERM, lambda *a: [p.send_signal(signal.SIGTERM) for p in procs.values()])
@@ -126,6 +128,19 @@ def _both(args, sc, settings, out: Path) -> int:
               + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / args.controller}")
         _print_metrics(res, sc)
     return max(codes.values())
+
+
+def _prepare(sc, controller: str, settings) -> None:
+    """Build the two sites' compiled parts here, once, before the site processes start: they load them from the
+    cache instead of both compiling them at once (on a first run, long enough to miss the handshake's timeout)."""
+    import tempfile
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="bilateral-prepare-") as tmp:
+        run_lockstep(sc, controller, settings=settings, compiled=True, ticks=1, out_dir=tmp,
+                     notify=lambda msg: print(f"bilateral: {msg}", file=sys.stderr, flush=True))
+    if time.perf_counter() - t0 > 5.0:
+        print(f"bilateral: the sites' compiled tick is ready ({time.perf_counter() - t0:.0f} s; cached for the next "
+              "runs)", file=sys.stderr, flush=True)
 
 
 def _device_factory(text: str | None):

@@ -66,7 +66,7 @@ def build_controller(name: str, system, settings=None, *, null_space_kp=NULL_SPA
         s = replace(s, **keys)
     pm, ps = default_postures(system, null_space_kp, null_space_kd)
     postures = (pm if posture_master is None else posture_master, ps if posture_slave is None else posture_slave)
-    return Controller(law, law.params(s, system, postures), system.master, system.slave)
+    return Controller(law, law.params(s, system, postures), system.master, system.slave, BilateralModel.of(system))
 
 
 __all__ = ["CONTROLLERS", "build_controller", "register", "unregister", "law_of", "has_law", "evaluate_law", "Law",

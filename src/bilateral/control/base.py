@@ -251,7 +251,9 @@ def evaluate_law(params, state, meas, tm, ts):
 
 @dataclass(frozen=True)
 class Controller:
-    """One controller built for a system: its :class:`Law`, the parameters and the robot models it assumes.
+    """One controller built for a system: its :class:`Law`, the parameters, the robot models it assumes and its
+    knowledge of the scaling and the contact impedances (``model``: what the reconstructed force channel of
+    :mod:`bilateral.control.tick` inverts (3) with).
 
     ``init(meas, tm, ts)`` returns the observer state; ``evaluate(state, meas,
     tm, ts)`` the torques, the state derivative and the logged signals (flat);
@@ -262,6 +264,7 @@ class Controller:
     params: object
     master: Robot
     slave: Robot
+    model: BilateralModel
 
     @property
     def name(self) -> str:

@@ -45,7 +45,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import WRAPPERS, Measurement
+from bilateral.control.base import WRAPPERS
 from bilateral.control.tick import FORCE_CHANNELS, Readings, TickParams, tick_command, tick_init, tick_observe, tick_params
 from bilateral.control.tick import layout as tick_layout
 from bilateral.models.chain import (
@@ -331,7 +331,3 @@ class RealisticController:
 
     def evaluate(self, state, meas, tm, ts):
         return realistic_law(self.params, state, meas, tm, ts)
-
-    def bare_measurement(self, meas) -> Measurement:
-        """``meas`` without external inputs (what the inner controller alone would take)."""
-        return meas._replace(ext=np.zeros(0))

@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.control.base import Measurement, law_of
+from bilateral.control.base import BilateralModel, Measurement, law_of
 from bilateral.models.chain import join, split
 from bilateral.models.interaction import intended_force
 from bilateral.models.ops import is_traced, mv
@@ -59,6 +59,7 @@ class TickParams(NamedTuple):
     inner: object             #: the law's parameters (its :class:`~bilateral.control.base.Law` is found from them)
     ctl_m: object             #: the controller's own robot models (traceable parameters or robot objects)
     ctl_s: object
+    model: BilateralModel     #: its scaling and assumed contact impedances (the reconstructed channel's B, K)
     rate: float               #: the tick rate, Hz
     force_channel: str        #: one of :data:`FORCE_CHANNELS`
     anchor_h: np.ndarray      #: the controller's estimate of the contact anchors x⁰ of (3)
@@ -84,7 +85,7 @@ def state_size(p: TickParams) -> int:
 
 def _intended(p: TickParams, reads: Readings, cm, cs):
     """``f̂^r`` of both contacts from the readings: (3) inverted with the controller's assumed impedances."""
-    model = p.inner.model
+    model = p.model
     return (intended_force(reads.f_h, cm.x, mv(cm.J, reads.qd_m), model.b_h, model.k_h, p.anchor_h),
             intended_force(reads.f_e, cs.x, mv(cs.J, reads.qd_s), model.b_e, model.k_e, p.anchor_e))
 
@@ -175,7 +176,7 @@ def tick_params(controller, *, rate_hz: float, force_channel: str, anchors=None,
     T = 1.0 / rate_hz
     anchors = anchors or (np.zeros(r), np.zeros(r))
     return TickParams(controller.params, traceable_or_robot(controller.master), traceable_or_robot(controller.slave),
-                      float(rate_hz), force_channel, np.asarray(anchors[0], dtype=float),
+                      controller.model, float(rate_hz), force_channel, np.asarray(anchors[0], dtype=float),
                       np.asarray(anchors[1], dtype=float), filter_factor(velocity_cutoffs[0], T),
                       filter_factor(velocity_cutoffs[1], T), bool(sees_command), int(controller.state_size),
                       int(controller.master.n), int(controller.slave.n), int(r))

@@ -85,10 +85,6 @@ def _elementwise(f, *args):
     return out if out.shape else out[()]
 
 
-def _first_traced(*xs):
-    return next(x for x in xs if is_traced(x))
-
-
 def less(a, b):
     """Elementwise ``a < b`` (a traced boolean where traced: the operator ``<`` on arrays would force a bool)."""
     return np.less(a, b, dtype=object) if _traced(a, b) else np.less(a, b)

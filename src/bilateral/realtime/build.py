@@ -157,10 +157,12 @@ def build_site(scenario, name: str, device, transport, settings, *, placement: s
     return Site(name, device, transport, settings, sc.options.rate_hz, **kw)
 
 
-def log_header(scenario, site: str, controller_name: str, settings, placement: str, device=None) -> dict:
-    """What a site log's header line says of the run (``truth``: the device knows its true state)."""
+def log_header(scenario, site: str, controller_name: str, settings, placement: str, device=None, *,
+               ticks: int) -> dict:
+    """What a site log's header line says of the run (``truth``: the device knows its true state; ``ticks``: how
+    many the run is to have, 0 … ticks − 1, by which the merge judges it complete)."""
     from bilateral._version import __version__
-    return {"format": "bilateral site log", "version": 2, "site": site, "placement": placement,
+    return {"format": "bilateral site log", "version": 2, "site": site, "placement": placement, "ticks": int(ticks),
             "truth": device is None or hasattr(device, "truth_into"),
             "controller": controller_name, "scenario": scenario.name, "rate_hz": scenario.options.rate_hz,
             "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__}, "package": __version__}

@@ -23,7 +23,7 @@ Implementations:
 
 A simulated device keeps its state in a :class:`DeviceState` and runs
 :func:`device_read` and :func:`device_write`, written in the subset numba
-compiles: as Python with the equations (:class:`ProjectSteps`), or compiled
+compiles: as Python with the equations (:class:`PythonProjectSteps`), or compiled
 with the plant step and the chain as C kernels (:mod:`bilateral.realtime.native`).
 """
 
@@ -36,7 +36,6 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from bilateral.models.chain import actuate, chain_of, initial_state, layout, packet_width, sense
-from bilateral.models.chain import state_size as chain_size
 from bilateral.models.noise import sensor_noise
 from bilateral.models.signals import piece_index
 from bilateral.sim.plants.project import piece_rate, robot_force, robot_plant, robot_step
@@ -110,7 +109,7 @@ class TickClock:
 #: the integer scalars of a :class:`DeviceState`
 DI = IntEnum("DI", ["N", "R", "LAST_TICK", "NEXT_BREAK", "ENABLED", "APPLIED_AT", "NOISY"], start=0)
 #: its float scalars
-DF = IntEnum("DF", ["T", "MAX_STEP", "RATE", "READ_T"], start=0)
+DF = IntEnum("DF", ["T", "MAX_STEP", "READ_T"], start=0)
 
 
 class DeviceState(NamedTuple):
@@ -327,7 +326,7 @@ def device_state(chain, y0, force0, chain0, *, breaks, fr, d, noise, max_step_s:
     i[DI.N], i[DI.R], i[DI.LAST_TICK] = n, r, -(2 ** 62)
     i[DI.APPLIED_AT] = sum(size for name, size in layout(chain)[:3])
     i[DI.NOISY] = 1 if chain.noisy else 0
-    f[DF.MAX_STEP], f[DF.RATE] = float(max_step_s), chain.rate
+    f[DF.MAX_STEP] = float(max_step_s)
 
     def table(p):
         return np.ascontiguousarray(np.concatenate([p.offset, p.amplitude, p.omega_rad_s, p.phase_rad], axis=1).ravel())
@@ -434,10 +433,13 @@ class SimulatedDevice:
         out[2 * n + r:] = self.true_disturbance(t)
 
     def warm_up(self) -> None:
-        """Run the read and the write once on a copy of the state (their first calls load them, or compile them
-        once), leaving the device as it is."""
+        """Run the compiled read and write once on a copy of the state (their first calls load them, or compile
+        them once), leaving the device as it is. A device that reads and writes in Python has nothing to load (and
+        a plant outside the state, MuJoCo's, would move)."""
+        if not self.compiled:
+            return
         ds = DeviceState(*(a.copy() for a in self.ds))
-        self._read(self.ev, ds, float(ds.f[DF.T]) + 1e-3, int(ds.i[DI.LAST_TICK]) + 1)
+        self._read(self.ev, ds, float(ds.f[DF.T]) + 1e-3, max(int(ds.i[DI.LAST_TICK]) + 1, 0))
         ds.i[DI.ENABLED] = 1
         self._write(self.ev, ds, float(ds.f[DF.T]) + 2e-3, np.zeros(self.n))
 
@@ -519,4 +521,4 @@ class HapticDeviceSkeleton:
 
 
 __all__ = ["Device", "DeviceError", "DeviceLimits", "Reading", "SimulatedDevice", "simulated_robot", "TickClock",
-           "clip_torque", "HapticDeviceSkeleton", "chain_size"]
+           "clip_torque", "HapticDeviceSkeleton"]

@@ -77,7 +77,7 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
         site = build_site(sc, name, dev, link.end(name), settings, placement=placement, tick=tick, rest=rest,
                           clock=clock, compiled=compiled if compiled_site is None else compiled_site, initial=True,
                           notify=notify)
-        site.log = SiteLog(out / f"{name}.log", log_header(sc, name, ctl.name, settings, placement, dev),
+        site.log = SiteLog(out / f"{name}.log", log_header(sc, name, ctl.name, settings, placement, dev, ticks=n_ticks),
                            site.log_columns(), settings.log_flush_s)
         site.epoch = 0.0
         dev.enable()
@@ -105,7 +105,9 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
             s.log.close()
     result = merge_logs(out / "master.log", out / "slave.log", sc, ctl)
     result.metadata["options"] = vars(sc.options).copy()
-    result.metadata.update(engine="lockstep" + (" (compiled)" if compiled else ""), plant=plant,
+    ran = {name: ("compiled" if s.compiled else "python") + " site, " + (
+        "compiled" if getattr(s.device, "compiled", False) else "python") + " device" for name, s in sites.items()}
+    result.metadata.update(engine="lockstep", ran=ran, plant=plant,
                            wall_time_s=time.perf_counter() - wall0, packets_lost=dict(link.lost),
                            dropped={k: dict(s.receiver.dropped) for k, s in sites.items()})
     if tmp is not None:

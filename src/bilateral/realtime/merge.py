@@ -99,14 +99,35 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
         else:
             out[name] = np.ascontiguousarray(own[name])
     out["mode_m"], out["mode_s"] = col("m", "mode"), col("s", "mode")
-    complete = len(ticks) > 0 and bool(np.all(out["mode_m"] == Mode.ENGAGED) and np.all(out["mode_s"] == Mode.ENGAGED))
     events = read_events(master_log) + read_events(slave_log)
+    planned = int(hm.get("ticks", 0))
+    engaged = bool(np.all(out["mode_m"] == Mode.ENGAGED) and np.all(out["mode_s"] == Mode.ENGAGED))
+    # complete: every tick of the plan (0 … planned − 1) in both logs, both sites engaged at each
+    whole = planned > 0 and len(ticks) == planned and bool(np.array_equal(ticks, np.arange(planned)))
+    complete = whole and engaged
+    if complete:
+        reason = None
+    elif not engaged:
+        reason = _first_cause(events)
+    else:
+        reason = _missing(ticks, planned, len(m["tick"]), len(s["tick"]))
     meta = {"controller": controller.name, "mode": "sampled", "rate_hz": hm["rate_hz"],
             "status": RunStatus.COMPLETED if complete else RunStatus.STOPPED,
-            "stop_reason": None if complete else _first_cause(events),
+            "stop_reason": reason,
             "engine": "teleop", "version": __version__, "placement": placement, "events": events,
-            "true_state": truth, "teleop": {"master": hm.get("settings"), "ticks": int(len(ticks))}}
+            "true_state": truth, "teleop": {"master": hm.get("settings"), "ticks": int(len(ticks)),
+                                            "planned_ticks": planned}}
     return Result(ticks / hm["rate_hz"], out, scenario.data, meta)
+
+
+def _missing(ticks, planned: int, n_master: int, n_slave: int) -> str:
+    """Why a run whose sites stayed engaged is not complete: ticks of the plan missing from the merged run."""
+    if planned <= 0:
+        return "the site logs do not say how many ticks the run was to have"
+    gaps = np.setdiff1d(np.arange(planned), ticks)
+    first = f"; the first: tick {int(gaps[0])}" if len(gaps) else ""
+    return (f"ticks not run by both sites: {len(gaps)} of the {planned} planned (the master logged {n_master}, the "
+            f"slave {n_slave}{first})")
 
 
 def _first_cause(events) -> str:

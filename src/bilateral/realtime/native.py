@@ -43,8 +43,8 @@ from bilateral.sim.native import CACHED, call_kernel
 
 # -- the tick's and the device's helpers, compiled as written ------------------------------------------------------
 
-for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_words, T.set_mode, T.enter_mode, T.watch_modes, T.all_finite,
-           T.begin, T.receive, T.send, T.watch, T.command, T.observe, T.log_row, T.clip_into,
+for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_at, P.body_words, T.set_mode, T.enter_mode,
+           T.watch_modes, T.all_finite, T.begin, T.receive, T.send, T.watch, T.command, T.observe, T.log_row, T.clip_into,
            D._select_piece, D.advance_project, D.device_read, D.device_write, D.device_read_into,
            D.device_write_from):
     register_jitable(_f)

@@ -55,6 +55,22 @@ HEADER = np.dtype([("magic", "u1", (4,)), ("version", "<u2"), ("site", "u1"), ("
                    ("epoch_s", "<f8")])
 #: the body's float64 fields, with their sizes: a joint count ("n"), the task dimensions ("r") or a number
 BODY = (("q", "n"), ("qd", "n"), ("force", "r"), ("force_rate", "r"), ("command", "n"), ("energy", 1))
+
+
+def _body_at() -> tuple:
+    """Each body field's first word from the body's start, as ``(a, b, c)`` for ``a n + b r + c``, then the
+    body's end (its length): summed from :data:`BODY`."""
+    at, acc = [], (0, 0, 0)
+    for _, size in BODY:
+        at.append(acc)
+        step = (1, 0, 0) if size == "n" else (0, 1, 0) if size == "r" else (0, 0, int(size))
+        acc = (acc[0] + step[0], acc[1] + step[1], acc[2] + step[2])
+    return tuple(at) + (acc,)
+
+
+BODY_AT = _body_at()
+#: the body's fields by index into :data:`BODY_AT` (compiled as literals)
+B_Q, B_QD, B_FORCE, B_RATE, B_COMMAND, B_ENERGY, B_END = range(len(BODY) + 1)
 #: byte offset of each header field
 OFFSET = {name: HEADER.fields[name][1] for name in HEADER.names}
 HEADER_BYTES = HEADER.itemsize
@@ -75,9 +91,16 @@ DROP_REASONS = ("size", "magic", "version", "site", "kind", "mode", "shape", "no
 MODE_NAMES = ("starting", "engaged", "safe", "resync", "ramp", "stopped")
 
 
+def body_at(field: int, n: int, r: int) -> int:
+    """The first word of body field ``field`` (:data:`B_Q` …, :data:`B_END`: the body's length) for n joints and r
+    task dimensions, counted from the body's start (word :data:`W_BODY` of a packet)."""
+    a, b, c = BODY_AT[field]
+    return a * n + b * r + c
+
+
 def body_words(n: int, r: int) -> int:
     """float64 values of the body for n joints and r task dimensions."""
-    return 3 * n + 2 * r + 1
+    return body_at(B_END, n, r)
 
 
 def packet_size(n: int, r: int) -> int:
@@ -99,13 +122,14 @@ def write_packet(buf, n, r, site, kind, mode, seq, tick, ack, send_time, ack_tim
     b[O_MODE], b[O_FLAGS], b[O_FLAGS + 1], b[O_FLAGS + 2] = mode, 1 if rate_known else 0, 0, 0
     ints[W_SEQ], ints[W_TICK], ints[W_ACK] = seq, tick, ack
     buf[W_SENT], buf[W_ACK_TIME], buf[W_EPOCH] = send_time, ack_time, epoch
-    o = _put(buf, W_BODY, q, n)
-    o = _put(buf, o, qd, n)
-    o = _put(buf, o, force, r)
-    o = _put(buf, o, rate if rate_known else rate[:0], r)
-    o = _put(buf, o, command, n)
-    buf[o] = energy
-    return 8 * (o + 1)
+    o = W_BODY
+    _put(buf, o + body_at(B_Q, n, r), q, n)
+    _put(buf, o + body_at(B_QD, n, r), qd, n)
+    _put(buf, o + body_at(B_FORCE, n, r), force, r)
+    _put(buf, o + body_at(B_RATE, n, r), rate if rate_known else rate[:0], r)
+    _put(buf, o + body_at(B_COMMAND, n, r), command, n)
+    buf[o + body_at(B_ENERGY, n, r)] = energy
+    return 8 * (o + body_at(B_END, n, r))
 
 
 def _put(buf, o, v, k):
@@ -141,11 +165,12 @@ def check_packet(raw, words, n, r, site, kind) -> int:
         return 6                                       # mode
     if _u16(b, O_N) != n or _u16(b, O_R) != r:
         return 7                                       # shape
-    s = words[W_SENT] + words[W_ACK_TIME] + words[W_EPOCH]
-    for i in range(W_BODY, size // 8):
-        s += words[i]
-    if not np.isfinite(s):
-        return 8                                       # not finite
+    for i in (W_SENT, W_ACK_TIME, W_EPOCH):
+        if not np.isfinite(words[i]):
+            return 8                                   # not finite
+    for i in range(W_BODY, size // 8):                 # (each word: a sum of large finite ones may overflow)
+        if not np.isfinite(words[i]):
+            return 8
     if b[O_SITE] != site:
         return 4                                       # site
     if b[O_KIND] != kind:
@@ -206,9 +231,11 @@ def decode(buf: bytes, n: int, r: int, site: str | None = None, kind: str | None
     if code:
         raise PacketError(DROP_REASONS[code - 1])
     body = words[W_BODY:W_BODY + body_words(n, r)].copy()
-    o = 2 * n + r
-    rate = body[o:o + r] if int(head["flags"]) & 1 else None
+    sizes = {"n": n, "r": r}
+    field = {name: body[body_at(j, n, r):body_at(j, n, r) + sizes.get(size, size)]
+             for j, (name, size) in enumerate(BODY)}
+    rate = field["force_rate"] if int(head["flags"]) & 1 else None
     return Packet("master" if head["site"] == 0 else "slave", "measurement" if head["kind"] == 0 else "command",
-                  int(head["seq"]), float(head["send_time_s"]), body[:n], body[n:2 * n], body[2 * n:o],
-                  body[o + r:o + r + n], float(body[-1]), MODE_NAMES[int(head["mode"])], int(head["tick"]),
+                  int(head["seq"]), float(head["send_time_s"]), field["q"], field["qd"], field["force"],
+                  field["command"], float(field["energy"][0]), MODE_NAMES[int(head["mode"])], int(head["tick"]),
                   int(head["ack"]), float(head["ack_time_s"]), float(head["epoch_s"]), rate)

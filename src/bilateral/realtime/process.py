@@ -209,7 +209,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     site.estimate_offset = not same_clock(settings)
     site.last_tick = n_ticks - 1
     out = Path(out_dir)
-    site.log = SiteLog(out / f"{site_name}.log", log_header(sc, site_name, controller_name, settings, placement, dev),
+    site.log = SiteLog(out / f"{site_name}.log", log_header(sc, site_name, controller_name, settings, placement, dev,
+                                                                 ticks=n_ticks),
                        site.log_columns(), settings.log_flush_s)
     pin_cpu(settings.cpu if settings.cpu >= 0 else None, site_name)
     warm_up(site)
@@ -268,7 +269,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             def idle(left):
                 nonlocal next_status
                 if not site.is_controller:
-                    site._drain(clock())
+                    site._drain()
                 site.log_pending()
                 if left > IDLE_WORK_S:            # the live status: only where it cannot make the next tick late
                     now = clock()
@@ -284,7 +285,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                     site.timing.missed += k_now - k
                     site.timing.skipped += k_now - k
                     if k_now - k >= settings.overrun_ticks:     # the loop cannot keep its rate: nobody controls
-                        site.overrun(k_now - k, woke)
+                        site.overrun(k_now - k)
                     k = k_now
                     deadline = site.epoch + k * period
                 site._deadline = deadline
@@ -328,7 +329,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             dev.write(np.zeros(dev.n))
             dev.disable()
         finally:
-            site.log_pending(-1)
+            site.log_pending()
             site.log.close()
             transport.close()
             for s, h in old.items():

@@ -52,9 +52,9 @@ class TeleopSettings:
                                    doc="a site this many ticks behind its deadlines enters the safe state")
     max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
-    cpu: float = setting(-1.0, ge=-1, doc="the CPU a site process keeps to (−1: the master the first, the slave the "
+    cpu: int = setting(-1, ge=-1, whole=True, doc="the CPU a site process keeps to (−1: the master the first, the slave the "
                                          "last of those allowed)")
-    realtime_priority: float = setting(10.0, ge=0, le=99,
+    realtime_priority: int = setting(10, ge=0, le=99, whole=True,
                                        doc="SCHED_FIFO priority (1-99) of each site's loop thread (Linux; needs root or "
                                            "CAP_SYS_NICE, else the site says so and runs as usual; 0: the normal "
                                            "scheduler)")

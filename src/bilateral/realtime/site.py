@@ -249,7 +249,6 @@ def site_call_device(ev, s, dev, ds, phase, k, k_dev, now, t_dev, flag, raw, row
     """
     if phase == READ_BEGIN:
         D.device_read_into(dev, ds, t_dev, k_dev, s.q, s.qd, s.force, s.rate, s.paired, s.truth)
-        s.f[F.READ_T] = t_dev
         return T.begin(s, k, now)
     if phase == FINISH:
         T.watch(s, now, flag)
@@ -280,8 +279,9 @@ class Site:
     initial_peer : what this site holds of its peer before the first packet: the remote robot's rest packet
         (q̃, v, f̃, τ) on the controller site, the held command on the remote site (None: nothing, until the
         handshake's packets).
-    compiled : a function ``(tick, model, n, r, limits) → (evaluator, call)`` that gives the tick's compiled
-        evaluator and entry (:func:`bilateral.realtime.native.compiled_site`); None: the tick in Python.
+    compiled : a function ``(tick, model, n, r, limits) → (evaluator, call, call_device)`` that gives the tick's
+        compiled evaluator and entries (:func:`bilateral.realtime.native.compiled_site`; ``call_device``:
+        :func:`site_call_device` compiled, for a compiled simulated device); None: the tick in Python.
     clock : the site's monotonic clock (s). ``log``: a :class:`~bilateral.realtime.recording.SiteLog` or None.
     """
 
@@ -353,7 +353,6 @@ class Site:
         self.rows = np.empty((rows, self._width))
         self._nrows = 0
         self._tx_bytes = s.tx.view(np.uint8)
-        self._overrun = 0
 
     def _hold_initial(self, packet) -> None:
         s, pn, r = self.s, self.peer_n, self.r
@@ -361,7 +360,7 @@ class Site:
             s.p_q[:], s.p_qd[:], s.p_force[:] = packet[:pn], packet[pn:2 * pn], packet[2 * pn:2 * pn + r]
             s.p_command[:] = packet[2 * pn + r:3 * pn + r]
         else:                                    # the command held before the first arrives
-            s.p_command[:] = packet[:pn]
+            s.p_command[:] = packet[:self.n]
         s.i[I.PEER_KNOWN] = 1
 
     def _steps(self, compiled) -> None:
@@ -402,12 +401,13 @@ class Site:
                 self.fault = self.cause
         s.i[I.N_EVENTS] = 0
 
-    def overrun(self, ticks: int, now: float) -> None:
+    def overrun(self, ticks: int) -> None:
         """The driver found this site ``ticks`` ticks late: the next tick enters the safe state."""
         self.s.i[I.OVERRUN] = ticks
 
     # -- packets -------------------------------------------------------------------------------------
-    def _drain(self, now: float) -> None:
+    def _drain(self) -> None:
+        """Take every packet that arrived (each judged at the clock's time of its taking)."""
         s, rx, call, ev = self.s, self.receiver, self._call, self.ev
         for buf in self.transport.receive():
             code = call(ev, s, RECEIVE, 0, self.clock(), False, np.frombuffer(buf, dtype=np.uint8), NO_ROW)
@@ -419,7 +419,7 @@ class Site:
                 s.i[I.RTT_NEW] = 0
                 self.timing.rtt.append(float(s.f[F.RTT]))
 
-    def _send(self, now: float, kind: str = "") -> None:
+    def _send(self, now: float) -> None:
         size = self._call(self.ev, self.s, SEND, 0, now, False, NO_BYTES, NO_ROW)
         self.transport.send(bytes(self._tx_bytes[:size]))
 
@@ -435,15 +435,12 @@ class Site:
         else:
             s.i[I.RATE_KNOWN] = 0
         s.paired[:] = rd.paired if rd.paired is not None else s.applied
-        s.f[F.READ_T] = rd.time_s
         if self._truth is not None:
             self._truth(s.truth, rd.time_s)
 
     def begin(self, k: int, now: float) -> None:
         """Start tick k: read the device; the remote site sends its measurement."""
         s = self.s
-        if self._overrun:
-            s.i[I.OVERRUN], self._overrun = self._overrun, 0
         if self._fused:
             dev = self.device
             t = float(dev.clock())
@@ -454,22 +451,22 @@ class Site:
             self._call(self.ev, s, BEGIN, k, now, False, NO_BYTES, NO_ROW)
         if s.i[I.N_EVENTS]:
             self._events_out()
-        self._drain(now)
+        self._drain()
         if not self.is_controller:
             self._send(now)
 
     def poll(self, now: float) -> bool:
         """Take what arrived; True once this tick's packet from the peer is in (nothing more to wait for)."""
-        self._drain(now)
+        self._drain()
         return bool(self.s.i[I.CURRENT])
 
     def finish(self, now: float) -> None:
         """End the tick: the modes, the controller, the torque written, the packet sent, the observers, the log."""
         s, call, ev = self.s, self._call, self.ev
-        self._drain(now)
+        self._drain()
         logged = s.i[I.TICK] >= 0 and self.log is not None
         if logged and self._nrows >= self.rows.shape[0]:
-            self.log_pending(-1)
+            self.log_pending()
         row = self.rows[self._nrows] if logged else NO_ROW
         gone = bool(self.transport.peer_gone)
         if self._fused:
@@ -503,7 +500,7 @@ class Site:
             row[6], row[8] = compute, float(missed)
             self._nrows += 1
             if not self.defer_log:
-                self.log_pending(-1)
+                self.log_pending()
 
     # -- the log -------------------------------------------------------------------------------------
     def log_columns(self) -> list:
@@ -512,7 +509,7 @@ class Site:
         cols = T.ROW + (T.CONTROLLER_ROW if self.is_controller else ())
         return [(name, sizes[k]) for name, k in cols]
 
-    def log_pending(self, budget: int = 4) -> None:
+    def log_pending(self) -> None:
         """Write the log rows kept so far (in a site's idle time, or when full)."""
         k = self._nrows
         if k and self.log is not None:

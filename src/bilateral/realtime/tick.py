@@ -40,7 +40,26 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.realtime.packets import W_ACK, W_ACK_TIME, W_BODY, W_EPOCH, W_SENT, W_SEQ, W_TICK, check_packet, write_packet
+from bilateral.realtime.packets import (
+    B_COMMAND,
+    B_ENERGY,
+    B_FORCE,
+    B_Q,
+    B_QD,
+    B_RATE,
+    O_FLAGS,
+    O_MODE,
+    W_ACK,
+    W_ACK_TIME,
+    W_BODY,
+    W_EPOCH,
+    W_SENT,
+    W_SEQ,
+    W_TICK,
+    body_at,
+    check_packet,
+    write_packet,
+)
 
 
 class Mode(IntEnum):
@@ -79,14 +98,15 @@ class Cause(IntEnum):
 I = IntEnum("I", ["MODE", "TICK", "SEQ", "ACK", "LAST_SEQ", "PEER_MODE", "PEER_KNOWN", "HEARD", "FRESH", "CURRENT",
                   "FRESH_RUN", "RESYNC_FROM", "SAMPLES", "ESTIMATE", "CONTROLLER", "SITE", "PEER_SITE", "KIND_IN",
                   "N", "R", "PN", "NM", "NS", "SS", "NSIG", "START", "LAST_TICK", "LATE", "OVERRUN", "HAS_STATE",
-                  "RTT_NEW", "N_EVENTS", "FAULT", "HAS_QPREV", "TARGET", "RATE_KNOWN", "PEER_RATE", "USE_RATE",
-                  "HOLD_MEASUREMENTS", "HOLD_COMMANDS", "FRESH_LOCAL", "SEES_COMMAND", "RAN", "RAN_RAMP", "EV_MAX"],
+                  "RTT_NEW", "N_EVENTS", "HAS_QPREV", "TARGET", "RATE_KNOWN", "PEER_RATE", "USE_RATE",
+                  "HOLD_MEASUREMENTS", "HOLD_COMMANDS", "FRESH_LOCAL", "SEES_COMMAND", "RAN", "RAN_RAMP", "EV_MAX",
+                  "NP"],
             start=0)
 #: the float scalars of a site's state (indices of :attr:`SiteState.f`)
 F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "BEST_RTT", "EPOCH", "T_BEGIN",
                   "DEADLINE", "WAITED", "PERIOD", "WATCHDOG", "MAX_SPEED", "RESYNC_TICKS", "RAMP_STEP", "SIGMA",
-                  "DAMPING", "MAX_AGE", "MAX_SKEW", "READ_T", "PEER_SEND", "PEER_ACK_TIME", "PEER_EPOCH",
-                  "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ", "COMPUTE", "MISSED"], start=0)
+                  "DAMPING", "MAX_AGE", "MAX_SKEW", "PEER_SEND", "PEER_ACK_TIME", "PEER_EPOCH",
+                  "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ"], start=0)
 
 #: the send times kept for round trips
 SENT_RING = 256
@@ -97,7 +117,9 @@ EVENTS = 8
 class SiteState(NamedTuple):
     """A site's state: scalars in ``i`` and ``f`` (indexed by :class:`I`, :class:`F`), vectors by name.
 
-    n is the site's joint count, pn the peer's, r the task dimensions; the
+    n is the site's joint count, pn the peer's, r the task dimensions (the
+    packets both ways carry the remote robot's joints: pn at the controller
+    site, n at the remote site); the
     controller parts (nm, ns: the master's and the slave's joints, ss the
     controller's state, nsig its logged signals) are empty on the remote site.
     """
@@ -114,8 +136,8 @@ class SiteState(NamedTuple):
     saturated: np.ndarray     #: per joint, 1.0 where the device clipped the torque (n)
     want: np.ndarray          #: the torque the site writes to its device (n)
     applied: np.ndarray       #: the torque the device applied (n)
-    command: np.ndarray       #: the controller site's command to send, the remote site's command received (pn)
-    p_q: np.ndarray           #: the peer's newest packet: q̃ (pn)
+    command: np.ndarray       #: the controller site's command to send, the remote site's command received
+    p_q: np.ndarray           #: the peer's newest packet: q̃ (the remote robot's joints)
     p_qd: np.ndarray
     p_force: np.ndarray
     p_rate: np.ndarray
@@ -137,15 +159,17 @@ def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int,
     """A zeroed :class:`SiteState` of these sizes (``words``: float64 words of the larger packet)."""
     nm, ns = (n, pn) if site == 0 else (pn, n)
     c = 1 if controller else 0
+    npk = pn if controller else n                # the joints of the packets in both directions: the remote robot's
     i = np.zeros(len(I), dtype=np.int64)
     f = np.zeros(len(F))
     i[I.N], i[I.R], i[I.PN], i[I.NM], i[I.NS], i[I.SS], i[I.NSIG] = n, r, pn, nm, ns, ss * c, nsig * c
+    i[I.NP] = npk
     i[I.CONTROLLER], i[I.SITE], i[I.PEER_SITE], i[I.KIND_IN] = c, site, 1 - site, 0 if controller else 1
     i[I.LAST_SEQ], i[I.EV_MAX] = -1, EVENTS
     f[F.BEST_RTT], f[F.LAST_VALID], f[F.ACK_TIME], f[F.EPOCH], f[F.RTT] = math.inf, -math.inf, -1.0, -1.0, math.nan
     z = np.zeros
-    return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(pn),
-                     z(pn), z(pn), z(r), z(r), z(pn), z(ss * c), z(ss * c), z((2 * nm + 2 * ns + 4 * r) * c),
+    return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(npk),
+                     z(npk), z(npk), z(r), z(r), z(npk), z(ss * c), z(ss * c), z((2 * nm + 2 * ns + 4 * r) * c),
                      z((nm + ns + nsig) * c), z((nm + ns) * c), z(SENT_RING), np.full(SENT_RING, -1.0), z(words),
                      z(words), np.zeros(4 * EVENTS, dtype=np.int64), z(2 * EVENTS))
 
@@ -232,14 +256,13 @@ def begin(s: SiteState, k, now) -> int:
     fault = 0
     if not (all_finite(s.q) and all_finite(s.qd) and all_finite(s.force)):
         fault = 1
-        i[I.FAULT] = 1
         set_mode(s, Mode.STOPPED, Cause.FAULT, now, k)
         for j in range(s.q.shape[0]):
             if not math.isfinite(s.q[j]):
                 s.q[j] = 0.0 if math.isnan(s.q[j]) else (1.7976931348623157e308 if s.q[j] > 0 else -1.7976931348623157e308)
         s.qd[:] = 0.0
         s.force[:] = 0.0
-    if i[I.HAS_QPREV]:                      # the work of the torque held over the last tick (exact for a ZOH)
+    if i[I.HAS_QPREV] and not fault:        # the work of the torque held over the last tick (exact for a ZOH)
         e = 0.0
         for j in range(s.q.shape[0]):
             e += s.applied[j] * (s.q[j] - s.q_prev[j])
@@ -256,7 +279,7 @@ def receive(s: SiteState, raw, now) -> int:
     else the drop reason's code (:data:`~bilateral.realtime.packets.DROP_REASONS`, 1-based)."""
     i, f = s.i, s.f
     rx = s.rx
-    code = check_packet(raw, rx, i[I.PN], i[I.R], i[I.PEER_SITE], i[I.KIND_IN])
+    code = check_packet(raw, rx, i[I.NP], i[I.R], i[I.PEER_SITE], i[I.KIND_IN])
     if code:
         return code
     ints = rx.view(np.int64)
@@ -269,17 +292,17 @@ def receive(s: SiteState, raw, now) -> int:
     if rx[W_SENT] > t_recv + f[F.MAX_SKEW]:
         return 11                                    # future
     i[I.LAST_SEQ] = seq
-    n, r = i[I.PN], i[I.R]
+    n, r = i[I.NP], i[I.R]
     o = W_BODY
-    s.p_q[:] = rx[o:o + n]
-    s.p_qd[:] = rx[o + n:o + 2 * n]
-    s.p_force[:] = rx[o + 2 * n:o + 2 * n + r]
-    s.p_rate[:] = rx[o + 2 * n + r:o + 2 * n + 2 * r]
-    s.p_command[:] = rx[o + 2 * n + 2 * r:o + 3 * n + 2 * r]
+    s.p_q[:] = rx[o + body_at(B_Q, n, r):o + body_at(B_Q, n, r) + n]
+    s.p_qd[:] = rx[o + body_at(B_QD, n, r):o + body_at(B_QD, n, r) + n]
+    s.p_force[:] = rx[o + body_at(B_FORCE, n, r):o + body_at(B_FORCE, n, r) + r]
+    s.p_rate[:] = rx[o + body_at(B_RATE, n, r):o + body_at(B_RATE, n, r) + r]
+    s.p_command[:] = rx[o + body_at(B_COMMAND, n, r):o + body_at(B_COMMAND, n, r) + n]
     b = rx.view(np.uint8)
-    i[I.PEER_RATE] = b[13] & 1
-    i[I.PEER_MODE] = b[12]
-    f[F.PEER_ENERGY] = rx[o + 3 * n + 2 * r]
+    i[I.PEER_RATE] = b[O_FLAGS] & 1
+    i[I.PEER_MODE] = b[O_MODE]
+    f[F.PEER_ENERGY] = rx[o + body_at(B_ENERGY, n, r)]
     f[F.PEER_SEND], f[F.PEER_ACK_TIME], f[F.PEER_EPOCH] = rx[W_SENT], rx[W_ACK_TIME], rx[W_EPOCH]
     f[F.PEER_SEQ], f[F.PEER_TICK], f[F.PEER_ACK] = seq, ints[W_TICK], ints[W_ACK]
     i[I.HEARD] += 1
@@ -322,10 +345,10 @@ def send(s: SiteState, now) -> int:
     mode = i[I.MODE]
     if i[I.CONTROLLER]:
         active = mode == Mode.ENGAGED or mode == Mode.RAMP
-        return write_packet(s.tx, i[I.PN], i[I.R], i[I.SITE], 1, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME],
+        return write_packet(s.tx, i[I.NP], i[I.R], i[I.SITE], 1, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME],
                             epoch, s.q[:0], s.q[:0], s.force[:0], s.rate[:0], False,
                             s.command if active else s.command[:0], f[F.ENERGY])
-    return write_packet(s.tx, i[I.N], i[I.R], i[I.SITE], 0, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME], epoch,
+    return write_packet(s.tx, i[I.NP], i[I.R], i[I.SITE], 0, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME], epoch,
                         s.q, s.qd, s.force, s.rate, i[I.USE_RATE] != 0 and i[I.RATE_KNOWN] != 0, s.paired,
                         f[F.ENERGY])
 
@@ -475,9 +498,9 @@ def log_row(s: SiteState, row):
     row[3] = i[I.LATE]
     row[4] = f[F.RTT]
     row[5] = f[F.T_BEGIN] - f[F.DEADLINE]
-    row[6] = f[F.COMPUTE]
+    row[6] = 0.0                         # compute: the site's, set after the tick's end
     row[7] = f[F.WAITED]
-    row[8] = f[F.MISSED]
+    row[8] = 0.0                         # missed: likewise
     o = 9
     for v in (s.q, s.qd, s.force, s.paired, s.applied, s.saturated):
         k = v.shape[0]

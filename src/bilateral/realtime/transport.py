@@ -20,7 +20,7 @@ its class and one line in the registry.
     a Zenoh session in peer mode: each site listens on its own endpoint and
     connects to the other's (default ``tcp/127.0.0.1:7447`` for the master and
     ``…:7448`` for the slave; two hosts: give each site's address), multicast
-    scouting off unless asked. Packets go on the key ``<prefix>/<site>/<kind>``;
+    scouting off unless asked. Packets go on the key ``<prefix>/<site>/data``;
     each site declares a liveliness token, so that a peer's end (even a killed
     process) is known when its session drops.
 ``udp``
@@ -63,8 +63,6 @@ class TransportError(RuntimeError):
 # -- in-process: deterministic, by tick ---------------------------------------------------------
 
 class InProcessLink:
-    open = None            #: no site process opens it: both sites run in one process (lock-step)
-
     """Two ends in one process; a packet sent at tick j is delivered at tick ``arrive[j]`` of its channel.
 
     ``arrival_ticks`` of :mod:`bilateral.models.network` gives those ticks from the
@@ -74,6 +72,8 @@ class InProcessLink:
     ``spike(start_tick, ticks, extra_ticks)`` adds a delay spike: packets sent in
     that window arrive ``extra_ticks`` later.
     """
+
+    open = None            #: no site process opens it: both sites run in one process (lock-step)
 
     def __init__(self, ticks: int, rate_hz: float, to_master: Channel | None = None, to_slave: Channel | None = None,
                  seed: int = 0):

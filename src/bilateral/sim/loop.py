@@ -335,7 +335,7 @@ def dense_output(ya, K, h, th, P, wts, out):
 def row_values(lp, pl, t, tp, y, e):
     """What the loop records at a row time t (signals of the piece holding at tp = t), and what its checks need.
 
-    Returns ``row`` (every signal of :func:`signal_layout` but the two smallest
+    Returns ``row`` (every signal of :func:`bilateral.sim.engine.signal_layout` but the two smallest
     singular values, which the loop appends), the controller state derivative
     ``ċ``, the torques ``τ_m, τ_s`` to hold in sampled mode and the Jacobians
     ``J_m, J_s``.

@@ -247,11 +247,6 @@ def tree_leaves(obj) -> list:
     return [obj]
 
 
-def tree_size(obj) -> int:
-    """The number of values in :func:`tree_leaves` of ``obj``."""
-    return sum(int(np.asarray(x, dtype=object).size) for x in tree_leaves(obj))
-
-
 def tree_like(template, values, start: int = 0):
     """A nest shaped as ``template`` (:func:`tree_leaves`) holding ``values[start:]`` in order (numbers or
     traced values); returns it and the next index."""

@@ -44,7 +44,7 @@ class Table:
             return default
         return self.d[k]
 
-    def _num(self, v, where, gt=None, ge=None, integer=False, le=None):
+    def _num(self, v, where, gt=None, ge=None, le=None):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ScenarioError(f"{where} must be a number (got {show(v)})")
         v = float(v)

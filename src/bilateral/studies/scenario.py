@@ -224,6 +224,8 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
     mujoco = built(top.table("mujoco"), MujocoSettings, {}, MujocoSettings)
     if mujoco.wall_normal not in (1.0, -1.0):
         raise ScenarioError(f"mujoco.wall_normal must be 1 or -1 (got {mujoco.wall_normal:g})")
+    if mujoco.wall_axis >= s.r:
+        raise ScenarioError(f"mujoco.wall_axis must be a task axis of the slave, 0 to {s.r - 1} (got {mujoco.wall_axis})")
     ct = top.table("controllers")
     assumed = assumed_contacts(ct, contacts)
     run = ct.raw("run", list(CONTROLLERS))

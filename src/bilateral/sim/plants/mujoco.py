@@ -106,7 +106,7 @@ def _mujoco():
 
 @dataclass(frozen=True)
 class Obstacle:
-    """The environment of a :class:`MujocoRobot`: a wall or a box the end effector touches.
+    """The environment of a :class:`MujocoPlant`: a wall or a box the end effector touches.
 
     Geometry
         ``kind="wall"``: the plane ``x[axis] = position_m`` of the task space (``axis``
@@ -422,7 +422,7 @@ def mujoco_xml(robot, *, timestep_s: float = 1e-4, obstacle: Obstacle | None = N
 
     MuJoCo's XML writer prints six significant digits: a model reloaded from this
     text differs from the robot by about 1e-6 (relative) where its numbers need
-    more. :class:`MujocoRobot` compiles the model itself, at full precision.
+    more. :class:`MujocoPlant` compiles the model itself, at full precision.
     """
     spring = None if contact is None else (contact, np.asarray(anchor_m, dtype=float))
     return _build(robot, timestep_s, obstacle, integrator, spring=spring, sigma=sigma)[0].to_xml()
@@ -449,7 +449,7 @@ class MujocoSettings:
     environment: str = setting("contact", choices=("contact", "wall"),
                                doc="the slave's environment: eq. (3) (MuJoCo actuators) or a wall it touches "
                                    "(MuJoCo contact with the stiffness and damping of [environment])")
-    wall_axis: float = setting(0.0, ge=0, doc="the wall: the task axis it is normal to (0: x)")
+    wall_axis: int = setting(0, ge=0, whole=True, doc="the wall: the task axis it is normal to (0: x; below r)")
     wall_offset_m: float = setting(0.0, unit="m",
                                    doc="the wall: its face's distance from the slave's initial end effector along the axis")
     wall_normal: float = setting(-1.0, doc="the wall: the direction (+1 or −1 along the axis) of its free side")

@@ -160,3 +160,17 @@ def test_every_site_ticks_compiled_and_one_that_cannot_says_why(paper, monkeypat
     heard = []
     site, _ = _master(paper, True, heard.append)
     assert not site.compiled and any("tick runs in Python (no C compiler found)" in m for m in heard)
+
+
+def test_one_compiled_entry_serves_every_site():
+    """A site on a device that is not a compiled simulated one (a real device, MuJoCo) calls the entry with empty
+    device states of the same types: one signature, one compilation for every site."""
+    pytest.importorskip("numba", reason="the compiled site needs the fast extra")
+    from numba import typeof
+
+    from bilateral.realtime import native
+    sc = load_scenario("paper", {"simulation.mode": "sampled"})
+    site, _ = _master(sc, True)
+    assert site._fused
+    ev, ds = native.no_device()
+    assert typeof(ev) == typeof(site.device.ev) and typeof(ds) == typeof(site.device.ds)

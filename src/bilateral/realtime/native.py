@@ -3,7 +3,7 @@
 
 The tick and the device are written once, in the subset numba compiles; where
 they evaluate equations they call ``eval_*`` functions. This module compiles
-them as they are (:data:`SITE_CALL`, :data:`SITE_CALL_DEVICE`, :data:`DEVICE_CALLS`) and gives
+them as they are (:data:`SITE_CALL`, :func:`bind_site`, :data:`DEVICE_CALLS`) and gives
 the ``eval_*`` functions, for the evaluators built here, implementations that
 call the kernels traced from the equations themselves (through
 :func:`bilateral.sim.native.call_kernel`):
@@ -27,10 +27,12 @@ of the modules they hold (once per version of the package).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
+from numba.core import types
 from numba.extending import overload, register_jitable
 
 from bilateral.models.signals import piece_index
@@ -43,7 +45,7 @@ from bilateral.sim.native import CACHED, call_kernel
 
 # -- the tick's and the device's helpers, compiled as written ------------------------------------------------------
 
-for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_at, P.body_words, T.set_mode, T.enter_mode,
+for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_at, P.body_words, T.put, T.take, T.set_mode, T.enter_mode,
            T.watch_modes, T.all_finite, T.begin, T.receive, T.send, T.watch, T.command, T.observe, T.log_row, T.clip_into,
            D._select_piece, D.advance_project, D.device_read, D.device_write, D.device_read_into,
            D.device_write_from):
@@ -248,15 +250,57 @@ def _eval_hold(ev, s, out):
 register_jitable(S.site_call)
 
 
+# -- the compiled entry ---------------------------------------------------------------------------------------------
+
+#: :func:`bilateral.realtime.site.site_call_device` compiled (once per version of the package, then from the cache)
+#: without numba's runtime: the tick allocates nothing, so no array carries a reference count (as in the simulation
+#: loop, :mod:`bilateral.sim.native`), and a call unboxes the state's ~70 arrays in about 2 µs rather than 5-7
+SITE_CALL = njit(cache=CACHED, _nrt=False)(S.site_call_device)
+
+#: the argument types of the entry after the four states (as the site passes them: a received packet is a read-only
+#: view)
+_ARGS = (types.int64, types.int64, types.int64, types.float64, types.float64, types.boolean,
+         types.Array(types.uint8, 1, "C", readonly=True), types.Array(types.float64, 1, "C"))
+
+
+def no_device():
+    """A simulated device's evaluator and state of the types a compiled one has, empty: the entry of a site whose
+    device is not a compiled simulated one (a real device, MuJoCo) has the signature of the others', so that one
+    compilation serves every site."""
+    ints = {name for name, t in NativeDeviceSteps.__annotations__.items()
+            if getattr(t, "__forward_arg__", t) in ("int", int)}
+    ev = NativeDeviceSteps(*(0 if name in ints else np.zeros(0) for name in NativeDeviceSteps._fields))
+    ds = D.DeviceState(*(np.zeros(0, dtype=np.int64) if name == "i" else np.zeros(0) for name in D.DeviceState._fields))
+    return ev, ds
+
+
+def bind_site(ev, s, dev=None, ds=None):
+    """The compiled entry of a site's tick on its state ``s`` (and, where given, a compiled simulated device's
+    evaluator and state): ``call(phase, k, k_dev, now, t_dev, flag, raw, row)``, :func:`bilateral.realtime.site.
+    site_call_device` with the states bound. Compiled, or loaded from the cache, once here; then called through
+    the compiled wrapper of that signature (numba's ``CompileResult.entry_point``), without the dispatcher's
+    per-call type resolution (about 25 µs for these arguments)."""
+    if dev is None:
+        dev, ds = no_device()
+    states = (ev, s, dev, ds)
+    return partial(SITE_CALL.compile(tuple(typeof(x) for x in states) + _ARGS), *states)
+
+
+def compiled_site(notify=None):
+    """What :class:`~bilateral.realtime.site.Site` takes as ``compiled``: its tick's kernels and :func:`bind_site`."""
+    def make(tick, model, n, r, limits):
+        return site_steps(tick, model, n, r, limits, notify), bind_site
+    return make
+
+
 class TypedCall:
     """A compiled function called with the argument types of its first call.
 
-    numba's dispatcher resolves the type of every argument at every call; for a
-    site's state (named tuples of arrays) that takes about 25 µs, several times
-    what the tick computes. The types never change within a site, so the first
-    call dispatches as usual (compiling, or loading from the cache) and the ones
-    after it call the compiled wrapper of that signature (numba's
-    ``CompileResult.entry_point``) directly.
+    numba's dispatcher resolves the type of every argument at every call (for a
+    device's state and evaluator, named tuples of about 30 arrays, ~10 µs). The
+    types never change within a device, so the first call dispatches as usual
+    (compiling, or loading from the cache) and the ones after it call the compiled
+    wrapper of that signature (numba's ``CompileResult.entry_point``) directly.
     """
 
     def __init__(self, dispatcher):
@@ -267,25 +311,10 @@ class TypedCall:
         if self.entry is not None:
             return self.entry(*args)
         out = self.dispatcher(*args)
-        sig = tuple(self.dispatcher.typeof_pyval(a) for a in args)
-        cres = self.dispatcher.overloads.get(sig)
+        cres = self.dispatcher.overloads.get(tuple(self.dispatcher.typeof_pyval(a) for a in args))
         if cres is not None:
             self.entry = cres.entry_point
         return out
-
-
-#: :func:`bilateral.realtime.site.site_call` compiled (on its first call: once per version of the package, then from
-#: the cache)
-SITE_CALL = njit(cache=CACHED)(S.site_call)
-#: :func:`bilateral.realtime.site.site_call_device` compiled: the site's tick with its simulated device's read and write
-SITE_CALL_DEVICE = njit(cache=CACHED)(S.site_call_device)
-
-
-def compiled_site(notify=None):
-    """What :class:`~bilateral.realtime.site.Site` takes as ``compiled``: its tick's kernels and the compiled entry."""
-    def make(tick, model, n, r, limits):
-        return site_steps(tick, model, n, r, limits, notify), TypedCall(SITE_CALL), TypedCall(SITE_CALL_DEVICE)
-    return make
 
 
 def compiled_device(notify=None):
@@ -434,8 +463,8 @@ def _eval_rate(ev, ds, t):
 
 
 #: the device's read and write, compiled (:class:`~bilateral.realtime.devices.SimulatedDevice` calls them)
-DEVICE_CALLS = (njit(cache=CACHED)(D.device_read), njit(cache=CACHED)(D.device_write))
+DEVICE_CALLS = (njit(cache=CACHED, _nrt=False)(D.device_read), njit(cache=CACHED, _nrt=False)(D.device_write))
 
 
-__all__ = ["site_steps", "device_steps", "compiled_site", "compiled_device", "SITE_CALL", "DEVICE_CALLS",
+__all__ = ["site_steps", "device_steps", "compiled_site", "compiled_device", "bind_site", "SITE_CALL", "DEVICE_CALLS",
            "NativeSiteSteps", "NativeDeviceSteps"]

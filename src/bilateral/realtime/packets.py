@@ -152,7 +152,8 @@ def check_packet(raw, words, n, r, site, kind) -> int:
     if raw.shape[0] != size:
         return 1                                       # size
     b = words.view(np.uint8)
-    b[:size] = raw
+    for i in range(size):                              # (element by element: the compiled tick allocates nothing)
+        b[i] = raw[i]
     if not (b[0] == M0 and b[1] == M1 and b[2] == M2 and b[3] == M3):
         return 2                                       # magic
     if _u16(b, O_VERSION) != VERSION:

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from functools import partial
 
 import numpy as np
 
@@ -240,8 +241,9 @@ def site_call(ev, s, phase, k, now, flag, raw, row):
 
 
 def site_call_device(ev, s, dev, ds, phase, k, k_dev, now, t_dev, flag, raw, row):
-    """:func:`site_call` for a site whose device is simulated in the same way as the site ticks (both in Python,
-    or both compiled): its read and write join the phases, so that a tick is two calls and the packets'.
+    """The tick's one entry: :func:`site_call`'s phases, and two more for a compiled site on a compiled simulated
+    device (``dev``, ``ds``: its evaluator and state), whose read and write join the phases, so that a tick is two
+    calls and the packets'.
 
     READ_BEGIN: the device read at ``t_dev`` (the device's tick ``k_dev``) into the state, then
     :func:`~bilateral.realtime.tick.begin` of the site's tick ``k``.
@@ -257,6 +259,12 @@ def site_call_device(ev, s, dev, ds, phase, k, k_dev, now, t_dev, flag, raw, row
         T.observe(ev, s, row)
         return size
     return site_call(ev, s, phase, k, now, flag, raw, row)
+
+
+def python_entry(ev, s, dev=None, ds=None):
+    """The tick's entry in Python, :func:`site_call_device` bound to the evaluator and the state (the reference path
+    fuses no device: it reads and writes it through the device's own methods)."""
+    return partial(site_call_device, ev, s, None, None)
 
 
 class Site:
@@ -279,9 +287,10 @@ class Site:
     initial_peer : what this site holds of its peer before the first packet: the remote robot's rest packet
         (q̃, v, f̃, τ) on the controller site, the held command on the remote site (None: nothing, until the
         handshake's packets).
-    compiled : a function ``(tick, model, n, r, limits) → (evaluator, call, call_device)`` that gives the tick's
-        compiled evaluator and entries (:func:`bilateral.realtime.native.compiled_site`; ``call_device``:
-        :func:`site_call_device` compiled, for a compiled simulated device); None: the tick in Python.
+    compiled : a function ``(tick, model, n, r, limits) → (evaluator, bind)`` that gives the tick's compiled
+        evaluator and ``bind(ev, s, dev=None, ds=None) → call``, the compiled entry of :func:`site_call_device`
+        with the state (and a compiled simulated device's) bound (:func:`bilateral.realtime.native.compiled_site`);
+        None: the tick in Python.
     clock : the site's monotonic clock (s). ``log``: a :class:`~bilateral.realtime.recording.SiteLog` or None.
     """
 
@@ -349,6 +358,7 @@ class Site:
         self._fused = self.compiled and isinstance(device, D.SimulatedDevice) and device.compiled
         if self._fused:
             self.s.i[I.RATE_KNOWN] = int(device._force_rate)
+        self._bind()
         self._width = T.row_width(s)
         self.rows = np.empty((rows, self._width))
         self._nrows = 0
@@ -364,14 +374,21 @@ class Site:
         s.i[I.PEER_KNOWN] = 1
 
     def _steps(self, compiled) -> None:
-        """The tick's evaluator and entries: the compiled ones where given, else the Python ones."""
-        from functools import partial
+        """The tick's evaluator and how its entries are bound: the compiled ones where given, else the Python
+        ones."""
         if compiled is not None:
-            self.ev, self._call, self._fused_compiled = compiled(self.tick_params, self.model, self.n, self.r,
-                                                                 self.limits)
+            self.ev, self._binder = compiled(self.tick_params, self.model, self.n, self.r, self.limits)
         else:
-            self.ev, self._call = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.limits), site_call
+            self.ev, self._binder = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.limits), \
+                python_entry
         self.compiled = compiled is not None
+
+    def _bind(self) -> None:
+        """The tick's entry on this site's state (and its device's, when fused): ``_call(phase, k, k_dev, now,
+        t_dev, flag, raw, row)``."""
+        dev = self.device if self._fused else None
+        self._ds = dev.ds if dev is not None else None
+        self._call = self._binder(self.ev, self.s, *((dev.ev, dev.ds) if dev is not None else ()))
 
     # -- modes and events ----------------------------------------------------------------------------
     def set_mode(self, mode: str, cause: str, now: float) -> None:
@@ -408,9 +425,9 @@ class Site:
     # -- packets -------------------------------------------------------------------------------------
     def _drain(self) -> None:
         """Take every packet that arrived (each judged at the clock's time of its taking)."""
-        s, rx, call, ev = self.s, self.receiver, self._call, self.ev
+        s, rx, call = self.s, self.receiver, self._call
         for buf in self.transport.receive():
-            code = call(ev, s, RECEIVE, 0, self.clock(), False, np.frombuffer(buf, dtype=np.uint8), NO_ROW)
+            code = call(RECEIVE, 0, 0, self.clock(), 0.0, False, np.frombuffer(buf, dtype=np.uint8), NO_ROW)
             if code:
                 rx.dropped[DROP_REASONS[code - 1]] += 1
                 continue
@@ -420,7 +437,7 @@ class Site:
                 self.timing.rtt.append(float(s.f[F.RTT]))
 
     def _send(self, now: float) -> None:
-        size = self._call(self.ev, self.s, SEND, 0, now, False, NO_BYTES, NO_ROW)
+        size = self._call(SEND, 0, 0, now, 0.0, False, NO_BYTES, NO_ROW)
         self.transport.send(bytes(self._tx_bytes[:size]))
 
     # -- a tick --------------------------------------------------------------------------------------
@@ -444,11 +461,13 @@ class Site:
         if self._fused:
             dev = self.device
             t = float(dev.clock())
-            k_dev = dev._tick_of(t)                  # (may grow the device's noise: its state is taken after)
-            self._fused_compiled(self.ev, s, dev.ev, dev.ds, READ_BEGIN, k, k_dev, now, t, False, NO_BYTES, NO_ROW)
+            k_dev = dev._tick_of(t)
+            if dev.ds is not self._ds:               # (the device's noise grew: a new state to bind)
+                self._bind()
+            self._call(READ_BEGIN, k, k_dev, now, t, False, NO_BYTES, NO_ROW)
         else:
             self._read()
-            self._call(self.ev, s, BEGIN, k, now, False, NO_BYTES, NO_ROW)
+            self._call(BEGIN, k, 0, now, 0.0, False, NO_BYTES, NO_ROW)
         if s.i[I.N_EVENTS]:
             self._events_out()
         self._drain()
@@ -462,7 +481,7 @@ class Site:
 
     def finish(self, now: float) -> None:
         """End the tick: the modes, the controller, the torque written, the packet sent, the observers, the log."""
-        s, call, ev = self.s, self._call, self.ev
+        s, call = self.s, self._call
         self._drain()
         logged = s.i[I.TICK] >= 0 and self.log is not None
         if logged and self._nrows >= self.rows.shape[0]:
@@ -470,20 +489,18 @@ class Site:
         row = self.rows[self._nrows] if logged else NO_ROW
         gone = bool(self.transport.peer_gone)
         if self._fused:
-            dev = self.device
-            size = self._fused_compiled(ev, s, dev.ev, dev.ds, FINISH, 0, 0, now, float(dev.clock()), gone, NO_BYTES,
-                                        row)
+            size = call(FINISH, 0, 0, now, float(self.device.clock()), gone, NO_BYTES, row)
             if size:
                 self.transport.send(bytes(self._tx_bytes[:size]))
         else:
-            call(ev, s, WATCH, 0, now, gone, NO_BYTES, NO_ROW)
-            size = call(ev, s, COMMAND, 0, now, False, NO_BYTES, NO_ROW)
+            call(WATCH, 0, 0, now, 0.0, gone, NO_BYTES, NO_ROW)
+            size = call(COMMAND, 0, 0, now, 0.0, False, NO_BYTES, NO_ROW)
             if size:
                 self.transport.send(bytes(self._tx_bytes[:size]))
             s.applied[:] = self.device.write(s.want)
             if self._saturated:
                 s.saturated[:] = self.device.saturated
-            call(ev, s, OBSERVE, 0, now, False, NO_BYTES, row)
+            call(OBSERVE, 0, 0, now, 0.0, False, NO_BYTES, row)
         if s.i[I.N_EVENTS]:
             self._events_out()
         if s.i[I.TICK] < 0:                      # the handshake's ticks are not the run's
@@ -556,9 +573,12 @@ class Site:
         ev = self.ev.copy() if hasattr(self.ev, "copy") else self.ev
         row = np.empty(self._width)
         s.i[I.PEER_KNOWN] = 1
-        for phase in (BEGIN, RECEIVE, SEND, WATCH, COMMAND, OBSERVE):
+        dev = self.device if self._fused else None
+        ds = D.DeviceState(*(a.copy() for a in dev.ds)) if dev is not None else None
+        call = self._binder(ev, s, *((dev.ev, ds) if dev is not None else ()))
+        for phase in (BEGIN, RECEIVE, SEND, WATCH, COMMAND, OBSERVE) + ((READ_BEGIN, FINISH) if dev else ()):
             try:
-                self._call(ev, s, phase, 0 if phase == BEGIN else -1, 0.0, False, NO_BYTES, row)
+                call(phase, 0 if phase in (BEGIN, READ_BEGIN) else -1, 0, 0.0, 0.0, False, NO_BYTES, row)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):  # a zero pose may be singular: a warm-up
                 pass
 

@@ -240,6 +240,19 @@ def watch_modes(s: SiteState, now, gone):
 
 # -- the phases -----------------------------------------------------------------------------------------------------
 
+def put(dst, at, src):
+    """``src`` into ``dst`` from index ``at``, element by element (the compiled tick allocates nothing: numba's
+    slice assignment may copy its source first)."""
+    for j in range(src.shape[0]):
+        dst[at + j] = src[j]
+
+
+def take(dst, src, at):
+    """``dst`` filled from ``src`` at index ``at`` on, element by element."""
+    for j in range(dst.shape[0]):
+        dst[j] = src[at + j]
+
+
 def all_finite(a) -> bool:
     for v in a:
         if not math.isfinite(v):
@@ -267,7 +280,7 @@ def begin(s: SiteState, k, now) -> int:
         for j in range(s.q.shape[0]):
             e += s.applied[j] * (s.q[j] - s.q_prev[j])
         f[F.ENERGY] += e
-    s.q_prev[:] = s.q
+    put(s.q_prev, 0, s.q)
     i[I.HAS_QPREV] = 1
     if k >= 0 and i[I.MODE] == Mode.STARTING:        # tick 0 (or the first one reached, if the loop skipped it)
         set_mode(s, Mode.ENGAGED if i[I.START] == 0 else Mode.RAMP, Cause.START, now, 0.0)
@@ -294,11 +307,11 @@ def receive(s: SiteState, raw, now) -> int:
     i[I.LAST_SEQ] = seq
     n, r = i[I.NP], i[I.R]
     o = W_BODY
-    s.p_q[:] = rx[o + body_at(B_Q, n, r):o + body_at(B_Q, n, r) + n]
-    s.p_qd[:] = rx[o + body_at(B_QD, n, r):o + body_at(B_QD, n, r) + n]
-    s.p_force[:] = rx[o + body_at(B_FORCE, n, r):o + body_at(B_FORCE, n, r) + r]
-    s.p_rate[:] = rx[o + body_at(B_RATE, n, r):o + body_at(B_RATE, n, r) + r]
-    s.p_command[:] = rx[o + body_at(B_COMMAND, n, r):o + body_at(B_COMMAND, n, r) + n]
+    take(s.p_q, rx, o + body_at(B_Q, n, r))
+    take(s.p_qd, rx, o + body_at(B_QD, n, r))
+    take(s.p_force, rx, o + body_at(B_FORCE, n, r))
+    take(s.p_rate, rx, o + body_at(B_RATE, n, r))
+    take(s.p_command, rx, o + body_at(B_COMMAND, n, r))
     b = rx.view(np.uint8)
     i[I.PEER_RATE] = b[O_FLAGS] & 1
     i[I.PEER_MODE] = b[O_MODE]
@@ -368,7 +381,7 @@ def watch(s: SiteState, now, gone) -> int:
     if not i[I.CONTROLLER]:                   # the command to apply: the newest, held or zeroed when none is new
         if i[I.PEER_MODE] == Mode.ENGAGED or i[I.PEER_MODE] == Mode.RAMP or not i[I.HEARD]:
             if fresh or i[I.HOLD_COMMANDS]:
-                s.command[:] = s.p_command
+                put(s.command, 0, s.p_command)
             else:
                 s.command[:] = 0.0
             i[I.TARGET] = 1
@@ -380,10 +393,10 @@ def watch(s: SiteState, now, gone) -> int:
         lq, lqd, lf, pq, pqd, pf = 0, nm, 2 * nm, 2 * nm + r, 2 * nm + r + ns, 2 * nm + r + 2 * ns
     else:
         pq, pqd, pf, lq, lqd, lf = 0, nm, 2 * nm, 2 * nm + r, 2 * nm + r + ns, 2 * nm + r + 2 * ns
-    n, pn = i[I.N], i[I.PN]
-    rd[lq:lq + n] = s.q
-    rd[lqd:lqd + n] = s.qd
-    rd[lf:lf + r] = s.force
+    pn = i[I.PN]
+    put(rd, lq, s.q)
+    put(rd, lqd, s.qd)
+    put(rd, lf, s.force)
     for j in range(pn):
         rd[pq + j] = s.p_q[j] if use_peer else 0.0
         rd[pqd + j] = s.p_qd[j] if use_peer else 0.0
@@ -400,7 +413,7 @@ def watch(s: SiteState, now, gone) -> int:
     # robot's of this tick where it reads its sensors at once (its write fills it in), else the one paired with
     # its reading; the remote robot's from its packet
     lo, po = (0, nm) if i[I.SITE] == 0 else (nm, 0)
-    s.obs[lo:lo + n] = s.paired
+    put(s.obs, lo, s.paired)
     for j in range(pn):
         s.obs[po + j] = s.p_command[j] if use_peer else 0.0
     i[I.RAN] = 1
@@ -418,16 +431,16 @@ def command(ev, s: SiteState, now) -> int:
         if not i[I.HAS_STATE]:                   # at the start and after a re-engagement
             eval_init(ev, s)
             i[I.HAS_STATE] = 1
-        s.ctl_before[:] = s.ctl_state
+        put(s.ctl_before, 0, s.ctl_state)
         eval_command(ev, s)
         nm, ns = i[I.NM], i[I.NS]
         out = s.ctl_out
         if i[I.SITE] == 0:
             target = out[:nm]
-            s.command[:] = out[nm:nm + ns]
+            take(s.command, out, nm)
         else:
             target = out[nm:nm + ns]
-            s.command[:] = out[:nm]
+            take(s.command, out, 0)
         i[I.TARGET] = 1
     elif i[I.TARGET]:
         target = s.command
@@ -435,7 +448,7 @@ def command(ev, s: SiteState, now) -> int:
     mode = i[I.MODE]
     want = s.want
     if mode == Mode.ENGAGED and i[I.TARGET]:
-        want[:] = target
+        put(want, 0, target)
     elif mode == Mode.RAMP and i[I.TARGET]:
         eval_hold(ev, s, want)                          # the hold, plus the controller's difference within ±A
         f[F.RAMP] += f[F.RAMP_STEP]
@@ -461,7 +474,7 @@ def observe(ev, s: SiteState, row):
     if i[I.RAN]:
         if i[I.FRESH_LOCAL]:                    # the local robot's torque of this tick: known now
             lo = 0 if i[I.SITE] == 0 else i[I.NM]
-            s.obs[lo:lo + i[I.N]] = s.applied
+            put(s.obs, lo, s.applied)
         eval_step(ev, s, 0 if (i[I.SEES_COMMAND] and not i[I.RAN_RAMP]) else 1)
     if i[I.TICK] >= 0 and row.shape[0] > 0:
         log_row(s, row)
@@ -504,19 +517,19 @@ def log_row(s: SiteState, row):
     o = 9
     for v in (s.q, s.qd, s.force, s.paired, s.applied, s.saturated):
         k = v.shape[0]
-        row[o:o + k] = v
+        put(row, o, v)
         o += k
     row[o] = f[F.ENERGY]
     o += 1
-    row[o:o + 3 * n + r] = s.truth
+    put(row, o, s.truth)
     o += 3 * n + r
     if i[I.CONTROLLER]:
         k = s.reads.shape[0]
         ss, c, nsig = i[I.SS], i[I.NM] + i[I.NS], i[I.NSIG]
         if i[I.RAN]:
-            row[o:o + k] = s.reads
-            row[o + k:o + k + ss] = s.ctl_before
-            row[o + k + ss:o + k + ss + c + nsig] = s.ctl_out
+            put(row, o, s.reads)
+            put(row, o + k, s.ctl_before)
+            put(row, o + k + ss, s.ctl_out)
         else:                                    # the controller did not run in this tick
             row[o:o + k + ss + c + nsig] = np.nan
 

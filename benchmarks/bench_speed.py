@@ -23,9 +23,11 @@ P6  Monte Carlo of ``paper-realistic`` through the sweep: the proposed controlle
     masses varied ±20 % on top; all local cores. The issue's target: 10,000 runs
     in under 2 minutes on 2 cores. The same 200 runs are also made on one
     process in chunks of 7 and compared with the parallel result (identical).
-P4  controller step latency (measurements in, torques out, observer update):
-    2-DOF closed form and the largest shipped URDF model, arm7 (read by
-    models/robots/chain.py), each as one generated tick kernel; p50 / p99 / max.
+P4  controller tick latency: readings in, torques out (the site's command kernel: what
+    stands between a reading and the torque it produces), and the whole tick (the
+    command, the torques applied, the observer step: the step kernel runs after the
+    torques are sent); 2-DOF closed form and the largest shipped URDF model, arm7
+    (read by models/robots/chain.py), called from Python; p50 / p99 / max.
 P5  one 6 s device3d run (3-DOF URDF pair) on the default engine, warm and
     with a cold kernel cache, against the fastest of solve_ivp's RK45 and LSODA
     on the reference right-hand side (Pinocchio terms) with every row signal.
@@ -298,8 +300,8 @@ def p4(calls):
     from bilateral.control.tick import Readings, tick_command, tick_observe, tick_params
     from bilateral.realtime.native import _tick_kernels
     from bilateral.studies.scenario import load_scenario
-    print(f"P4: controller tick latency over {calls} ticks: the command, then the step with the torques applied "
-          "(p50 / p99 / max)")
+    print(f"P4: controller tick latency over {calls} ticks: readings to torques (the command kernel), and the whole "
+          "tick (the command, then the step with the torques applied); p50 / p99 / max")
     sc = load_scenario("paper")
     rng = np.random.default_rng(0)
 
@@ -337,8 +339,14 @@ def p4(calls):
             u2[k + handed:k + handed + nm + ns] = out[:nm + ns]
             u2[-1] = 1.0
             state[0] = step._out(state[0], u2, 0.1)
+        ci = iter(us * 2)
+
+        def to_torques():          # readings in, torques out: the command alone
+            command._out(state[0], next(ci), 0.1)
         one()
-        print(f"  {label}: {_latency(one, calls)}")
+        to_torques()
+        print(f"  {label}: readings to torques {_latency(to_torques, calls)}")
+        print(f"  {' ' * len(label)}  whole tick {_latency(one, calls)}")
         print(f"    agrees with the reference tick to {dev:.1e}; trace + compile (or load) {first:.1f} s")
     bench("2-DOF closed form, generated tick", sc.controller("proposed"), sc.system.master.params,
           sc.system.slave.params, sc.system, [reads_at(2, 2, 2, sc.system.q_m0, sc.system.q_s0) for _ in range(calls)])

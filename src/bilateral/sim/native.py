@@ -87,8 +87,11 @@ def call_kernel(typingctx, addr, inputs, out, w):
 
 for _f in (loop.run_rows, loop.integrate, loop.adaptive_advance, loop.step_error,
            loop.dense_output, loop.step_covers, loop.work_views, loop.copy_into, loop.select_pieces,
-           loop.one_step_tick, loop.row_stops, signals.piece_index):
+           loop.one_step_tick, signals.piece_index):
     register_jitable(_f)
+# inlined into the loop in numba's IR: called as a function, its eleven arguments (four arrays) cost about 150 ns a
+# row, 8 % of a paper-realistic run (measured)
+register_jitable(inline="always")(loop.row_stops)
 
 
 @overload(numeric.all_finite)

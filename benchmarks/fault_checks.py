@@ -34,9 +34,19 @@ from bilateral.realtime.recording import read_events, read_log
 RATE = 1000.0
 
 
+def site_key(out) -> str:
+    """The shared key of the two site processes writing to ``out`` (made once)."""
+    from bilateral.realtime.auth import write_key
+    path = Path(out) / "sites.key"
+    if not path.exists():
+        Path(out).mkdir(parents=True, exist_ok=True)
+        write_key(path)
+    return str(path)
+
+
 def site_cmd(site, out, transport, seconds, sets=()):
     cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--site", site, "--transport", transport,
-           "--duration", str(seconds), "--out", str(out)]
+           "--duration", str(seconds), "--out", str(out), "--key-file", site_key(out)]
     for s in sets:
         cmd += ["--set", s]
     return cmd

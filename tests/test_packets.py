@@ -147,3 +147,18 @@ def test_the_layout_is_the_declared_one():
     b = encode(packet(seq=77)._replace(tick=-5, ack=9))
     head = np.frombuffer(b[:64], dtype=HEADER)[0]
     assert (int(head["seq"]), int(head["tick"]), int(head["ack"]), int(head["version"])) == (77, -5, 9, VERSION)
+
+
+def test_a_sequence_number_beyond_the_window_is_dropped_and_the_genuine_ones_go_on():
+    """One packet far ahead (2⁶³−1, or just past the window) must not make every later genuine packet look
+    replayed: it is dropped as ``ahead``; the window counts from the newest accepted (from −1 before any)."""
+    from bilateral.realtime.tick import SEQ_WINDOW
+    rx = Receiver("slave", "measurement", 2, 2)
+    assert rx.accept(encode(packet(seq=SEQ_WINDOW, t=1.0)), now_s=1.0) is None     # the first: at most window − 1
+    assert rx.accept(encode(packet(seq=5, t=1.0)), now_s=1.0)
+    for seq in (2 ** 63 - 1, 5 + SEQ_WINDOW + 1):
+        assert rx.accept(encode(packet(seq=seq, t=1.0)), now_s=1.0) is None
+    assert rx.dropped == {"ahead": 3}
+    assert rx.accept(encode(packet(seq=6, t=1.001)), now_s=1.001)
+    assert rx.accept(encode(packet(seq=6 + SEQ_WINDOW, t=1.002)), now_s=1.002)    # at the window's edge: accepted
+    assert rx.accepted == 3

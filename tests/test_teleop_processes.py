@@ -21,7 +21,19 @@ from bilateral.sim.result import Result
 TIMEOUT_S = 120
 
 
+def site_key(out) -> str:
+    """The shared key of two ``--site`` processes writing to ``out`` (made once)."""
+    from bilateral.realtime.auth import write_key
+    path = Path(out) / "sites.key"
+    if not path.exists():
+        Path(out).mkdir(parents=True, exist_ok=True)
+        write_key(path)
+    return str(path)
+
+
 def teleop(out, *args, ports=(47101, 47102)):
+    if "--site" in args:
+        args = (*args, "--key-file", site_key(out))
     cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--out", str(out),
            "--set", f'teleop.master_udp="127.0.0.1:{ports[0]}"', "--set", f'teleop.slave_udp="127.0.0.1:{ports[1]}"',
            "--set", f'teleop.master_endpoint="tcp/127.0.0.1:{ports[0]}"',
@@ -168,3 +180,100 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
     assert int((tmp_path / "reads.txt").read_text()) > 900      # the plugged-in device was read every tick
     s = json.loads((tmp_path / "slave.timing.json").read_text())
     assert s["outcome"] == "completed" and s["ticks"] > 500      # (ticks a loaded machine skips are not run)
+
+
+ATTACKER = '''
+import socket, sys, time
+import numpy as np
+from bilateral.realtime.packets import Packet, encode
+ports = int(sys.argv[1]), int(sys.argv[2])           # the master's and the slave's
+z = np.zeros(2)
+now = time.monotonic()
+forged = [
+    # commands with the master's identity to the slave: a runaway torque
+    encode(Packet("master", "command", 10 + i, now, z, z, z, np.array([4000.0, -4000.0]), 0.0, tick=i)) for i in range(50)
+] + [
+    # measurements with the slave's identity to the master: a 2 kN contact force
+    encode(Packet("slave", "measurement", 10 + i, now, z, z, np.array([2000.0, 2000.0]), z, 0.0, tick=i)) for i in range(50)
+] + [
+    encode(Packet("master", "command", 11, now, z, z, z, z, 0.0, mode="stopped")),            # a forged stop
+    encode(Packet("master", "command", 2 ** 63 - 1, now, z, z, z, z, 0.0)),                 # the huge sequence number
+    encode(Packet("master", "command", 12, now, z, z, z, z, 0.0, epoch_s=now + 100.0, tick=-5)),   # a forged epoch
+]
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+sent = {"master": 0, "slave": 0}
+t_end = time.monotonic() + float(sys.argv[3])
+while time.monotonic() < t_end:                       # from before the handshake to after the run's end
+    for b in forged:
+        to = "slave" if b[7] == 1 else "master"       # (kind 1, a command, goes to the slave)
+        sock.sendto(b, ("127.0.0.1", ports[1] if to == "slave" else ports[0]))
+        sent[to] += 1
+    time.sleep(0.01)
+print(sent["master"], sent["slave"])
+'''
+
+
+def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_one(tmp_path):
+    """An attacker on the same host sends well-formed packets with the sites' identities (runaway commands, 2 kN
+    forces, a stop, the largest sequence number, a forged epoch) to both UDP sites from before the handshake to
+    after the run: none has a valid tag, all are dropped and counted, the run completes as a clean one."""
+    from bilateral.realtime.lockstep import run_lockstep
+    from bilateral.studies.scenario import load_scenario
+    ports = (47151, 47152)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, str(ports[0]), str(ports[1]), "25"],
+                                stdout=subprocess.PIPE, text=True, env=env)
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "2", "--site", site,
+                                           ports=ports), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                    text=True, env=env)
+             for site in ("slave", "master")}
+    try:
+        codes = {site: p.wait(timeout=TIMEOUT_S) for site, p in procs.items()}
+        sent = [int(x) for x in attacker.communicate(timeout=TIMEOUT_S)[0].split()]
+    finally:
+        for p in (*procs.values(), attacker):
+            if p.poll() is None:
+                p.kill()
+    assert codes == {"master": 0, "slave": 0}, {s: p.stderr.read()[-1500:] for s, p in procs.items()}
+    for site, n_sent in zip(("master", "slave"), sent):
+        s = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        assert s["outcome"] == "completed"
+        # the forged packets of the run's 2 s at least (the attacker sends for 25 s: before the site's socket is
+        # bound, its packets are refused; after its end, nobody counts them), all failing their tag
+        assert 0.5 * n_sent / 25 * 2 < s["dropped"]["unauthenticated"] <= n_sent, (site, s["dropped"], n_sent)
+        assert set(s["dropped"]) <= {"unauthenticated", "stale"}, s["dropped"]
+        assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / f"{site}.log")), site
+    # the torques of a clean run: the lock-step run of the same scenario bounds them
+    sc = load_scenario("paper", {"simulation.mode": "sampled"})
+    ref, _ = run_lockstep(sc, "proposed", ticks=2001, compiled=False)
+    _, cols = read_log(tmp_path / "slave.log")
+    assert np.abs(cols["tau"]).max() <= 1.05 * np.abs(ref["tau_s"]).max()
+
+
+def test_sites_of_different_rates_both_refuse_to_run_and_say_why(tmp_path):
+    ports = (47161, 47162)
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "1", "--site", site,
+                                           *(["--rate-hz", "500"] if site == "slave" else []), ports=ports),
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for site in ("slave", "master")}
+    try:
+        out = {site: p.communicate(timeout=TIMEOUT_S)[1] for site, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    for site, other in (("master", "slave"), ("slave", "master")):
+        assert procs[site].returncode == 7, out[site][-1500:]
+        assert "Traceback" not in out[site]
+        assert "the sites' settings differ: rate_hz" in out[site], out[site][-1500:]
+        assert json.loads((tmp_path / f"{site}.timing.json").read_text())["outcome"] == "settings differ"
+        _, cols = read_log(tmp_path / f"{site}.log")
+        assert cols["tick"].size == 0 or cols["tick"].max() < 0          # not one tick of the run
+
+
+def test_a_site_process_without_a_key_refuses_in_one_line(tmp_path):
+    cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--site", "master", "--transport", "udp",
+           "--out", str(tmp_path)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith("bilateral: error: a site process needs the sites' shared key")

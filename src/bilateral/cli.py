@@ -103,8 +103,14 @@ def _parser():
     tp.add_argument("--device", metavar="MODULE:FACTORY",
                     help="with --site: this site's device, a factory (scenario, site, clock) -> Device (default: "
                          "the simulated robot)")
+    tp.add_argument("--key-file", metavar="FILE",
+                    help="the sites' shared key (the same file at both sites; make one with `bilateral teleop-key "
+                         "FILE`); without --site, a fresh key is made for the run")
     tp.add_argument("--python", action="store_true", help="controller and simulated plants in Python (no compiled kernels)")
     tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
+
+    kp = sub.add_parser("teleop-key", help="write a new shared key for two sites (teleop --site ... --key-file FILE)")
+    kp.add_argument("file", help="where to write it (readable by its owner only; never overwritten)")
 
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
@@ -243,6 +249,9 @@ def main(argv=None) -> int:
         if args.command == "teleop":
             from bilateral.cli_teleop import teleop
             return teleop(args)
+        if args.command == "teleop-key":
+            from bilateral.cli_teleop import teleop_key
+            return teleop_key(args.file)
         from bilateral.studies.study import run_study
         t0 = time.perf_counter()
         if args.command == "reproduce":

@@ -42,15 +42,29 @@ def _scenario(args):
 
 def _settings(args, sc):
     return teleop_settings(sc, transport=args.transport, master_endpoint=args.master_endpoint,
-                           slave_endpoint=args.slave_endpoint, watchdog_s=args.watchdog_s)
+                           slave_endpoint=args.slave_endpoint, watchdog_s=args.watchdog_s,
+                           key_file=getattr(args, "key_file", None))
+
+
+def teleop_key(path: str) -> int:
+    """``bilateral teleop-key FILE``: a new shared key for two sites."""
+    from bilateral.realtime.auth import AuthError, write_key
+    try:
+        write_key(path)
+    except AuthError as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote a new shared key to {path}: give both sites this file (--key-file {path}), over a channel you trust")
+    return 0
 
 
 def teleop(args) -> int:
+    from bilateral.realtime.auth import AuthError
     from bilateral.realtime.devices import DeviceError
     from bilateral.realtime.transport import TransportError
     try:
         return _teleop(args)
-    except (TransportError, DeviceError, ImportError) as err:
+    except (TransportError, DeviceError, AuthError, ImportError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
 
@@ -96,6 +110,14 @@ def _both(args, sc, settings, out: Path) -> int:
         base.append("--python")
     else:
         _prepare(sc, args.controller, settings)
+    import tempfile
+    keys = None
+    if not settings.key_file:             # a fresh shared key for this run, in a directory only this user reads
+        from bilateral.realtime.auth import write_key
+        keys = tempfile.TemporaryDirectory(prefix="bilateral-key-")
+        base += ["--key-file", str(write_key(Path(keys.name) / "run.key"))]
+    elif args.key_file:
+        base += ["--key-file", args.key_file]
     procs = {}
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the sites (same process group)
     old_term = signal.signal(signal.SIGTERM, lambda *a: [p.send_signal(signal.SIGTERM) for p in procs.values()])
@@ -107,6 +129,8 @@ def _both(args, sc, settings, out: Path) -> int:
     finally:
         signal.signal(signal.SIGINT, old)
         signal.signal(signal.SIGTERM, old_term)
+        if keys is not None:
+            keys.cleanup()
     names = {v: k for k, v in EXIT.items()}
     for site in ("master", "slave"):
         f = out / f"{site}.timing.json"

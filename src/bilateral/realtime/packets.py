@@ -85,7 +85,7 @@ M0, M1, M2, M3 = MAGIC
 
 #: the reasons a packet is dropped, in the order :func:`check_packet` tests them (its code is 1 + the index)
 DROP_REASONS = ("size", "magic", "version", "site", "kind", "mode", "shape", "not finite", "replayed", "stale",
-                "future")
+                "future", "ahead")
 
 #: the safety modes a packet can carry (the names of :class:`~bilateral.realtime.tick.Mode`, in order)
 MODE_NAMES = ("starting", "engaged", "safe", "resync", "ramp", "stopped")

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bilateral.realtime.auth import AuthError, SealedTransport, read_key, run_settings
 from bilateral.realtime.build import (
     build_site,
     controller_tick,
@@ -100,8 +101,19 @@ def tighten_timer_slack() -> None:
         pass
 
 #: exit statuses of a site process
-EXIT = {"completed": 0, "peer stopped": 3, "peer lost": 4, "no peer": 5, "device fault": 6, "SIGINT": 130,
-        "SIGTERM": 143}
+EXIT = {"completed": 0, "peer stopped": 3, "peer lost": 4, "no peer": 5, "device fault": 6, "settings differ": 7,
+        "SIGINT": 130, "SIGTERM": 143}
+
+
+def _sealed(sc, site_name, controller_name, settings, placement, n_ticks) -> SealedTransport:
+    """This site's authenticated transport (its inner transport set by the caller): the shared key of
+    ``teleop.key_file`` (``--key-file``), which a site process cannot run without."""
+    if not settings.key_file:
+        raise AuthError("a site process needs the sites' shared key: --key-file FILE, the same file at both sites "
+                        "(make one with `bilateral teleop-key FILE`)")
+    key = read_key(settings.key_file)
+    return SealedTransport(None, key, site_name, run_settings(sc, controller=controller_name, placement=placement,
+                                                             ticks=n_ticks, transport=settings.transport))
 
 
 def sleep_until(deadline: float, clock=time.monotonic, idle=None, every_s: float = 2e-4) -> None:
@@ -186,7 +198,9 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     else:
         dev = make_device(sc, site_name, device_clock, compiled=compiled, plant=plant, realtime=True,
                           notify=lambda msg: say(f"{site_name}: {msg}"), rest_torque=rest[site_name][1])
-    transport = open_transport(site_name, settings)
+    sealed = _sealed(sc, site_name, controller_name, settings, placement, n_ticks)
+    sealed.inner = transport = open_transport(site_name, settings)
+    transport = sealed
     alive = None
     why_not = host_liveness(settings)
     if not why_not:                   # a killed peer seen within a tick, not after the watchdog (liveness)
@@ -231,8 +245,16 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     deadline = t_start
     last_heard = t_start
     try:
+        # -- the peer authenticated: the run's session keys, both sites' settings compared ----------------
+        try:
+            sealed.handshake(settings.connect_timeout_s, stop=lambda: stop.cause is not None)
+        except AuthError as err:
+            say(f"{site_name}: {err}")
+            outcome = "settings differ" if sealed.mismatch else "no peer"
+        if stop.cause:
+            outcome = stop.cause
         # -- the handshake: ticks on this site's own grid until tick 0 of the run is agreed --------------
-        while True:
+        while outcome == "completed":
             if stop.cause:
                 outcome = stop.cause
                 break
@@ -337,12 +359,17 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
         injected = getattr(transport, "dropped", 0)
         summary = dict(site.timing.summary(), site=site_name, outcome=outcome, transport=settings.transport,
                        injected_drops=injected, sent=site.seq,
-                       rate_hz=rate, dropped=dict(site.receiver.dropped), accepted=site.receiver.accepted,
+                       rate_hz=rate, dropped=dict(site.receiver.dropped, **_nonzero(sealed.dropped)),
+                       accepted=site.receiver.accepted, hellos=sealed.hellos,
                        events=site.events, clock_offset_s=site.clock_offset)
         (out / f"{site_name}.timing.json").write_text(json.dumps(summary, indent=1))
         gc.enable()
     say(f"{site_name}: {outcome} after {site.timing.ticks} ticks; " + timing_text(site.timing.summary()))
     return EXIT.get(outcome, 1)
+
+
+def _nonzero(counts: dict) -> dict:
+    return {k: v for k, v in counts.items() if v}
 
 
 def warm_up(site: Site) -> None:

@@ -36,6 +36,11 @@ class TeleopSettings:
     start_delay_s: float = setting(0.3, gt=0, unit="s", doc="tick 0 this long after the master first hears the slave")
     connect_timeout_s: float = setting(20.0, gt=0, unit="s", doc="give up when the peer is not heard for this long")
     max_packet_age_s: float = setting(0.5, gt=0, unit="s", doc="an older packet is stale (dropped)")
+    key_file: str = setting("", text=True,
+                            doc="the sites' shared key (hex, owner-readable only; `bilateral teleop-key FILE`): every "
+                                "packet of a run carries a tag from a session key derived from it and both sites' "
+                                "nonces (bilateral.realtime.auth); `bilateral teleop` makes a fresh one when none is "
+                                "given; a site process (--site) refuses to run without one")
     master_endpoint: str = setting("tcp/127.0.0.1:7447", text=True, doc="Zenoh: where the master site listens")
     slave_endpoint: str = setting("tcp/127.0.0.1:7448", text=True, doc="Zenoh: where the slave site listens")
     multicast_scouting: str = setting("off", choices=("off", "on"), doc="Zenoh multicast scouting")

@@ -56,6 +56,7 @@ Safety (each site, each tick; :class:`~bilateral.realtime.tick.Mode`):
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from functools import partial
@@ -267,6 +268,13 @@ def python_entry(ev, s, dev=None, ds=None):
     return partial(site_call_device, ev, s, None, None)
 
 
+def sequence_window(settings, rate_hz: float) -> int:
+    """How far beyond the newest accepted sequence number (−1 before the first) a packet may be: the packets a
+    peer sends, one a tick, over the longest wait for it (``teleop.connect_timeout_s``) and a second more; a packet
+    further ahead is dropped (``ahead``), so that no one packet can make every later genuine one look replayed."""
+    return int(math.ceil((settings.connect_timeout_s + 1.0) * rate_hz))
+
+
 class Site:
     """One site (module docstring).
 
@@ -341,6 +349,7 @@ class Site:
         f[F.RESYNC_TICKS], f[F.RAMP_STEP] = settings.resync_ticks, settings.reengage_torque_rate_Nm_s / self.rate_hz
         f[F.SIGMA], f[F.DAMPING] = float(sigma), settings.safe_damping_Nms_rad
         f[F.MAX_AGE], f[F.MAX_SKEW] = settings.max_packet_age_s, 0.05
+        i[I.SEQ_WINDOW] = sequence_window(settings, self.rate_hz)
         if initial_peer is not None:
             self._hold_initial(np.asarray(initial_peer, dtype=float))
         self.limits = np.asarray(device.limits.torque_Nm, dtype=float)

@@ -100,7 +100,7 @@ I = IntEnum("I", ["MODE", "TICK", "SEQ", "ACK", "LAST_SEQ", "PEER_MODE", "PEER_K
                   "N", "R", "PN", "NM", "NS", "SS", "NSIG", "START", "LAST_TICK", "LATE", "OVERRUN", "HAS_STATE",
                   "RTT_NEW", "N_EVENTS", "HAS_QPREV", "TARGET", "RATE_KNOWN", "PEER_RATE", "USE_RATE",
                   "HOLD_MEASUREMENTS", "HOLD_COMMANDS", "FRESH_LOCAL", "SEES_COMMAND", "RAN", "RAN_RAMP", "EV_MAX",
-                  "NP"],
+                  "NP", "SEQ_WINDOW"],
             start=0)
 #: the float scalars of a site's state (indices of :attr:`SiteState.f`)
 F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "BEST_RTT", "EPOCH", "T_BEGIN",
@@ -155,6 +155,11 @@ class SiteState(NamedTuple):
     ev_f: np.ndarray          #: their clock and detail
 
 
+#: the sequence window of :func:`site_state` until its site sets its own (that of the default settings at 1 kHz:
+#: :func:`bilateral.realtime.site.sequence_window`)
+SEQ_WINDOW = 21_000
+
+
 def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int, nsig: int, words: int) -> SiteState:
     """A zeroed :class:`SiteState` of these sizes (``words``: float64 words of the larger packet)."""
     nm, ns = (n, pn) if site == 0 else (pn, n)
@@ -165,7 +170,7 @@ def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int,
     i[I.N], i[I.R], i[I.PN], i[I.NM], i[I.NS], i[I.SS], i[I.NSIG] = n, r, pn, nm, ns, ss * c, nsig * c
     i[I.NP] = npk
     i[I.CONTROLLER], i[I.SITE], i[I.PEER_SITE], i[I.KIND_IN] = c, site, 1 - site, 0 if controller else 1
-    i[I.LAST_SEQ], i[I.EV_MAX] = -1, EVENTS
+    i[I.LAST_SEQ], i[I.EV_MAX], i[I.SEQ_WINDOW] = -1, EVENTS, SEQ_WINDOW
     f[F.BEST_RTT], f[F.LAST_VALID], f[F.ACK_TIME], f[F.EPOCH], f[F.RTT] = math.inf, -math.inf, -1.0, -1.0, math.nan
     z = np.zeros
     return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(npk),
@@ -299,6 +304,8 @@ def receive(s: SiteState, raw, now) -> int:
     seq = ints[W_SEQ]
     if seq < 0 or seq <= i[I.LAST_SEQ]:              # (one at or beyond 2^63 no sender reaches)
         return 9                                     # replayed
+    if seq > i[I.LAST_SEQ] + i[I.SEQ_WINDOW]:        # further ahead than the peer can have counted since
+        return 12                                    # ahead
     t_recv = now + (f[F.OFFSET] if i[I.SITE] == 1 else -f[F.OFFSET])
     if rx[W_SENT] < t_recv - f[F.MAX_AGE]:
         return 10                                    # stale

@@ -277,3 +277,93 @@ def test_a_site_process_without_a_key_refuses_in_one_line(tmp_path):
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert p.stderr.strip().splitlines()[-1].startswith("bilateral: error: a site process needs the sites' shared key")
+
+
+SNIFFER = '''
+import socket, struct, sys, time
+ports = {int(sys.argv[1]), int(sys.argv[2])}
+out, seconds = sys.argv[3], float(sys.argv[4])
+s = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(0x0003))
+s.bind(("lo", 0))
+s.settimeout(0.2)
+print("ready", flush=True)
+got, t_end = [], time.monotonic() + seconds
+while time.monotonic() < t_end:
+    try:
+        frame = s.recv(65535)
+    except socket.timeout:
+        continue
+    ip = frame[14:]                                   # Ethernet header, then IPv4
+    if len(ip) < 28 or ip[0] >> 4 != 4 or ip[9] != 17:
+        continue
+    h = (ip[0] & 15) * 4
+    dport = struct.unpack("!H", ip[h + 2:h + 4])[0]
+    if dport in ports:
+        got.append((dport, ip[h + 8:]))
+with open(out, "wb") as f:
+    for port, payload in got:
+        f.write(struct.pack("<HI", port, len(payload)) + payload)
+print(len(got), flush=True)
+'''
+
+REPLAYER = '''
+import socket, struct, sys, time
+data = open(sys.argv[1], "rb").read()
+pkts, o = [], 0
+while o < len(data):
+    port, n = struct.unpack("<HI", data[o:o + 6])
+    pkts.append((port, data[o + 6:o + 6 + n]))
+    o += 6 + n
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+t_end, sent = time.monotonic() + float(sys.argv[2]), 0
+while time.monotonic() < t_end:                       # the whole capture, again and again, at about its own rate
+    for i, (port, b) in enumerate(pkts):
+        sock.sendto(b, ("127.0.0.1", port))
+        sent += 1
+        if i % 20 == 19:
+            time.sleep(0.01)
+print(sent)
+'''
+
+
+def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
+    """A sniffer on the loopback interface records a run's packets (its hellos too); replayed into the next run
+    of the same scenario and key, they all fail their tags: that run has its own session keys."""
+    try:
+        import socket
+        socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(0x0003)).close()
+    except (AttributeError, PermissionError, OSError):
+        pytest.skip("capturing on the loopback interface needs Linux and CAP_NET_RAW")
+    ports = (47171, 47172)
+    key = site_key(tmp_path)
+    capture = tmp_path / "capture.bin"
+
+    def sites(out):
+        return {site: subprocess.Popen(teleop(out, "--transport", "udp", "--duration", "1", "--site", site,
+                                              "--key-file", key, ports=ports),
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                for site in ("slave", "master")}
+
+    def finish(procs, extra):
+        try:
+            codes = {site: p.wait(timeout=TIMEOUT_S) for site, p in procs.items()}
+            return codes, extra.communicate(timeout=TIMEOUT_S)[0]
+        finally:
+            for p in (*procs.values(), extra):
+                if p.poll() is None:
+                    p.kill()
+    sniffer = subprocess.Popen([sys.executable, "-c", SNIFFER, *map(str, ports), str(capture), "15"],
+                               stdout=subprocess.PIPE, text=True)
+    sniffer.stdout.readline()
+    codes, captured = finish(sites(tmp_path / "first"), sniffer)
+    assert codes == {"master": 0, "slave": 0}
+    assert int(captured.split()[-1]) > 1500                 # the first run's packets, both ways
+    replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(capture), "20"], stdout=subprocess.PIPE,
+                                text=True)
+    codes, _ = finish(sites(tmp_path / "second"), replayer)
+    assert codes == {"master": 0, "slave": 0}
+    for site in ("master", "slave"):
+        s = json.loads((tmp_path / "second" / f"{site}.timing.json").read_text())
+        assert s["outcome"] == "completed" and s["dropped"].get("unauthenticated", 0) > 500, s["dropped"]
+        assert set(s["dropped"]) <= {"unauthenticated", "stale"}
+        assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / "second" / f"{site}.log"))

@@ -273,3 +273,16 @@ def test_a_run_missing_ticks_of_its_plan_is_not_called_completed(tmp_path, cut):
     missing, first = (100, 200) if cut == "short" else (10, 100)
     assert f"ticks not run by both sites: {missing} of the 300 planned" in again.stop_reason
     assert f"the first: tick {first})" in again.stop_reason
+
+
+def test_a_site_run_is_completed_only_when_every_tick_ran_engaged():
+    from bilateral.realtime.process import EXIT, final_outcome
+    assert final_outcome("completed", 1001, 1001, 0, "") == ("completed", "")
+    out, why = final_outcome("completed", 1001, 998, 0, "")
+    assert out == "ticks skipped" and why == "3 of 1001 ticks not run (missed deadlines)" and EXIT[out] != 0
+    out, why = final_outcome("completed", 6001, 6001, 4470, "peer gone")
+    assert out == "safe state" and why == "in the safe state for 74.5 % of the run (4470 ticks; last cause: peer gone)"
+    assert final_outcome("completed", 6001, 5990, 10, "watchdog")[1].endswith("11 of 6001 ticks not run (missed "
+                                                                              "deadlines)")
+    assert final_outcome("SIGINT", 6001, 1806, 0, "") == ("SIGINT", "")
+    assert len(set(EXIT.values())) == len(EXIT) and EXIT["completed"] == 0

@@ -41,6 +41,16 @@ def teleop(out, *args, ports=(47101, 47102)):
     return cmd
 
 
+#: a site that ran its whole plan, or one that a loaded machine made skip ticks (missed deadlines: not run, and
+#: so not "completed"); nothing else
+RAN = {0: "completed", 8: "ticks skipped"}
+
+
+def ran_its_plan(code: int, summary: dict) -> bool:
+    """Did a site run its plan, every tick engaged (the ticks a loaded machine skips aside)?"""
+    return RAN.get(code) == summary["outcome"] and "safe" not in summary.get("detail", "")
+
+
 def wait_rows(log: Path, rows: int, timeout=60.0) -> bool:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -59,12 +69,13 @@ def test_both_sites_end_to_end(tmp_path, transport, ports):
         pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
     p = subprocess.run(teleop(tmp_path, "--transport", transport, "--duration", "1.5", ports=ports),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.returncode in RAN, p.stderr[-2000:]
     ticks = {}
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
         ticks[site] = s["ticks"]
-        assert s["outcome"] == "completed" and s["deadlines"] == 1501       # every deadline run or skipped
+        assert s["outcome"] in RAN.values() and s["deadlines"] == 1501       # every deadline run or skipped
+        assert (s["outcome"] == "completed") == (s["ticks"] == 1501)
         assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale"}
@@ -176,10 +187,10 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
         for p in procs.values():
             if p.poll() is None:
                 p.kill()
-    assert procs["slave"].returncode == 0, errs["slave"][-1500:]
+    assert procs["slave"].returncode in RAN, errs["slave"][-1500:]
     assert int((tmp_path / "reads.txt").read_text()) > 900      # the plugged-in device was read every tick
     s = json.loads((tmp_path / "slave.timing.json").read_text())
-    assert s["outcome"] == "completed" and s["ticks"] > 500      # (ticks a loaded machine skips are not run)
+    assert ran_its_plan(procs["slave"].returncode, s) and s["ticks"] > 500
 
 
 ATTACKER = '''
@@ -234,10 +245,9 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
         for p in (*procs.values(), attacker):
             if p.poll() is None:
                 p.kill()
-    assert codes == {"master": 0, "slave": 0}, {s: p.stderr.read()[-1500:] for s, p in procs.items()}
     for site, n_sent in zip(("master", "slave"), sent):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
-        assert s["outcome"] == "completed"
+        assert ran_its_plan(codes[site], s), (s["outcome"], s.get("detail"), procs[site].stderr.read()[-1500:])
         # the forged packets of the run's 2 s at least (the attacker sends for 25 s: before the site's socket is
         # bound, its packets are refused; after its end, nobody counts them), all failing their tag
         assert 0.5 * n_sent / 25 * 2 < s["dropped"]["unauthenticated"] <= n_sent, (site, s["dropped"], n_sent)
@@ -356,14 +366,41 @@ def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
                                stdout=subprocess.PIPE, text=True)
     sniffer.stdout.readline()
     codes, captured = finish(sites(tmp_path / "first"), sniffer)
-    assert codes == {"master": 0, "slave": 0}
+    assert set(codes.values()) <= set(RAN)
     assert int(captured.split()[-1]) > 1500                 # the first run's packets, both ways
     replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(capture), "20"], stdout=subprocess.PIPE,
                                 text=True)
     codes, _ = finish(sites(tmp_path / "second"), replayer)
-    assert codes == {"master": 0, "slave": 0}
     for site in ("master", "slave"):
         s = json.loads((tmp_path / "second" / f"{site}.timing.json").read_text())
-        assert s["outcome"] == "completed" and s["dropped"].get("unauthenticated", 0) > 500, s["dropped"]
+        assert ran_its_plan(codes[site], s), (s["outcome"], s.get("detail"))
+        assert s["dropped"].get("unauthenticated", 0) > 500, s["dropped"]
         assert set(s["dropped"]) <= {"unauthenticated", "stale"}
         assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / "second" / f"{site}.log"))
+
+
+def test_a_run_whose_slave_is_killed_is_not_called_completed_by_anyone(tmp_path):
+    """``bilateral teleop`` (both sites): the slave killed mid-run; the master holds to the end of its plan and
+    says so (``safe state``, the share of the run held, the cause), the parent exits non-zero and the merged run is
+    stopped."""
+    ports = (47181, 47182)
+    p = subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "3", ports=ports),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_rows(tmp_path / "master.log", 600)
+        slave = subprocess.run(["pgrep", "-f", "--", f"--out {tmp_path} .*--site slave"], capture_output=True,
+                               text=True)
+        pids = [int(x) for x in slave.stdout.split()]
+        assert pids, "the slave site process was not found"
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        out, err = p.communicate(timeout=TIMEOUT_S)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 9, (p.returncode, out[-1500:], err[-1500:])          # the master's: safe state
+    assert "slave: killed by SIGKILL" in out
+    m = json.loads((tmp_path / "master.timing.json").read_text())
+    assert m["outcome"] == "safe state" and ("peer gone" in m["detail"] or "watchdog" in m["detail"]), m["detail"]
+    assert "merged the site logs" in out and ", stopped (" in out
+    assert Result.load(tmp_path / "proposed").metadata["status"] == "stopped"

@@ -134,10 +134,13 @@ def _both(args, sc, settings, out: Path) -> int:
     names = {v: k for k, v in EXIT.items()}
     for site in ("master", "slave"):
         f = out / f"{site}.timing.json"
+        if codes[site] < 0:                 # killed by a signal: what a shell reports, 128 + its number
+            print(f"{site}: killed by {signal.Signals(-codes[site]).name}")
+            codes[site] = 128 - codes[site]
         if f.exists():
             s = json.loads(f.read_text())
-            print(f"{site}: {s['outcome']}; {timing_text(s)}; dropped {sum(s['dropped'].values())} "
-                  f"{s['dropped'] or ''}")
+            print(f"{site}: {s['outcome']}" + (f" ({s['detail']})" if s.get("detail") else "")
+                  + f"; {timing_text(s)}; dropped {sum(s['dropped'].values())} {s['dropped'] or ''}")
         else:
             print(f"{site}: exited with status {codes[site]} ({names.get(codes[site], 'error')}) and no timing summary")
     if (out / "master.log").exists() and (out / "slave.log").exists():
@@ -145,13 +148,21 @@ def _both(args, sc, settings, out: Path) -> int:
             res = merge_logs(out / "master.log", out / "slave.log", sc, sc.controller(args.controller))
         except MergeError as e:
             print(f"bilateral teleop: {e}; the site logs are in {out}", file=sys.stderr)
-            return max(max(codes.values()), 1)
+            return _exit_status(codes) or 1
         res.metadata["exit_status"] = codes
         res.save(out / args.controller)
         print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"
               + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / args.controller}")
         _print_metrics(res, sc)
-    return max(codes.values())
+        if not res.completed and not any(codes.values()):
+            return 1                        # (both sites ran their plan, yet the merged run is not complete)
+    return _exit_status(codes)
+
+
+def _exit_status(codes: dict) -> int:
+    """The run's exit status from its sites': 0 only when both are 0; else the master's if it failed, else the
+    slave's."""
+    return next((c for c in (codes.get("master", 0), codes.get("slave", 0)) if c), 0)
 
 
 def _prepare(sc, controller: str, settings) -> None:

@@ -102,7 +102,25 @@ def tighten_timer_slack() -> None:
 
 #: exit statuses of a site process
 EXIT = {"completed": 0, "peer stopped": 3, "peer lost": 4, "no peer": 5, "device fault": 6, "settings differ": 7,
-        "SIGINT": 130, "SIGTERM": 143}
+        "ticks skipped": 8, "safe state": 9, "SIGINT": 130, "SIGTERM": 143}
+
+
+def final_outcome(outcome: str, ticks_planned: int, ticks_run: int, ticks_held: int, last_cause: str) -> tuple:
+    """``(outcome, detail)`` of a site's run: ``completed`` only when the site ran every tick of the plan and
+    none of them in its safe state (``safe``, ``resync``); else ``safe state`` (the share of the run held, the last
+    cause), then ``ticks skipped`` (missed deadlines the loop skipped), each named in ``detail``; or the outcome the
+    loop ended with (a signal, the peer's end, a device fault)."""
+    if outcome != "completed":
+        return outcome, ""
+    why = []
+    if ticks_held:
+        why.append(f"in the safe state for {100 * ticks_held / ticks_planned:.1f} % of the run ({ticks_held} ticks; "
+                   f"last cause: {last_cause or 'unknown'})")
+    if ticks_run < ticks_planned:
+        why.append(f"{ticks_planned - ticks_run} of {ticks_planned} ticks not run (missed deadlines)")
+    if not why:
+        return outcome, ""
+    return ("safe state" if ticks_held else "ticks skipped"), "; ".join(why)
 
 
 def _sealed(sc, site_name, controller_name, settings, placement, n_ticks) -> SealedTransport:
@@ -242,6 +260,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     t_start = clock()
     next_status = t_start + settings.status_interval_s
     k_hand = 0
+    held = 0                      # ticks of the run in the safe state (safe, resync)
     deadline = t_start
     last_heard = t_start
     try:
@@ -327,6 +346,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                     outcome = "device fault"
                     break
                 if site.mode in ("safe", "resync"):
+                    held += 1
                     safe_since = safe_since or clock()
                     if site.peer_mode == "stopped" and clock() - safe_since > 0.05:
                         outcome = "peer stopped"
@@ -338,6 +358,9 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                     safe_since = None
     finally:
         # -- the end: the safe state, the peer told, the log flushed -----------------------------------
+        causes = [e["cause"] for e in site.events if e.get("to") == "safe"]
+        outcome, detail = final_outcome(outcome, n_ticks, site.timing.ticks, held,
+                                        causes[-1] if causes else "")
         site.set_mode("stopped", outcome, clock())
         for _ in range(3):
             try:
@@ -357,14 +380,16 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             for s, h in old.items():
                 signal.signal(s, h)
         injected = getattr(transport, "dropped", 0)
-        summary = dict(site.timing.summary(), site=site_name, outcome=outcome, transport=settings.transport,
+        summary = dict(site.timing.summary(), site=site_name, outcome=outcome, detail=detail, ticks_planned=n_ticks,
+                       transport=settings.transport,
                        injected_drops=injected, sent=site.seq,
                        rate_hz=rate, dropped=dict(site.receiver.dropped, **_nonzero(sealed.dropped)),
                        accepted=site.receiver.accepted, hellos=sealed.hellos,
                        events=site.events, clock_offset_s=site.clock_offset)
         (out / f"{site_name}.timing.json").write_text(json.dumps(summary, indent=1))
         gc.enable()
-    say(f"{site_name}: {outcome} after {site.timing.ticks} ticks; " + timing_text(site.timing.summary()))
+    say(f"{site_name}: {outcome}{f' ({detail})' if detail else ''} after {site.timing.ticks} of {n_ticks} ticks; "
+        + timing_text(site.timing.summary()))
     return EXIT.get(outcome, 1)
 
 

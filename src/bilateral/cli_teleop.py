@@ -59,19 +59,33 @@ def teleop_key(path: str) -> int:
 
 
 def teleop(args) -> int:
+    from bilateral.models.settings import SettingError
     from bilateral.realtime.auth import AuthError
     from bilateral.realtime.devices import DeviceError
     from bilateral.realtime.transport import TransportError
     try:
         return _teleop(args)
-    except (TransportError, DeviceError, AuthError, ImportError) as err:
+    except (TransportError, DeviceError, AuthError, SettingError, ImportError) as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
 
 
+#: the longest run ``bilateral teleop`` takes (``--duration``): a day
+MAX_DURATION_S = 86_400.0
+
+
 def _teleop(args) -> int:
+    from bilateral.models.settings import SettingError
+    if args.duration is not None and args.duration > MAX_DURATION_S:
+        raise SettingError("duration", f"--duration must be at most {MAX_DURATION_S:g} s (a day; got {args.duration:g})")
     sc = _scenario(args)
     settings = _settings(args, sc)
+    if (args.master_endpoint or args.slave_endpoint) and settings.transport != "zenoh":
+        raise SettingError("transport", f"--master-endpoint and --slave-endpoint are Zenoh's; the {settings.transport} "
+                                        "transport takes teleop.master_udp and teleop.slave_udp (--set)")
+    if settings.transport == "inprocess":             # (the run is kept in memory: ticks × its row)
+        ticks = round((args.duration or sc.options.duration_s) * sc.options.rate_hz) + 1
+        _check_memory(ticks)
     out = Path(args.out or Path("results") / f"{sc.name}-teleop")
     out.mkdir(parents=True, exist_ok=True)
     compiled = not args.python
@@ -94,6 +108,19 @@ def _teleop(args) -> int:
         print("bilateral: error: --device needs --site (the device is one site's)", file=sys.stderr)
         return 2
     return _both(args, sc, settings, out)
+
+
+def _check_memory(ticks: int, row_bytes: int = 4096) -> None:
+    """Refuse a lock-step run whose rows (both sites' and the merged run's, ``row_bytes`` each at most) would not
+    fit in half of this machine's memory."""
+    from bilateral.models.settings import SettingError
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    if ticks * row_bytes > total / 2:
+        raise SettingError("duration", f"a lock-step run of {ticks} ticks needs up to {ticks * row_bytes / 1e9:.0f} GB "
+                                       f"in memory; this machine has {total / 1e9:.0f} GB (shorten --duration)")
 
 
 def _both(args, sc, settings, out: Path) -> int:

@@ -9,6 +9,7 @@ arrival (:mod:`bilateral.control.realistic`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -17,6 +18,7 @@ from bilateral.control.realistic import RealisticController
 from bilateral.control.tick import tick_params
 from bilateral.models.chain import chain_of, rest_packet
 from bilateral.models.robots.base import model_terms
+from bilateral.models.settings import SettingError, declared
 from bilateral.realtime.devices import DeviceError, simulated_robot
 from bilateral.realtime.settings import SITES, TeleopSettings
 from bilateral.realtime.site import Site
@@ -27,7 +29,19 @@ from bilateral.sim.plants.project import robot_force, robot_plant
 def teleop_settings(scenario, **overrides) -> TeleopSettings:
     """The scenario's ``[teleop]`` settings (validated when the scenario was read), with overrides."""
     base = getattr(scenario, "teleop", None) or TeleopSettings()
-    return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+    given = {k: v for k, v in overrides.items() if v is not None}
+    specs = {name: spec for name, _, spec in declared(TeleopSettings)}
+    for k, v in given.items():                   # (what the scenario reader checks for a table's keys)
+        spec = specs.get(k)
+        if spec is None or isinstance(v, str):
+            continue
+        bad = (not math.isfinite(v) or (spec.gt is not None and not v > spec.gt)
+               or (spec.ge is not None and not v >= spec.ge) or (spec.le is not None and not v <= spec.le))
+        if bad:
+            bounds = ", ".join(b for b in (spec.gt is not None and f"> {spec.gt:g}", spec.ge is not None and
+                                           f">= {spec.ge:g}", spec.le is not None and f"<= {spec.le:g}") if b)
+            raise SettingError(k, f"teleop.{k} must be finite and {bounds} (got {v:g})")
+    return replace(base, **given)
 
 
 def placement_of(scenario) -> str:

@@ -17,25 +17,27 @@ class TeleopSettings:
     transport: str = setting("zenoh", choices=tuple(TRANSPORTS),
                              doc="a transport of bilateral.realtime.transport.TRANSPORTS: zenoh, udp, or inprocess "
                                  "(both sites in one process, lock-step)")
-    watchdog_s: float = setting(0.005, gt=0, unit="s", doc="no valid packet for this long: the safe state")
+    watchdog_s: float = setting(0.005, gt=0, le=10.0, unit="s", doc="no valid packet for this long: the safe state")
     safe_damping_Nms_rad: float = setting(5.0, ge=0, unit="N·m·s/rad",
                                           doc="D of the safe state's τ = G(q) + σ Jᵀ f − D q̇")
-    resync_ticks: float = setting(50.0, ge=1, unit="ticks",
+    resync_ticks: int = setting(50, ge=1, le=1_000_000, whole=True, unit="ticks",
                                   doc="ticks of the re-synchronisation handshake (no watchdog expiry) before the ramp")
     reengage_torque_rate_Nm_s: float = setting(500.0, gt=0, unit="N·m/s",
                                                doc="slew bound of the re-engagement ramp (a torque step ≤ this / rate)")
     start: str = setting("engaged", choices=("engaged", "ramp"),
                          doc="at tick 0: the controller's torques at once (as the simulator), or ramped from the hold")
-    controller_wait_fraction: float = setting(0.35, ge=0, unit="ticks",
+    controller_wait_fraction: float = setting(0.35, ge=0, le=0.9, unit="ticks",
                                               doc="how long in a tick the controller site waits for the remote "
                                                   "site's measurement of that tick")
-    remote_wait_fraction: float = setting(0.0, ge=0, unit="ticks",
+    remote_wait_fraction: float = setting(0.0, ge=0, le=0.9, unit="ticks",
                                           doc="how long in a tick the remote site waits for the command computed "
                                               "from its measurement of that tick (0: it applies the newest command "
                                               "it has, one tick later, and keeps its tick short)")
-    start_delay_s: float = setting(0.3, gt=0, unit="s", doc="tick 0 this long after the master first hears the slave")
-    connect_timeout_s: float = setting(20.0, gt=0, unit="s", doc="give up when the peer is not heard for this long")
-    max_packet_age_s: float = setting(0.5, gt=0, unit="s", doc="an older packet is stale (dropped)")
+    start_delay_s: float = setting(0.3, gt=0, le=60.0, unit="s",
+                                   doc="tick 0 this long after the master first hears the slave")
+    connect_timeout_s: float = setting(20.0, gt=0, le=3600.0, unit="s",
+                                       doc="give up when the peer is not heard for this long")
+    max_packet_age_s: float = setting(0.5, ge=0.001, le=60.0, unit="s", doc="an older packet is stale (dropped)")
     key_file: str = setting("", text=True,
                             doc="the sites' shared key (hex, owner-readable only; `bilateral teleop-key FILE`): every "
                                 "packet of a run carries a tag from a session key derived from it and both sites' "
@@ -53,7 +55,7 @@ class TeleopSettings:
                                  doc="both sites on one host: each sees the other's process die within a tick "
                                      "(a robust mutex in shared memory, bilateral.realtime.liveness; auto: yes "
                                      "when both addresses are loopback and the host has them)")
-    overrun_ticks: float = setting(10.0, ge=1, unit="ticks",
+    overrun_ticks: int = setting(10, ge=1, le=1_000_000, whole=True, unit="ticks",
                                    doc="a site this many ticks behind its deadlines enters the safe state")
     max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
@@ -63,9 +65,9 @@ class TeleopSettings:
                                        doc="SCHED_FIFO priority (1-99) of each site's loop thread (Linux; needs root or "
                                            "CAP_SYS_NICE, else the site says so and runs as usual; 0: the normal "
                                            "scheduler)")
-    fault_drop_fraction: float = setting(0.0, ge=0, doc="fault injection: drop this fraction of the packets a site "
+    fault_drop_fraction: float = setting(0.0, ge=0, le=1.0, doc="fault injection: drop this fraction of the packets a site "
                                          "sends (0 in real use)")
     fault_spike_at_s: float = setting(-1.0, doc="fault injection: a delay spike starts at this run time (−1: none)")
-    fault_spike_s: float = setting(0.0, ge=0, unit="s", doc="fault injection: the spike's length (packets held)")
+    fault_spike_s: float = setting(0.0, ge=0, le=3600.0, unit="s", doc="fault injection: the spike's length (packets held)")
     status_interval_s: float = setting(1.0, gt=0, unit="s", doc="the live status line's period")
     log_flush_s: float = setting(1.0, gt=0, unit="s", doc="a site flushes its log at least this often")

@@ -181,8 +181,8 @@ class FaultyTransport:
 
 def _address(text: str) -> tuple:
     host, _, port = text.rpartition(":")
-    if not host or not port.isdigit():
-        raise TransportError(f"a UDP address is host:port (got {text!r})")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise TransportError(f"a UDP address is host:port with a port of 1-65535 (got {text!r})")
     return host, int(port)
 
 

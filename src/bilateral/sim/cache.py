@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 import shutil
 from pathlib import Path
@@ -52,6 +53,8 @@ def max_bytes() -> int:
     try:
         mb = float(raw) if raw else DEFAULT_MAX_MB
     except ValueError:
+        mb = DEFAULT_MAX_MB
+    if not math.isfinite(mb):                   # (nan, inf: no bound a cache can keep)
         mb = DEFAULT_MAX_MB
     return int(max(mb, 1.0) * 1e6)
 

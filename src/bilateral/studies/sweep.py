@@ -65,10 +65,12 @@ def parse_value(text: str):
     t = text.strip()
     if t.lower() in ("true", "false"):
         return t.lower() == "true"
-    try:
-        return float(t)
-    except ValueError:
-        return t
+    for kind in (int, float):                    # a whole number stays one (simulation.seed=1,2)
+        try:
+            return kind(t)
+        except ValueError:
+            pass
+    return t
 
 
 def parse_set(arg: str):

@@ -45,8 +45,8 @@ def test_grid_sweep_table_and_figures(short, tmp_path):
     assert names == ["sweep_distributions.png", "sweep_vs_controllers_proposed_k_F.png", "sweep_vs_system_beta.png"]
     # a different gain really changes the proposed controller's run, not the MDOB's
     by = {(r["controller"], r["system.beta"], r["controllers.proposed.k_F"]): float(r["all.e_F_rms"]) for r in rows}
-    assert by[("proposed", "0.5", "10.0")] != by[("proposed", "0.5", "20.0")]
-    assert by[("mdob", "0.5", "10.0")] == by[("mdob", "0.5", "20.0")]
+    assert by[("proposed", "0.5", "10")] != by[("proposed", "0.5", "20")]          # (whole numbers as written)
+    assert by[("mdob", "0.5", "10")] == by[("mdob", "0.5", "20")]
 
 
 def test_monte_carlo_is_reproducible_and_independent_of_chunking(short, tmp_path):

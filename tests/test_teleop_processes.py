@@ -404,3 +404,27 @@ def test_a_run_whose_slave_is_killed_is_not_called_completed_by_anyone(tmp_path)
     assert m["outcome"] == "safe state" and ("peer gone" in m["detail"] or "watchdog" in m["detail"]), m["detail"]
     assert "merged the site logs" in out and ", stopped (" in out
     assert Result.load(tmp_path / "proposed").metadata["status"] == "stopped"
+
+
+def test_a_site_stopped_for_60_ms_reports_how_late_its_deadlines_really_were(tmp_path):
+    """SIGSTOP of the slave for 60 ms: the ticks it skips count as missed deadlines, its jitter's maximum is the
+    lateness of the first of them (not that of the tick it resumed at), and its run is not called completed."""
+    ports = (47191, 47192)
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "3", "--site", site,
+                                           ports=ports), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             for site in ("slave", "master")}
+    try:
+        assert wait_rows(tmp_path / "slave.log", 800)
+        procs["slave"].send_signal(signal.SIGSTOP)
+        time.sleep(0.06)
+        procs["slave"].send_signal(signal.SIGCONT)
+        codes = {site: p.wait(timeout=TIMEOUT_S) for site, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    s = json.loads((tmp_path / "slave.timing.json").read_text())
+    assert s["skipped"] >= 40 and s["missed"] >= s["skipped"]
+    assert s["jitter"]["max_us"] >= 45_000, s["jitter"]              # (it was capped below one tick: ≤ 1,000 µs)
+    assert s["outcome"] in ("ticks skipped", "safe state") and codes["slave"] in (8, 9)
+    assert f"{s['skipped']} of 3001 ticks not run" in s["detail"] or s["ticks"] + s["skipped"] == 3001

@@ -323,6 +323,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 woke = clock()
                 if woke > deadline + period:            # more than a tick late: skip to the current tick
                     k_now = min(n_ticks - 1, int((woke - site.epoch) * rate))
+                    for j in range(k, k_now):            # the lateness of every deadline, the skipped ones too
+                        site.timing.jitter.append(woke - (site.epoch + j * period))
                     site.timing.missed += k_now - k
                     site.timing.skipped += k_now - k
                     if k_now - k >= settings.overrun_ticks:     # the loop cannot keep its rate: nobody controls

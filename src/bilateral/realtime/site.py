@@ -129,7 +129,8 @@ class Series:
 
 
 class Timing:
-    """Per-tick timing of a site: jitter (wake-up after the deadline), compute, round trip, missed deadlines."""
+    """Per-tick timing of a site: jitter (wake-up after the deadline: one per deadline, a skipped tick's too, so
+    that its maximum is the latest a deadline was met or given up), compute, round trip, missed deadlines."""
 
     def __init__(self):
         self.jitter = Series()

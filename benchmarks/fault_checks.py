@@ -36,12 +36,9 @@ RATE = 1000.0
 
 def site_key(out) -> str:
     """The shared key of the two site processes writing to ``out`` (made once)."""
-    from bilateral.realtime.auth import write_key
-    path = Path(out) / "sites.key"
-    if not path.exists():
-        Path(out).mkdir(parents=True, exist_ok=True)
-        write_key(path)
-    return str(path)
+    from bilateral.realtime.auth import ensure_key
+    Path(out).mkdir(parents=True, exist_ok=True)
+    return str(ensure_key(Path(out) / "sites.key"))
 
 
 def site_cmd(site, out, transport, seconds, sets=()):

@@ -175,3 +175,12 @@ def test_the_key_file(tmp_path):
         read_key(bad)
     with pytest.raises(AuthError, match="cannot read"):
         read_key(tmp_path / "missing")
+
+
+def test_ensure_key_writes_once_and_then_returns_the_same_file(tmp_path):
+    from bilateral.realtime.auth import ensure_key
+    p = ensure_key(tmp_path / "k")
+    key = read_key(p)
+    assert ensure_key(tmp_path / "k") == p and read_key(p) == key
+    with pytest.raises(AuthError, match="cannot write"):
+        ensure_key(tmp_path / "no such dir" / "k")

@@ -22,13 +22,10 @@ TIMEOUT_S = 120
 
 
 def site_key(out) -> str:
-    """The shared key of two ``--site`` processes writing to ``out`` (made once)."""
-    from bilateral.realtime.auth import write_key
-    path = Path(out) / "sites.key"
-    if not path.exists():
-        Path(out).mkdir(parents=True, exist_ok=True)
-        write_key(path)
-    return str(path)
+    """The shared key of the two site processes writing to ``out`` (made once)."""
+    from bilateral.realtime.auth import ensure_key
+    Path(out).mkdir(parents=True, exist_ok=True)
+    return str(ensure_key(Path(out) / "sites.key"))
 
 
 def teleop(out, *args, ports=(47101, 47102)):

@@ -70,6 +70,18 @@ def write_key(path) -> Path:
     return p
 
 
+def ensure_key(path) -> Path:
+    """``path``, with a new shared key written there first when it holds none yet (two site processes started by
+    one script, each calling this for the same file, share the key)."""
+    p = Path(path)
+    try:
+        return write_key(p)
+    except AuthError:
+        if p.exists():
+            return p
+        raise
+
+
 def read_key(path) -> bytes:
     """The shared key in ``path``: at least :data:`KEY_BYTES` bytes as hex, the file not readable by others."""
     p = Path(path)

@@ -62,3 +62,25 @@ def test_a_cache_bound_that_is_not_a_number_falls_back_to_the_default(monkeypatc
         assert cache.max_bytes() == int(cache.DEFAULT_MAX_MB * 1e6)
     monkeypatch.setenv("BILATERAL_CACHE_MAX_MB", "50")
     assert cache.max_bytes() == 50_000_000
+
+
+@pytest.mark.parametrize("over, says", [
+    ({"network": {"measurements": {"delay_s": 1e308}}}, "network.measurements.delay_s must be <= 3600"),
+    ({"network": {"commands": {"jitter_bound_s": 1e300}}}, "network.commands.jitter_bound_s must be <= 3600"),
+    ({"network": {"measurements": {"on_loss": "zero"}}}, 'network.measurements.on_loss = "zero" would hand'),
+    ({"slave.initial_joint_angles_deg": [60.0, 1e308]}, "initial_joint_angles_deg[1] must be <= 3600"),
+    ({"master.sensors": {"encoder_counts": 5e-324}}, "encoder_counts must be whole numbers of counts per turn"),
+    ({"master.sensors": {"encoder_counts": 1000.5}}, "encoder_counts must be whole numbers of counts per turn"),
+])
+def test_scenario_values_no_run_can_use_are_refused_naming_the_key(over, says):
+    from bilateral.studies.scenario import ScenarioError, load_scenario
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("paper", over)
+    assert says in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_zero_on_loss_stays_allowed_for_commands():
+    from bilateral.studies.scenario import load_scenario
+    sc = load_scenario("paper", {"simulation.mode": "sampled",
+                                 "network": {"placement": "master", "commands": {"on_loss": "zero"}}})
+    assert sc.realism.network.commands.on_loss == "zero"

@@ -75,7 +75,7 @@ def test_both_sites_end_to_end(tmp_path, transport, ports):
         assert (s["outcome"] == "completed") == (s["ticks"] == 1501)
         assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
-        assert set(s["dropped"]) <= {"stale"}
+        assert set(s["dropped"]) <= {"stale", "before the handshake"}
     res = Result.load(tmp_path / "proposed")         # the merged run, in the standard format
     # the ticks both sites ran: at least as many as the two sites' runs overlap in the 1501 deadlines
     assert res.t.size >= max(ticks["master"] + ticks["slave"] - 1501, 1)
@@ -248,7 +248,7 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
         # the forged packets of the run's 2 s at least (the attacker sends for 25 s: before the site's socket is
         # bound, its packets are refused; after its end, nobody counts them), all failing their tag
         assert 0.5 * n_sent / 25 * 2 < s["dropped"]["unauthenticated"] <= n_sent, (site, s["dropped"], n_sent)
-        assert set(s["dropped"]) <= {"unauthenticated", "stale"}, s["dropped"]
+        assert set(s["dropped"]) <= {"unauthenticated", "stale", "before the handshake"}, s["dropped"]
         assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / f"{site}.log")), site
     # the torques of a clean run: the lock-step run of the same scenario bounds them
     sc = load_scenario("paper", {"simulation.mode": "sampled"})
@@ -372,7 +372,7 @@ def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
         s = json.loads((tmp_path / "second" / f"{site}.timing.json").read_text())
         assert ran_its_plan(codes[site], s), (s["outcome"], s.get("detail"))
         assert s["dropped"].get("unauthenticated", 0) > 500, s["dropped"]
-        assert set(s["dropped"]) <= {"unauthenticated", "stale"}
+        assert set(s["dropped"]) <= {"unauthenticated", "stale", "before the handshake"}
         assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / "second" / f"{site}.log"))
 
 

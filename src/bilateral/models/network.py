@@ -44,16 +44,19 @@ LOSS_POLICIES = ("hold", "zero")
 
 #: the longest history (ticks) the kernels keep per channel: a packet older than this cannot be read
 MAX_HISTORY_TICKS = 2048
+#: the largest delay or jitter bound a channel takes, s (an hour: any real link's is far below)
+MAX_DELAY_S = 3600.0
 
 
 @dataclass(frozen=True)
 class ChannelSettings:
     """Keys of ``[network.measurements]`` and ``[network.commands]``: one direction of the network."""
 
-    delay_s: float = setting(0.0, ge=0, unit="s", doc="one-way delay")
-    jitter_bound_s: float = setting(0.0, ge=0, unit="s", doc="largest extra delay of a packet (0: no jitter)")
+    delay_s: float = setting(0.0, ge=0, le=MAX_DELAY_S, unit="s", doc="one-way delay")
+    jitter_bound_s: float = setting(0.0, ge=0, le=MAX_DELAY_S, unit="s",
+                                    doc="largest extra delay of a packet (0: no jitter)")
     jitter: str = setting("uniform", choices=JITTER_DISTRIBUTIONS, doc="distribution of the extra delay")
-    jitter_mean_s: float = setting(0.0, ge=0, unit="s",
+    jitter_mean_s: float = setting(0.0, ge=0, le=MAX_DELAY_S, unit="s",
                                    doc="mean of the exponential jitter (0: a quarter of the bound)")
     loss_probability: float = setting(0.0, ge=0, unit="", doc="probability that a packet is lost, in [0, 1)")
     loss_burst_packets: float = setting(1.0, ge=1, unit="packets",
@@ -76,8 +79,8 @@ class Channel:
     def __post_init__(self):
         for key in ("delay_s", "jitter_bound_s", "jitter_mean_s"):
             v = float(getattr(self, key))
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{key} must be >= 0 (got {v})")
+            if not (math.isfinite(v) and 0 <= v <= MAX_DELAY_S):
+                raise ValueError(f"{key} must be in [0, {MAX_DELAY_S:g}] s (got {v:g})")
             object.__setattr__(self, key, v)
         if self.jitter not in JITTER_DISTRIBUTIONS:
             raise ValueError(f"jitter must be one of {', '.join(JITTER_DISTRIBUTIONS)} (got {self.jitter!r})")

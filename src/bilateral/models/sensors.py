@@ -75,6 +75,9 @@ class Sensors:
         counts = np.array(self.encoder_counts, dtype=float).reshape(-1)
         if not np.all(np.isfinite(counts) & (counts >= 0)):
             raise ValueError("encoder_counts must be >= 0 and finite")
+        if not np.all((counts == 0) | ((counts >= 1) & (counts == np.round(counts)))):
+            raise ValueError(f"encoder_counts must be whole numbers of counts per turn, >= 1 (0: an exact encoder; "
+                             f"got {', '.join(f'{c:g}' for c in counts)})")
         object.__setattr__(self, "encoder_counts", counts)
         if self.velocity not in VELOCITY_ESTIMATORS:
             raise ValueError(f"velocity must be one of {', '.join(VELOCITY_ESTIMATORS)} (got {self.velocity!r})")

@@ -48,6 +48,9 @@ HELLO_MAGIC = b"BLTH"
 HELLO_VERSION = 1
 HELLO_PERIOD_S = 0.01   #: how often a site repeats its hello while it waits for the other's
 _ROLE = {"master": 0, "slave": 1}
+#: the drop count of packets that arrive before this site holds its session keys (the peer, through first, may
+#: already send its run's packets; they cannot be checked yet)
+EARLY = "before the handshake"
 
 
 class AuthError(RuntimeError):
@@ -150,7 +153,7 @@ class SealedTransport:
         self.nonce = secrets.token_bytes(NONCE_BYTES)
         self._heard = bytes(NONCE_BYTES)       # the newest nonce heard from the peer (zeros: none)
         self._send_key = self._recv_key = None
-        self.dropped = {"unauthenticated": 0}
+        self.dropped = {"unauthenticated": 0, EARLY: 0}
         self.hellos = {"sent": 0, "received": 0}
         self.clock = clock
         self.mismatch = ""
@@ -232,9 +235,9 @@ class SealedTransport:
                     self._send_hello()
                 raise AuthError(self.mismatch)
             if now > t_end:
+                failed = self.dropped["unauthenticated"] + self.dropped[EARLY]
                 raise AuthError(f"no authenticated peer within {timeout_s:g} s (the {self.peer} site not started, "
-                                f"unreachable, or holding another key: {self.dropped['unauthenticated']} packets "
-                                "failed their tag)")
+                                f"unreachable, or holding another key: {failed} packets failed their tag)")
             if now >= next_hello:
                 self._send_hello()
                 next_hello = now + HELLO_PERIOD_S
@@ -242,7 +245,7 @@ class SealedTransport:
                 if data[:4] == HELLO_MAGIC:
                     self._on_hello(data)
                 else:
-                    self.dropped["unauthenticated"] += 1
+                    self.dropped[EARLY] += 1
             time.sleep(5e-4)
 
     # -- the run's packets -------------------------------------------------------------------------------
@@ -257,8 +260,8 @@ class SealedTransport:
             if key is None:
                 if data[:4] == HELLO_MAGIC:
                     self._on_hello(data)
-                else:
-                    self.dropped["unauthenticated"] += 1
+                else:                            # (the peer, through first, may already send its run's packets)
+                    self.dropped[EARLY] += 1
                 continue
             if data[:4] == HELLO_MAGIC:
                 self._on_hello(data)

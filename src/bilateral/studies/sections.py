@@ -70,8 +70,9 @@ def robot_of(t: Table, side, base_dir):
     cls = ROBOT_MODELS[model]
     values = read_settings(cls.settings, t, {})
     robot = build_robot(cls, t, side, base_dir, values)
-    q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n))
-    qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n))
+    q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG))
+    qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n, ge=-MAX_SPEED_DEG_S,
+                              le=MAX_SPEED_DEG_S))
     why = unusable_dynamics(robot, q0, qd0)
     if why:
         raise ScenarioError(f"{t.path}: {why} at the initial state (masses or lengths too large or too small?)")
@@ -125,11 +126,17 @@ def network_of(top: Table) -> Network:
     channels = {direction: built(nt.table(direction), ChannelSettings, {}, Channel)
                 for direction in ("measurements", "commands")}
     nt.finish()
+    if channels["measurements"].on_loss == "zero":
+        raise ScenarioError('network.measurements.on_loss = "zero" would hand the controller q = 0 for a lost '
+                            'measurement (a singular pose for most arms); use "hold" (zeros are for commands)')
     try:
         return Network(placement, channels["measurements"], channels["commands"])
     except ValueError as err:
         raise ScenarioError(f"network: {err}") from None
 
+#: the largest initial joint angle accepted, degrees (ten turns), and the largest initial joint speed, deg/s
+MAX_ANGLE_DEG = 3600.0
+MAX_SPEED_DEG_S = 36_000.0
 #: largest condition number of M(q_0) accepted (beyond it the joint accelerations are numerically meaningless)
 MAX_INERTIA_CONDITION = 1e12
 

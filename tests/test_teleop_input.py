@@ -84,3 +84,13 @@ def test_zero_on_loss_stays_allowed_for_commands():
     sc = load_scenario("paper", {"simulation.mode": "sampled",
                                  "network": {"placement": "master", "commands": {"on_loss": "zero"}}})
     assert sc.realism.network.commands.on_loss == "zero"
+
+
+def test_a_sweep_whose_variants_are_not_valid_scenarios_says_so_and_exits_1(capsys, tmp_path):
+    code = run(["sweep", "paper-realistic", "--vary", "simulation.seed=uniform(0,100)", "--monte-carlo", "3",
+                "--controller", "proposed", "--no-figures", "--out", str(tmp_path / "sw")])
+    out, err = capsys.readouterr()
+    assert code == 1 and "3 not run: their variant is not a valid scenario" in out
+    assert err.strip().splitlines()[-1].startswith("bilateral: error: 3 of 3 variants are not valid scenarios (the "
+                                                   "first, variant 0: simulation.seed must be a whole number")
+    assert (tmp_path / "sw" / "runs.csv").exists()                   # what was computed is kept

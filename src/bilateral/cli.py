@@ -189,12 +189,18 @@ def _sweep(args) -> int:
     except SweepError as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
-    stopped = sum(1 for r in outcome.rows if r["status"] != "completed")
+    invalid = [r for r in outcome.rows if r["status"] == "invalid"]
+    stopped = sum(1 for r in outcome.rows if r["status"] not in ("completed", "invalid"))
     print(f"{len(outcome.rows)} runs ({outcome.ran_chunks} chunks run, {outcome.resumed_chunks} kept from "
-          f"an earlier start); {stopped} stopped early")
+          f"an earlier start); {stopped} stopped early" + (f", {len(invalid)} not run: their variant is not a "
+                                                           f"valid scenario" if invalid else ""))
     print(f"wrote {outcome.table}" + (f", {outcome.parquet}" if outcome.parquet else "")
           + (f" and {len(outcome.figures)} figures" if outcome.figures else ""))
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
+    if invalid:                   # a variant no scenario allows is the sweep's mistake, not a run's outcome
+        print(f"bilateral: error: {len(invalid)} of {len(outcome.rows)} variants are not valid scenarios (the first, "
+              f"variant {invalid[0]['variant']}: {invalid[0]['stop_reason']})", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -152,6 +152,7 @@ class SealedTransport:
         self._key = key
         self.nonce = secrets.token_bytes(NONCE_BYTES)
         self._heard = bytes(NONCE_BYTES)       # the newest nonce heard from the peer (zeros: none)
+        self._peer_nonce = None                # the peer's nonce of this run, once through
         self._send_key = self._recv_key = None
         self.dropped = {"unauthenticated": 0, EARLY: 0}
         self.hellos = {"sent": 0, "received": 0}

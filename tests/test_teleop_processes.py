@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 
 from bilateral.realtime.recording import read_events, read_log
+from bilateral.realtime.settings import TeleopSettings
+from bilateral.realtime.tick import MODES
 from bilateral.sim.result import Result
 
 TIMEOUT_S = 120
@@ -401,6 +403,36 @@ def test_a_run_whose_slave_is_killed_is_not_called_completed_by_anyone(tmp_path)
     assert m["outcome"] == "safe state" and ("peer gone" in m["detail"] or "watchdog" in m["detail"]), m["detail"]
     assert "merged the site logs" in out and ", stopped (" in out
     assert Result.load(tmp_path / "proposed").metadata["status"] == "stopped"
+    held_within_the_bound(tmp_path / "master.log")
+
+
+def held_within_the_bound(log):
+    """Once the disturbances of Table 3 start (t = 2 s), the paper's contact (an active element: NOTES item 3)
+    pushes the held arm off; the escalation catches it (damping, then the brake), every torque of the run within
+    ``teleop.safe_torque_Nm`` (the default, 300 N·m), the arm braked within a radian of where it began."""
+    header, c = read_log(log)
+    events = read_events(log)
+    ladder = [e["to"] for e in events if e["to"] in ("safe", "damping", "brake")]
+    assert ladder == ["safe", "damping", "brake"], events
+    assert all("did not hold" in e["cause"] for e in events if e["to"] in ("damping", "brake"))
+    bound = TeleopSettings().safe_torque_Nm
+    assert header["settings"]["safe_torque_Nm"] == bound and np.abs(c["tau"]).max() <= bound
+    braked = np.nonzero(c["mode"][:, 0] == MODES.index("brake"))[0]
+    assert braked.size > 100 and np.all(c["tau"][braked] == 0.0) and np.all(c["true_qd"][braked[5:]] == 0.0)
+    q = c["true_q"]
+    assert np.abs(q - q[0]).max() < 1.0
+
+
+def test_every_packet_lost_both_sites_hold_within_the_bound_and_say_the_run_did_not_complete(tmp_path):
+    ports = (47191, 47192)
+    p = subprocess.run(teleop(tmp_path, "--transport", "udp", "--duration", "3", "--set",
+                              "teleop.fault_drop_fraction=1.0", ports=ports),
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 9, (p.returncode, p.stdout[-1500:], p.stderr[-1500:])
+    for site in ("master", "slave"):
+        m = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        assert m["outcome"] == "safe state" and "watchdog" in m["detail"], m
+        held_within_the_bound(tmp_path / f"{site}.log")
 
 
 def test_a_site_stopped_for_60_ms_reports_how_late_its_deadlines_really_were(tmp_path):

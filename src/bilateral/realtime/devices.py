@@ -68,7 +68,8 @@ class DeviceLimits(NamedTuple):
 
 @runtime_checkable
 class Device(Protocol):
-    """One robot as a site's loop sees it (module docstring)."""
+    """One robot as a site's loop sees it (module docstring). Optional: ``brake()``, which a site calls once when it
+    enters its ``brake`` mode (damping did not hold the robot; zero torque is written as well)."""
 
     n: int
     r: int
@@ -107,7 +108,7 @@ class TickClock:
 # -- a simulated device's state and tick, written once ---------------------------------------------------------------
 
 #: the integer scalars of a :class:`DeviceState`
-DI = IntEnum("DI", ["N", "R", "LAST_TICK", "NEXT_BREAK", "ENABLED", "APPLIED_AT", "NOISY"], start=0)
+DI = IntEnum("DI", ["N", "R", "LAST_TICK", "NEXT_BREAK", "ENABLED", "APPLIED_AT", "NOISY", "BRAKED"], start=0)
 #: its float scalars
 DF = IntEnum("DF", ["T", "MAX_STEP", "READ_T"], start=0)
 
@@ -157,6 +158,17 @@ def advance_project(ev, ds: DeviceState, t_end):
     u = ds.u
     for j in range(n):
         u[2 + j] = ds.chain[a + j]
+    if i[DI.BRAKED]:            # an ideal brake: the joints stand where they were braked; the contact force there
+        for j in range(n):
+            ds.y[n + j] = 0.0
+        _select_piece(ds.fr_starts, ds.fr_coef, r, t_end, u[2 + n:2 + n + 4 * r])
+        _select_piece(ds.d_starts, ds.d_coef, n, t_end, u[2 + n + 4 * r:2 + 5 * n + 4 * r])
+        u[0], u[1] = t_end, 0.0
+        eval_plant_step(ev, ds)
+        for j in range(r):
+            ds.force[j] = ds.out[2 * n + j]
+        f[DF.T] = t_end
+        return
     s0 = t0
     jb = nb
     while True:
@@ -404,6 +416,13 @@ class SimulatedDevice:
     def enable(self) -> None:
         self.enabled = True
         self.ds.i[DI.ENABLED] = 1
+
+    def brake(self) -> None:
+        """The joints' brakes on from now (an ideal brake: the plant moves on under the old torque up to now, then
+        stands where it is, its velocity zero; the contact force is that of the braked pose). Released by nothing
+        but a new device: a site that brakes does not re-engage."""
+        self._write(self.ev, self.ds, float(self.clock()), np.zeros(self.n))
+        self.ds.i[DI.BRAKED] = 1
 
     def disable(self) -> None:
         """Motors off from now: the plant moves on under the old torque up to now, then under none."""

@@ -132,7 +132,7 @@ def _missing(ticks, planned: int, n_master: int, n_slave: int) -> str:
 
 def _first_cause(events) -> str:
     for ev in events:
-        if ev.get("to") in ("safe", "stopped") and ev.get("cause") != "completed":
+        if ev.get("to") in ("safe", "damping", "brake", "stopped") and ev.get("cause") != "completed":
             when = ev.get("time_s")
             return f"{ev['site']} site: {ev['to']} at t = {when if when is None else round(when, 4)} s ({ev['cause']})"
     return "a site was not engaged throughout"

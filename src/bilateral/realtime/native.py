@@ -45,8 +45,9 @@ from bilateral.sim.native import CACHED, call_kernel
 
 # -- the tick's and the device's helpers, compiled as written ------------------------------------------------------
 
-for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_at, P.body_words, T.put, T.take, T.set_mode, T.enter_mode,
-           T.watch_modes, T.all_finite, T.begin, T.receive, T.send, T.watch, T.command, T.observe, T.log_row, T.clip_into,
+for _f in (P.write_packet, P._put, P.check_packet, P._u16, P.body_at, P.body_words, T.put, T.take, T.set_mode,
+           T.enter_mode, T.queue_event, T.holding, T.hold_force, T.damp_into, T.watch_modes, T.all_finite, T.begin,
+           T.receive, T.send, T.watch, T.command, T.observe, T.log_row, T.clip_into,
            D._select_piece, D.advance_project, D.device_read, D.device_write, D.device_read_into,
            D.device_write_from):
     register_jitable(_f)
@@ -238,7 +239,7 @@ def _eval_hold(ev, s, out):
             ev.y_hold[j] = s.q[j]
             ev.y_hold[n + j] = s.qd[j]
         for j in range(r):
-            ev.u_hold[j] = s.force[j]
+            ev.u_hold[j] = T.hold_force(s, j)
         ev.u_hold[r] = s.f[T.F.SIGMA]
         ev.u_hold[r + 1] = s.f[T.F.DAMPING]
         ev.t1[0] = 0.0

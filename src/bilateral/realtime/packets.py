@@ -44,7 +44,7 @@ from typing import NamedTuple
 import numpy as np
 
 MAGIC = b"BLTP"
-VERSION = 2
+VERSION = 3   #: 3: the modes damping and brake
 SITES = {"master": 0, "slave": 1}
 KINDS = {"measurement": 0, "command": 1}
 
@@ -88,7 +88,7 @@ DROP_REASONS = ("size", "magic", "version", "site", "kind", "mode", "shape", "no
                 "future", "ahead")
 
 #: the safety modes a packet can carry (the names of :class:`~bilateral.realtime.tick.Mode`, in order)
-MODE_NAMES = ("starting", "engaged", "safe", "resync", "ramp", "stopped")
+MODE_NAMES = ("starting", "engaged", "safe", "resync", "ramp", "stopped", "damping", "brake")
 
 
 def body_at(field: int, n: int, r: int) -> int:

@@ -102,14 +102,18 @@ def tighten_timer_slack() -> None:
 
 #: exit statuses of a site process
 EXIT = {"completed": 0, "peer stopped": 3, "peer lost": 4, "no peer": 5, "device fault": 6, "settings differ": 7,
-        "ticks skipped": 8, "safe state": 9, "SIGINT": 130, "SIGTERM": 143}
+        "ticks skipped": 8, "safe state": 9, "gave up": 10, "SIGINT": 130, "SIGTERM": 143}
+#: the modes in which a site holds its robot rather than controlling it (its run is then not ``completed``)
+HELD = ("safe", "resync", "damping", "brake")
 
 
 def final_outcome(outcome: str, ticks_planned: int, ticks_run: int, ticks_held: int, last_cause: str) -> tuple:
     """``(outcome, detail)`` of a site's run: ``completed`` only when the site ran every tick of the plan and
-    none of them in its safe state (``safe``, ``resync``); else ``safe state`` (the share of the run held, the last
+    none of them held (:data:`HELD`); else ``safe state`` (the share of the run held, the last
     cause), then ``ticks skipped`` (missed deadlines the loop skipped), each named in ``detail``; or the outcome the
-    loop ended with (a signal, the peer's end, a device fault)."""
+    loop ended with (a signal, the peer's end, a device fault; ``gave up`` with its cause)."""
+    if outcome == "gave up":
+        return outcome, last_cause
     if outcome != "completed":
         return outcome, ""
     why = []
@@ -347,7 +351,10 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 if site.fault:
                     outcome = "device fault"
                     break
-                if site.mode in ("safe", "resync"):
+                if site.gave_up:
+                    outcome = "gave up"
+                    break
+                if site.mode in HELD:
                     held += 1
                     safe_since = safe_since or clock()
                     if site.peer_mode == "stopped" and clock() - safe_since > 0.05:
@@ -360,7 +367,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                     safe_since = None
     finally:
         # -- the end: the safe state, the peer told, the log flushed -----------------------------------
-        causes = [e["cause"] for e in site.events if e.get("to") == "safe"]
+        causes = [e["cause"] for e in site.events if e.get("to") in HELD and e.get("from") not in HELD
+                  or e["cause"].startswith("gave up")]
         outcome, detail = final_outcome(outcome, n_ticks, site.timing.ticks, held,
                                         causes[-1] if causes else "")
         site.set_mode("stopped", outcome, clock())

@@ -59,6 +59,29 @@ class TeleopSettings:
                                    doc="a site this many ticks behind its deadlines enters the safe state")
     max_joint_speed_rad_s: float = setting(50.0, gt=0, unit="rad/s",
                                            doc="a faster joint reading puts the site in its safe state (runaway)")
+    safe_force_bound_N: float = setting(100.0, ge=0, le=1e6, unit="N",
+                                        doc="the hold compensates the contact force reading within ± this (each "
+                                            "component): a hold cannot push harder than this whatever the reading")
+    safe_torque_Nm: float = setting(300.0, gt=0, le=1e6, unit="N·m",
+                                    doc="the largest torque per joint of the safe state, damping and the ramp's "
+                                        "hold (the device's limits where lower)")
+    hold_speed_rad_s: float = setting(5.0, gt=0, unit="rad/s",
+                                      doc="the hold did not hold: a joint faster than this in the safe state (or in "
+                                          "damping) escalates it, escalate_after_s after it began")
+    hold_drift_rad: float = setting(0.2, gt=0, le=100.0, unit="rad",
+                                    doc="the hold did not hold: a joint this far from where the site began to hold "
+                                        "(or to damp) escalates, safe → damping (τ = −D q̇) → brake (zero torque)")
+    escalate_after_s: float = setting(0.02, ge=0, le=60.0, unit="s",
+                                      doc="each step of the escalation is given this long before the next is taken "
+                                          "for speed or drift")
+    max_joint_travel_rad: float = setting(6.283185307179586, gt=0, le=1000.0, unit="rad",
+                                          doc="the workspace: a joint this far from its reading at tick 0 puts the "
+                                              "site in its safe state (and escalates from there), in every mode")
+    reengage_speed_rad_s: float = setting(0.5, gt=0, unit="rad/s",
+                                          doc="a site re-engages only when every joint is slower than this")
+    max_reengagements: int = setting(20, ge=0, le=1_000_000, whole=True,
+                                     doc="re-engagements a site makes at most; the next time it would, it gives up "
+                                         "(holds, says so and ends the run)")
     cpu: int = setting(-1, ge=-1, whole=True, doc="the CPU a site process keeps to (−1: the master the first, the slave the "
                                          "last of those allowed)")
     realtime_priority: int = setting(10, ge=0, le=99, whole=True,

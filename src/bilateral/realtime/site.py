@@ -33,16 +33,31 @@ Safety (each site, each tick; :class:`~bilateral.realtime.tick.Mode`):
     the controller's torques.
 ``safe``
     entered within the tick that finds no valid packet for ``watchdog_s``
-    (cause ``watchdog``), the peer's process gone (``peer gone``), the peer in
-    its safe state or stopped (``peer safe`` / ``peer stopped``), a runaway
-    joint, an overrun, or a signal (``SIGINT`` / ``SIGTERM``): the device holds
-    with gravity compensation and damping, ``τ = G(q) + σ Jᵀ f̃ − D q̇``
-    (:func:`safe_hold`; ``D`` = ``safe_damping_Nms_rad``, G and J from the
-    site's model of its robot, f̃ its force reading), within the device's
-    limits. Each change is logged with its time and cause.
+    (cause ``watchdog``), the peer's process gone (``peer gone``), the peer
+    holding or stopped (``peer safe`` / ``peer stopped``), a runaway joint
+    (faster than ``max_joint_speed_rad_s``), a joint out of its workspace
+    (``max_joint_travel_rad`` from its reading at tick 0), an overrun, or a
+    signal (``SIGINT`` / ``SIGTERM``): the device holds with gravity
+    compensation and damping, ``τ = G(q) + σ Jᵀ f̃ − D q̇`` (:func:`safe_hold`;
+    ``D`` = ``safe_damping_Nms_rad``, G and J from the site's model of its
+    robot, f̃ its force reading within ``±safe_force_bound_N``), within
+    :attr:`Site.hold_limits` (the device's limits, at most ``safe_torque_Nm``
+    per joint). Each change is logged with its time and cause.
+``damping``
+    the hold did not hold: ``escalate_after_s`` after it began, a joint still
+    faster than ``hold_speed_rad_s``, ``hold_drift_rad`` from where it
+    was held, or out of its workspace: damping only, ``τ = −D q̇``, within the
+    same bound.
+``brake``
+    damping did not hold either (the same checks, from where it began): zero
+    torque, and the device's ``brake()`` where it has one. A site does not
+    re-engage from here.
 ``resync``
-    packets arrive again: after ``resync_ticks`` ticks without the watchdog
+    packets arrive again and every joint is slower than
+    ``reengage_speed_rad_s``: after ``resync_ticks`` ticks without the watchdog
     expiring, the peer also in ``resync`` (or beyond), the handshake is done.
+    A site re-engages ``max_reengagements`` times at most; the next time it
+    would, it gives up (event ``gave up``) and its run ends.
 ``ramp``
     the controller restarts from its initial state at the current readings; each
     site's torque is the safe hold plus the controller's difference from it
@@ -185,7 +200,14 @@ def cause_text(settings, cause: int, detail: float) -> str:
             C.WATCHDOG: f"watchdog: no valid packet for {1e3 * detail:.1f} ms",
             C.PEER_SAFE: "peer safe", C.PEER_STOPPED: "peer stopped", C.AGAIN: "packets again",
             C.LOST: "lost again during the handshake", C.HANDSHAKE: "handshake done",
-            C.RAMP_DONE: "ramp done"}[cause]
+            C.RAMP_DONE: "ramp done",
+            C.DRIFT: f"the hold did not hold: a joint {detail:.3g} rad from where it was held (teleop.hold_drift_rad "
+                     f"{settings.hold_drift_rad:g})",
+            C.WORKSPACE: f"workspace: a joint {detail:.3g} rad from its start (teleop.max_joint_travel_rad "
+                         f"{settings.max_joint_travel_rad:g})",
+            C.HOLD_SPEED: f"the hold did not hold: a joint at {detail:.3g} rad/s (teleop.hold_speed_rad_s "
+                          f"{settings.hold_speed_rad_s:g})",
+            C.GAVE_UP: f"gave up: {int(detail)} re-engagements made (teleop.max_reengagements)"}[cause]
 
 
 class _Int:
@@ -309,6 +331,8 @@ class Site:
     seq = _Int(I.SEQ)
     heard = _Int(I.HEARD)
     fresh_run = _Int(I.FRESH_RUN)
+    gave_up = _Int(I.GAVE_UP, bool)
+    reengagements = _Int(I.ATTEMPTS)
     estimate_offset = _Int(I.ESTIMATE, bool)
     last_tick = _Int(I.LAST_TICK)
     last_valid = _Float(F.LAST_VALID)
@@ -350,10 +374,16 @@ class Site:
         f[F.RESYNC_TICKS], f[F.RAMP_STEP] = settings.resync_ticks, settings.reengage_torque_rate_Nm_s / self.rate_hz
         f[F.SIGMA], f[F.DAMPING] = float(sigma), settings.safe_damping_Nms_rad
         f[F.MAX_AGE], f[F.MAX_SKEW] = settings.max_packet_age_s, 0.05
+        f[F.REST_SPEED], f[F.HOLD_DRIFT] = settings.reengage_speed_rad_s, settings.hold_drift_rad
+        f[F.MAX_TRAVEL], f[F.FORCE_BOUND] = settings.max_joint_travel_rad, settings.safe_force_bound_N
+        f[F.ESCALATE_AFTER], i[I.MAX_ATTEMPTS] = settings.escalate_after_s, settings.max_reengagements
+        f[F.HOLD_SPEED] = settings.hold_speed_rad_s
         i[I.SEQ_WINDOW] = sequence_window(settings, self.rate_hz)
         if initial_peer is not None:
             self._hold_initial(np.asarray(initial_peer, dtype=float))
         self.limits = np.asarray(device.limits.torque_Nm, dtype=float)
+        #: the bound of every torque the site's safe modes write: the device's limits, within teleop.safe_torque_Nm
+        self.hold_limits = np.minimum(self.limits, settings.safe_torque_Nm)
         self._steps(compiled)
         self.receiver = Drops()
         self.timing = Timing()
@@ -387,9 +417,9 @@ class Site:
         """The tick's evaluator and how its entries are bound: the compiled ones where given, else the Python
         ones."""
         if compiled is not None:
-            self.ev, self._binder = compiled(self.tick_params, self.model, self.n, self.r, self.limits)
+            self.ev, self._binder = compiled(self.tick_params, self.model, self.n, self.r, self.hold_limits)
         else:
-            self.ev, self._binder = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.limits), \
+            self.ev, self._binder = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.hold_limits), \
                 python_entry
         self.compiled = compiled is not None
 
@@ -426,6 +456,8 @@ class Site:
             self.record_event(MODES[was], MODES[to], self.cause, float(s.ev_f[2 * j]), tick)
             if to == Mode.STOPPED and cause == T.Cause.FAULT:
                 self.fault = self.cause
+            if to == Mode.BRAKE and was != Mode.BRAKE and hasattr(self.device, "brake"):
+                self.device.brake()
         s.i[I.N_EVENTS] = 0
 
     def overrun(self, ticks: int) -> None:

@@ -17,7 +17,7 @@ reference path (:class:`PythonSteps`), their generated C kernels when compiled.
                one accepted, neither stale nor from the future; the watchdog's clock, the round trip,
                the clock offset, the epoch
 :func:`send`   the site's packet of this tick (:func:`~bilateral.realtime.packets.write_packet`)
-:func:`watch`  the safety modes (watchdog, peer, runaway, overrun, handshake), then what the controller
+:func:`watch`  the safety modes (watchdog, peer, speed, workspace, escalation, overrun, handshake), then what the controller
                reads (:func:`~bilateral.control.tick.tick_command`'s readings)
 :func:`command` the controller's torques (the controller site) or the command received (the remote
                site), the ramp or the hold: the torque the site writes to its device
@@ -26,9 +26,12 @@ reference path (:class:`PythonSteps`), their generated C kernels when compiled.
 =============  ======================================================================================
 
 Modes (:class:`Mode`): ``starting`` (before tick 0), ``engaged`` (the controller's
-torques), ``safe`` (the hold: gravity and the measured contact compensated, with
-damping, within the device's limits), ``resync`` (packets again: the handshake),
-``ramp`` (re-engaging from the hold within a growing bound), ``stopped``. Each
+torques), ``safe`` (the hold: gravity and the measured contact, within a bound,
+compensated, with damping, within the hold's torque limits), ``damping`` and
+``brake`` (the escalation of a hold that does not hold: damping only, then zero
+torque), ``resync`` (packets again and the robot near rest: the handshake),
+``ramp`` (re-engaging from the hold within a growing bound), ``stopped``. The
+speed, drift and workspace checks run in every mode (:func:`watch_modes`). Each
 change is queued as an event with its :class:`Cause`.
 """
 
@@ -47,6 +50,7 @@ from bilateral.realtime.packets import (
     B_Q,
     B_QD,
     B_RATE,
+    MODE_NAMES,
     O_FLAGS,
     O_MODE,
     W_ACK,
@@ -71,10 +75,14 @@ class Mode(IntEnum):
     RESYNC = 3
     RAMP = 4
     STOPPED = 5
+    DAMPING = 6      #: the hold did not hold: damping only, τ = −D q̇
+    BRAKE = 7        #: damping did not hold either: zero torque (the device's ``brake()`` where it has one)
 
 
 #: the modes' names, in order (as a packet carries them)
 MODES = tuple(m.name.lower() for m in Mode)
+if MODES != MODE_NAMES:
+    raise ImportError(f"the packets' mode names {MODE_NAMES} are not the modes' {MODES}")
 
 
 class Cause(IntEnum):
@@ -92,6 +100,10 @@ class Cause(IntEnum):
     LOST = 9
     HANDSHAKE = 10
     RAMP_DONE = 11
+    DRIFT = 12        #: the hold (or damping) let a joint move ``hold_drift_rad`` from where it began
+    WORKSPACE = 13    #: a joint ``max_joint_travel_rad`` from where it was at tick 0
+    GAVE_UP = 14      #: ``max_reengagements`` re-engagements made: the site holds to the end
+    HOLD_SPEED = 15   #: the hold (or damping) let a joint move faster than ``hold_speed_rad_s``
 
 
 #: the integer scalars of a site's state (indices of :attr:`SiteState.i`)
@@ -100,13 +112,14 @@ I = IntEnum("I", ["MODE", "TICK", "SEQ", "ACK", "LAST_SEQ", "PEER_MODE", "PEER_K
                   "N", "R", "PN", "NM", "NS", "SS", "NSIG", "START", "LAST_TICK", "LATE", "OVERRUN", "HAS_STATE",
                   "RTT_NEW", "N_EVENTS", "HAS_QPREV", "TARGET", "RATE_KNOWN", "PEER_RATE", "USE_RATE",
                   "HOLD_MEASUREMENTS", "HOLD_COMMANDS", "FRESH_LOCAL", "SEES_COMMAND", "RAN", "RAN_RAMP", "EV_MAX",
-                  "NP", "SEQ_WINDOW"],
+                  "NP", "SEQ_WINDOW", "ATTEMPTS", "MAX_ATTEMPTS", "GAVE_UP", "HAS_ORIGIN"],
             start=0)
 #: the float scalars of a site's state (indices of :attr:`SiteState.f`)
 F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "BEST_RTT", "EPOCH", "T_BEGIN",
                   "DEADLINE", "WAITED", "PERIOD", "WATCHDOG", "MAX_SPEED", "RESYNC_TICKS", "RAMP_STEP", "SIGMA",
                   "DAMPING", "MAX_AGE", "MAX_SKEW", "PEER_SEND", "PEER_ACK_TIME", "PEER_EPOCH",
-                  "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ"], start=0)
+                  "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ", "REST_SPEED", "HOLD_DRIFT", "MAX_TRAVEL",
+                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED"], start=0)
 
 #: the send times kept for round trips
 SENT_RING = 256
@@ -153,6 +166,8 @@ class SiteState(NamedTuple):
     tx: np.ndarray            #: the packet to send
     ev_i: np.ndarray          #: queued events: (from, to, cause, tick) each
     ev_f: np.ndarray          #: their clock and detail
+    anchor: np.ndarray        #: q̃ where the site entered its safe state or its damping (the hold's drift from it)
+    origin: np.ndarray        #: q̃ at the run's first tick (the workspace check's centre)
 
 
 #: the sequence window of :func:`site_state` until its site sets its own (that of the default settings at 1 kHz:
@@ -170,36 +185,45 @@ def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int,
     i[I.N], i[I.R], i[I.PN], i[I.NM], i[I.NS], i[I.SS], i[I.NSIG] = n, r, pn, nm, ns, ss * c, nsig * c
     i[I.NP] = npk
     i[I.CONTROLLER], i[I.SITE], i[I.PEER_SITE], i[I.KIND_IN] = c, site, 1 - site, 0 if controller else 1
-    i[I.LAST_SEQ], i[I.EV_MAX], i[I.SEQ_WINDOW] = -1, EVENTS, SEQ_WINDOW
+    i[I.LAST_SEQ], i[I.EV_MAX], i[I.SEQ_WINDOW], i[I.MAX_ATTEMPTS] = -1, EVENTS, SEQ_WINDOW, 2 ** 62
     f[F.BEST_RTT], f[F.LAST_VALID], f[F.ACK_TIME], f[F.EPOCH], f[F.RTT] = math.inf, -math.inf, -1.0, -1.0, math.nan
+    f[F.REST_SPEED], f[F.HOLD_DRIFT], f[F.MAX_TRAVEL], f[F.FORCE_BOUND] = math.inf, math.inf, math.inf, math.inf
+    f[F.HOLD_SPEED] = math.inf
     z = np.zeros
     return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(npk),
                      z(npk), z(npk), z(r), z(r), z(npk), z(ss * c), z(ss * c), z((2 * nm + 2 * ns + 4 * r) * c),
                      z((nm + ns + nsig) * c), z((nm + ns) * c), z(SENT_RING), np.full(SENT_RING, -1.0), z(words),
-                     z(words), np.zeros(4 * EVENTS, dtype=np.int64), z(2 * EVENTS))
+                     z(words), np.zeros(4 * EVENTS, dtype=np.int64), z(2 * EVENTS), z(n), z(n))
 
 
 # -- the modes ------------------------------------------------------------------------------------------------------
 
 def set_mode(s: SiteState, mode, cause, now, detail):
     """Enter ``mode`` (nothing when already there) and queue the event (:func:`enter_mode` does the rest)."""
-    i = s.i
-    if mode == i[I.MODE]:
+    if mode == s.i[I.MODE]:
         return
+    queue_event(s, mode, cause, now, detail)
+    enter_mode(s, mode)
+
+
+def queue_event(s: SiteState, mode, cause, now, detail):
+    """Queue an event from the current mode to ``mode`` (the same one for an event that changes no mode)."""
+    i = s.i
     j = i[I.N_EVENTS]
     if j < i[I.EV_MAX]:
         s.ev_i[4 * j], s.ev_i[4 * j + 1], s.ev_i[4 * j + 2], s.ev_i[4 * j + 3] = i[I.MODE], mode, cause, i[I.TICK]
         s.ev_f[2 * j], s.ev_f[2 * j + 1] = now, detail
         i[I.N_EVENTS] = j + 1
-    enter_mode(s, mode)
 
 
 def enter_mode(s: SiteState, mode):
     """The side effects of entering ``mode``: the handshake's counters, the ramp's bound, the controller's restart."""
     i = s.i
     i[I.MODE] = mode
-    if mode == Mode.SAFE:
+    if mode == Mode.SAFE or mode == Mode.DAMPING or mode == Mode.BRAKE:
         i[I.FRESH_RUN] = 0
+        put(s.anchor, 0, s.q)            # the hold's drift is measured from here
+        s.f[F.HOLD_SINCE] = s.f[F.T_BEGIN]
     if mode == Mode.RESYNC:
         i[I.RESYNC_FROM] = i[I.TICK]
     if mode == Mode.RAMP:
@@ -208,8 +232,14 @@ def enter_mode(s: SiteState, mode):
             i[I.HAS_STATE] = 0            # the controller restarts from its initial state at the readings
 
 
+def holding(mode) -> bool:
+    """The site holds its robot (safe, damping or brake) rather than controlling it."""
+    return mode == Mode.SAFE or mode == Mode.DAMPING or mode == Mode.BRAKE
+
+
 def watch_modes(s: SiteState, now, gone):
-    """The watchdog and the peer's mode: enter the safe state within this tick when they say so; the handshake."""
+    """The watchdog, the peer's mode and the robot's motion: enter the safe state within this tick when they say
+    so, escalate a hold that does not hold (safe → damping → brake); the handshake, of a robot near rest only."""
     i, f = s.i, s.f
     mode = i[I.MODE]
     if mode == Mode.STARTING or mode == Mode.STOPPED:
@@ -217,25 +247,48 @@ def watch_modes(s: SiteState, now, gone):
     peer = i[I.PEER_MODE]
     silent = now - f[F.LAST_VALID]
     expired = silent >= f[F.WATCHDOG] - 1e-9     # (the watchdog runs from the first packet; a tick's float error aside)
+    speed, drift, travel = 0.0, 0.0, 0.0          # checked in every mode
+    for j in range(s.qd.shape[0]):
+        speed = max(speed, abs(s.qd[j]))
+        drift = max(drift, abs(s.q[j] - s.anchor[j]))
+        if i[I.HAS_ORIGIN]:
+            travel = max(travel, abs(s.q[j] - s.origin[j]))
     if mode == Mode.ENGAGED or mode == Mode.RAMP:
-        speed = 0.0
-        for v in s.qd:
-            speed = max(speed, abs(v))
         if i[I.OVERRUN]:
             set_mode(s, Mode.SAFE, Cause.OVERRUN, now, i[I.OVERRUN])
         elif speed > f[F.MAX_SPEED]:
             set_mode(s, Mode.SAFE, Cause.RUNAWAY, now, speed)
+        elif travel > f[F.MAX_TRAVEL]:
+            set_mode(s, Mode.SAFE, Cause.WORKSPACE, now, travel)
         elif gone:
             set_mode(s, Mode.SAFE, Cause.GONE, now, 0.0)
         elif i[I.HEARD] and expired:
             set_mode(s, Mode.SAFE, Cause.WATCHDOG, now, silent)
-        elif peer == Mode.SAFE:
+        elif holding(peer):
             set_mode(s, Mode.SAFE, Cause.PEER_SAFE, now, 0.0)
         elif peer == Mode.STOPPED and i[I.TICK] < i[I.LAST_TICK]:
             set_mode(s, Mode.SAFE, Cause.PEER_STOPPED, now, 0.0)
+        return
+    if mode != Mode.BRAKE and now - f[F.HOLD_SINCE] >= f[F.ESCALATE_AFTER] - 1e-9:
+        # the hold (safe or resync) or the damping had its time: a robot still too fast (hold_speed), too far from
+        # where it was held or out of its workspace goes one step down
+        down = Mode.BRAKE if mode == Mode.DAMPING else Mode.DAMPING
+        if speed > f[F.HOLD_SPEED]:
+            set_mode(s, down, Cause.HOLD_SPEED, now, speed)
+        elif drift > f[F.HOLD_DRIFT]:
+            set_mode(s, down, Cause.DRIFT, now, drift)
+        elif travel > f[F.MAX_TRAVEL]:
+            set_mode(s, down, Cause.WORKSPACE, now, travel)
+        mode = i[I.MODE]
     ready = peer == Mode.RESYNC or peer == Mode.RAMP or peer == Mode.ENGAGED
-    if i[I.MODE] == Mode.SAFE and not gone and i[I.FRESH_RUN] >= 1 and (peer == Mode.SAFE or ready):
-        set_mode(s, Mode.RESYNC, Cause.AGAIN, now, 0.0)
+    if (mode == Mode.SAFE or mode == Mode.DAMPING) and not gone and i[I.FRESH_RUN] >= 1 and not i[I.GAVE_UP] \
+            and speed < f[F.REST_SPEED] and (peer == Mode.SAFE or peer == Mode.DAMPING or ready):
+        if i[I.ATTEMPTS] >= i[I.MAX_ATTEMPTS]:
+            i[I.GAVE_UP] = 1
+            queue_event(s, mode, Cause.GAVE_UP, now, i[I.ATTEMPTS])
+        else:
+            i[I.ATTEMPTS] += 1
+            set_mode(s, Mode.RESYNC, Cause.AGAIN, now, 0.0)
     if i[I.MODE] == Mode.RESYNC:
         if gone or expired:
             set_mode(s, Mode.SAFE, Cause.LOST, now, 0.0)
@@ -287,6 +340,9 @@ def begin(s: SiteState, k, now) -> int:
         f[F.ENERGY] += e
     put(s.q_prev, 0, s.q)
     i[I.HAS_QPREV] = 1
+    if k >= 0 and not i[I.HAS_ORIGIN] and not fault:        # the workspace check's centre
+        put(s.origin, 0, s.q)
+        i[I.HAS_ORIGIN] = 1
     if k >= 0 and i[I.MODE] == Mode.STARTING:        # tick 0 (or the first one reached, if the loop skipped it)
         set_mode(s, Mode.ENGAGED if i[I.START] == 0 else Mode.RAMP, Cause.START, now, 0.0)
     return fault
@@ -469,6 +525,10 @@ def command(ev, s: SiteState, now) -> int:
         peer_ready = (not i[I.CONTROLLER]) or i[I.PEER_MODE] == Mode.ENGAGED
         if done and peer_ready:
             set_mode(s, Mode.ENGAGED, Cause.RAMP_DONE, now, 0.0)
+    elif mode == Mode.DAMPING:
+        damp_into(ev, s, want)
+    elif mode == Mode.BRAKE:
+        want[:] = 0.0
     else:
         eval_hold(ev, s, want)
     return sent
@@ -596,10 +656,25 @@ def eval_step(ev, s: SiteState, applied):
 
 
 def eval_hold(ev, s: SiteState, out):
-    """The safe state's torque at this tick's reading, within the device's limits, into ``out``."""
-    tau = np.asarray(ev.hold_fn(s.q.copy(), s.qd.copy(), s.force.copy(), float(s.f[F.SIGMA]), float(s.f[F.DAMPING])),
+    """The safe state's torque at this tick's reading (the contact force within ``±teleop.safe_force_bound_N``),
+    within the hold's limits (:attr:`Site.hold_limits`), into ``out``."""
+    force = np.array([hold_force(s, j) for j in range(s.force.shape[0])])
+    tau = np.asarray(ev.hold_fn(s.q.copy(), s.qd.copy(), force, float(s.f[F.SIGMA]), float(s.f[F.DAMPING])),
                      dtype=float)
     clip_into(tau, ev.limits, out)
+
+
+def hold_force(s: SiteState, j):
+    """Component j of the contact force the hold compensates: the reading, within ``±F.FORCE_BOUND``."""
+    b = s.f[F.FORCE_BOUND]
+    return min(max(s.force[j], -b), b)
+
+
+def damp_into(ev, s: SiteState, out):
+    """The damping-only torque ``−D q̇`` within the hold's limits into ``out``."""
+    for j in range(out.shape[0]):
+        out[j] = -s.f[F.DAMPING] * s.qd[j]
+    clip_into(out, ev.limits, out)
 
 
 def clip_into(tau, limits, out):

@@ -360,3 +360,19 @@ def test_monte_carlo_with_noise_and_losses_is_identical_for_any_chunking_and_wor
     seeds = {r["simulation.seed"] for r in a}
     assert len(seeds) == 6                                  # every draw its own noise, jitter and losses
     assert len({r["all.e_F_rms"] for r in a}) == 6
+
+
+def test_the_reconstructed_force_channel_takes_its_own_cutoff_whatever_the_velocity_estimate():
+    """``force_rate_cutoff_rad_s`` is the ḟ^r filter's cutoff (it was ``velocity_cutoff_rad_s``, silently, even with
+    exact velocities)."""
+    from bilateral.models.sensors import filter_factor
+    over = {"simulation.exogenous_force_rate": "reconstructed", "simulation.mode": "sampled",
+            "master.sensors": {"velocity": "exact", "velocity_cutoff_rad_s": 500.0, "force_rate_cutoff_rad_s": 40.0},
+            "slave.sensors": {"velocity": "backward_difference", "force_rate_cutoff_rad_s": 120.0}}
+    sc = load_scenario("paper", over)
+    tick = sc.controller("proposed").params.tick
+    T = 1.0 / sc.options.rate_hz
+    assert tick.a_fr_h == filter_factor(40.0, T) and tick.a_fr_e == filter_factor(120.0, T)
+    assert filter_factor(40.0, T) != filter_factor(500.0, T)
+    with pytest.raises(ScenarioError, match="force_rate_cutoff_rad_s"):
+        load_scenario("paper", {"master.sensors.force_rate_cutoff_rad_s": 0.0})

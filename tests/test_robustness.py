@@ -390,3 +390,28 @@ def test_a_plain_interruption_says_interrupted(monkeypatch, capsys):
     monkeypatch.setattr(cli_module, "load_scenario", interrupted)
     assert cli_module.main(["run", "paper", "--no-figures"]) == 130
     assert "bilateral: interrupted" in capsys.readouterr().err
+
+
+def test_ctrl_c_during_a_study_keeps_the_runs_done(monkeypatch, tmp_path, capsys):
+    """``bilateral study``: Ctrl-C after two runs; their rows are in study.csv and the message says so (exit 130)."""
+    import csv
+
+    from bilateral import cli as cli_module
+    from bilateral.studies import effects
+    calls = []
+
+    def run_one(task):
+        calls.append(task)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        scenario, panel, value, name, _ = task
+        return {"panel": panel, "value": value, "controller": name, "status": "stable", "stop_time_s": "",
+                "e_P_last_rms_m": 1e-3, "e_F_last_rms_N": 0.1, "plant": "project", "reason": ""}
+    monkeypatch.setattr(effects, "_run_one", run_one)
+    assert cli_module.main(["study", "rate", "--processes", "1", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted: 2 of the study's" in err and "study.csv" in err
+    with open(tmp_path / "study.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["value"], r["controller"]) for r in rows] == [(str(t[2]), t[3]) for t in calls[:2]]
+    assert all(r["study"] == "rate" for r in rows)

@@ -192,6 +192,55 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
     assert ran_its_plan(procs["slave"].returncode, s) and s["ticks"] > 500
 
 
+FAILING_DEVICE = DEVICE_MODULE + '''
+
+class FailingDevice(CountingDevice):
+    def read(self):
+        if self.clock() > 0.5:                     # half a second into the run (the clock: 0 until tick 0)
+            raise RuntimeError("encoder lost")
+        return super().read()
+
+
+def failing(scenario, site, clock):
+    dev = FailingDevice(make(scenario, site, clock).inner)
+    dev.clock = clock
+    return dev
+'''
+
+
+def test_a_device_that_fails_mid_run_ends_its_site_in_one_line_with_its_logs_whole(tmp_path):
+    (tmp_path / "mydevice.py").write_text(FAILING_DEVICE)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(tmp_path))
+    ports = (47145, 47146)
+    procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "1", "--site", site,
+                                           *(["--device", "mydevice:failing"] if site == "slave" else []),
+                                           ports=ports),
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+             for site in ("slave", "master")}
+    try:
+        errs = {site: p.communicate(timeout=TIMEOUT_S)[1] for site, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert procs["slave"].returncode == 6, errs["slave"][-1500:]         # device fault
+    assert "Traceback" not in errs["slave"]
+    line = "slave: the slave's device (FailingDevice): read() raised RuntimeError: encoder lost"
+    assert line in errs["slave"].splitlines()
+    s = json.loads((tmp_path / "slave.timing.json").read_text())
+    assert s["outcome"] == "device fault" and "read() raised RuntimeError" in s["detail"]
+    assert len(read_log(tmp_path / "slave.log")[1]["tick"]) == s["ticks"] > 100
+    assert procs["master"].returncode not in (0, 1, 2), errs["master"][-1500:]
+
+
+def test_a_factory_that_is_no_device_factory_is_one_line(tmp_path):
+    p = subprocess.run(teleop(tmp_path, "--transport", "udp", "--duration", "1", "--site", "slave", "--device",
+                              "os:getcwd", ports=(47147, 47148)), capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith("bilateral: error: the slave's device factory getcwd raised "
+                                                        "TypeError"), p.stderr
+
+
 ATTACKER = '''
 import socket, sys, time
 import numpy as np

@@ -109,6 +109,13 @@ def _parser():
                          "FILE`); without --site, a fresh key is made for the run")
     tp.add_argument("--python", action="store_true", help="controller and simulated plants in Python (no compiled kernels)")
     tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
+    tp.add_argument("--no-figures", action="store_true", help="skip the figures of the merged run")
+
+    mp = sub.add_parser("teleop-merge", help="merge the two site logs of one run (the two-shell --site form): the "
+                                             "trajectory, metrics.json and figures, as for a simulated run")
+    mp.add_argument("dir", help="the folder with master.log and slave.log (both sites' --out)")
+    mp.add_argument("--slave-log", help="the slave's log, if not DIR/slave.log (e.g. copied from its host)")
+    mp.add_argument("--no-figures", action="store_true", help="skip the figures")
 
     kp = sub.add_parser("teleop-key", help="write a new shared key for two sites (teleop --site ... --key-file FILE)")
     kp.add_argument("file", help="where to write it (readable by its owner only; never overwritten)")
@@ -256,6 +263,9 @@ def main(argv=None) -> int:
         if args.command == "teleop":
             from bilateral.cli_teleop import teleop
             return teleop(args)
+        if args.command == "teleop-merge":
+            from bilateral.cli_teleop import teleop_merge
+            return teleop_merge(args)
         if args.command == "teleop-key":
             from bilateral.cli_teleop import teleop_key
             return teleop_key(args.file)

@@ -99,7 +99,7 @@ def _teleop(args) -> int:
         res.save(out / args.controller)
         print(f"lock-step run of both sites in {time.perf_counter() - t0:.1f} s: {res.metadata['status']}"
               + (f" ({res.stop_reason})" if res.stop_reason else ""))
-        _print_metrics(res, sc)
+        _outputs(res, sc, args.controller, out, figures=not args.no_figures)
         return 0 if res.completed else 1
     if args.site:
         return run_site(sc, args.site, args.controller, out, settings=settings, duration_s=args.duration,
@@ -172,18 +172,57 @@ def _both(args, sc, settings, out: Path) -> int:
             print(f"{site}: exited with status {codes[site]} ({names.get(codes[site], 'error')}) and no timing summary")
     if (out / "master.log").exists() and (out / "slave.log").exists():
         try:
-            res = merge_logs(out / "master.log", out / "slave.log", sc, sc.controller(args.controller))
+            res = _merge(out / "master.log", out / "slave.log", sc, args.controller, out, codes=codes,
+                         figures=not args.no_figures)
         except MergeError as e:
             print(f"bilateral teleop: {e}; the site logs are in {out}", file=sys.stderr)
             return _exit_status(codes) or 1
-        res.metadata["exit_status"] = codes
-        res.save(out / args.controller)
-        print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"
-              + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / args.controller}")
-        _print_metrics(res, sc)
         if not res.completed and not any(codes.values()):
             return 1                        # (both sites ran their plan, yet the merged run is not complete)
     return _exit_status(codes)
+
+
+def _merge(master_log: Path, slave_log: Path, sc, controller: str, out: Path, *, codes=None, figures=True):
+    """The two site logs merged into ``out/<controller>``, with ``metrics.json`` and figures; printed."""
+    res = merge_logs(master_log, slave_log, sc, sc.controller(controller))
+    if codes is not None:
+        res.metadata["exit_status"] = codes
+    res.save(out / controller)
+    print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"
+          + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / controller}")
+    _outputs(res, sc, controller, out, figures=figures)
+    return res
+
+
+def _outputs(res, sc, controller: str, out: Path, *, figures: bool) -> None:
+    """``metrics.json`` and the figures of a teleoperation run, as a simulated run's (and its metrics printed)."""
+    from bilateral.studies.study import study_of, write_outputs
+    _print_metrics(res, sc)
+    study = write_outputs(study_of(sc, {controller: res}), out, figures=figures)
+    print(f"wrote {out}/metrics.json" + (f" and {len(study.figures)} figures" if study.figures else ""))
+
+
+def teleop_merge(args) -> int:
+    """``bilateral teleop-merge DIR``: the two site logs of one run (the two-shell form) merged, with the same
+    outputs as ``bilateral teleop``; logs of different runs are refused in one line."""
+    from bilateral.realtime.recording import read_log
+    from bilateral.studies.scenario import ScenarioError, load_scenario, parse_scenario
+    out = Path(args.dir)
+    master_log, slave_log = out / "master.log", Path(args.slave_log) if args.slave_log else out / "slave.log"
+    for p in (master_log, slave_log):
+        if not p.is_file():
+            print(f"bilateral: error: no site log {p} (each site writes <site>.log into its --out)", file=sys.stderr)
+            return 2
+    try:
+        head = read_log(master_log)[0]
+        data = head.get("scenario_data")
+        sc = parse_scenario(data, f"{master_log} (its header)") if data else load_scenario(head["scenario"])
+        res = _merge(master_log, slave_log, sc, head["controller"], out, figures=not args.no_figures)
+    except (MergeError, ScenarioError, KeyError, ValueError, OSError) as err:
+        what = f"no {err} in its header" if isinstance(err, KeyError) else str(err)
+        print(f"bilateral: error: cannot merge {master_log} and {slave_log}: {what}", file=sys.stderr)
+        return 2
+    return 0 if res.completed else 1
 
 
 def _exit_status(codes: dict) -> int:

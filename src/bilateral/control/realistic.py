@@ -278,8 +278,8 @@ class RealisticController:
         tick = tick_params(self.inner, rate_hz=self.rate_hz, force_channel=self.force_channel,
                            anchors=(self._anchor(self.master, self.q_m0, self.anchors[0], cm),
                                     self._anchor(self.slave, self.q_s0, self.anchors[1], cs)),
-                           velocity_cutoffs=(self.sensors_master.velocity_cutoff_rad_s,
-                                             self.sensors_slave.velocity_cutoff_rad_s), sees_command=sees)
+                           velocity_cutoffs=(self.sensors_master.force_rate_cutoff_rad_s,
+                                             self.sensors_slave.force_rate_cutoff_rad_s), sees_command=sees)
         hist = oldest_age(net.measurements, self.rate_hz) if remote != "none" else 0
         cmds = oldest_age(net.commands, self.rate_hz) if remote != "none" else 0
         return RealisticParams(tick, cm, cs, remote, hist, net.measurements.on_loss == "hold", cmds,

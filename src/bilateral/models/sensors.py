@@ -52,6 +52,10 @@ class SensorSettings:
                             doc="joint velocity estimate: exact, backward_difference or filtered")
     velocity_cutoff_rad_s: float = setting(90.0, gt=0, unit="rad/s",
                                            doc="g of the filtered derivative g s / (s + g) (velocity = \"filtered\")")
+    force_rate_cutoff_rad_s: float = setting(90.0, gt=0, unit="rad/s",
+                                             doc="g of the filtered derivative g s / (s + g) that the reconstructed "
+                                                 "force channel (simulation.exogenous_force_rate = \"reconstructed\") "
+                                                 "takes of f^r, whatever the velocity estimate")
     delay_ticks: float = setting(0.0, ge=0, unit="ticks", doc="measurement delay in whole controller ticks")
     force_noise_N: object = setting(0.0, size="r", ge=0, unit="N", doc="σ of the force sensor's Gaussian noise, per axis")
     force_bias_N: object = setting(0.0, size="r", unit="N", doc="constant bias of the force sensor, per axis")
@@ -70,6 +74,7 @@ class Sensors:
     force_noise_N: np.ndarray | float = 0.0
     force_bias_N: np.ndarray | float = 0.0
     force_cutoff_rad_s: float = 0.0
+    force_rate_cutoff_rad_s: float = 90.0
 
     def __post_init__(self):
         counts = np.array(self.encoder_counts, dtype=float).reshape(-1)
@@ -92,6 +97,8 @@ class Sensors:
             if not np.all(np.isfinite(v)) or (key == "force_noise_N" and np.any(v < 0)):
                 raise ValueError(f"{key} must be finite" + (" and >= 0" if key == "force_noise_N" else ""))
             object.__setattr__(self, key, v)
+        if not (math.isfinite(self.force_rate_cutoff_rad_s) and self.force_rate_cutoff_rad_s > 0):
+            raise ValueError(f"force_rate_cutoff_rad_s must be > 0 (got {self.force_rate_cutoff_rad_s})")
         if not (math.isfinite(self.force_cutoff_rad_s) and self.force_cutoff_rad_s >= 0):
             raise ValueError(f"force_cutoff_rad_s must be >= 0 (got {self.force_cutoff_rad_s})")
 

@@ -164,6 +164,15 @@ class SealedTransport:
         return getattr(self.inner, "peer_gone", None)
 
     @property
+    def run_id(self) -> str:
+        """The run's identity, the same at both sites once sealed (a digest of both nonces; "" before): the merge
+        refuses two site logs of different runs by it."""
+        if self._peer_nonce is None:
+            return ""
+        m, s = (self.nonce, self._peer_nonce) if self.site == "master" else (self._peer_nonce, self.nonce)
+        return hashlib.blake2b(b"bilateral run" + m + s, digest_size=8).hexdigest()
+
+    @property
     def sealed(self) -> bool:
         """Has the handshake agreed the run's session keys?"""
         return self._send_key is not None

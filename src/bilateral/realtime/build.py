@@ -179,4 +179,5 @@ def log_header(scenario, site: str, controller_name: str, settings, placement: s
     return {"format": "bilateral site log", "version": 2, "site": site, "placement": placement, "ticks": int(ticks),
             "truth": device is None or hasattr(device, "truth_into"),
             "controller": controller_name, "scenario": scenario.name, "rate_hz": scenario.options.rate_hz,
+            "scenario_data": scenario.data,
             "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__}, "package": __version__}

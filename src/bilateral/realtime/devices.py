@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
+from functools import partial
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -82,6 +83,80 @@ class Device(Protocol):
     def enable(self) -> None: ...
 
     def disable(self) -> None: ...
+
+
+class CheckedDevice:
+    """A device from outside the project (``--device MODULE:FACTORY``), its every call checked: an exception or an
+    answer of the wrong kind or shape becomes one :class:`DeviceError` naming the site, the method and what was
+    wrong (the site's loop then ends as ``device fault`` with its logs and ``timing.json`` whole).
+
+    ``n``, ``r``: the joints and force components the scenario's robot has; the device must have the same.
+    """
+
+    def __init__(self, device, site: str, n: int, r: int):
+        self.inner, self.site = device, site
+        self.where = f"the {site}'s device ({type(device).__name__})"
+        for attr in ("n", "r", "limits", "read", "write", "enable", "disable"):
+            if not hasattr(device, attr):
+                raise DeviceError(f"{self.where} has no {attr!r}: a device needs n, r, limits, read(), write(), "
+                                  "enable(), disable() (bilateral.realtime.devices.Device)")
+        if device.n != n or device.r != r:
+            raise DeviceError(f"{self.where} has n = {device.n!r} joints and r = {device.r!r} force components; the "
+                              f"scenario's {site} has {n} and {r}")
+        self.n, self.r = n, r
+        lim = getattr(device.limits, "torque_Nm", None)
+        try:
+            lim = np.asarray(lim, dtype=float)
+        except (TypeError, ValueError):
+            lim = None
+        if lim is None or lim.shape != (n,) or np.isnan(lim).any() or (lim < 0).any():
+            raise DeviceError(f"{self.where}: limits.torque_Nm must be {n} non-negative numbers (inf: unlimited); "
+                              f"got {getattr(device.limits, 'torque_Nm', device.limits)!r}")
+        self.limits = DeviceLimits(lim)
+        if hasattr(device, "brake"):
+            self.brake = partial(self._call, "brake")
+
+    def _call(self, method: str, *args):
+        try:
+            return getattr(self.inner, method)(*args)
+        except Exception as err:
+            raise DeviceError(f"{self.where}: {method}() raised {type(err).__name__}: {err}") from None
+
+    def _vector(self, method: str, name: str, value, size: int) -> np.ndarray:
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != (size,):
+            got = "None" if value is None else f"shape {a.shape}" if a is not None else repr(value)[:60]
+            raise DeviceError(f"{self.where}: {method}() gave {name} of {got} (expected {size} numbers)")
+        return a
+
+    def read(self) -> Reading:
+        rd = self._call("read")
+        if not all(hasattr(rd, k) for k in ("time_s", "q", "qd", "force")):
+            raise DeviceError(f"{self.where}: read() returned {type(rd).__name__} "
+                              f"{repr(rd)[:60]} (expected a Reading: time_s, q, qd, force)")
+        try:
+            t = float(rd.time_s)
+        except (TypeError, ValueError):
+            raise DeviceError(f"{self.where}: read() gave time_s = {rd.time_s!r} (expected a number)") from None
+        q = self._vector("read", "q", rd.q, self.n)
+        qd = self._vector("read", "qd", rd.qd, self.n)
+        force = self._vector("read", "force", rd.force, self.r)
+        rate = getattr(rd, "force_rate", None)
+        paired = getattr(rd, "paired", None)
+        return Reading(t, q, qd, force, None if rate is None else self._vector("read", "force_rate", rate, self.r),
+                       None if paired is None else self._vector("read", "paired", paired, self.n))
+
+    def write(self, tau) -> np.ndarray:
+        return self._vector("write", "the torque applied", self._call("write", tau), self.n)
+
+    def enable(self) -> None:
+        self._call("enable")
+
+    def disable(self) -> None:
+        self._call("disable")
 
 
 def clip_torque(tau: np.ndarray, limits: DeviceLimits) -> np.ndarray:

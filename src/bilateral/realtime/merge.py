@@ -25,7 +25,7 @@ import numpy as np
 from bilateral._version import __version__
 from bilateral.control.realistic import READING_SIGNALS
 from bilateral.models.robots.base import smallest_singular_value
-from bilateral.realtime.recording import read_events, read_log
+from bilateral.realtime.recording import read_events, read_log, read_session
 from bilateral.realtime.tick import Mode
 from bilateral.sim.engine import signal_layout
 from bilateral.sim.result import Result, RunStatus
@@ -40,6 +40,7 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
     signal layout names the columns). :class:`MergeError` when the logs share no tick."""
     hm, m = read_log(master_log)
     hs, s = read_log(slave_log)
+    one_run(master_log, slave_log, hm, hs)
     placement = hm["placement"]
     cl = m if placement == "master" else s
     ticks = np.intersect1d(m["tick"][:, 0], s["tick"][:, 0])
@@ -118,6 +119,27 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
             "true_state": truth, "teleop": {"master": hm.get("settings"), "ticks": int(len(ticks)),
                                             "planned_ticks": planned}}
     return Result(ticks / hm["rate_hz"], out, scenario.data, meta)
+
+
+#: what two site logs of one run agree on (their headers)
+SAME_RUN = ("scenario", "controller", "rate_hz", "ticks", "placement")
+
+
+def one_run(master_log, slave_log, hm: dict, hs: dict) -> None:
+    """Refuse (:class:`MergeError`) two site logs that are not the master's and the slave's of one run: their sites,
+    their headers' run (:data:`SAME_RUN`) and the run's identity both sites logged once their packets were sealed
+    (:func:`~bilateral.realtime.recording.read_session`)."""
+    if hm.get("site") != "master" or hs.get("site") != "slave":
+        raise MergeError(f"{master_log} is the {hm.get('site')}'s log and {slave_log} the {hs.get('site')}'s: the "
+                         "merge takes the master's, then the slave's")
+    for k in SAME_RUN:
+        if hm.get(k) != hs.get(k):
+            raise MergeError(f"the site logs are of different runs: {k} {hm.get(k)!r} at the master, {hs.get(k)!r} "
+                             "at the slave")
+    a, b = read_session(master_log), read_session(slave_log)
+    if a != b:
+        raise MergeError(f"the site logs are of different runs: the master's session {a or '(none)'}, the slave's "
+                         f"{b or '(none)'} (is one of them left from an earlier run in the same folder?)")
 
 
 def _missing(ticks, planned: int, n_master: int, n_slave: int) -> str:

@@ -32,7 +32,7 @@ from bilateral.realtime.build import (
     rest_state,
     teleop_settings,
 )
-from bilateral.realtime.devices import Device, DeviceError
+from bilateral.realtime.devices import CheckedDevice, Device, DeviceError
 from bilateral.realtime.recording import SiteLog
 from bilateral.realtime.settings import SITES, TeleopSettings
 from bilateral.realtime.site import Site
@@ -213,10 +213,17 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
         e = epoch_box[0]
         return max(0.0, clock() - e) if e >= 0 else 0.0
     if device is not None:            # a real device: a factory called with (scenario, site, clock)
-        dev = device(sc, site_name, device_clock) if callable(device) else device
-        if not isinstance(dev, Device):
-            raise DeviceError(f"{dev!r} is not a device: it needs n, r, limits, read(), write(), enable(), disable() "
-                              "(bilateral.realtime.devices.Device)")
+        robot = sc.system.master if site_name == "master" else sc.system.slave
+        if callable(device) and not isinstance(device, Device):
+            name = getattr(device, "__qualname__", repr(device))
+            try:
+                made = device(sc, site_name, device_clock)
+            except Exception as err:
+                raise DeviceError(f"the {site_name}'s device factory {name} raised {type(err).__name__}: "
+                                  f"{err}") from None
+        else:
+            made = device
+        dev = CheckedDevice(made, site_name, robot.n, robot.r)
     else:
         dev = make_device(sc, site_name, device_clock, compiled=compiled, plant=plant, realtime=True,
                           notify=lambda msg: say(f"{site_name}: {msg}"), rest_torque=rest[site_name][1])
@@ -259,8 +266,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     gc.collect()
     gc.freeze()                   # no collector pauses inside the loop: its few cycles wait for the end
     gc.disable()
-    dev.enable()
     outcome = "completed"
+    device_error = ""
     t_start = clock()
     next_status = t_start + settings.status_interval_s
     k_hand = 0
@@ -268,6 +275,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     deadline = t_start
     last_heard = t_start
     try:
+        dev.enable()
         # -- the peer authenticated: the run's session keys, both sites' settings compared ----------------
         try:
             sealed.handshake(settings.connect_timeout_s, stop=lambda: stop.cause is not None)
@@ -276,6 +284,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             outcome = "settings differ" if sealed.mismatch else "no peer"
         if stop.cause:
             outcome = stop.cause
+        if sealed.run_id:                 # both logs of this run carry its identity (the merge compares them)
+            site.log.event(site=site_name, session=sealed.run_id, clock_s=clock())
         # -- the handshake: ticks on this site's own grid until tick 0 of the run is agreed --------------
         while outcome == "completed":
             if stop.cause:
@@ -365,6 +375,9 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                         break
                 else:
                     safe_since = None
+    except DeviceError as err:            # the device failed: the site stops; its logs and timing stay whole
+        outcome, device_error = "device fault", str(err)
+        say(f"{site_name}: {err}")
     finally:
         # -- the end: the safe state, the peer told, the log flushed -----------------------------------
         causes = [e["cause"] for e in site.events if e.get("to") in HELD and e.get("from") not in HELD
@@ -383,6 +396,9 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
         try:
             dev.write(np.zeros(dev.n))
             dev.disable()
+        except DeviceError as err:
+            device_error = device_error or str(err)
+            say(f"{site_name}: {err}")
         finally:
             site.log_pending()
             site.log.close()
@@ -390,6 +406,10 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
             for s, h in old.items():
                 signal.signal(s, h)
         injected = getattr(transport, "dropped", 0)
+        if device_error:
+            detail = device_error if outcome == "device fault" else "; ".join(x for x in (detail, device_error) if x)
+        elif outcome == "device fault":
+            detail = site.fault or ""
         summary = dict(site.timing.summary(), site=site_name, outcome=outcome, detail=detail, ticks_planned=n_ticks,
                        transport=settings.transport,
                        injected_drops=injected, sent=site.seq,

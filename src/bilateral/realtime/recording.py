@@ -34,7 +34,7 @@ class SiteLog:
         self.flush_s = float(flush_s)
         self._f = open(self.path, "wb")
         head = dict(header, columns=self.columns, width=self.width)
-        self._f.write((json.dumps(head) + "\n").encode())
+        self._f.write((json.dumps(head, default=str) + "\n").encode())
         self._f.flush()
         self._events = open(self.path.with_suffix(".events.jsonl"), "w")
         self._last = time.monotonic()
@@ -81,8 +81,7 @@ def read_log(path) -> tuple:
     return header, cols
 
 
-def read_events(path) -> list:
-    """The events of a site log (``<site>.events.jsonl`` beside it)."""
+def _event_lines(path) -> list:
     p = Path(path).with_suffix(".events.jsonl")
     if not p.exists():
         return []
@@ -93,3 +92,13 @@ def read_events(path) -> list:
         except json.JSONDecodeError:       # a line cut by a crash
             break
     return out
+
+
+def read_events(path) -> list:
+    """The mode changes of a site log (``<site>.events.jsonl`` beside it)."""
+    return [e for e in _event_lines(path) if "session" not in e]
+
+
+def read_session(path) -> str:
+    """The run's identity in a site log's events (both sites write it once their packets are sealed; "" if not)."""
+    return next((str(e["session"]) for e in _event_lines(path) if "session" in e), "")

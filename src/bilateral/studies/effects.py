@@ -31,7 +31,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,6 +42,7 @@ from bilateral.sim.engine import simulate
 from bilateral.sim.options import SimulationError
 from bilateral.sim.plants import PlantError, require_plant
 from bilateral.sim.result import RunStatus
+from bilateral.studies.pool import WorkerDied, run_local
 from bilateral.studies.scenario import ScenarioError, load_scenario
 
 #: the base of every study: the paper's scenario as a 1 kHz digital controller
@@ -156,30 +156,50 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
     out.mkdir(parents=True, exist_ok=True)
     tasks = tasks_of(study, controllers, scenario)
     workers = max(1, min(processes or os.cpu_count() or 1, len(tasks)))
-    rows = []
-    if workers == 1:
-        for i, t in enumerate(tasks):
-            rows.append(_run_one(t))
-            if progress:
-                progress(i + 1, len(tasks))
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            for i, row in enumerate(pool.map(_run_one, tasks)):
-                rows.append(row)
-                if progress:
-                    progress(i + 1, len(tasks))
-    for r in rows:
-        r["study"] = name
+    done: dict = {}
     table = out / "study.csv"
-    cols = ["study", "panel", "value", "controller", "status", "stop_time_s", "e_P_last_rms_m", "e_F_last_rms_N",
-            "plant", "reason"]
-    with atomic_path(table) as tmp, open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
+
+    def finished(i, row):
+        row["study"] = name
+        done[i] = row
+        if progress:
+            progress(len(done), len(tasks))
+    try:
+        if workers == 1:
+            for i, t in enumerate(tasks):
+                finished(i, _run_one(t))
+        else:
+            run_local(_run_one, range(len(tasks)), tasks.__getitem__, workers, finished)
+    except KeyboardInterrupt:
+        _write_table(table, [done[i] for i in sorted(done)])
+        raise StudyInterrupted(f"interrupted: {len(done)} of the study's {len(tasks)} runs are done and kept in "
+                               f"{table} (no figure)") from None
+    except WorkerDied as died:
+        _write_table(table, [done[i] for i in sorted(done)])
+        raise StudyError(f"a worker process died while running {tasks[died.index][3]} at {tasks[died.index][2]} "
+                         f"(a crash in compiled code, or out of memory?); the {len(done)} runs done are kept in "
+                         f"{table}") from None
+    rows = [done[i] for i in range(len(tasks))]
+    _write_table(table, rows)
     limits = stability_limits(study, rows, controllers)
     figure = plot_effect_study(study, rows, controllers, limits, out / "study.png")
     return {"rows": rows, "table": table, "figure": figure, "limits": limits}
+
+
+#: the columns of ``study.csv``
+COLUMNS = ["study", "panel", "value", "controller", "status", "stop_time_s", "e_P_last_rms_m", "e_F_last_rms_N",
+           "plant", "reason"]
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a study; the message says what was kept."""
+
+
+def _write_table(table: Path, rows: list) -> None:
+    with atomic_path(table) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
 
 
 def stability_limits(study: EffectStudy, rows, controllers) -> dict:

@@ -70,23 +70,47 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
         if bar:
             bar.done("" if res.completed else f" — STOPPED: {res.stop_reason}")
         study.results[name] = res
-        study.metrics[name] = {"status": res.metadata["status"], "stop_reason": res.stop_reason,
-                               "wall_time_s": res.metadata["wall_time_s"],
-                               "phases": run_metrics(res, scenario.phases)}
+        study.metrics[name] = result_metrics(res, scenario)
         if out is not None:
             res.save(out / name)      # written as soon as it is computed
+    return write_outputs(study, out, figures=figures, claims=claims)
+
+
+def result_metrics(res, scenario) -> dict:
+    """A run's entry of ``metrics.json``: its status, stop reason, wall time and per-phase metrics."""
+    return {"status": res.metadata["status"], "stop_reason": res.stop_reason,
+            "wall_time_s": res.metadata.get("wall_time_s"), "phases": run_metrics(res, scenario.phases)}
+
+
+def study_of(scenario, results: dict) -> Study:
+    """A :class:`Study` of runs made elsewhere (a teleoperation run's merged logs): their metrics computed."""
+    study = Study(scenario)
+    for name, res in results.items():
+        study.results[name] = res
+        study.metrics[name] = result_metrics(res, scenario)
+    return study
+
+
+def write_outputs(study: Study, out, *, figures=True, claims=False) -> Study:
+    """A study's claims (``claims``), ``metrics.json`` and figures (``figures``) into ``out`` (None: nothing
+    written): the same for simulated runs and for teleoperation runs."""
+    scenario = study.scenario
     if claims:
         from bilateral.studies.claims import check_claims
         study.claims = check_claims(scenario, study.results, study.metrics)
     if out is not None:
+        out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
+        first = next(iter(study.results.values()), None)
         doc = {"scenario": scenario.name, "mode": scenario.options.mode,
-               "options": study.results[names[0]].metadata["options"] if names else None,
+               "options": first.metadata.get("options") if first is not None else None,
                "controllers": study.metrics,
                "claims": [dict(section=c.section, text=c.text, holds=c.holds, evidence=c.evidence)
                           for c in study.claims]}
+        if first is not None and "teleop" in first.metadata:
+            doc["teleop"] = {name: r.metadata["teleop"] for name, r in study.results.items()}
         with atomic_path(out / "metrics.json") as tmp:
-            tmp.write_text(json.dumps(doc, indent=2))
+            tmp.write_text(json.dumps(doc, indent=2, default=str))
         if figures and study.results:
             from bilateral.studies.plots import plot_all
             study.figures = plot_all(study.results, scenario.phases, out)

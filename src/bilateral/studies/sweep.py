@@ -38,7 +38,6 @@ import json
 import math
 import os
 import re
-import signal
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -49,6 +48,7 @@ from bilateral._files import LockBusy, atomic_path, file_lock
 from bilateral.sim.plants import PlantError, require_plant
 from bilateral.sim.result import RunStatus
 from bilateral.studies.metrics import run_metrics
+from bilateral.studies.pool import WorkerDied, run_local
 from bilateral.studies.reader import get_key, parse_key, set_key
 from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
@@ -402,41 +402,15 @@ def _locked(out: Path):
                          f"wait for it to end or use another --out") from None
 
 
-def _ignore_sigint():
-    """Pool workers leave Ctrl-C to the parent, which stops them (:func:`_run_local`)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _run_local(todo, make_args, n: int, finished) -> None:
-    """Run chunks ``todo`` on ``n`` worker processes, at most ``2 n`` queued at a time; ``finished(i, rows)``
-    as each one ends. Ctrl-C terminates the workers at once (the finished chunks are already written); a
-    worker that dies (a crash in compiled code, the out-of-memory killer) ends the sweep with one line."""
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
-    ex = ProcessPoolExecutor(n, initializer=_ignore_sigint)
-    running: dict = {}
+    """Chunks ``todo`` on ``n`` worker processes (:func:`~bilateral.studies.pool.run_local`); a worker that dies
+    ends the sweep with one line."""
     try:
-        for i in itertools.islice(todo, 2 * n):
-            running[ex.submit(run_chunk, make_args(i))] = i
-        while running:
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in done:
-                i = running.pop(fut)
-                try:
-                    rows = fut.result()
-                except BrokenProcessPool:
-                    raise SweepError(f"a worker process died while running chunk {i} (a crash in compiled code, or "
-                                     f"out of memory?); the finished chunks are kept: run the same command again "
-                                     f"to resume") from None
-                finished(i, rows)
-                for j in itertools.islice(todo, 1):
-                    running[ex.submit(run_chunk, make_args(j))] = j
-    except BaseException:
-        for proc in list(getattr(ex, "_processes", {}).values()):   # stop the workers now, not after their chunk
-            proc.terminate()
-        ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    ex.shutdown()
+        run_local(run_chunk, todo, make_args, n, finished)
+    except WorkerDied as died:
+        raise SweepError(f"a worker process died while running chunk {died.index} (a crash in compiled code, or "
+                         f"out of memory?); the finished chunks are kept: run the same command again "
+                         f"to resume") from None
 
 
 def _run_dask(client, todo, make_args, finished) -> None:

@@ -184,3 +184,32 @@ def test_ensure_key_writes_once_and_then_returns_the_same_file(tmp_path):
     assert ensure_key(tmp_path / "k") == p and read_key(p) == key
     with pytest.raises(AuthError, match="cannot write"):
         ensure_key(tmp_path / "no such dir" / "k")
+
+
+def test_over_udp_the_handshake_pins_the_peers_address_and_a_third_sender_is_dropped_and_counted():
+    import socket
+    import time
+
+    from bilateral.realtime.transport import UdpTransport
+    key = os.urandom(32)
+    um, us = UdpTransport("127.0.0.1:47211", "127.0.0.1:47212"), UdpTransport("127.0.0.1:47212", "127.0.0.1:47211")
+    m, s = SealedTransport(um, key, "master", dict(SETTINGS)), SealedTransport(us, key, "slave", dict(SETTINGS))
+    try:
+        threads = [threading.Thread(target=t.handshake, args=(5.0,)) for t in (m, s)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join(10)
+        assert m.sealed and s.sealed and us.pinned == ("127.0.0.1", 47211) and um.pinned == ("127.0.0.1", 47212)
+        third = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        genuine = packet(1)
+        for _ in range(5):
+            third.sendto(genuine + bytes(TAG_BYTES), ("127.0.0.1", 47212))
+        m.send(genuine)
+        time.sleep(0.05)
+        assert s.receive() == [genuine]
+        assert us.dropped_address == 5 and s.dropped["unauthenticated"] == 0
+        third.close()
+    finally:
+        m.close()
+        s.close()

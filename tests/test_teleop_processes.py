@@ -297,9 +297,12 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
         assert ran_its_plan(codes[site], s), (s["outcome"], s.get("detail"), procs[site].stderr.read()[-1500:])
         # the forged packets of the run's 2 s at least (the attacker sends for 25 s: before the site's socket is
-        # bound, its packets are refused; after its end, nobody counts them), all failing their tag
-        assert 0.5 * n_sent / 25 * 2 < s["dropped"]["unauthenticated"] <= n_sent, (site, s["dropped"], n_sent)
-        assert set(s["dropped"]) <= {"unauthenticated", "stale", "before the handshake"}, s["dropped"]
+        # bound, its packets are refused; after its end, nobody counts them): before the handshake they fail their
+        # tag, after it they come from an address other than the one the handshake pinned
+        d = s["dropped"]
+        assert 0.5 * n_sent / 25 * 2 < d.get("address", 0) <= n_sent, (site, d, n_sent)
+        assert d.get("before the handshake", 0) + d.get("unauthenticated", 0) > 0, (site, d)
+        assert set(d) <= {"unauthenticated", "address", "stale", "before the handshake"}, d
         assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / f"{site}.log")), site
     # the torques of a clean run: the lock-step run of the same scenario bounds them
     sc = load_scenario("paper", {"simulation.mode": "sampled"})
@@ -357,7 +360,7 @@ while time.monotonic() < t_end:
     h = (ip[0] & 15) * 4
     dport = struct.unpack("!H", ip[h + 2:h + 4])[0]
     if dport in ports:
-        got.append((dport, ip[h + 8:]))
+        got.append((dport, frame))                    # the whole frame: its sender's address and port too
 with open(out, "wb") as f:
     for port, payload in got:
         f.write(struct.pack("<HI", port, len(payload)) + payload)
@@ -372,11 +375,19 @@ while o < len(data):
     port, n = struct.unpack("<HI", data[o:o + 6])
     pkts.append((port, data[o + 6:o + 6 + n]))
     o += 6 + n
-sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+# the IP packets as captured, from the sites' own addresses and ports (a raw socket), their UDP checksum zeroed
+# (none: on loopback the captured one is the offloaded partial sum)
+ips = []
+for port, frame in pkts:
+    ip = bytearray(frame[14:])
+    h = (ip[0] & 15) * 4
+    ip[h + 6:h + 8] = bytes(2)
+    ips.append((port, bytes(ip)))
+sock = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
 t_end, sent = time.monotonic() + float(sys.argv[2]), 0
 while time.monotonic() < t_end:                       # the whole capture, again and again, at about its own rate
-    for i, (port, b) in enumerate(pkts):
-        sock.sendto(b, ("127.0.0.1", port))
+    for i, (port, b) in enumerate(ips):
+        sock.sendto(b, ("127.0.0.1", 0))
         sent += 1
         if i % 20 == 19:
             time.sleep(0.01)
@@ -386,7 +397,8 @@ print(sent)
 
 def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
     """A sniffer on the loopback interface records a run's packets (its hellos too); replayed into the next run
-    of the same scenario and key, they all fail their tags: that run has its own session keys."""
+    of the same scenario and key as the frames they were (from the sites' own addresses, which the handshake
+    pins), they all fail their tags: that run has its own session keys."""
     try:
         import socket
         socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(0x0003)).close()

@@ -251,12 +251,20 @@ class SealedTransport:
             if now >= next_hello:
                 self._send_hello()
                 next_hello = now + HELLO_PERIOD_S
-            for data in self.inner.receive():
+            for j, data in enumerate(self.inner.receive()):
                 if data[:4] == HELLO_MAGIC:
-                    self._on_hello(data)
+                    self._hello_from(data, j)
                 else:
                     self.dropped[EARLY] += 1
             time.sleep(5e-4)
+
+    def _hello_from(self, data: bytes, j: int) -> None:
+        """A hello, the j-th datagram of the inner transport's last receive: the one that seals the session pins
+        the peer's address where the transport can (:meth:`UdpTransport.pin`)."""
+        was = self.sealed
+        self._on_hello(data)
+        if self.sealed and not was and hasattr(self.inner, "pin"):
+            self.inner.pin(self.inner.sources[j])
 
     # -- the run's packets -------------------------------------------------------------------------------
     def send(self, data: bytes) -> None:
@@ -266,10 +274,10 @@ class SealedTransport:
     def receive(self) -> list:
         out = []
         key = self._recv_key
-        for data in self.inner.receive():
+        for j, data in enumerate(self.inner.receive()):
             if key is None:
                 if data[:4] == HELLO_MAGIC:
-                    self._on_hello(data)
+                    self._hello_from(data, j)
                 else:                            # (the peer, through first, may already send its run's packets)
                     self.dropped[EARLY] += 1
                 continue

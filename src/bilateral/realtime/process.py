@@ -413,7 +413,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
         summary = dict(site.timing.summary(), site=site_name, outcome=outcome, detail=detail, ticks_planned=n_ticks,
                        transport=settings.transport,
                        injected_drops=injected, sent=site.seq,
-                       rate_hz=rate, dropped=dict(site.receiver.dropped, **_nonzero(sealed.dropped)),
+                       rate_hz=rate, dropped=dict(site.receiver.dropped, **_nonzero(sealed.dropped),
+                                    **_nonzero({"address": getattr(sealed.inner, "dropped_address", 0)})),
                        accepted=site.receiver.accepted, hellos=sealed.hellos,
                        events=site.events, clock_offset_s=site.clock_offset)
         (out / f"{site_name}.timing.json").write_text(json.dumps(summary, indent=1))

@@ -210,6 +210,13 @@ class UdpTransport:
             raise TransportError(f"cannot bind UDP {own}: {err.strerror} (is another site running there?)") from None
         self.sock.setblocking(False)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sources: list = []    #: the sender of each datagram of the last :meth:`receive`
+        self.pinned = None         #: the peer's address once the authenticated handshake named it (:meth:`pin`)
+        self.dropped_address = 0   #: datagrams from any other address after that, dropped unread
+
+    def pin(self, address) -> None:
+        """From now on take datagrams from ``address`` only (the sender of the hello that sealed the session)."""
+        self.pinned = address
 
     def send(self, data: bytes) -> None:
         try:
@@ -218,14 +225,19 @@ class UdpTransport:
             pass
 
     def receive(self) -> list:
-        out = []
+        out, self.sources = [], []
         while True:
             try:
-                out.append(self.sock.recv(65536))
+                data, src = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return out
             except OSError:        # an ICMP error from an earlier send: ignore it
                 continue
+            if self.pinned is not None and src != self.pinned:
+                self.dropped_address += 1
+                continue
+            out.append(data)
+            self.sources.append(src)
 
     def close(self) -> None:
         self.sock.close()

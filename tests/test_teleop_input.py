@@ -28,6 +28,10 @@ def run(argv):
     (["--set", "teleop.controller_wait_fraction=1e6"], "teleop.controller_wait_fraction must be <= 0.9"),
     (["--set", "teleop.max_packet_age_s=1e-9"], "teleop.max_packet_age_s must be >= 0.001"),
     (["--set", "teleop.cpu=0.5"], "teleop.cpu must be a whole number"),
+    (["--watchdog-s", "0.0005"], "teleop.watchdog_s must be at least 2 ticks (2 ms at 1000 Hz; got 0.5 ms)"),
+    (["--set", "teleop.watchdog_s=0.002", "--rate-hz", "500"], "at least 2 ticks (4 ms at 500 Hz; got 2 ms)"),
+    (["--set", "teleop.safe_torque_Nm=0"], "teleop.safe_torque_Nm must be > 0"),
+    (["--set", "teleop.max_reengagements=2.5"], "teleop.max_reengagements must be a whole number"),
 ])
 def test_a_bad_teleop_setting_is_one_line_and_exit_2(args, says, capsys, tmp_path):
     base = LOCKSTEP if args[0] != "--duration" else LOCKSTEP[:4]

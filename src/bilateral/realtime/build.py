@@ -41,7 +41,17 @@ def teleop_settings(scenario, **overrides) -> TeleopSettings:
             bounds = ", ".join(b for b in (spec.gt is not None and f"> {spec.gt:g}", spec.ge is not None and
                                            f">= {spec.ge:g}", spec.le is not None and f"<= {spec.le:g}") if b)
             raise SettingError(k, f"teleop.{k} must be finite and {bounds} (got {v:g})")
-    return replace(base, **given)
+    out = replace(base, **given)
+    rate = scenario.options.rate_hz
+    if out.watchdog_s < MIN_WATCHDOG_TICKS / rate:     # (a packet comes once a tick: a shorter one always expires)
+        raise SettingError("watchdog_s", f"teleop.watchdog_s must be at least {MIN_WATCHDOG_TICKS} ticks "
+                                         f"({MIN_WATCHDOG_TICKS / rate * 1e3:g} ms at {rate:g} Hz; got "
+                                         f"{out.watchdog_s * 1e3:g} ms)")
+    return out
+
+
+#: the shortest watchdog, in ticks of the run's rate (the peer's packets come once a tick)
+MIN_WATCHDOG_TICKS = 2
 
 
 def placement_of(scenario) -> str:

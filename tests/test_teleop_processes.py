@@ -518,3 +518,45 @@ def test_a_site_stopped_for_60_ms_reports_how_late_its_deadlines_really_were(tmp
     assert s["jitter"]["max_us"] >= 45_000, s["jitter"]              # (it was capped below one tick: ≤ 1,000 µs)
     assert s["outcome"] in ("ticks skipped", "safe state") and codes["slave"] in (8, 9)
     assert f"{s['skipped']} of 3001 ticks not run" in s["detail"] or s["ticks"] + s["skipped"] == 3001
+
+
+def test_over_zenoh_the_sites_run_on_zenohs_own_mutual_tls(tmp_path):
+    """``teleop.zenoh_config``: each site's session starts from a Zenoh configuration with mutual TLS (a CA and a
+    certificate for localhost made here by openssl); the run completes over ``tls/`` endpoints."""
+    pytest.importorskip("zenoh", reason='the zenoh transport needs the extra: pip install "bilateral[realtime]"')
+    import shutil
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl makes the test's certificates")
+    d = tmp_path / "tls"
+    d.mkdir()
+
+    def ssl(*args):
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
+    ssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem", "-days", "2",
+        "-subj", "/CN=bilateral test CA")
+    ssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "site.key", "-out", "site.csr", "-subj", "/CN=localhost")
+    (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    ssl("x509", "-req", "-in", "site.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out",
+        "site.pem", "-days", "2", "-extfile", "ext.cnf")
+    cfg = d / "zenoh.json5"
+    ca, cert, key = (str(d / f) for f in ("ca.pem", "site.pem", "site.key"))
+    cfg.write_text(f'{{ transport: {{ link: {{ tls: {{ root_ca_certificate: "{ca}", enable_mtls: true, '
+                   f'listen_certificate: "{cert}", listen_private_key: "{key}", connect_certificate: "{cert}", '
+                   f'connect_private_key: "{key}" }} }} }} }}')
+    p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "0.5", "--no-figures", "--set",
+                              f'teleop.zenoh_config="{cfg}"', "--master-endpoint", "tls/localhost:47321",
+                              "--slave-endpoint", "tls/localhost:47322", ports=(47321, 47322)),
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode in RAN, (p.stdout[-1500:], p.stderr[-1500:])
+    for site in ("master", "slave"):
+        s = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        assert ran_its_plan(p.returncode, s) and s["ticks"] == 501, s
+
+
+def test_a_zenoh_config_that_is_not_there_is_one_line(tmp_path):
+    pytest.importorskip("zenoh", reason='the zenoh transport needs the extra: pip install "bilateral[realtime]"')
+    p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "0.5", "--site", "master", "--set",
+                              f'teleop.zenoh_config="{tmp_path / "nothere.json5"}"', ports=(47323, 47324)),
+                       capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1] == f"bilateral: error: teleop.zenoh_config: no file {tmp_path / 'nothere.json5'}"

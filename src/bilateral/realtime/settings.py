@@ -46,6 +46,10 @@ class TeleopSettings:
     master_endpoint: str = setting("tcp/127.0.0.1:7447", text=True, doc="Zenoh: where the master site listens")
     slave_endpoint: str = setting("tcp/127.0.0.1:7448", text=True, doc="Zenoh: where the slave site listens")
     multicast_scouting: str = setting("off", choices=("off", "on"), doc="Zenoh multicast scouting")
+    zenoh_config: str = setting("", text=True,
+                                doc="Zenoh: a JSON5 file of Zenoh's own configuration this site's session starts "
+                                    "from (TLS certificates with tls/ endpoints, mutual TLS, access control); the "
+                                    "mode, endpoints and scouting are then set from the keys above")
     master_udp: str = setting("127.0.0.1:47001", text=True, doc="UDP: the master site's host:port")
     slave_udp: str = setting("127.0.0.1:47002", text=True, doc="UDP: the slave site's host:port")
     same_clock: str = setting("auto", choices=("auto", "yes", "no"),

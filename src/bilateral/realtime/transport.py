@@ -22,10 +22,14 @@ its class and one line in the registry.
     ``…:7448`` for the slave; two hosts: give each site's address), multicast
     scouting off unless asked. Packets go on the key ``<prefix>/<site>/data``;
     each site declares a liveliness token, so that a peer's end (even a killed
-    process) is known when its session drops.
+    process) is known when its session drops. ``teleop.zenoh_config``: the
+    session starts from a Zenoh configuration file (its TLS with ``tls/``
+    endpoints, mutual TLS, access control).
 ``udp``
     one non-blocking datagram socket per site, bound to its own address and
-    sending to the peer's (the baseline that shows what Zenoh costs).
+    sending to the peer's (the baseline that shows what Zenoh costs). Once the
+    authenticated handshake is done, the peer's address is pinned: a datagram
+    from any other is dropped unread and counted (:meth:`UdpTransport.pin`).
 ``inprocess``
     :class:`InProcessLink`: both sites in one process, delivery by tick with the
     delays, jitter and losses of :mod:`bilateral.models.network` (the same
@@ -35,6 +39,7 @@ its class and one line in the registry.
 from __future__ import annotations
 
 import socket
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -269,13 +274,22 @@ class ZenohTransport:
     def open(cls, site: str, settings) -> ZenohTransport:
         m, s = cls.addresses(settings)
         own, peer = (m, s) if site == "master" else (s, m)
-        return cls(site, own, peer, scouting=settings.multicast_scouting == "on")
+        return cls(site, own, peer, scouting=settings.multicast_scouting == "on", config=settings.zenoh_config)
 
-    def __init__(self, site: str, listen: str, connect: str, *, prefix: str = "bilateral", scouting: bool = False):
+    def __init__(self, site: str, listen: str, connect: str, *, prefix: str = "bilateral", scouting: bool = False,
+                 config: str = ""):
         zenoh = _zenoh()
         self.site = site
         peer = "slave" if site == "master" else "master"
-        conf = zenoh.Config()
+        if config:
+            if not Path(config).is_file():
+                raise TransportError(f"teleop.zenoh_config: no file {config}")
+            try:
+                conf = zenoh.Config.from_file(config)
+            except Exception as err:
+                raise TransportError(f"teleop.zenoh_config {config}: {err}") from None
+        else:
+            conf = zenoh.Config()
         try:
             conf.insert_json5("mode", '"peer"')
             conf.insert_json5("listen/endpoints", f'["{listen}"]')

@@ -266,7 +266,9 @@ def watch_modes(s: SiteState, now, gone):
             set_mode(s, Mode.SAFE, Cause.WATCHDOG, now, silent)
         elif holding(peer):
             set_mode(s, Mode.SAFE, Cause.PEER_SAFE, now, 0.0)
-        elif peer == Mode.STOPPED and i[I.TICK] < i[I.LAST_TICK]:
+        elif peer == Mode.STOPPED and i[I.TICK] < i[I.LAST_TICK] and f[F.PEER_TICK] < i[I.LAST_TICK]:
+            # (a peer that stopped at the run's last tick ended its plan: this site, a tick or two behind, ends its
+            # own)
             set_mode(s, Mode.SAFE, Cause.PEER_STOPPED, now, 0.0)
         return
     if mode != Mode.BRAKE and now - f[F.HOLD_SINCE] >= f[F.ESCALATE_AFTER] - 1e-9:

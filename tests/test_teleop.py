@@ -286,3 +286,37 @@ def test_a_site_run_is_completed_only_when_every_tick_ran_engaged():
                                                                               "deadlines)")
     assert final_outcome("SIGINT", 6001, 1806, 0, "") == ("SIGINT", "")
     assert len(set(EXIT.values())) == len(EXIT) and EXIT["completed"] == 0
+
+
+class _Silent:
+    """A transport that carries nothing."""
+
+    peer_gone = None
+
+    def send(self, data):
+        pass
+
+    def receive(self):
+        return []
+
+    def close(self):
+        pass
+
+
+def test_a_python_site_warms_up_at_a_singular_zero_pose_and_is_left_as_it_was():
+    """The warm-up runs the phases on a copy at the zeroed state, where the paper's arm is stretched (singular):
+    the command fails, the observers' step (which needs it) is skipped, nothing is raised (the Python site's
+    warm-up raised AttributeError here: `bilateral teleop` without numba stopped at once; the compiled site's
+    warm-up runs in every process test)."""
+    from bilateral.realtime.build import build_site, controller_tick, make_device, rest_state
+    compiled = False
+    sc = sampled_paper()
+    tick, ctl = controller_tick(sc, "proposed")
+    rest = rest_state(sc, ctl)
+    clock = TickClock(sc.options.rate_hz)
+    dev = make_device(sc, "master", clock, compiled=compiled, rest_torque=rest["master"][1])
+    site = build_site(sc, "master", dev, _Silent(), TeleopSettings(transport="udp"), placement="master", tick=tick,
+                      rest=rest, clock=clock, compiled=compiled, initial=False)
+    before = [a.copy() for a in site.s]
+    site.warm_up()
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(before, site.s))

@@ -618,9 +618,12 @@ class Site:
         dev = self.device if self._fused else None
         ds = D.DeviceState(*(a.copy() for a in dev.ds)) if dev is not None else None
         call = self._binder(ev, s, *((dev.ev, ds) if dev is not None else ()))
+        no_command = False
         for phase in (BEGIN, RECEIVE, SEND, WATCH, COMMAND, OBSERVE) + ((READ_BEGIN, FINISH) if dev else ()):
+            if phase == OBSERVE and no_command:     # (the observers step from the command's values)
+                continue
             try:
                 call(phase, 0 if phase in (BEGIN, READ_BEGIN) else -1, 0, 0.0, 0.0, False, NO_BYTES, row)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):  # a zero pose may be singular: a warm-up
-                pass
+                no_command = no_command or phase == COMMAND
 

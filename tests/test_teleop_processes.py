@@ -187,9 +187,10 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
             if p.poll() is None:
                 p.kill()
     assert procs["slave"].returncode in RAN, errs["slave"][-1500:]
-    assert int((tmp_path / "reads.txt").read_text()) > 900      # the plugged-in device was read every tick
     s = json.loads((tmp_path / "slave.timing.json").read_text())
     assert ran_its_plan(procs["slave"].returncode, s) and s["ticks"] > 500
+    # the plugged-in device was read every tick the site ran (a loaded machine skips some: not run, not read)
+    assert int((tmp_path / "reads.txt").read_text()) >= s["ticks"]
 
 
 FAILING_DEVICE = DEVICE_MODULE + '''

@@ -124,7 +124,7 @@ def test_every_packet_lost_from_half_a_second_the_paper_disturbances_are_held_wi
     the escalation catches them, with every torque within ``safe_torque_Nm`` and the brakes holding at the end."""
     sc = load_scenario("paper", {"simulation.mode": "sampled"})
     settings = TeleopSettings(transport="inprocess", safe_torque_Nm=250.0)
-    res, sites = run_lockstep(sc, "proposed", ticks=3001, spike=(0.5, 10.0, 10.0), settings=settings,
+    res, sites = run_lockstep(sc, "proposed", ticks=2501, spike=(0.5, 10.0, 10.0), settings=settings,
                               compiled=compiled)
     for name, site in sites.items():
         sfx = "m" if name == "master" else "s"

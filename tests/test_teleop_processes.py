@@ -243,7 +243,7 @@ def test_a_factory_that_is_no_device_factory_is_one_line(tmp_path):
 
 
 ATTACKER = '''
-import socket, sys, time
+import os, socket, sys, time
 import numpy as np
 from bilateral.realtime.packets import Packet, encode
 ports = int(sys.argv[1]), int(sys.argv[2])           # the master's and the slave's
@@ -262,14 +262,15 @@ forged = [
 ]
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sent = {"master": 0, "slave": 0}
-t_end = time.monotonic() + float(sys.argv[3])
-while time.monotonic() < t_end:                       # from before the handshake to after the run's end
+t0 = time.monotonic()
+t_end = t0 + float(sys.argv[3])
+while time.monotonic() < t_end and not os.path.exists(sys.argv[4]):  # from before the handshake to the run's end
     for b in forged:
         to = "slave" if b[7] == 1 else "master"       # (kind 1, a command, goes to the slave)
         sock.sendto(b, ("127.0.0.1", ports[1] if to == "slave" else ports[0]))
         sent[to] += 1
     time.sleep(0.01)
-print(sent["master"], sent["slave"])
+print(sent["master"], sent["slave"], time.monotonic() - t0)
 '''
 
 
@@ -281,7 +282,8 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
     from bilateral.studies.scenario import load_scenario
     ports = (47151, 47152)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, str(ports[0]), str(ports[1]), "25"],
+    stop = tmp_path / "stop"
+    attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, str(ports[0]), str(ports[1]), "60", str(stop)],
                                 stdout=subprocess.PIPE, text=True, env=env)
     procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "2", "--site", site,
                                            ports=ports), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -289,7 +291,8 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
              for site in ("slave", "master")}
     try:
         codes = {site: p.wait(timeout=TIMEOUT_S) for site, p in procs.items()}
-        sent = [int(x) for x in attacker.communicate(timeout=TIMEOUT_S)[0].split()]
+        stop.touch()                                   # the sites are done: the attacker stops
+        *sent, seconds = (float(x) for x in attacker.communicate(timeout=TIMEOUT_S)[0].split())
     finally:
         for p in (*procs.values(), attacker):
             if p.poll() is None:
@@ -297,11 +300,11 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
     for site, n_sent in zip(("master", "slave"), sent):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
         assert ran_its_plan(codes[site], s), (s["outcome"], s.get("detail"), procs[site].stderr.read()[-1500:])
-        # the forged packets of the run's 2 s at least (the attacker sends for 25 s: before the site's socket is
-        # bound, its packets are refused; after its end, nobody counts them): before the handshake they fail their
-        # tag, after it they come from an address other than the one the handshake pinned
+        # the forged packets of the run's 2 s at least (the attacker sends from before the sites start to after
+        # their end; before a site's socket is bound, its packets are refused): before the handshake they fail
+        # their tag, after it they come from an address other than the one the handshake pinned
         d = s["dropped"]
-        assert 0.5 * n_sent / 25 * 2 < d.get("address", 0) <= n_sent, (site, d, n_sent)
+        assert 0.5 * n_sent / seconds * 2 < d.get("address", 0) <= n_sent, (site, d, n_sent, seconds)
         assert d.get("before the handshake", 0) + d.get("unauthenticated", 0) > 0, (site, d)
         assert set(d) <= {"unauthenticated", "address", "stale", "before the handshake"}, d
         assert not any(e["to"] in ("safe", "resync") for e in read_events(tmp_path / f"{site}.log")), site
@@ -342,15 +345,15 @@ def test_a_site_process_without_a_key_refuses_in_one_line(tmp_path):
 
 
 SNIFFER = '''
-import socket, struct, sys, time
+import os, socket, struct, sys, time
 ports = {int(sys.argv[1]), int(sys.argv[2])}
-out, seconds = sys.argv[3], float(sys.argv[4])
+out, seconds, stop = sys.argv[3], float(sys.argv[4]), sys.argv[5]
 s = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(0x0003))
 s.bind(("lo", 0))
 s.settimeout(0.2)
 print("ready", flush=True)
 got, t_end = [], time.monotonic() + seconds
-while time.monotonic() < t_end:
+while time.monotonic() < t_end and not os.path.exists(stop):
     try:
         frame = s.recv(65535)
     except socket.timeout:
@@ -369,7 +372,7 @@ print(len(got), flush=True)
 '''
 
 REPLAYER = '''
-import socket, struct, sys, time
+import os, socket, struct, sys, time
 data = open(sys.argv[1], "rb").read()
 pkts, o = [], 0
 while o < len(data):
@@ -386,7 +389,7 @@ for port, frame in pkts:
     ips.append((port, bytes(ip)))
 sock = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
 t_end, sent = time.monotonic() + float(sys.argv[2]), 0
-while time.monotonic() < t_end:                       # the whole capture, again and again, at about its own rate
+while time.monotonic() < t_end and not os.path.exists(sys.argv[3]):   # the capture, again and again
     for i, (port, b) in enumerate(ips):
         sock.sendto(b, ("127.0.0.1", 0))
         sent += 1
@@ -415,23 +418,24 @@ def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                 for site in ("slave", "master")}
 
-    def finish(procs, extra):
+    def finish(procs, extra, stop):
         try:
             codes = {site: p.wait(timeout=TIMEOUT_S) for site, p in procs.items()}
+            stop.touch()                               # the sites are done: the sniffer or replayer stops
             return codes, extra.communicate(timeout=TIMEOUT_S)[0]
         finally:
             for p in (*procs.values(), extra):
                 if p.poll() is None:
                     p.kill()
-    sniffer = subprocess.Popen([sys.executable, "-c", SNIFFER, *map(str, ports), str(capture), "15"],
-                               stdout=subprocess.PIPE, text=True)
+    sniffer = subprocess.Popen([sys.executable, "-c", SNIFFER, *map(str, ports), str(capture), "60",
+                                str(tmp_path / "stop-sniffer")], stdout=subprocess.PIPE, text=True)
     sniffer.stdout.readline()
-    codes, captured = finish(sites(tmp_path / "first"), sniffer)
+    codes, captured = finish(sites(tmp_path / "first"), sniffer, tmp_path / "stop-sniffer")
     assert set(codes.values()) <= set(RAN)
     assert int(captured.split()[-1]) > 1500                 # the first run's packets, both ways
-    replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(capture), "20"], stdout=subprocess.PIPE,
-                                text=True)
-    codes, _ = finish(sites(tmp_path / "second"), replayer)
+    replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(capture), "60", str(tmp_path / "stop-replayer")],
+                                stdout=subprocess.PIPE, text=True)
+    codes, _ = finish(sites(tmp_path / "second"), replayer, tmp_path / "stop-replayer")
     for site in ("master", "slave"):
         s = json.loads((tmp_path / "second" / f"{site}.timing.json").read_text())
         assert ran_its_plan(codes[site], s), (s["outcome"], s.get("detail"))

@@ -45,6 +45,11 @@ def teleop(out, *args, ports=(47101, 47102)):
 RAN = {0: "completed", 8: "ticks skipped"}
 
 
+#: a run of the whole plan on a loaded 2-core machine may also have held: a packet late beyond the watchdog (5 ms)
+#: puts the sites in their safe state until they re-engage, and the outcome says so (``safe state``)
+LOADED = {**RAN, 9: "safe state"}
+
+
 def ran_its_plan(code: int, summary: dict) -> bool:
     """Did a site run its plan, every tick engaged (the ticks a loaded machine skips aside)?"""
     return RAN.get(code) == summary["outcome"] and "safe" not in summary.get("detail", "")
@@ -68,13 +73,17 @@ def test_both_sites_end_to_end(tmp_path, transport, ports):
         pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
     p = subprocess.run(teleop(tmp_path, "--transport", transport, "--duration", "1.5", ports=ports),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert p.returncode in RAN, p.stderr[-2000:]
+    assert p.returncode in LOADED, p.stderr[-2000:]
     ticks = {}
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
         ticks[site] = s["ticks"]
-        assert s["outcome"] in RAN.values() and s["deadlines"] == 1501       # every deadline run or skipped
-        assert (s["outcome"] == "completed") == (s["ticks"] == 1501)
+        assert s["outcome"] in LOADED.values() and s["deadlines"] == 1501       # every deadline run or skipped
+        assert (s["outcome"] == "completed") == (s["ticks"] == 1501 and not s["detail"])
+        if s["outcome"] == "safe state":            # a late packet on a loaded machine: held, then re-engaged
+            to = [e["to"] for e in read_events(tmp_path / f"{site}.log")]
+            assert ("watchdog" in s["detail"] or "peer safe" in s["detail"]) and to[-2:] == ["engaged", "stopped"], \
+                (s["detail"], to)
         assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale", "before the handshake"}

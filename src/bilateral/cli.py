@@ -117,6 +117,22 @@ def _parser():
     mp.add_argument("--slave-log", help="the slave's log, if not DIR/slave.log (e.g. copied from its host)")
     mp.add_argument("--no-figures", action="store_true", help="skip the figures")
 
+    lp = sub.add_parser("link", help="a link emulator between two UDP sites: delay, jitter, loss, bursts "
+                                     "(the sites send to it: teleop.udp_to_slave, teleop.udp_to_master)")
+    lp.add_argument("--master", default="127.0.0.1:47001", help="the master site's address (teleop.master_udp)")
+    lp.add_argument("--slave", default="127.0.0.1:47002", help="the slave site's address (teleop.slave_udp)")
+    lp.add_argument("--to-slave", default="127.0.0.1:47401",
+                    help="where the emulator takes the master's packets (the master's teleop.udp_to_slave)")
+    lp.add_argument("--to-master", default="127.0.0.1:47402",
+                    help="where the emulator takes the slave's packets (the slave's teleop.udp_to_master)")
+    lp.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay, each direction")
+    lp.add_argument("--jitter-ms", type=float, default=0.0, help="extra delay, uniform on [0, this)")
+    lp.add_argument("--loss", type=float, default=0.0, help="fraction of the packets lost, each direction")
+    lp.add_argument("--burst", type=float, default=1.0, help="mean length of a run of losses (1: independent)")
+    lp.add_argument("--reorder", action="store_true", help="let jitter reorder the packets")
+    lp.add_argument("--seed", type=int, default=0)
+    lp.add_argument("--duration", type=_positive, help="seconds (default: until Ctrl-C)")
+
     kp = sub.add_parser("teleop-key", help="write a new shared key for two sites (teleop --site ... --key-file FILE)")
     kp.add_argument("file", help="where to write it (readable by its owner only; never overwritten)")
 
@@ -263,6 +279,9 @@ def main(argv=None) -> int:
         if args.command == "teleop":
             from bilateral.cli_teleop import teleop
             return teleop(args)
+        if args.command == "link":
+            from bilateral.cli_teleop import link
+            return link(args)
         if args.command == "teleop-merge":
             from bilateral.cli_teleop import teleop_merge
             return teleop_merge(args)

@@ -267,3 +267,30 @@ def _print_metrics(res, sc) -> None:
             print(f"  {ph:<22s} not reached")
             continue
         print(f"  {ph:<22s} RMS |e_P| {v['e_P_rms']:.3e} m   RMS |e_F| {v['e_F_rms']:.3e} N")
+
+
+def link(args) -> int:
+    """``bilateral link``: the link emulator (:mod:`bilateral.realtime.link`) until ``--duration`` or Ctrl-C; its
+    counts at the end."""
+    import math
+
+    from bilateral.realtime.link import LinkEmulator, LinkProfile
+    from bilateral.realtime.transport import TransportError
+    try:
+        prof = LinkProfile(delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3, loss=args.loss,
+                           burst=args.burst, reorder=args.reorder)
+        em = LinkEmulator(master=args.master, slave=args.slave, listen_to_slave=args.to_slave,
+                          listen_to_master=args.to_master, to_slave=prof, to_master=prof, seed=args.seed)
+    except (ValueError, TransportError) as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+    print(f"link: {args.to_slave} → {args.slave} and {args.to_master} → {args.master}: {args.delay_ms:g} ms + "
+          f"[0, {args.jitter_ms:g}) ms, loss {args.loss:g} (bursts of {args.burst:g})", flush=True)
+    try:
+        em.run(args.duration if args.duration is not None else math.inf)
+    except KeyboardInterrupt:
+        em.close()
+    for name, s in em.stats().items():
+        mean = sum(s.delays_s) / len(s.delays_s) * 1e3 if s.delays_s else float("nan")
+        print(f"link {name}: {s.received} received, {s.lost} lost, {s.sent} sent, mean delay {mean:.2f} ms")
+    return 0

@@ -52,6 +52,10 @@ class TeleopSettings:
                                     "mode, endpoints and scouting are then set from the keys above")
     master_udp: str = setting("127.0.0.1:47001", text=True, doc="UDP: the master site's host:port")
     slave_udp: str = setting("127.0.0.1:47002", text=True, doc="UDP: the slave site's host:port")
+    udp_to_slave: str = setting("", text=True, doc="UDP: where the master sends (\"\": slave_udp; a link emulator's "
+                                                   "address to route through it: bilateral link)")
+    udp_to_master: str = setting("", text=True, doc="UDP: where the slave sends (\"\": master_udp; a link emulator's "
+                                                    "address: bilateral link)")
     same_clock: str = setting("auto", choices=("auto", "yes", "no"),
                               doc="both sites read one monotonic clock (auto: yes when both addresses are loopback); "
                                   "else the slave estimates the offset from the packets' time stamps")

@@ -184,7 +184,7 @@ class FaultyTransport:
 
 # -- UDP -------------------------------------------------------------------------------------
 
-def _address(text: str) -> tuple:
+def udp_address(text: str) -> tuple:
     host, _, port = text.rpartition(":")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise TransportError(f"a UDP address is host:port with a port of 1-65535 (got {text!r})")
@@ -202,14 +202,18 @@ class UdpTransport:
 
     @classmethod
     def open(cls, site: str, settings) -> UdpTransport:
+        """This site's socket on its own address, sending to the peer's (or to ``teleop.udp_to_slave`` /
+        ``udp_to_master``: a link emulator's, :mod:`bilateral.realtime.link`)."""
         m, s = cls.addresses(settings)
-        return cls(*((m, s) if site == "master" else (s, m)))
+        if site == "master":
+            return cls(m, settings.udp_to_slave or s)
+        return cls(s, settings.udp_to_master or m)
 
     def __init__(self, own: str, peer: str):
-        self.peer = _address(peer)
+        self.peer = udp_address(peer)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self.sock.bind(_address(own))
+            self.sock.bind(udp_address(own))
         except OSError as err:
             self.sock.close()
             raise TransportError(f"cannot bind UDP {own}: {err.strerror} (is another site running there?)") from None

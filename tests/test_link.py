@@ -1,0 +1,148 @@
+"""The link emulator (bilateral.realtime.link): each datagram held for its direction's delay plus jitter, the loss
+fraction and burst length as asked, the order kept, the same fate for the same seed."""
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bilateral.realtime.link import LinkEmulator, LinkProfile
+
+
+def relay(ports, profile, seed=0):
+    m, s, ts, tm = (f"127.0.0.1:{p}" for p in ports)
+    return LinkEmulator(master=m, slave=s, listen_to_slave=ts, listen_to_master=tm, to_slave=profile,
+                        to_master=profile, seed=seed).start()
+
+
+def endpoints(ports):
+    out = []
+    for p in ports[:2]:
+        sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sk.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        sk.bind(("127.0.0.1", p))
+        out.append(sk)
+    return out
+
+
+class Receiver(threading.Thread):
+    """Takes every datagram as it arrives, with its time."""
+
+    def __init__(self, sk, n, timeout=3.0):
+        super().__init__(daemon=True)
+        self.sk, self.n, self.timeout, self.got = sk, n, timeout, {}
+        self.start()
+
+    def run(self):
+        t_end = time.monotonic() + self.timeout
+        last = None
+        self.sk.settimeout(0.02)
+        while len(self.got) < self.n and time.monotonic() < t_end:
+            try:
+                data = self.sk.recv(64)
+            except TimeoutError:
+                if last is not None and time.monotonic() - last > 0.25:     # the rest was lost
+                    return
+                continue
+            last = self.got[int.from_bytes(data, "little")] = time.monotonic()
+
+    def wait(self):
+        self.join()
+        return self.got
+
+
+def send_all(src, to_port, n, gap_s=0.0):
+    sent = {}
+    for k in range(n):
+        sent[k] = time.monotonic()
+        src.sendto(k.to_bytes(4, "little"), ("127.0.0.1", to_port))
+        if gap_s:
+            time.sleep(gap_s)
+    return sent
+
+
+def test_each_datagram_is_held_for_the_delay_plus_its_jitter_and_keeps_its_order():
+    ports = (47411, 47412, 47413, 47414)
+    master, slave = endpoints(ports)
+    em = relay(ports, LinkProfile(delay_s=0.03, jitter_s=0.01))
+    try:
+        rx = Receiver(slave, 200)
+        sent = send_all(master, ports[2], 200, gap_s=0.001)
+        got = rx.wait()
+        rx = Receiver(master, 20)
+        send_all(slave, ports[3], 20)
+        got_back = rx.wait()
+    finally:
+        em.stop()
+        master.close()
+        slave.close()
+    assert len(got) == 200 and len(got_back) == 20
+    delays = np.array([got[k] - sent[k] for k in range(200)])
+    assert delays.min() >= 0.03 - 1e-4 and delays.max() < 0.03 + 0.01 + 0.015   # (scheduling on a loaded host)
+    assert 0.032 < np.mean(delays) < 0.041                       # 30 ms + a mean 5 ms of jitter, in order
+    order = sorted(got, key=got.get)
+    assert order == sorted(order)
+    st = em.stats()["to slave"]
+    assert st.received == st.sent == 200 and st.lost == 0
+    assert np.allclose(st.delays_s, delays, atol=0.006)
+
+
+@pytest.mark.parametrize("burst", [1.0, 4.0])
+def test_the_loss_fraction_and_its_burst_length_are_as_asked_and_seeded(burst):
+    ports = (47421, 47422, 47423, 47424)
+    fates = []
+    for _ in range(2):                               # the same seed: the same datagrams lost
+        master, slave = endpoints(ports)
+        em = relay(ports, LinkProfile(loss=0.2, burst=burst), seed=5)
+        try:
+            rx = Receiver(slave, 4000, timeout=1.5)
+            send_all(master, ports[2], 4000, gap_s=1e-4)
+            got = rx.wait()
+        finally:
+            em.stop()
+            master.close()
+            slave.close()
+        fates.append(np.array([k in got for k in range(4000)]))
+    assert np.array_equal(fates[0], fates[1])
+    lost = ~fates[0]
+    assert 0.17 < lost.mean() < 0.23
+    runs, r = [], 0
+    for x in lost:
+        if x:
+            r += 1
+        elif r:
+            runs.append(r)
+            r = 0
+    mean_run = np.mean(runs)
+    expected = 1 / (1 - 0.2) if burst == 1.0 else burst     # independent losses: runs of 1/(1 − p) on average
+    assert abs(mean_run - expected) < 0.25 * expected, (mean_run, expected)
+
+
+def test_bad_profiles_and_a_port_in_use_are_one_line():
+    with pytest.raises(ValueError, match=r"loss must be in \[0, 1\)"):
+        LinkProfile(loss=1.0)
+    with pytest.raises(ValueError, match="burst must be a mean run length >= 1"):
+        LinkProfile(burst=0.5)
+    with pytest.raises(ValueError, match="delay_s must be in"):
+        LinkProfile(delay_s=float("inf"))
+    from bilateral.realtime.transport import TransportError
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 47433))
+    try:
+        with pytest.raises(TransportError, match="cannot bind UDP 127.0.0.1:47433"):
+            LinkEmulator(master="127.0.0.1:47431", slave="127.0.0.1:47432", listen_to_slave="127.0.0.1:47433",
+                         listen_to_master="127.0.0.1:47434")
+    finally:
+        busy.close()
+
+
+def test_the_command_refuses_a_bad_profile_in_one_line_and_reports_its_counts(capsys):
+    from bilateral.cli import main
+    assert main(["link", "--loss", "1.5"]) == 2
+    assert capsys.readouterr().err.strip() == "bilateral: error: loss must be in [0, 1) (got 1.5)"
+    assert main(["link", "--duration", "0.1", "--to-slave", "127.0.0.1:47441", "--to-master",
+                 "127.0.0.1:47442", "--delay-ms", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "link to slave: 0 received, 0 lost, 0 sent" in out and "5 ms + [0, 0) ms" in out

@@ -146,3 +146,48 @@ def test_the_command_refuses_a_bad_profile_in_one_line_and_reports_its_counts(ca
                  "127.0.0.1:47442", "--delay-ms", "5"]) == 0
     out = capsys.readouterr().out
     assert "link to slave: 0 received, 0 lost, 0 sent" in out and "5 ms + [0, 0) ms" in out
+
+
+def test_a_tcp_path_is_held_for_its_delay_each_way_and_keeps_the_stream_whole():
+    """The TCP relay (for Zenoh's links): an echo through it takes two delays; 500 writes arrive whole and in
+    order."""
+    from bilateral.realtime.link import TcpRelay
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 47451))
+    server.listen(1)
+
+    def echo():
+        conn, _ = server.accept()
+        while data := conn.recv(65536):
+            conn.sendall(data)
+        conn.close()
+    threading.Thread(target=echo, daemon=True).start()
+    relay = TcpRelay("127.0.0.1:47452", "127.0.0.1:47451", LinkProfile(delay_s=0.03)).start()
+    try:
+        c = socket.create_connection(("127.0.0.1", 47452))
+        c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        t0 = time.monotonic()
+        c.sendall(b"ping")
+        assert c.recv(16) == b"ping"
+        rtt = time.monotonic() - t0
+        assert 0.06 - 1e-3 <= rtt < 0.06 + 0.02
+        msg = b"".join(k.to_bytes(4, "little") for k in range(500))
+        for k in range(500):
+            c.sendall(msg[4 * k:4 * k + 4])
+        got = b""
+        c.settimeout(3.0)
+        while len(got) < len(msg):
+            got += c.recv(65536)
+        assert got == msg
+        c.close()
+    finally:
+        relay.stop()
+        server.close()
+    assert relay.bytes["forward"] == relay.bytes["back"] == 4 + 2000
+
+
+def test_the_tcp_command_refuses_loss_in_one_line(capsys):
+    from bilateral.cli import main
+    assert main(["link", "--tcp", "--loss", "0.1"]) == 2
+    assert "--tcp relays a stream" in capsys.readouterr().err

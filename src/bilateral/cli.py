@@ -130,6 +130,9 @@ def _parser():
     lp.add_argument("--loss", type=float, default=0.0, help="fraction of the packets lost, each direction")
     lp.add_argument("--burst", type=float, default=1.0, help="mean length of a run of losses (1: independent)")
     lp.add_argument("--reorder", action="store_true", help="let jitter reorder the packets")
+    lp.add_argument("--tcp", action="store_true",
+                    help="relay TCP (Zenoh's tcp/ links: give the sites' endpoints as --master/--slave and "
+                         "teleop.zenoh_connect_to_slave/_master); delay and jitter only")
     lp.add_argument("--seed", type=int, default=0)
     lp.add_argument("--duration", type=_positive, help="seconds (default: until Ctrl-C)")
 

@@ -274,11 +274,16 @@ def link(args) -> int:
     counts at the end."""
     import math
 
-    from bilateral.realtime.link import LinkEmulator, LinkProfile
+    from bilateral.realtime.link import LinkEmulator, LinkProfile, TcpRelay
     from bilateral.realtime.transport import TransportError
     try:
         prof = LinkProfile(delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3, loss=args.loss,
                            burst=args.burst, reorder=args.reorder)
+        if args.tcp:
+            if args.loss or args.reorder:
+                raise ValueError("--tcp relays a stream: TCP resends what is lost and keeps the order (no --loss, "
+                                 "--reorder)")
+            return _tcp_link(args, prof, TcpRelay)
         em = LinkEmulator(master=args.master, slave=args.slave, listen_to_slave=args.to_slave,
                           listen_to_master=args.to_master, to_slave=prof, to_master=prof, seed=args.seed)
     except (ValueError, TransportError) as err:
@@ -293,4 +298,33 @@ def link(args) -> int:
     for name, s in em.stats().items():
         mean = sum(s.delays_s) / len(s.delays_s) * 1e3 if s.delays_s else float("nan")
         print(f"link {name}: {s.received} received, {s.lost} lost, {s.sent} sent, mean delay {mean:.2f} ms")
+    return 0
+
+
+def _tcp_link(args, prof, TcpRelay) -> int:
+    """``bilateral link --tcp``: two TCP relays (each delays both of its directions) until the end."""
+    import math
+    relays = {"to slave": TcpRelay(args.to_slave, args.slave, prof, seed=2 * args.seed + 1)}
+    try:
+        relays["to master"] = TcpRelay(args.to_master, args.master, prof, seed=2 * args.seed + 2)
+    except Exception:
+        relays["to slave"].stop()
+        raise
+    for r in relays.values():
+        r.start()
+    print(f"link (tcp): {args.to_slave} → {args.slave} and {args.to_master} → {args.master}: {args.delay_ms:g} ms + "
+          f"[0, {args.jitter_ms:g}) ms each way", flush=True)
+    t_end = time.monotonic() + (args.duration if args.duration is not None else math.inf)
+    try:
+        while time.monotonic() < t_end:
+            time.sleep(min(0.1, max(0.0, t_end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)   # (a second Ctrl-C does not cut the counts short)
+    try:
+        for name, r in relays.items():
+            r.stop()
+            print(f"link {name} (tcp): {r.bytes['forward']} bytes forward, {r.bytes['back']} back")
+    finally:
+        signal.signal(signal.SIGINT, old)
     return 0

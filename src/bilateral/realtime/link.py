@@ -125,6 +125,114 @@ class _Direction:
         return self.held[0][0] if self.held else math.inf
 
 
+class TcpRelay:
+    """One TCP path held for a delay: connections to ``listen`` are joined to ``to``; the bytes of each direction
+    leave ``delay_s`` plus a jitter on ``[0, jitter_s)`` after they arrived, in order (a stream cannot reorder; TCP
+    resends what a real path loses, so ``loss`` is not emulated here). For Zenoh's TCP links: each site connects
+    to the relay instead of to its peer (``teleop.zenoh_connect_to_slave`` / ``zenoh_connect_to_master``)."""
+
+    def __init__(self, listen: str, to: str, profile: LinkProfile = LinkProfile(), seed: int = 0):
+        self.to, self.profile, self.rng = udp_address(to), profile, random.Random(seed)
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.server.bind(udp_address(listen))
+        except OSError as err:
+            self.server.close()
+            raise TransportError(f"the link emulator cannot bind TCP {listen}: {err.strerror}") from None
+        self.server.listen(8)
+        self.server.settimeout(0.1)
+        self._stop = threading.Event()
+        self._threads: list = []
+        self.bytes = {"forward": 0, "back": 0}
+
+    def start(self) -> TcpRelay:
+        self._spawn(self._accept)
+        return self
+
+    def _spawn(self, fn, *args) -> None:
+        th = threading.Thread(target=fn, args=args, daemon=True)
+        th.start()
+        self._threads.append(th)
+
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.server.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            try:
+                out = socket.create_connection(self.to, timeout=2.0)
+            except OSError:
+                conn.close()
+                continue
+            for s in (conn, out):
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._spawn(self._pump, conn, out, "forward")
+            self._spawn(self._pump, out, conn, "back")
+
+    def _pump(self, src, dst, name: str) -> None:
+        """Read ``src`` as bytes come, send each chunk to ``dst`` at its time (a thread of its own does the
+        waiting, so that reading never stops)."""
+        held: list = []
+        cv = threading.Condition()
+        done = [False]
+
+        def sender():
+            last = -math.inf
+            while True:
+                with cv:
+                    while not held and not done[0]:
+                        cv.wait(0.1)
+                    if not held and done[0]:
+                        break
+                    leave, chunk = held.pop(0)
+                leave = max(leave, last)
+                last = leave
+                wait = leave - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                try:
+                    dst.sendall(chunk)
+                except OSError:
+                    break
+                self.bytes[name] += len(chunk)
+            for s in (src, dst):
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+        th = threading.Thread(target=sender, daemon=True)
+        th.start()
+        src.settimeout(0.1)
+        p = self.profile
+        while not self._stop.is_set():
+            try:
+                chunk = src.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                break
+            if not chunk:
+                break
+            leave = time.monotonic() + p.delay_s + (self.rng.random() * p.jitter_s if p.jitter_s > 0 else 0.0)
+            with cv:
+                held.append((leave, chunk))
+                cv.notify()
+        with cv:
+            done[0] = True
+            cv.notify()
+        th.join(p.delay_s + p.jitter_s + 2.0)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.server.close()
+        for th in self._threads:
+            th.join(2.0)
+
+
 class LinkEmulator:
     """Two directions between the sites: datagrams to ``listen_to_slave`` go to ``slave`` under ``to_slave``, those
     to ``listen_to_master`` to ``master`` under ``to_master``. :meth:`start` runs it in a thread, :meth:`stop`

@@ -45,6 +45,12 @@ class TeleopSettings:
                                 "given; a site process (--site) refuses to run without one")
     master_endpoint: str = setting("tcp/127.0.0.1:7447", text=True, doc="Zenoh: where the master site listens")
     slave_endpoint: str = setting("tcp/127.0.0.1:7448", text=True, doc="Zenoh: where the slave site listens")
+    zenoh_connect_to_slave: str = setting("", text=True,
+                                          doc="Zenoh: where the master connects (\"\": slave_endpoint; a link "
+                                              "emulator's, e.g. tcp/127.0.0.1:47401: bilateral link --tcp)")
+    zenoh_connect_to_master: str = setting("", text=True,
+                                           doc="Zenoh: where the slave connects (\"\": master_endpoint; a link "
+                                               "emulator's: bilateral link --tcp)")
     multicast_scouting: str = setting("off", choices=("off", "on"), doc="Zenoh multicast scouting")
     zenoh_config: str = setting("", text=True,
                                 doc="Zenoh: a JSON5 file of Zenoh's own configuration this site's session starts "

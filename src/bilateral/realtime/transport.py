@@ -277,7 +277,8 @@ class ZenohTransport:
     @classmethod
     def open(cls, site: str, settings) -> ZenohTransport:
         m, s = cls.addresses(settings)
-        own, peer = (m, s) if site == "master" else (s, m)
+        own, peer = (m, settings.zenoh_connect_to_slave or s) if site == "master" else \
+            (s, settings.zenoh_connect_to_master or m)
         return cls(site, own, peer, scouting=settings.multicast_scouting == "on", config=settings.zenoh_config)
 
     def __init__(self, site: str, listen: str, connect: str, *, prefix: str = "bilateral", scouting: bool = False,

@@ -185,7 +185,10 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
     (tmp_path / "mydevice.py").write_text(DEVICE_MODULE)
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(tmp_path))
     ports = (47141, 47142)
+    # (at 250 Hz: the device is the simulated robot stepped in Python, about 0.8 ms a tick here, which a loaded
+    # 2-core machine cannot always keep within 1 ms)
     procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "1", "--site", site,
+                                           "--rate-hz", "250", "--watchdog-s", "0.02",
                                            *(["--device", "mydevice:make"] if site == "slave" else []), ports=ports),
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
              for site in ("slave", "master")}
@@ -197,7 +200,7 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
                 p.kill()
     assert procs["slave"].returncode in RAN, errs["slave"][-1500:]
     s = json.loads((tmp_path / "slave.timing.json").read_text())
-    assert ran_its_plan(procs["slave"].returncode, s) and s["ticks"] > 500
+    assert ran_its_plan(procs["slave"].returncode, s) and s["ticks"] > 200 and s["rate_hz"] == 250
     # the plugged-in device was read every tick the site ran (a loaded machine skips some: not run, not read)
     assert int((tmp_path / "reads.txt").read_text()) >= s["ticks"]
 

@@ -11,6 +11,13 @@ malformed  a third process sends 10,000 malformed packets to the master: all rej
            master's timing beside a run without them
 spike      every packet is held for 100 ms at t = 2 s: watchdog, safe state, re-engagement, the largest torque
            step while re-engaging against its bound
+lost       every packet is dropped for 6 s (teleop.fault_drop_fraction = 1): each site's largest torque against
+           teleop.safe_torque_Nm, its peak speed and drift, the escalation, the outcome and exit status
+link       the two sites through the link emulator (bilateral link, UDP) at 5 ms each way with 5 % loss, which
+           the centralised controllers do not survive: the same figures
+redundant  bilateral teleop redundant (2 and 3 joints) over UDP and Zenoh against the sampled simulation
+
+The kill check prints the master's torque, speed and drift figures too.
 """
 
 from __future__ import annotations
@@ -108,6 +115,22 @@ def check_kill(transport, watchdog_s=None, host_liveness="auto", extra=()):
               f"{'' if prompt is not None else ', at normal priority'}; the master ran {after.size} of the "
               f"{expected} ticks between), cause: {e['cause']}; "
               f"master exit status {master.returncode}")
+        held(out, "master", "kill")
+
+
+def held(out, site, label):
+    """A site's run as its log has it: the largest torque against the bound, the peak true speed, the largest
+    drift from the first reading, the modes it went through, its outcome."""
+    hdr, c = read_log(Path(out) / f"{site}.log")
+    ev = [e for e in read_events(Path(out) / f"{site}.log") if e.get("time_s") is not None]
+    chain = " → ".join(f"{e['to']}@{e['time_s']:.3f}s" for e in ev)
+    s = timing(out, site) or {}
+    q = c["true_q"]
+    st = hdr["settings"]
+    print(f"{label}: {site}: max |τ| {np.abs(c['tau']).max():.1f} N·m (bounds: teleop.max_torque_Nm "
+          f"{st['max_torque_Nm']:g} engaged, safe_torque_Nm {st['safe_torque_Nm']:g} held), "
+          f"peak |q̇| {np.abs(c['true_qd']).max():.1f} rad/s, max |q − q₀| "
+          f"{np.abs(q - q[0]).max():.3f} rad; {chain}; outcome {s.get('outcome')} ({s.get('detail', '')})")
 
 
 def _prompt(restore=None):
@@ -265,9 +288,51 @@ def check_spike(transport):
         print("spike: " + (p.stdout.strip().splitlines()[-4] if p.stdout.strip() else "no output"))
 
 
+def check_lost(transport):
+    with tempfile.TemporaryDirectory() as out:
+        p = both(out, transport, 6, ["teleop.fault_drop_fraction=1.0"])
+        for site in ("master", "slave"):
+            held(out, site, "lost")
+        print(f"lost: exit status {p.returncode}")
+
+
+def check_link(transport="udp", delay_ms=5.0, loss=0.05):
+    with tempfile.TemporaryDirectory() as out:
+        link = subprocess.Popen([sys.executable, "-m", "bilateral.cli", "link", "--delay-ms", str(delay_ms), "--loss",
+                                 str(loss), "--seed", "1"], stdout=subprocess.PIPE, text=True)
+        try:
+            p = both(out, "udp", 6, ['teleop.udp_to_slave="127.0.0.1:47401"',
+                                     'teleop.udp_to_master="127.0.0.1:47402"'])
+        finally:
+            link.send_signal(signal.SIGINT)
+            counts = link.communicate(timeout=30)[0].strip().splitlines()[-2:]
+        for site in ("master", "slave"):
+            held(out, site, "link")
+        print(f"link ({delay_ms:g} ms each way, loss {loss:g}): exit status {p.returncode}; " + "; ".join(counts))
+
+
+def check_redundant(transport):
+    from bilateral.sim.engine import simulate
+    from bilateral.sim.result import Result
+    from bilateral.studies.scenario import load_scenario
+    sc = load_scenario("redundant", {"simulation.mode": "sampled"})
+    ref = simulate(sc.system, sc.controller("proposed"), sc.options, scenario=sc.data)
+    for tr in ("udp", "zenoh"):
+        with tempfile.TemporaryDirectory() as out:
+            cmd = [sys.executable, "-m", "bilateral.cli", "teleop", "redundant", "--transport", tr, "--duration", "1",
+                   "--no-figures", "--out", out]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            r = Result.load(Path(out) / "proposed")
+            n = min(len(r.t), len(ref.t))
+            dq = np.abs(r["q_s"][:n] - ref["q_s"][:n]).max()
+            dt = np.abs(r["tau_s"][5:n] - ref["tau_s"][5:n]).max()
+            print(f"redundant over {tr}: exit {p.returncode}, {len(r.t)} ticks {r.metadata['status']}; max |Δq_s| "
+                  f"{dq:.2e} rad, max |Δτ_s| after tick 5 {dt:.1f} N·m against the sampled simulation")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=("kill", "loss", "malformed", "spike"))
+    ap.add_argument("--only", choices=("kill", "loss", "malformed", "spike", "lost", "link", "redundant"))
     ap.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
     ap.add_argument("--attack", choices=("zenoh", "udp"), help=argparse.SUPPRESS)
     ap.add_argument("--watchdog-s", type=float, help="kill: the watchdog's timeout (default: the scenario's, 5 ms)")
@@ -278,7 +343,8 @@ def main() -> int:
     if args.attack:
         print(attack(args.attack))
         return 0
-    checks = {"kill": check_kill, "loss": check_loss, "malformed": check_malformed, "spike": check_spike}
+    checks = {"kill": check_kill, "loss": check_loss, "malformed": check_malformed, "spike": check_spike,
+              "lost": check_lost, "link": check_link, "redundant": check_redundant}
     for name, fn in checks.items():
         if args.only in (None, name):
             if name == "kill":

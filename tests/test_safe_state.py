@@ -139,3 +139,18 @@ def test_every_packet_lost_from_half_a_second_the_paper_disturbances_are_held_wi
         braked = mode == BRAKE
         assert np.all(tau[braked] == 0.0) and np.all(qd[np.nonzero(braked)[0][5:]] == 0.0)
         assert np.isfinite(res[f"q_{sfx}"]).all()
+
+
+def test_an_engaged_command_is_written_within_max_torque_whatever_the_controller_asks():
+    """A remote site engaged, the command it received 1e5 N·m (a controller diverging between its runaway checks,
+    or a device without limits): it writes at most ``max_torque_Nm``; a non-finite command is zero torque."""
+    s = T.site_state(controller=False, site=1, n=2, pn=2, r=2, ss=0, nsig=0, words=64)
+    s.f[F.MAX_TORQUE] = 1000.0
+    T.set_mode(s, Mode.ENGAGED, T.Cause.START, 0.0, 0.0)
+    s.i[I.TARGET] = 1
+    s.command[:] = [1e5, float("nan")]
+    T.command(None, s, 0.0)
+    assert list(s.want) == [1000.0, 0.0]
+    s.command[:] = [-250.0, 999.0]
+    T.command(None, s, 0.0)
+    assert list(s.want) == [-250.0, 999.0]

@@ -55,30 +55,36 @@ def observed_energy(port: np.ndarray, peer_e_in: float) -> float:
     return peer_e_in - port[PORT.E_OUT]
 
 
+def _damp(port: np.ndarray, force: np.ndarray, velocity: np.ndarray, out: np.ndarray, by: np.ndarray,
+          peer_e_in: float, T: float, cap: float) -> float:
+    """The passivity controller of either causality: ``out ← out − γ by`` (``out`` the port's output, ``by`` its
+    input) with the γ ≥ 0 (at most ``cap``) that keeps W ≥ 0; the observer stepped with the power that results."""
+    bb = 0.0
+    fv = 0.0
+    for j in range(force.shape[0]):
+        bb += by[j] * by[j]
+        fv += force[j] * velocity[j]
+    power = -fv                                   # into the channel: −f·v
+    w = peer_e_in - port[PORT.E_OUT] - max(-power, 0.0) * T     # W after this tick, uncontrolled
+    gamma = 0.0
+    if w < 0.0 and bb > 0.0:
+        gamma = min(-w / (T * bb), cap)
+        for j in range(out.shape[0]):
+            out[j] -= gamma * by[j]
+        power += gamma * bb                       # −(out − γ by)·by: f·v less γ ‖by‖²
+        port[PORT.DISSIPATED] += gamma * bb * T
+    observe(port, power, T)
+    port[PORT.DAMPING] = gamma
+    port[PORT.W] = peer_e_in - port[PORT.E_OUT]
+    return gamma
+
+
 def impedance_controller(port: np.ndarray, force: np.ndarray, velocity: np.ndarray, peer_e_in: float, T: float,
                          alpha_max: float) -> float:
     """This tick at an impedance-causality port (the channel applies ``force`` to a device moving at
     ``velocity``): the damping α ≥ 0 that keeps W ≥ 0, applied to ``force`` in place (``f ← f − α v``), the
     observer stepped with the power that results. Returns α (capped at ``alpha_max``)."""
-    vv = 0.0
-    fv = 0.0
-    for j in range(force.shape[0]):
-        vv += velocity[j] * velocity[j]
-        fv += force[j] * velocity[j]
-    power = -fv                                   # into the channel: −f·v
-    out = max(-power, 0.0) * T
-    w = peer_e_in - port[PORT.E_OUT] - out        # W after this tick, uncontrolled
-    alpha = 0.0
-    if w < 0.0 and vv > 0.0:
-        alpha = min(-w / (T * vv), alpha_max)
-        for j in range(force.shape[0]):
-            force[j] -= alpha * velocity[j]
-        power += alpha * vv
-        port[PORT.DISSIPATED] += alpha * vv * T
-    observe(port, power, T)
-    port[PORT.DAMPING] = alpha
-    port[PORT.W] = peer_e_in - port[PORT.E_OUT]
-    return alpha
+    return _damp(port, force, velocity, force, velocity, peer_e_in, T, alpha_max)
 
 
 def admittance_controller(port: np.ndarray, force: np.ndarray, velocity: np.ndarray, peer_e_in: float, T: float,
@@ -86,25 +92,7 @@ def admittance_controller(port: np.ndarray, force: np.ndarray, velocity: np.ndar
     """This tick at an admittance-causality port (the channel sets ``velocity`` of a device that pushes back with
     ``force``): the damping β ≥ 0 that keeps W ≥ 0, applied to ``velocity`` in place (``v ← v − β f``). Returns
     β (capped at ``beta_max``)."""
-    ff = 0.0
-    fv = 0.0
-    for j in range(force.shape[0]):
-        ff += force[j] * force[j]
-        fv += force[j] * velocity[j]
-    power = -fv
-    out = max(-power, 0.0) * T
-    w = peer_e_in - port[PORT.E_OUT] - out
-    beta = 0.0
-    if w < 0.0 and ff > 0.0:
-        beta = min(-w / (T * ff), beta_max)
-        for j in range(velocity.shape[0]):
-            velocity[j] -= beta * force[j]
-        power += beta * ff
-        port[PORT.DISSIPATED] += beta * ff * T
-    observe(port, power, T)
-    port[PORT.DAMPING] = beta
-    port[PORT.W] = peer_e_in - port[PORT.E_OUT]
-    return beta
+    return _damp(port, force, velocity, velocity, force, peer_e_in, T, beta_max)
 
 
 __all__ = ["PORT", "port_state", "observe", "observed_energy", "impedance_controller", "admittance_controller"]

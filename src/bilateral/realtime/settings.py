@@ -76,6 +76,10 @@ class TeleopSettings:
     safe_force_bound_N: float = setting(100.0, ge=0, le=1e6, unit="N",
                                         doc="the hold compensates the contact force reading within ± this (each "
                                             "component): a hold cannot push harder than this whatever the reading")
+    max_torque_Nm: float = setting(1000.0, gt=0, le=1e6, unit="N·m",
+                                   doc="the largest torque per joint a site writes while engaged or ramping (the "
+                                       "device's limits where lower; set it to the device's rating): a controller "
+                                       "diverging between its runaway checks cannot command more")
     safe_torque_Nm: float = setting(300.0, gt=0, le=1e6, unit="N·m",
                                     doc="the largest torque per joint of the safe state, damping and the ramp's "
                                         "hold (the device's limits where lower)")

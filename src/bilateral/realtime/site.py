@@ -377,7 +377,7 @@ class Site:
         f[F.REST_SPEED], f[F.HOLD_DRIFT] = settings.reengage_speed_rad_s, settings.hold_drift_rad
         f[F.MAX_TRAVEL], f[F.FORCE_BOUND] = settings.max_joint_travel_rad, settings.safe_force_bound_N
         f[F.ESCALATE_AFTER], i[I.MAX_ATTEMPTS] = settings.escalate_after_s, settings.max_reengagements
-        f[F.HOLD_SPEED] = settings.hold_speed_rad_s
+        f[F.HOLD_SPEED], f[F.MAX_TORQUE] = settings.hold_speed_rad_s, settings.max_torque_Nm
         i[I.SEQ_WINDOW] = sequence_window(settings, self.rate_hz)
         if initial_peer is not None:
             self._hold_initial(np.asarray(initial_peer, dtype=float))

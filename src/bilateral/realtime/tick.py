@@ -119,7 +119,7 @@ F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "
                   "DEADLINE", "WAITED", "PERIOD", "WATCHDOG", "MAX_SPEED", "RESYNC_TICKS", "RAMP_STEP", "SIGMA",
                   "DAMPING", "MAX_AGE", "MAX_SKEW", "PEER_SEND", "PEER_ACK_TIME", "PEER_EPOCH",
                   "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ", "REST_SPEED", "HOLD_DRIFT", "MAX_TRAVEL",
-                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED"], start=0)
+                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED", "MAX_TORQUE"], start=0)
 
 #: the send times kept for round trips
 SENT_RING = 256
@@ -188,7 +188,7 @@ def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int,
     i[I.LAST_SEQ], i[I.EV_MAX], i[I.SEQ_WINDOW], i[I.MAX_ATTEMPTS] = -1, EVENTS, SEQ_WINDOW, 2 ** 62
     f[F.BEST_RTT], f[F.LAST_VALID], f[F.ACK_TIME], f[F.EPOCH], f[F.RTT] = math.inf, -math.inf, -1.0, -1.0, math.nan
     f[F.REST_SPEED], f[F.HOLD_DRIFT], f[F.MAX_TRAVEL], f[F.FORCE_BOUND] = math.inf, math.inf, math.inf, math.inf
-    f[F.HOLD_SPEED] = math.inf
+    f[F.HOLD_SPEED], f[F.MAX_TORQUE] = math.inf, math.inf
     z = np.zeros
     return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(npk),
                      z(npk), z(npk), z(r), z(r), z(npk), z(ss * c), z(ss * c), z((2 * nm + 2 * ns + 4 * r) * c),
@@ -533,6 +533,11 @@ def command(ev, s: SiteState, now) -> int:
         want[:] = 0.0
     else:
         eval_hold(ev, s, want)
+    if (mode == Mode.ENGAGED or mode == Mode.RAMP) and i[I.TARGET]:   # the controller's within max_torque_Nm
+        b = f[F.MAX_TORQUE]
+        for j in range(n):
+            x = want[j]
+            want[j] = 0.0 if not math.isfinite(x) else min(max(x, -b), b)
     return sent
 
 

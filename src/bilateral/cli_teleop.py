@@ -274,7 +274,7 @@ def link(args) -> int:
     counts at the end."""
     import math
 
-    from bilateral.realtime.link import LinkEmulator, LinkProfile, TcpRelay
+    from bilateral.realtime.link import LinkEmulator, LinkProfile
     from bilateral.realtime.transport import TransportError
     try:
         prof = LinkProfile(delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3, loss=args.loss,
@@ -283,7 +283,7 @@ def link(args) -> int:
             if args.loss or args.reorder:
                 raise ValueError("--tcp relays a stream: TCP resends what is lost and keeps the order (no --loss, "
                                  "--reorder)")
-            return _tcp_link(args, prof, TcpRelay)
+            return _tcp_link(args, prof)
         em = LinkEmulator(master=args.master, slave=args.slave, listen_to_slave=args.to_slave,
                           listen_to_master=args.to_master, to_slave=prof, to_master=prof, seed=args.seed)
     except (ValueError, TransportError) as err:
@@ -301,9 +301,11 @@ def link(args) -> int:
     return 0
 
 
-def _tcp_link(args, prof, TcpRelay) -> int:
+def _tcp_link(args, prof) -> int:
     """``bilateral link --tcp``: two TCP relays (each delays both of its directions) until the end."""
     import math
+
+    from bilateral.realtime.link import TcpRelay
     relays = {"to slave": TcpRelay(args.to_slave, args.slave, prof, seed=2 * args.seed + 1)}
     try:
         relays["to master"] = TcpRelay(args.to_master, args.master, prof, seed=2 * args.seed + 2)

@@ -567,7 +567,8 @@ def test_over_zenoh_the_sites_run_on_zenohs_own_mutual_tls(tmp_path):
     assert p.returncode in RAN, (p.stdout[-1500:], p.stderr[-1500:])
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
-        assert ran_its_plan(p.returncode, s) and s["ticks"] > 400, s
+        # the run's exit status is the worse of the two sites': judge each site by its own outcome
+        assert s["outcome"] in RAN.values() and "safe" not in s.get("detail", "") and s["ticks"] > 400, s
 
 
 def test_a_zenoh_config_that_is_not_there_is_one_line(tmp_path):

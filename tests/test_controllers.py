@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bilateral.control import CONTROLLERS, register, unregister
+from bilateral.control import CONTROLLERS, centralised, register, unregister
 from bilateral.control.base import Law
 from bilateral.models.settings import declared
 from bilateral.realtime.lockstep import run_lockstep
@@ -35,7 +35,7 @@ EFFECTS = {
     "simulation.exogenous_force_rate": "reconstructed",     # ḟ^r from the readings, with the assumed impedances
 }
 
-ALL = list(CONTROLLERS) + ["nonsmooth"]
+ALL = centralised() + ["nonsmooth"]     # the site-local laws: tests/test_sitelocal.py
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -24,7 +24,7 @@ def test_the_observer_is_the_energy_sum_of_the_port_powers():
     port = port_state()
     e_in, e_out = [], []
     for x in p:
-        observe(port, x, T)
+        port = observe(port, x, T)
         e_in.append(port[PORT.E_IN])
         e_out.append(port[PORT.E_OUT])
     # summed here on their own: the positive and the negative parts, in order, times T
@@ -49,13 +49,15 @@ def channel(gain, d, ticks, controller, cap=np.inf, seed=2, n=3):
     e_in_m = np.zeros(ticks)
     damping, w, out_uncontrolled, out = [], [], 0.0, 0.0
     for k in range(ticks):
-        observe(master, inflow[k], T)
+        master = observe(master, inflow[k], T)
         e_in_m[k] = master[PORT.E_IN]
         peer = e_in_m[k - d] if k >= d else 0.0               # what the slave knows of the master's E_in
         want = -gain * inflow[k - d] if k >= d else 0.0        # the slave port's power: an outflow
         f, v = port_pair(want, n, rng)
         out_uncontrolled += max(-want, 0.0) * T
-        damping.append(controller(slave, f, v, peer, T, cap))
+        slave, corrected, gamma = controller(slave, f, v, peer, T, cap)
+        f, v = (corrected, v) if controller is impedance_controller else (f, corrected)
+        damping.append(gamma)
         out += max(f @ v, 0.0) * T
         w.append(slave[PORT.W])
     return np.array(damping), np.array(w), slave, out_uncontrolled, out, e_in_m

@@ -61,7 +61,8 @@ def test_the_wave_filter_has_gain_at_most_one_and_keeps_the_energy_it_passes_bel
     w = rng.normal(size=(5000, 2))
     y, out = np.zeros(2), []
     for x in w:
-        out.append(wave_filter(y, x, 0.8).copy())
+        y = wave_filter(y, x, 0.8)
+        out.append(y)
     out = np.array(out)
     assert np.sum(out ** 2) <= np.sum(w ** 2)
     assert np.allclose(out[-1], 0.8 * out[-2] + 0.2 * w[-1])

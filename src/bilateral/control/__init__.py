@@ -1,4 +1,4 @@
-"""The four bilateral controllers compared by the paper, behind one contract and one registry.
+"""The four bilateral controllers compared by the paper and the site-local laws, behind one contract and one registry.
 
 ========== ==================================================== ==================
 name       method                                               equations
@@ -9,15 +9,21 @@ wdob       workspace linear DOB composite                       (9), (12), (13)
 baseline   nonlinear feedback linearisation                     (28), (27)
 ========== ==================================================== ==================
 
+and, site-local (each site runs its half, :mod:`bilateral.control.sitelocal`;
+the laws in :mod:`bilateral.control.coupling`): ``pf``, ``pp``, ``pp-tdpa``,
+``wave``, ``ndob-wave``, ``ndob-tdpa``.
+
 A controller is a :class:`~bilateral.control.base.Law` in one module, registered
 with :func:`~bilateral.control.base.register` (:data:`CONTROLLERS`). Importing
-this package registers the four.
+this package registers them all; a scenario runs the centralised ones
+(:func:`centralised`) unless its ``controllers.run`` names others.
 """
 
 from __future__ import annotations
 
 from dataclasses import fields, replace
 
+from bilateral.control import coupling as _coupling  # noqa: F401,E402  (registers the site-local laws)
 from bilateral.control.base import (
     CONTROLLERS,
     NULL_SPACE_KD,
@@ -39,6 +45,7 @@ from bilateral.control.mdob import MDOBComposite
 from bilateral.control.nfl import BaselineNFL
 from bilateral.control.proposed import ProposedNDOB
 from bilateral.control.realistic import RealisticController, RealisticParams, realistic_law
+from bilateral.control.sitelocal import SiteLocalController, is_site_local
 from bilateral.control.wdob import WDOBComposite
 
 
@@ -71,4 +78,11 @@ def build_controller(name: str, system, settings=None, *, null_space_kp=NULL_SPA
 
 __all__ = ["CONTROLLERS", "build_controller", "register", "unregister", "law_of", "has_law", "evaluate_law", "Law",
            "Controller", "BilateralModel", "FeedbackGains", "Measurement", "NullSpacePosture", "ProposedNDOB",
-           "BaselineNFL", "MDOBComposite", "WDOBComposite", "RealisticController", "RealisticParams", "realistic_law"]
+           "BaselineNFL", "MDOBComposite", "WDOBComposite", "RealisticController", "RealisticParams", "realistic_law",
+           "SiteLocalController", "is_site_local", "centralised"]
+
+
+def centralised() -> list:
+    """The names of the registered centralised controllers (the paper's four and any like them): a scenario's
+    default ``controllers.run``."""
+    return [name for name, law in CONTROLLERS.items() if not is_site_local(law)]

@@ -23,8 +23,12 @@ causality (the port outputs a velocity: ``v ← v − β f``, ``β = −W / (T �
 each capped (``alpha_max`` / ``beta_max``: a capped controller leaves W < 0,
 and says so in its return). While N is passive the damping is exactly zero.
 
-The functions work on a port's state array (:data:`PORT`) so that they compile
-with the site's tick (numba's subset, as :mod:`bilateral.realtime.tick`).
+The functions are pure (they return the port's next state) and written with
+:mod:`bilateral.models.ops`, so that the simulator traces them into its kernels
+and a site runs the same kernels: the passivity layer of the site-local laws
+(:mod:`bilateral.control.sitelocal`) calls :func:`port_step` at each site.
+The power of a port may be scaled (``scale``): a scaled teleoperator counts
+both ports in the same units (the slave's).
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ from __future__ import annotations
 from enum import IntEnum
 
 import numpy as np
+
+from bilateral.models.ops import greater, is_traced, maximum, minimum, select
 
 #: a port's state: its energies in and out, the energy its controller dissipated, the last damping and W
 PORT = IntEnum("PORT", ["E_IN", "E_OUT", "DISSIPATED", "DAMPING", "W"], start=0)
@@ -42,57 +48,57 @@ def port_state() -> np.ndarray:
     return np.zeros(len(PORT))
 
 
-def observe(port: np.ndarray, power: float, T: float) -> None:
-    """The passivity observer: the tick's power into the channel (W s⁻¹ = N·m/s) added to E_in or E_out."""
-    if power > 0.0:
-        port[PORT.E_IN] += power * T
-    else:
-        port[PORT.E_OUT] -= power * T
+def observe(port, power, T: float) -> np.ndarray:
+    """The passivity observer: the port's next state with this tick's power into the channel (W) added to E_in
+    (positive) or E_out (negative)."""
+    return _array([port[PORT.E_IN] + maximum(power, 0.0) * T, port[PORT.E_OUT] + maximum(-power, 0.0) * T,
+                   port[PORT.DISSIPATED], port[PORT.DAMPING], port[PORT.W]])
 
 
-def observed_energy(port: np.ndarray, peer_e_in: float) -> float:
+def _array(values) -> np.ndarray:
+    return np.array(values, dtype=object if any(is_traced(v) for v in values) else float)
+
+
+def observed_energy(port, peer_e_in):
     """``W = E_in_peer − E_out``: the energy the channel may still give out at this port."""
     return peer_e_in - port[PORT.E_OUT]
 
 
-def _damp(port: np.ndarray, force: np.ndarray, velocity: np.ndarray, out: np.ndarray, by: np.ndarray,
-          peer_e_in: float, T: float, cap: float) -> float:
-    """The passivity controller of either causality: ``out ← out − γ by`` (``out`` the port's output, ``by`` its
-    input) with the γ ≥ 0 (at most ``cap``) that keeps W ≥ 0; the observer stepped with the power that results."""
-    bb = 0.0
-    fv = 0.0
-    for j in range(force.shape[0]):
-        bb += by[j] * by[j]
-        fv += force[j] * velocity[j]
-    power = -fv                                   # into the channel: −f·v
-    w = peer_e_in - port[PORT.E_OUT] - max(-power, 0.0) * T     # W after this tick, uncontrolled
-    gamma = 0.0
-    if w < 0.0 and bb > 0.0:
-        gamma = min(-w / (T * bb), cap)
-        for j in range(out.shape[0]):
-            out[j] -= gamma * by[j]
-        power += gamma * bb                       # −(out − γ by)·by: f·v less γ ‖by‖²
-        port[PORT.DISSIPATED] += gamma * bb * T
-    observe(port, power, T)
-    port[PORT.DAMPING] = gamma
-    port[PORT.W] = peer_e_in - port[PORT.E_OUT]
-    return gamma
+def port_step(port, force, velocity, peer_e_in, T: float, cap: float, impedance: bool = True, scale: float = 1.0):
+    """One tick of a port under its passivity controller: ``(next port state, corrected output, γ)``.
+
+    The channel applies ``force`` to a device moving at ``velocity``; the port's
+    power into the channel is ``P = −scale · force · velocity``. With impedance
+    causality (the port outputs the force) the output is ``f − γ v``; with
+    admittance causality (it outputs the velocity) ``v − γ f``. γ ≥ 0 is the
+    least damping that keeps ``W = E_in_peer − E_out ≥ 0`` after the tick, at
+    most ``cap`` (a capped controller leaves W < 0: the state's W says so); γ = 0
+    while the channel is passive. The observer is stepped with the power that
+    results and the dissipated energy ``scale γ ‖by‖² T`` is kept.
+    """
+    by = velocity if impedance else force           # what the damping multiplies
+    bb = scale * (by @ by)
+    power = -scale * (force @ velocity)
+    w = peer_e_in - port[PORT.E_OUT] - maximum(-power, 0.0) * T        # W after this tick, uncontrolled
+    need = greater(-w, 0.0) * greater(bb, 0.0)
+    gamma = need * minimum(-w / (T * maximum(bb, 1e-300)), cap)
+    gamma = select(greater(need, 0.5), gamma, 0.0)
+    out = (force if impedance else velocity) - gamma * by
+    power = power + gamma * bb
+    e_in = port[PORT.E_IN] + maximum(power, 0.0) * T
+    e_out = port[PORT.E_OUT] + maximum(-power, 0.0) * T
+    return _array([e_in, e_out, port[PORT.DISSIPATED] + gamma * bb * T, gamma, peer_e_in - e_out]), out, gamma
 
 
-def impedance_controller(port: np.ndarray, force: np.ndarray, velocity: np.ndarray, peer_e_in: float, T: float,
-                         alpha_max: float) -> float:
-    """This tick at an impedance-causality port (the channel applies ``force`` to a device moving at
-    ``velocity``): the damping α ≥ 0 that keeps W ≥ 0, applied to ``force`` in place (``f ← f − α v``), the
-    observer stepped with the power that results. Returns α (capped at ``alpha_max``)."""
-    return _damp(port, force, velocity, force, velocity, peer_e_in, T, alpha_max)
+def impedance_controller(port, force, velocity, peer_e_in, T: float, alpha_max: float):
+    """:func:`port_step` at an impedance-causality port: ``(next state, f − α v, α)``."""
+    return port_step(port, force, velocity, peer_e_in, T, alpha_max, True)
 
 
-def admittance_controller(port: np.ndarray, force: np.ndarray, velocity: np.ndarray, peer_e_in: float, T: float,
-                          beta_max: float) -> float:
-    """This tick at an admittance-causality port (the channel sets ``velocity`` of a device that pushes back with
-    ``force``): the damping β ≥ 0 that keeps W ≥ 0, applied to ``velocity`` in place (``v ← v − β f``). Returns
-    β (capped at ``beta_max``)."""
-    return _damp(port, force, velocity, velocity, force, peer_e_in, T, beta_max)
+def admittance_controller(port, force, velocity, peer_e_in, T: float, beta_max: float):
+    """:func:`port_step` at an admittance-causality port: ``(next state, v − β f, β)``."""
+    return port_step(port, force, velocity, peer_e_in, T, beta_max, False)
 
 
-__all__ = ["PORT", "port_state", "observe", "observed_energy", "impedance_controller", "admittance_controller"]
+__all__ = ["PORT", "port_state", "observe", "observed_energy", "port_step", "impedance_controller",
+           "admittance_controller"]

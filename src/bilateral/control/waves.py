@@ -45,16 +45,14 @@ def slave_wave(force_s: np.ndarray, u_in: np.ndarray, b: float) -> tuple:
     return (r * u_in - force_s) / b, u_in - math.sqrt(2.0 / b) * force_s
 
 
-def wave_power(u: np.ndarray, v: np.ndarray) -> float:
+def wave_power(u, v):
     """``½ (‖u‖² − ‖v‖²)``: the power the waves carry into the channel at an end (= ẋ·F)."""
-    return 0.5 * (float(u @ u) - float(v @ v))
+    return 0.5 * (u @ u - v @ v)
 
 
-def wave_filter(state: np.ndarray, wave: np.ndarray, a: float) -> np.ndarray:
-    """One step of ``y ← a y + (1 − a) w`` (0 ≤ a < 1) on an arriving wave, in place; returns y."""
-    state *= a
-    state += (1.0 - a) * wave
-    return state
+def wave_filter(state, wave, a: float):
+    """One step of ``y ← a y + (1 − a) w`` (0 ≤ a < 1) on an arriving wave: the filter's next output y."""
+    return a * state + (1.0 - a) * wave
 
 
 __all__ = ["master_wave", "slave_wave", "wave_power", "wave_filter"]

@@ -71,6 +71,11 @@ def controller_tick(scenario, controller_name: str):
     """The controller's tick of a scenario (:class:`~bilateral.control.tick.TickParams`): the realistic
     controller's where the scenario has sensors, actuators or a network, else the bare law's (its observers fed
     its own torques, ḟ^r as ``simulation.exogenous_force_rate`` says)."""
+    from bilateral.control import CONTROLLERS, is_site_local
+    from bilateral.studies.scenario import ScenarioError
+    if is_site_local(CONTROLLERS.get(controller_name)):
+        raise ScenarioError(f"the {controller_name} controller is site-local: its two halves run in simulation "
+                            "(bilateral run, bilateral study delay) but not yet as the sites of bilateral teleop")
     ctl = scenario.controller(controller_name)
     if isinstance(ctl, RealisticController):
         return ctl.params.tick, ctl

@@ -210,6 +210,9 @@ def choose_engine(system, controller, engine: str) -> EngineChoice:
         return EngineChoice(engine, "asked for")
     if obstacle:
         return _fall_back("python", obstacle)
+    slow = getattr(controller, "prefers_python", None)
+    if slow:                                       # a choice for speed, not a fault: no warning
+        return EngineChoice("python", slow)
     why = _missing_for("generated")
     if why is None:
         return EngineChoice("generated", "fastest available")

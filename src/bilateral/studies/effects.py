@@ -1,16 +1,21 @@
-"""Five studies of what real-world effects do to the four controllers: ``bilateral study NAME``.
+"""Five studies of what real-world effects do to the controllers: ``bilateral study NAME``.
 
 Each study takes a scenario (``--scenario``; the paper's, Section 5, by default)
 run as a digital controller at 1 kHz (``simulation.mode = "sampled"``) on its own
 plant (``simulation.plant``: the project's, or MuJoCo's), changes **one** effect
-over a range with every other effect as the scenario has it, and runs all four
-controllers at every value:
+over a range with every other effect as the scenario has it, and runs every
+registered controller (the paper's four and the site-local laws of
+:mod:`bilateral.control.coupling`) at every value:
 
 ============== ===================================================================================
 study          what is varied
 ============== ===================================================================================
-delay          the round-trip network delay, 0-200 ms, split equally between the two
-               directions; the controller runs at the master's site (``network.placement``)
+delay          the round-trip network delay, 0-1,000 ms, split equally between the two
+               directions; a centralised controller runs at the master's site
+               (``network.placement``), a site-local law's halves at both. Two panels: a
+               constant delay, and the same delay with jitter and bursty loss
+               (:data:`JITTER_SHARE` of the one-way delay, :data:`LOSS` lost in bursts of
+               :data:`BURST` packets)
 mismatch       the controller's masses (both robots, ``mass_scale`` 0.5-1.5) and, separately,
                the contact stiffnesses it assumes (``controllers.model``, 0.5-1.5 × the true ones)
 noise          the force sensors' noise σ on both sites, 0-1 N per axis, unfiltered
@@ -50,6 +55,10 @@ BASE = {"simulation.mode": "sampled", "simulation.rate_hz": 1000.0}
 
 #: the last stretch of a run whose RMS errors the studies report, s
 LAST_S = 1.0
+#: the delay study's second panel: the jitter bound as a share of the one-way delay, the loss, its bursts' length
+JITTER_SHARE = 0.2
+LOSS = 0.05
+BURST = 4.0
 
 
 @dataclass(frozen=True)
@@ -61,12 +70,15 @@ class EffectStudy:
     values: tuple
     panels: tuple = ("",)   #: sub-studies sharing the axis (mismatch: masses, stiffness)
     log_x: bool = False
+    symlog_x: float = 0.0   #: > 0: a symmetric-log axis, linear below this value (a range from 0 over decades)
 
     def overrides(self, panel: str, value: float, controller: str, peaks=None) -> dict:
         """The scenario keys of one run (``peaks``: the controller's ideal peak |τ| per joint, torque-limit only)."""
         v = float(value)
         if self.name == "delay":
             one_way = {"delay_s": v / 2e3}
+            if panel == "jitter and loss":
+                one_way.update(jitter_bound_s=JITTER_SHARE * v / 2e3, loss_probability=LOSS, loss_burst_packets=BURST)
             return {"network": {"placement": "master", "measurements": one_way, "commands": one_way}}
         if self.name == "mismatch" and panel == "masses":
             return {"master.controller_model": {"mass_scale": v}, "slave.controller_model": {"mass_scale": v}}
@@ -85,7 +97,9 @@ class EffectStudy:
 
 
 STUDIES = {
-    "delay": EffectStudy("delay", "round-trip delay [ms]", (0, 2, 4, 6, 8, 10, 12, 16, 20, 30, 50, 100, 200)),
+    "delay": EffectStudy("delay", "round-trip delay [ms]",
+                         (0, 2, 4, 6, 8, 10, 12, 16, 20, 30, 50, 100, 200, 500, 1000),
+                         panels=("constant", "jitter and loss"), symlog_x=10.0),
     "mismatch": EffectStudy("mismatch", "controller's value / true value", (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3,
                                                                        1.4, 1.5), panels=("masses", "stiffness")),
     "noise": EffectStudy("noise", "force noise σ [N]", (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)),
@@ -267,6 +281,8 @@ def plot_effect_study(study: EffectStudy, rows, controllers, limits, path) -> Pa
             ax.set_yscale("log")
             if study.log_x:
                 ax.set_xscale("log")
+            elif study.symlog_x:
+                ax.set_xscale("symlog", linthresh=study.symlog_x)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3, which="both")
         axs[-1, j].set_xlabel(study.parameter + (f" ({panel})" if panel else ""))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_controller
+from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_controller, centralised, is_site_local
 from bilateral.control.realistic import RealisticController
 from bilateral.models.actuators import Actuator
 from bilateral.models.interaction import CONTACT_SIGNS
@@ -90,6 +90,8 @@ class Scenario:
             raise ScenarioError(f"controllers.{name}: {err} ({_DERIVED})") from None
         if not _finite_parameters(getattr(ctl, "params", None)):
             raise ScenarioError(f"controllers.{name}: its parameters are not finite ({_DERIVED})")
+        if is_site_local(ctl.law):
+            return self._site_local(ctl)
         if self.realism is None:
             return ctl
         rw = self.realism
@@ -99,6 +101,27 @@ class Scenario:
                                        self.options.rate_hz, self.system.q_m0, self.system.q_s0,
                                        (self.system.operator.anchor, self.system.environment.anchor),
                                        seed=self.options.seed)
+        except ValueError as err:
+            raise ScenarioError(f"network: {err}") from None
+
+
+    def _site_local(self, ctl):
+        """A site-local law as its two sites run it: tick by tick, with the scenario's sensors, actuators and
+        network where it has them (ideal ones where not)."""
+        from bilateral.control.sitelocal import SiteLocalController
+        from bilateral.models.actuators import Actuator
+        from bilateral.models.network import Network
+        from bilateral.models.sensors import Sensors
+        if self.options.mode != "sampled":
+            raise ScenarioError(f'the {ctl.name} controller is site-local: each site runs its half tick by tick, '
+                                'so it needs simulation.mode = "sampled"')
+        n_m, n_s = self.system.master.n, self.system.slave.n
+        rw = self.realism or RealWorld(Sensors.ideal(n_m), Sensors.ideal(n_s), Actuator.ideal(n_m), Actuator.ideal(n_s),
+                                       Network())
+        try:
+            return SiteLocalController(ctl, rw.sensors_master, rw.sensors_slave, rw.actuator_master,
+                                       rw.actuator_slave, rw.network, self.options.rate_hz, self.system.q_m0,
+                                       self.system.q_s0, seed=self.options.seed)
         except ValueError as err:
             raise ScenarioError(f"network: {err}") from None
 
@@ -228,7 +251,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
         raise ScenarioError(f"mujoco.wall_axis must be a task axis of the slave, 0 to {s.r - 1} (got {mujoco.wall_axis})")
     ct = top.table("controllers")
     assumed = assumed_contacts(ct, contacts)
-    run = ct.raw("run", list(CONTROLLERS))
+    run = ct.raw("run", centralised())
     if not isinstance(run, list) or not all(isinstance(x, str) for x in run) or not run:
         raise ScenarioError("controllers.run must be a non-empty list of controller names")
     for i, x in enumerate(run):

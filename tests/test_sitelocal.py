@@ -1,0 +1,146 @@
+"""The site-local laws (bilateral.control.coupling) and their simulation (bilateral.control.sitelocal): each half
+sees only its own robot and the packets that reached it, the passivity layer keeps the observed energy at zero or
+above, the local NDOB finds its robot's disturbance, and every engine runs them alike."""
+
+import numpy as np
+import pytest
+
+from bilateral.control import CONTROLLERS, is_site_local
+from bilateral.control.passivity import PORT
+from bilateral.models.settings import declared
+from bilateral.sim.engine import simulate
+from bilateral.studies.reader import ScenarioError
+from bilateral.studies.scenario import parse_scenario, read_scenario_data
+
+LOCAL = [name for name, law in CONTROLLERS.items() if is_site_local(law)]
+E_IN, E_OUT, DISSIPATED, DAMPING, W = (int(p) for p in PORT)
+
+
+def scenario(duration=0.5, one_way_s=0.0, jitter_s=0.0, loss=0.0, name="paper", **over):
+    data, source = read_scenario_data(name)
+    data["simulation"].update(duration_s=duration, mode="sampled", rate_hz=1000.0)
+    data["phases"] = [{"name": "all", "start_s": 0.0, "end_s": duration}]
+    if one_way_s or jitter_s or loss:
+        ch = {"delay_s": one_way_s, "jitter_bound_s": jitter_s, "loss_probability": loss}
+        data["network"] = {"placement": "master", "measurements": dict(ch), "commands": dict(ch)}
+    for k, v in over.items():
+        node = data
+        *path, last = k.split(".")
+        for p in path:
+            node = node.setdefault(p, {})
+        node[last] = v
+    return parse_scenario(data, source)
+
+
+def run(name, sc, engine="auto"):
+    return simulate(sc.system, sc.controller(name), sc.options, engine=engine, notify=lambda _: None)
+
+
+def test_the_site_local_laws_are_registered_whole_and_not_in_the_default_run():
+    assert set(LOCAL) >= {"pf", "pp", "pp-tdpa", "wave", "ndob-wave", "ndob-tdpa"}
+    sc = scenario()
+    for name in LOCAL:
+        law = CONTROLLERS[name]
+        assert law.style and all(spec.doc for _, _, spec in declared(law.settings)), name
+        ctl = sc.controller(name)
+        assert ctl.discrete and ctl.law is law and len(ctl.signal_names) == len(ctl.signal_sizes)
+    data, source = read_scenario_data("device3d")
+    data["controllers"].pop("run", None)
+    assert not any(n in parse_scenario(data, source).run for n in LOCAL)
+
+
+def test_a_site_local_law_in_continuous_mode_is_one_line():
+    sc = parse_scenario(*read_scenario_data("paper"))
+    with pytest.raises(ScenarioError, match='site-local.*simulation.mode = "sampled"'):
+        sc.controller("wave")
+
+
+@pytest.mark.parametrize("engine", [
+    pytest.param("generated", marks=pytest.mark.skipif(not __import__("importlib").util.find_spec("numba"),
+                                                       reason="needs the fast extra"))])
+@pytest.mark.parametrize("name", ["pf", "wave", "ndob-tdpa"])
+def test_every_engine_runs_a_site_local_law_alike_over_a_jittered_lossy_link(name, engine):
+    sc = scenario(0.3, one_way_s=0.004, jitter_s=0.003, loss=0.05,
+                  **{"controllers.wave.wave_filter_cutoff_hz": 20.0, "controllers.wave.drift_gain_1_s": 2.0,
+                     "slave.sensors.force_noise_N": 0.1})
+    ref, got = run(name, sc, "python"), run(name, sc, engine)
+    assert ref.completed and got.completed and got.metadata["engine"] == engine
+    for k in ref.signals:
+        assert np.max(np.abs(got[k] - ref[k])) <= 1e-8 * max(1.0, np.abs(ref[k]).max()), (name, k)
+
+
+def test_each_half_reads_the_other_sites_packet_one_tick_late_at_the_least_and_the_delay_late_over_a_link():
+    """``pf``: the master's torque at tick k is β f̃_e of the slave's packet of tick k − max(d, 1) (d the link's
+    delay in ticks) with its own gravity, damping and contact terms, nothing of the slave's present."""
+    for delay_ticks in (0, 7):
+        sc = scenario(0.2, one_way_s=delay_ticks / 1000.0)
+        res = run("pf", sc, "python")
+        f_e, tau = res["f_e_meas"], res["tau_cmd_m"]
+        ctl = sc.controller("pf")
+        beta = ctl.inner.model.beta
+        from bilateral.control.nfl import task_force
+        from bilateral.models.robots.base import model_terms
+        lag = max(1, delay_ticks)
+        for k in (lag + 3, 60, 150):
+            q, qd, f_h = res["q_m_meas"][k], res["qd_m_meas"][k], res["f_h_meas"][k]
+            tm = model_terms(sc.system.master, q, qd)
+            sigma = ctl.inner.model.sigma
+            force = beta * f_e[k - lag] - 5.0 * (tm.J @ qd) + task_force(tm, tm.G) + (sigma + 1.0) * f_h
+            assert np.allclose(tau[k], tm.J.T @ force, rtol=1e-9, atol=1e-9), (delay_ticks, k)
+            other = beta * f_e[k - lag + 1] - 5.0 * (tm.J @ qd) + task_force(tm, tm.G) + (sigma + 1.0) * f_h
+            assert not np.allclose(tau[k], tm.J.T @ other, rtol=1e-6, atol=1e-6)
+
+
+def test_the_tdpa_lets_no_port_give_out_energy_it_does_not_have_unless_its_damping_is_at_its_cap():
+    """``pp`` over a 2 × 60 ms link: without the passivity controllers the observers see the channel give out more
+    than came in (W < 0, by a tenth of a joule and more); with them, a port's observed energy W never falls at a
+    tick where it ends below zero unless that tick's damping was at its cap (the controller did all it may; the
+    deficit is reported, not hidden), the deficit stays a tenth of the bare coupling's at most, and the energy
+    their damping took is what they report."""
+    sc = scenario(3.0, one_way_s=0.06)
+    bare, held = run("pp", sc), run("pp-tdpa", sc)
+    assert bare.completed and held.completed
+    w_bare = min(bare["passivity_m"][:, W].min(), bare["passivity_s"][:, W].min())
+    assert w_bare < -0.1
+    cap = CONTROLLERS["pp-tdpa"].settings().tdpa_damping_max_Ns_m
+    for port in ("passivity_m", "passivity_s"):
+        p = held[port]
+        fell = (np.diff(p[:, W]) < -1e-12) & (p[1:, W] < -1e-9)
+        assert np.all(p[1:, DAMPING][fell] >= cap - 1e-9), port
+        assert p[:, W].min() > 0.1 * w_bare
+        assert np.all(p[:, DAMPING] >= 0) and np.all(p[:, DAMPING] <= cap)
+        assert np.all(np.diff(p[:, DISSIPATED]) >= -1e-12) and np.all(np.diff(p[:, E_IN]) >= -1e-12)
+        assert bare[port][:, DISSIPATED].max() == 0.0 and bare[port][:, DAMPING].max() == 0.0
+    assert held["passivity_m"][-1, DISSIPATED] + held["passivity_s"][-1, DISSIPATED] > 0.1
+
+
+def test_the_local_ndob_finds_its_robots_constant_disturbance():
+    """Table 3's constant disturbances (10 N·m per master joint, 20 per slave joint, from t = 4 s): each site's NDOB
+    (30), fed the torque its actuators applied, converges to its own robot's (ė_d = −L e_d at a constant d, eq. (32)),
+    to within about 1 % (the observer is stepped at 1 kHz with the torque of the tick before); before the
+    disturbances start, it stays near zero."""
+    data, source = read_scenario_data("paper")
+    data["simulation"].update(mode="sampled", rate_hz=1000.0)
+    sc = parse_scenario(data, source)
+    for name in ("ndob-wave", "ndob-tdpa"):
+        res = run(name, sc)
+        assert res.completed
+        last = res.t > 5.5
+        assert np.allclose(res["d_hat_m"][last], 10.0, atol=0.15), name
+        assert np.allclose(res["d_hat_s"][last], 20.0, atol=0.15), name
+        early = (res.t > 1.0) & (res.t < 2.0)
+        assert np.abs(res["d_hat_m"][early]).max() < 0.15 and np.abs(res["d_hat_s"][early]).max() < 0.15, name
+
+
+@pytest.mark.parametrize("name", ["wave", "ndob-tdpa"])
+def test_the_passive_laws_hold_a_one_second_round_trip_on_the_papers_scenario(name):
+    """500 ms each way with the paper's contacts and operator, the time-varying disturbances from 2 s: the run
+    completes (no runaway), the arms stay within 0.2 m of each other and the forces within 100 N of the goal."""
+    data, source = read_scenario_data("paper")
+    data["simulation"].update(mode="sampled", rate_hz=1000.0, duration_s=3.5)
+    data["phases"] = [{"name": "all", "start_s": 0.0, "end_s": 3.5}]
+    data["network"] = {"placement": "master", "measurements": {"delay_s": 0.5}, "commands": {"delay_s": 0.5}}
+    sc = parse_scenario(data, source)
+    res = run(name, sc)
+    assert res.completed, res.stop_reason
+    assert np.linalg.norm(res["e_P"], axis=1).max() < 0.2 and np.linalg.norm(res["e_F"], axis=1).max() < 100.0

@@ -144,3 +144,23 @@ def test_the_passive_laws_hold_a_one_second_round_trip_on_the_papers_scenario(na
     res = run(name, sc)
     assert res.completed, res.stop_reason
     assert np.linalg.norm(res["e_P"], axis=1).max() < 0.2 and np.linalg.norm(res["e_F"], axis=1).max() < 100.0
+
+
+LINK = {"slave.sensors.force_noise_N": 0.05, "master.sensors.velocity": "filtered",
+        "master.sensors.velocity_cutoff_rad_s": 1000.0, "slave.actuator.torque_limit_Nm": [1000.0, 1000.0],
+        "slave.actuator.lag_time_constant_s": 0.0002}
+
+
+@pytest.mark.parametrize("name", LOCAL)
+def test_its_two_sites_in_lockstep_equal_its_sampled_simulation_over_a_jittered_lossy_link(name):
+    """The two sites of ``bilateral teleop`` (each running its half on its own readings, the payloads in packets of
+    kind "local" through the lock-step link) take the simulator's numbers exactly: readings, torques, the halves'
+    signals and the ports' energies."""
+    from bilateral.realtime.lockstep import run_lockstep
+    sc = scenario(0.25, one_way_s=0.006, jitter_s=0.004, loss=0.05, **LINK)
+    res, sites = run_lockstep(sc, name)
+    ref = run(name, sc, "python")
+    assert res.completed and ref.completed and len(res.t) == len(ref.t) == 251
+    assert all(s.is_local for s in sites.values()) and res.metadata["packets_lost"]["slave"] > 0
+    for k in ref.signals:
+        assert np.max(np.abs(res[k] - ref[k])) <= 1e-12 * max(1.0, np.abs(ref[k]).max()), (name, k)

@@ -202,32 +202,61 @@ def _receive(rows, age, youngest, fallback):
     return pick(rows[youngest - 1:], age - youngest, fallback)
 
 
+class HalfParams(NamedTuple):
+    """One site's half as its tick takes it: the law's parameters, the site, its robot model, the tick."""
+
+    inner: object             #: the site-local law's parameters
+    site: str                 #: "master" or "slave"
+    ctl: object               #: the site's model of its robot (traceable parameters or a robot object)
+    T: float                  #: the tick, s
+    scale: float              #: the port's power in the channel's (slave's) units: 1 / (α β) at the master
+
+
+def half_tick(h: HalfParams, state, port, reading: SiteReading, received):
+    """One tick of one site's half (module docstring, steps 1-3): ``(τ, next state, next port, payload with its
+    E_in, signals)``; ``received``: the other site's newest payload, its E_in last. What the simulation runs at
+    both sites, and what a site of the real loop runs at its own."""
+    law = law_of(h.inner)
+    terms = model_terms(h.ctl, reading.q, reading.qd)
+    ch = h.inner.channel
+    force, local, payload = law.coupling(h.inner, h.site, state, reading, received[:-1], terms, h.T)
+    port, force, _ = port_step(port, force, mv(terms.J, reading.qd), received[-1], h.T,
+                               ch.damping_max if ch.tdpa else 0.0, True, h.scale)
+    tau, local, sig = law.torque(h.inner, h.site, local, reading, terms, force, h.T)
+    return tau, local, port, np.concatenate((payload, port[PORT.E_IN:PORT.E_IN + 1])), sig
+
+
+def half_init(h: HalfParams, reading: SiteReading):
+    """A half at its first reading: its state and the payload it sends at rest (its E_in zero)."""
+    local, payload = law_of(h.inner).local_init(h.inner, h.site, reading, model_terms(h.ctl, reading.q, reading.qd))
+    return np.asarray(local, dtype=float), np.concatenate((np.asarray(payload, dtype=float), [0.0]))
+
+
+def halves(p: SiteLocalParams) -> dict:
+    """The :class:`HalfParams` of both sites, by tag (``"m"``, ``"s"``)."""
+    return {"m": HalfParams(p.inner, "master", p.ctl_m, p.T, p.scale_m), "s": HalfParams(p.inner, "slave", p.ctl_s,
+                                                                                        p.T, 1.0)}
+
+
 def sitelocal_law(p: SiteLocalParams, state, meas, tm, ts):
     """One tick of both sites (module docstring): the applied torques, the next state and the logged signals."""
-    law = law_of(p.inner)
     parts = split(state, state_layout(p))
     ext = split(meas.ext, input_layout(p))
     nxt = dict(parts)
-    reads, terms = {}, {}
-    for tag, chain, ctl, q, qd, f, w in (("m", p.chain_m, p.ctl_m, meas.q_m, meas.qd_m, meas.f_h, ext["noise_h"]),
-                                         ("s", p.chain_s, p.ctl_s, meas.q_s, meas.qd_s, meas.f_e, ext["noise_e"])):
+    reads = {}
+    for tag, chain, q, qd, f, w in (("m", p.chain_m, meas.q_m, meas.qd_m, meas.f_h, ext["noise_h"]),
+                                    ("s", p.chain_s, meas.q_s, meas.qd_s, meas.f_e, ext["noise_e"])):
         pkt, nxt[f"chain_{tag}"] = sense(chain, parts[f"chain_{tag}"], q, qd, f, w if chain.noisy else None)
         reads[tag] = SiteReading(*unpack(chain, pkt))
-        terms[tag] = model_terms(ctl, reads[tag].q, reads[tag].qd)
     rows_m, rows_s = _rows(parts["sent_m"], p.hist_m, p.w_m), _rows(parts["sent_s"], p.hist_s, p.w_s)
     got = {"s": _receive(rows_m, ext["age_at_s"][0], p.min_m, parts["held_s"] if p.hold_m else np.zeros(p.w_m)),
            "m": _receive(rows_s, ext["age_at_m"][0], p.min_s, parts["held_m"] if p.hold_s else np.zeros(p.w_s))}
     nxt["held_s"], nxt["held_m"] = got["s"], got["m"]
-    ch = p.inner.channel
-    cap = ch.damping_max if ch.tdpa else 0.0
     applied, flags, commanded, payloads, sigs = {}, {}, {}, {}, {}
-    for tag, site, chain, scale in (("m", "master", p.chain_m, p.scale_m), ("s", "slave", p.chain_s, 1.0)):
-        rd, tr, rec = reads[tag], terms[tag], got[tag]
-        force, local, payload = law.coupling(p.inner, site, parts[f"local_{tag}"], rd, rec[:-1], tr, p.T)
-        port, force, _ = port_step(parts[f"port_{tag}"], force, mv(tr.J, rd.qd), rec[-1], p.T, cap, True, scale)
-        tau, nxt[f"local_{tag}"], sigs[tag] = law.torque(p.inner, site, local, rd, tr, force, p.T)
-        nxt[f"port_{tag}"] = port
-        payloads[tag] = np.concatenate((payload, port[PORT.E_IN:PORT.E_IN + 1]))
+    for tag, h in halves(p).items():
+        chain = p.chain_m if tag == "m" else p.chain_s
+        tau, nxt[f"local_{tag}"], nxt[f"port_{tag}"], payloads[tag], sigs[tag] = half_tick(
+            h, parts[f"local_{tag}"], parts[f"port_{tag}"], reads[tag], got[tag])
         commanded[tag] = tau
         applied[tag], flags[tag], nxt[f"chain_{tag}"] = actuate(chain, nxt[f"chain_{tag}"], tau)
     if p.hist_m:
@@ -355,28 +384,28 @@ class SiteLocalController:
                                d["to_slave"].on_loss == "hold", d["to_master"].on_loss == "hold")
 
     def _rest(self, chain: Chain, model, q, qd, f):
+        """The chain's state before tick 0 and the robot's packet at rest (:func:`~bilateral.models.chain.
+        rest_packet`: no noise), with the torque that held it, the gravity of the site's model."""
         tau0 = np.asarray(model_terms(model, rest_packet(chain, q, np.zeros(chain.n), np.zeros(chain.r),
                                                          np.zeros(chain.n))[:chain.n], np.zeros(chain.n)).G, float)
-        return initial_state(chain, q, qd, f, tau0)
+        return initial_state(chain, q, qd, f, tau0), rest_packet(chain, q, qd, f, tau0)
 
     def init(self, meas, tm, ts):
         """The state at tick 0: every filter at rest at the initial reading, each half started at its first
-        reading, the histories full of the payload each site sends at rest (as if the sites had been exchanging
-        packets at rest before tick 0)."""
+        reading (tick 0's), the histories full of the payload each site sends at rest (its rest packet's: as if
+        the sites had been exchanging packets at rest before tick 0)."""
         p = self.params
-        law, ip = self.inner.law, self.inner.params
         ext = split(meas.ext, input_layout(p))
         values = {}
-        for tag, site, chain, ctl, q, qd, f, w in (
-                ("m", "master", p.chain_m, p.ctl_m, meas.q_m, meas.qd_m, meas.f_h, ext["noise_h"]),
-                ("s", "slave", p.chain_s, p.ctl_s, meas.q_s, meas.qd_s, meas.f_e, ext["noise_e"])):
-            values[f"chain_{tag}"] = self._rest(chain, ctl, q, qd, f)
+        hp = halves(p)
+        for tag, chain, ctl, q, qd, f, w in (
+                ("m", p.chain_m, p.ctl_m, meas.q_m, meas.qd_m, meas.f_h, ext["noise_h"]),
+                ("s", p.chain_s, p.ctl_s, meas.q_s, meas.qd_s, meas.f_e, ext["noise_e"])):
+            values[f"chain_{tag}"], rest = self._rest(chain, ctl, q, qd, f)
             pkt, _ = sense(chain, values[f"chain_{tag}"], q, qd, f, w if chain.noisy else None)
-            rd = SiteReading(*unpack(chain, pkt))
-            local, payload = law.local_init(ip, site, rd, model_terms(ctl, rd.q, rd.qd))
-            values[f"local_{tag}"] = np.asarray(local, dtype=float)
+            values[f"local_{tag}"] = half_init(hp[tag], SiteReading(*unpack(chain, pkt)))[0]
+            sent = half_init(hp[tag], SiteReading(*unpack(chain, rest)))[1]
             values[f"port_{tag}"] = port_state()
-            sent = np.concatenate((np.asarray(payload, dtype=float), [0.0]))
             hist = p.hist_m if tag == "m" else p.hist_s
             values[f"sent_{tag}"] = np.tile(sent, hist)
             values["held_s" if tag == "m" else "held_m"] = sent
@@ -392,9 +421,7 @@ class SiteLocalController:
             if chain.noisy:
                 cols.append(sensor_noise(self.seed, robot, ticks, chain.r))
         d = directions(self.network)
-        names = {"to_slave": "commands", "to_master": "measurements"}
-        if self.network.placement == "slave":
-            names = {"to_slave": "measurements", "to_master": "commands"}
+        names = {"to_slave": "commands", "to_master": "measurements"}   # the streams of a lock-step run's link
         for key in ("to_slave", "to_master"):
             arrive = np.maximum(arrival_ticks(d[key], rows, self.rate_hz, self.seed, STREAMS[names[key]]), ticks + 1)
             cols.append(receive_ages(arrive).reshape(-1, 1))
@@ -405,4 +432,5 @@ class SiteLocalController:
 
 
 __all__ = ["SiteLaw", "SiteReading", "ChannelParams", "SiteLocalController", "SiteLocalParams", "sitelocal_law",
+           "HalfParams", "half_tick", "half_init", "halves",
            "is_site_local", "directions", "PASSIVITY"]

@@ -4,19 +4,22 @@ Every driver (lock-step, the site processes) builds its sites here, so that
 they run what the simulator runs: the same chains of sensors and actuators
 (:mod:`bilateral.models.chain`), the same controller's tick
 (:mod:`bilateral.control.tick`), the same rest packets before the first
-arrival (:mod:`bilateral.control.realistic`).
+arrival (:mod:`bilateral.control.realistic`); a site-local law's halves
+(:mod:`bilateral.control.sitelocal`) at both sites.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
 from bilateral.control.realistic import RealisticController
+from bilateral.control.sitelocal import SiteLocalController, SiteReading, directions, half_init, halves
 from bilateral.control.tick import tick_params
-from bilateral.models.chain import chain_of, rest_packet
+from bilateral.models.chain import chain_of, rest_packet, unpack
 from bilateral.models.robots.base import model_terms
 from bilateral.models.settings import SettingError, declared
 from bilateral.realtime.devices import DeviceError, simulated_robot
@@ -67,20 +70,37 @@ def site_model(scenario, site: str):
     return view.master if site == "master" else view.slave
 
 
+class LocalTick(NamedTuple):
+    """The tick of a site-local law: each site's half (:class:`~bilateral.control.sitelocal.HalfParams`) and the
+    payload each sends at rest at the initial state (what its peer holds before the first packet arrives)."""
+
+    halves: dict              #: by site name
+    payloads: dict
+
+
 def controller_tick(scenario, controller_name: str):
     """The controller's tick of a scenario (:class:`~bilateral.control.tick.TickParams`): the realistic
     controller's where the scenario has sensors, actuators or a network, else the bare law's (its observers fed
-    its own torques, ḟ^r as ``simulation.exogenous_force_rate`` says)."""
-    from bilateral.control import CONTROLLERS, is_site_local
-    from bilateral.studies.scenario import ScenarioError
-    if is_site_local(CONTROLLERS.get(controller_name)):
-        raise ScenarioError(f"the {controller_name} controller is site-local: its two halves run in simulation "
-                            "(bilateral run, bilateral study delay) but not yet as the sites of bilateral teleop")
+    its own torques, ḟ^r as ``simulation.exogenous_force_rate`` says); a site-local law's :class:`LocalTick`."""
     ctl = scenario.controller(controller_name)
+    if isinstance(ctl, SiteLocalController):
+        return local_tick(scenario, ctl), ctl
     if isinstance(ctl, RealisticController):
         return ctl.params.tick, ctl
     opt = scenario.options
     return tick_params(ctl, rate_hz=opt.rate_hz, force_channel=opt.exogenous_force_rate), ctl
+
+
+def local_tick(scenario, ctl) -> LocalTick:
+    """The :class:`LocalTick` of a built site-local controller (:class:`~bilateral.control.sitelocal.
+    SiteLocalController`): each half started at its rest reading (:func:`rest_state`)."""
+    hp = halves(ctl.params)
+    rest = rest_state(scenario, ctl)
+    cs = chains(scenario)
+    payloads = {}
+    for site, tag in (("master", "m"), ("slave", "s")):
+        payloads[site] = half_init(hp[tag], SiteReading(*unpack(cs[site], rest[site][0])))[1]
+    return LocalTick({"master": hp["m"], "slave": hp["s"]}, payloads)
 
 
 def chains(scenario) -> dict:
@@ -166,6 +186,8 @@ def build_site(scenario, name: str, device, transport, settings, *, placement: s
     peer = SITES[1 - SITES.index(name)]
     rw = sc.realism
     net = rw.network if rw is not None else None
+    if isinstance(tick, LocalTick):
+        return _local_site(sc, name, peer, net, device, transport, settings, tick, clock, compiled, initial, notify)
     controller = placement == name
     if initial:
         initial_peer = rest[peer][0] if controller else rest[name][1]
@@ -184,6 +206,21 @@ def build_site(scenario, name: str, device, transport, settings, *, placement: s
             if notify is not None:
                 notify(f"the {name} site's tick runs in Python ({err})")
     return Site(name, device, transport, settings, sc.options.rate_hz, **kw)
+
+
+def _local_site(sc, name, peer, net, device, transport, settings, tick: LocalTick, clock, compiled, initial,
+                notify) -> Site:
+    """A site-local law's site: its half, the payloads at rest, the hold policy of the channel that reaches it."""
+    from bilateral.models.network import Network
+    into = directions(net or Network())["to_master" if name == "master" else "to_slave"]
+    if compiled and notify is not None:
+        notify(f"the {name} site's half runs in Python (a site-local half has no compiled tick yet)")
+    peer_n = (sc.system.slave if name == "master" else sc.system.master).n
+    return Site(name, device, transport, settings, sc.options.rate_hz, tick=None, model=site_model(sc, name),
+                peer_n=peer_n, sigma=sc.system.sigma, force_rate=sc.options.exogenous_force_rate == "analytic",
+                hold_measurements=into.on_loss == "hold", hold_commands=into.on_loss == "hold",
+                initial_peer=tick.payloads[peer] if initial else None, clock=clock, half=tick.halves[name],
+                initial_payload=tick.payloads[name])
 
 
 def log_header(scenario, site: str, controller_name: str, settings, placement: str, device=None, *,

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from bilateral.realtime.build import (
+    LocalTick,
     build_site,
     controller_tick,
     log_header,
@@ -61,10 +62,11 @@ def run_lockstep(scenario, controller_name: str, *, settings: TeleopSettings | N
     to_c = net.measurements if net is not None else None
     to_r = net.commands if net is not None else None
     to_master, to_slave = (to_c, to_r) if placement == "master" else (to_r, to_c)
-    link = InProcessLink(n_ticks, rate, to_master, to_slave, seed=sc.options.seed)
+    tick, ctl = controller_tick(sc, controller_name)
+    local = isinstance(tick, LocalTick)           # (two halves read each other's packets a tick late at the least)
+    link = InProcessLink(n_ticks, rate, to_master, to_slave, seed=sc.options.seed, min_lag=1 if local else 0)
     if spike is not None:
         link.spike(int(round(spike[0] * rate)), int(round(spike[1] * rate)), int(math.ceil(spike[2] * rate - 1e-9)))
-    tick, ctl = controller_tick(sc, controller_name)
     rest = rest_state(sc, ctl)
     tmp = None
     if out_dir is None:

@@ -70,20 +70,23 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
     layout = signal_layout(sysm, controller)
     out = {}
     derived = {"x_m": x_m, "x_s": x_s, "e_P": x_m - sysm.alpha * x_s, "e_F": signals["f_h"] + sysm.beta * signals["f_e"]}
-    reads = cl["reads"][ic]
     nm, ns, r = sysm.master.n, sysm.slave.n, sysm.master.r
-    o = np.cumsum([0, nm, nm, r, ns, ns, r])
-    reading = {name: reads[:, o[j]:o[j + 1]] for j, name in enumerate(READING_SIGNALS)}
-    cmd = cl["tau_cmd"][ic]
-    sig = cl["signals"][ic]
-    own = dict(zip(controller.signal_names, controller.signal_sizes))
-    inner = getattr(controller, "inner", controller)
-    so = 0
-    for name, size in zip(inner.signal_names, inner.signal_sizes):
-        own[name] = sig[:, so:so + size]
-        so += size
-    extra = {"tau_cmd_m": cmd[:, :nm], "tau_cmd_s": cmd[:, nm:nm + ns],
-             "saturated_m": col("m", "saturated"), "saturated_s": col("s", "saturated")}
+    if "port" in m:                              # a site-local law: each site logged its own half
+        reading, own, extra = _halves(controller, col, nm, ns, r)
+    else:
+        reads = cl["reads"][ic]
+        o = np.cumsum([0, nm, nm, r, ns, ns, r])
+        reading = {name: reads[:, o[j]:o[j + 1]] for j, name in enumerate(READING_SIGNALS)}
+        cmd = cl["tau_cmd"][ic]
+        sig = cl["signals"][ic]
+        own = dict(zip(controller.signal_names, controller.signal_sizes))
+        inner = getattr(controller, "inner", controller)
+        so = 0
+        for name, size in zip(inner.signal_names, inner.signal_sizes):
+            own[name] = sig[:, so:so + size]
+            so += size
+        extra = {"tau_cmd_m": cmd[:, :nm], "tau_cmd_s": cmd[:, nm:nm + ns],
+                 "saturated_m": col("m", "saturated"), "saturated_s": col("s", "saturated")}
     for name in layout:
         if name in signals:
             out[name] = signals[name]
@@ -119,6 +122,24 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
             "true_state": truth, "teleop": {"master": hm.get("settings"), "ticks": int(len(ticks)),
                                             "planned_ticks": planned}}
     return Result(ticks / hm["rate_hz"], out, scenario.data, meta)
+
+
+def _halves(controller, col, nm, ns, r):
+    """A site-local law's readings, signals, commands and ports from both sites' logs (each its own half's)."""
+    reading, own = {}, {}
+    law, ip = controller.law, controller.inner.params
+    for tag, site, n in (("m", "master", nm), ("s", "slave", ns)):
+        reads = col(tag, "reads")
+        names = READING_SIGNALS[:3] if tag == "m" else READING_SIGNALS[3:]
+        for name, (a, b) in zip(names, ((0, n), (n, 2 * n), (2 * n, 2 * n + r))):
+            reading[name] = reads[:, a:b]
+        sig, so = col(tag, "signals"), 0
+        for name, size in law.site_signals(ip, site):
+            own[name] = sig[:, so:so + int(size)]
+            so += int(size)
+    extra = {"tau_cmd_m": col("m", "tau_cmd"), "tau_cmd_s": col("s", "tau_cmd"), "saturated_m": col("m", "saturated"),
+             "saturated_s": col("s", "saturated"), "passivity_m": col("m", "port"), "passivity_s": col("s", "port")}
+    return reading, own, extra
 
 
 #: what two site logs of one run agree on (their headers)

@@ -227,6 +227,26 @@ def _eval_step(ev, s, applied):
     return impl
 
 
+@overload(T.eval_half_init)
+def _eval_half_init(ev, s):
+    if not _is_site(ev):
+        return None
+
+    def impl(ev, s):                           # (a Site refuses a compiled half before it runs: never reached)
+        raise ValueError("a site-local half has no compiled tick yet")
+    return impl
+
+
+@overload(T.eval_half)
+def _eval_half(ev, s):
+    if not _is_site(ev):
+        return None
+
+    def impl(ev, s):
+        raise ValueError("a site-local half has no compiled tick yet")
+    return impl
+
+
 @overload(T.eval_hold)
 def _eval_hold(ev, s, out):
     if not _is_site(ev):

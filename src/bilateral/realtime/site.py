@@ -323,6 +323,10 @@ class Site:
         with the state (and a compiled simulated device's) bound (:func:`bilateral.realtime.native.compiled_site`);
         None: the tick in Python.
     clock : the site's monotonic clock (s). ``log``: a :class:`~bilateral.realtime.recording.SiteLog` or None.
+    half : a site-local law's half for this site (:class:`~bilateral.control.sitelocal.HalfParams`; ``tick`` is
+        then None): the site runs it with its own readings and the peer half's payloads (packets of kind
+        ``"local"``); ``initial_payload`` is what it sends before its half first runs (its payload at rest), and
+        ``initial_peer`` the peer half's payload it holds before the first arrives.
     """
 
     mode = _Int(I.MODE, str)
@@ -347,10 +351,12 @@ class Site:
     def __init__(self, name, device, transport, settings: TeleopSettings, rate_hz: float, *, tick=None, model,
                  peer_n: int, sigma: float = 1.0, force_rate: bool = True, hold_measurements: bool = True,
                  hold_commands: bool = True, initial_peer=None, compiled=None, clock=time.monotonic, log=None,
-                 rows: int = 1024):
+                 rows: int = 1024, half=None, initial_payload=None):
         self.name, self.peer = name, ("slave" if name == "master" else "master")
         self.device, self.transport, self.settings, self.model = device, transport, settings, model
         self.is_controller = tick is not None
+        self.half = half
+        self.is_local = half is not None
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.clock, self.log = clock, log
@@ -360,9 +366,17 @@ class Site:
         from bilateral.control.tick import state_size
         ss = state_size(tick) if tick is not None else 0
         nsig = sum(int(k) for _, k in law_of(tick.inner).signals(tick.inner)) if tick is not None else 0
-        words = max(packet_size(self.n, self.r), packet_size(peer_n, self.r)) // 8
+        pw = ppw = 0
+        if half is not None:
+            law, other = law_of(half.inner), self.peer
+            ss = int(law.local_state_size(half.inner, name))
+            nsig = sum(int(k) for _, k in law.site_signals(half.inner, name))
+            pw, ppw = law.payload_size(half.inner, name) + 1, law.payload_size(half.inner, other) + 1
+        words = max(packet_size(self.n, self.r, pw), packet_size(peer_n, self.r, ppw)) // 8
         s = self.s = T.site_state(controller=self.is_controller, site=SITES.index(name), n=self.n, pn=peer_n,
-                                  r=self.r, ss=ss, nsig=nsig, words=words)
+                                  r=self.r, ss=ss, nsig=nsig, words=words, local=self.is_local, pw=pw, ppw=ppw)
+        if initial_payload is not None:
+            s.pay[:] = np.asarray(initial_payload, dtype=float)
         i, f = s.i, s.f
         i[I.START] = 0 if settings.start == "engaged" else 1
         i[I.LAST_TICK] = 2 ** 62            #: the run's last tick (a peer that stops after it has ended is no fault)
@@ -406,7 +420,9 @@ class Site:
 
     def _hold_initial(self, packet) -> None:
         s, pn, r = self.s, self.peer_n, self.r
-        if self.is_controller:                   # the remote robot at rest: q̃, v, f̃, τ
+        if self.is_local:                        # the peer half's payload at rest
+            s.p_pay[:] = packet
+        elif self.is_controller:                   # the remote robot at rest: q̃, v, f̃, τ
             s.p_q[:], s.p_qd[:], s.p_force[:] = packet[:pn], packet[pn:2 * pn], packet[2 * pn:2 * pn + r]
             s.p_command[:] = packet[2 * pn + r:3 * pn + r]
         else:                                    # the command held before the first arrives
@@ -416,11 +432,13 @@ class Site:
     def _steps(self, compiled) -> None:
         """The tick's evaluator and how its entries are bound: the compiled ones where given, else the Python
         ones."""
+        if compiled is not None and self.is_local:
+            raise ValueError("a site-local half runs on the Python site only (its compiled tick is not built yet)")
         if compiled is not None:
             self.ev, self._binder = compiled(self.tick_params, self.model, self.n, self.r, self.hold_limits)
         else:
-            self.ev, self._binder = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.hold_limits), \
-                python_entry
+            self.ev, self._binder = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.hold_limits,
+                                                  half=self.half), python_entry
         self.compiled = compiled is not None
 
     def _bind(self) -> None:
@@ -513,7 +531,7 @@ class Site:
         if s.i[I.N_EVENTS]:
             self._events_out()
         self._drain()
-        if not self.is_controller:
+        if not self.is_controller and not self.is_local:     # (a half sends once it has computed its payload)
             self._send(now)
 
     def poll(self, now: float) -> bool:
@@ -565,8 +583,7 @@ class Site:
     def log_columns(self) -> list:
         """``(name, size)`` of the log row's columns (:data:`bilateral.realtime.tick.ROW`)."""
         sizes = T.row_sizes(self.s)
-        cols = T.ROW + (T.CONTROLLER_ROW if self.is_controller else ())
-        return [(name, sizes[k]) for name, k in cols]
+        return [(name, sizes[k]) for name, k in T.row_columns(self.s)]
 
     def log_pending(self) -> None:
         """Write the log rows kept so far (in a site's idle time, or when full)."""
@@ -592,10 +609,12 @@ class Site:
         if not s.i[I.PEER_KNOWN]:
             return None
         f = s.f
-        return Packet(self.peer, "measurement" if self.is_controller else "command", int(f[F.PEER_SEQ]),
+        kind = "local" if self.is_local else "measurement" if self.is_controller else "command"
+        return Packet(self.peer, kind, int(f[F.PEER_SEQ]),
                       float(f[F.PEER_SEND]), s.p_q.copy(), s.p_qd.copy(), s.p_force.copy(), s.p_command.copy(),
                       float(f[F.PEER_ENERGY]), self.peer_mode, int(f[F.PEER_TICK]), int(f[F.PEER_ACK]),
-                      float(f[F.PEER_ACK_TIME]), float(f[F.PEER_EPOCH]), s.p_rate.copy() if s.i[I.PEER_RATE] else None)
+                      float(f[F.PEER_ACK_TIME]), float(f[F.PEER_EPOCH]), s.p_rate.copy() if s.i[I.PEER_RATE] else None,
+                      s.p_pay.copy() if self.is_local else None)
 
     @property
     def state(self):

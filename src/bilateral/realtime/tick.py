@@ -47,6 +47,7 @@ from bilateral.realtime.packets import (
     B_COMMAND,
     B_ENERGY,
     B_FORCE,
+    B_PAYLOAD,
     B_Q,
     B_QD,
     B_RATE,
@@ -112,7 +113,7 @@ I = IntEnum("I", ["MODE", "TICK", "SEQ", "ACK", "LAST_SEQ", "PEER_MODE", "PEER_K
                   "N", "R", "PN", "NM", "NS", "SS", "NSIG", "START", "LAST_TICK", "LATE", "OVERRUN", "HAS_STATE",
                   "RTT_NEW", "N_EVENTS", "HAS_QPREV", "TARGET", "RATE_KNOWN", "PEER_RATE", "USE_RATE",
                   "HOLD_MEASUREMENTS", "HOLD_COMMANDS", "FRESH_LOCAL", "SEES_COMMAND", "RAN", "RAN_RAMP", "EV_MAX",
-                  "NP", "SEQ_WINDOW", "ATTEMPTS", "MAX_ATTEMPTS", "GAVE_UP", "HAS_ORIGIN"],
+                  "NP", "SEQ_WINDOW", "ATTEMPTS", "MAX_ATTEMPTS", "GAVE_UP", "HAS_ORIGIN", "LOCAL", "PW", "PPW"],
             start=0)
 #: the float scalars of a site's state (indices of :attr:`SiteState.f`)
 F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "BEST_RTT", "EPOCH", "T_BEGIN",
@@ -168,6 +169,9 @@ class SiteState(NamedTuple):
     ev_f: np.ndarray          #: their clock and detail
     anchor: np.ndarray        #: q̃ where the site entered its safe state or its damping (the hold's drift from it)
     origin: np.ndarray        #: q̃ at the run's first tick (the workspace check's centre)
+    pay: np.ndarray           #: a site-local half's payload to send (pw: its E_in last)
+    p_pay: np.ndarray         #: the peer half's newest payload (ppw)
+    port: np.ndarray          #: a site-local half's passivity port (:data:`bilateral.control.passivity.PORT`)
 
 
 #: the sequence window of :func:`site_state` until its site sets its own (that of the default settings at 1 kHz:
@@ -175,25 +179,32 @@ class SiteState(NamedTuple):
 SEQ_WINDOW = 21_000
 
 
-def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int, nsig: int, words: int) -> SiteState:
-    """A zeroed :class:`SiteState` of these sizes (``words``: float64 words of the larger packet)."""
+def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int, nsig: int, words: int,
+               local: bool = False, pw: int = 0, ppw: int = 0) -> SiteState:
+    """A zeroed :class:`SiteState` of these sizes (``words``: float64 words of the larger packet). ``local``: a
+    site-local half's site (its state ss, its signals nsig, its payload pw words, its peer's ppw)."""
     nm, ns = (n, pn) if site == 0 else (pn, n)
-    c = 1 if controller else 0
-    npk = pn if controller else n                # the joints of the packets in both directions: the remote robot's
+    c = 1 if controller or local else 0
+    # the joints of the packets: the remote robot's both ways (centralised), the peer's robot's arriving (local)
+    npk = pn if controller or local else n
     i = np.zeros(len(I), dtype=np.int64)
     f = np.zeros(len(F))
     i[I.N], i[I.R], i[I.PN], i[I.NM], i[I.NS], i[I.SS], i[I.NSIG] = n, r, pn, nm, ns, ss * c, nsig * c
     i[I.NP] = npk
-    i[I.CONTROLLER], i[I.SITE], i[I.PEER_SITE], i[I.KIND_IN] = c, site, 1 - site, 0 if controller else 1
+    i[I.CONTROLLER], i[I.SITE], i[I.PEER_SITE], i[I.KIND_IN] = c, site, 1 - site, 2 if local else 0 if controller else 1
+    i[I.LOCAL], i[I.PW], i[I.PPW] = 1 if local else 0, pw, ppw
+    reads = (3 * n + r + ppw) if local else (2 * nm + 2 * ns + 4 * r) * c
+    out = (n + nsig) if local else (nm + ns + nsig) * c
     i[I.LAST_SEQ], i[I.EV_MAX], i[I.SEQ_WINDOW], i[I.MAX_ATTEMPTS] = -1, EVENTS, SEQ_WINDOW, 2 ** 62
     f[F.BEST_RTT], f[F.LAST_VALID], f[F.ACK_TIME], f[F.EPOCH], f[F.RTT] = math.inf, -math.inf, -1.0, -1.0, math.nan
     f[F.REST_SPEED], f[F.HOLD_DRIFT], f[F.MAX_TRAVEL], f[F.FORCE_BOUND] = math.inf, math.inf, math.inf, math.inf
     f[F.HOLD_SPEED], f[F.MAX_TORQUE] = math.inf, math.inf
     z = np.zeros
     return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(npk),
-                     z(npk), z(npk), z(r), z(r), z(npk), z(ss * c), z(ss * c), z((2 * nm + 2 * ns + 4 * r) * c),
-                     z((nm + ns + nsig) * c), z((nm + ns) * c), z(SENT_RING), np.full(SENT_RING, -1.0), z(words),
-                     z(words), np.zeros(4 * EVENTS, dtype=np.int64), z(2 * EVENTS), z(n), z(n))
+                     z(npk), z(npk), z(r), z(r), z(npk), z(ss * c), z(ss * c), z(reads), z(out),
+                     z((nm + ns) * c * (0 if local else 1)), z(SENT_RING), np.full(SENT_RING, -1.0), z(words),
+                     z(words), np.zeros(4 * EVENTS, dtype=np.int64), z(2 * EVENTS), z(n), z(n), z(pw), z(ppw),
+                     z(5 if local else 0))
 
 
 # -- the modes ------------------------------------------------------------------------------------------------------
@@ -355,7 +366,7 @@ def receive(s: SiteState, raw, now) -> int:
     else the drop reason's code (:data:`~bilateral.realtime.packets.DROP_REASONS`, 1-based)."""
     i, f = s.i, s.f
     rx = s.rx
-    code = check_packet(raw, rx, i[I.NP], i[I.R], i[I.PEER_SITE], i[I.KIND_IN])
+    code = check_packet(raw, rx, i[I.NP], i[I.R], i[I.PPW], i[I.PEER_SITE], i[I.KIND_IN])
     if code:
         return code
     ints = rx.view(np.int64)
@@ -377,6 +388,7 @@ def receive(s: SiteState, raw, now) -> int:
     take(s.p_force, rx, o + body_at(B_FORCE, n, r))
     take(s.p_rate, rx, o + body_at(B_RATE, n, r))
     take(s.p_command, rx, o + body_at(B_COMMAND, n, r))
+    take(s.p_pay, rx, o + body_at(B_PAYLOAD, n, r, i[I.PPW]))
     b = rx.view(np.uint8)
     i[I.PEER_RATE] = b[O_FLAGS] & 1
     i[I.PEER_MODE] = b[O_MODE]
@@ -393,7 +405,7 @@ def receive(s: SiteState, raw, now) -> int:
     slot = ack % SENT_RING
     if s.sent_seq[slot] == ack:
         t1 = s.sent_t[slot]
-        if not i[I.CONTROLLER]:
+        if not i[I.CONTROLLER] or i[I.LOCAL]:
             f[F.RTT] = now - t1
             if i[I.TICK] >= 0:
                 i[I.RTT_NEW] = 1
@@ -421,14 +433,18 @@ def send(s: SiteState, now) -> int:
     s.sent_seq[slot] = seq
     epoch = f[F.EPOCH] if i[I.SITE] == 0 else -1.0
     mode = i[I.MODE]
+    if i[I.LOCAL]:                       # a half's readings and its payload (its peer half's input)
+        return write_packet(s.tx, i[I.N], i[I.R], i[I.SITE], 2, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME],
+                            epoch, s.q, s.qd, s.force, s.rate, i[I.USE_RATE] != 0 and i[I.RATE_KNOWN] != 0, s.paired,
+                            f[F.ENERGY], s.pay)
     if i[I.CONTROLLER]:
         active = mode == Mode.ENGAGED or mode == Mode.RAMP
         return write_packet(s.tx, i[I.NP], i[I.R], i[I.SITE], 1, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME],
                             epoch, s.q[:0], s.q[:0], s.force[:0], s.rate[:0], False,
-                            s.command if active else s.command[:0], f[F.ENERGY])
+                            s.command if active else s.command[:0], f[F.ENERGY], s.pay)
     return write_packet(s.tx, i[I.NP], i[I.R], i[I.SITE], 0, mode, seq, i[I.TICK], i[I.ACK], now, f[F.ACK_TIME], epoch,
                         s.q, s.qd, s.force, s.rate, i[I.USE_RATE] != 0 and i[I.RATE_KNOWN] != 0, s.paired,
-                        f[F.ENERGY])
+                        f[F.ENERGY], s.pay)
 
 
 def watch(s: SiteState, now, gone) -> int:
@@ -443,6 +459,19 @@ def watch(s: SiteState, now, gone) -> int:
     mode = i[I.MODE]
     if not ((mode == Mode.ENGAGED or mode == Mode.RAMP) and i[I.PEER_KNOWN]):
         return 0
+    if i[I.LOCAL]:                            # a half: its reading and the peer half's payload, held or zeroed
+        n, r, w = i[I.N], i[I.R], i[I.PPW]
+        rd = s.reads
+        put(rd, 0, s.q)
+        put(rd, n, s.qd)
+        put(rd, 2 * n, s.force)
+        put(rd, 2 * n + r, s.paired)
+        use = fresh or i[I.HOLD_MEASUREMENTS] != 0
+        for j in range(w):
+            rd[3 * n + r + j] = s.p_pay[j] if use else 0.0
+        i[I.RAN] = 1
+        i[I.RAN_RAMP] = 1 if mode == Mode.RAMP else 0
+        return 1
     if not i[I.CONTROLLER]:                   # the command to apply: the newest, held or zeroed when none is new
         if i[I.PEER_MODE] == Mode.ENGAGED or i[I.PEER_MODE] == Mode.RAMP or not i[I.HEARD]:
             if fresh or i[I.HOLD_COMMANDS]:
@@ -492,7 +521,15 @@ def command(ev, s: SiteState, now) -> int:
     i, f = s.i, s.f
     n = i[I.N]
     target = s.want[:0]
-    if i[I.RAN]:
+    if i[I.RAN] and i[I.LOCAL]:                   # a half: its torque, next state, port and payload at once
+        if not i[I.HAS_STATE]:
+            eval_half_init(ev, s)
+            i[I.HAS_STATE] = 1
+        put(s.ctl_before, 0, s.ctl_state)
+        eval_half(ev, s)
+        target = s.ctl_out[:n]
+        i[I.TARGET] = 1
+    elif i[I.RAN]:
         if not i[I.HAS_STATE]:                   # at the start and after a re-engagement
             eval_init(ev, s)
             i[I.HAS_STATE] = 1
@@ -524,7 +561,8 @@ def command(ev, s: SiteState, now) -> int:
             if abs(gap) > a:
                 done = False
             want[j] = want[j] + min(max(gap, -a), a)
-        peer_ready = (not i[I.CONTROLLER]) or i[I.PEER_MODE] == Mode.ENGAGED
+        peer_ready = (not i[I.CONTROLLER]) or i[I.PEER_MODE] == Mode.ENGAGED or (
+            i[I.LOCAL] and i[I.PEER_MODE] == Mode.RAMP)      # (two halves ramp each on its own)
         if done and peer_ready:
             set_mode(s, Mode.ENGAGED, Cause.RAMP_DONE, now, 0.0)
     elif mode == Mode.DAMPING:
@@ -545,7 +583,7 @@ def observe(ev, s: SiteState, row):
     """After the device's write (``applied``): the controller's observers stepped, and the tick's log ``row``
     (when it has room: the handshake's ticks are not logged)."""
     i = s.i
-    if i[I.RAN]:
+    if i[I.RAN] and not i[I.LOCAL]:             # (a half stepped its observers with its command)
         if i[I.FRESH_LOCAL]:                    # the local robot's torque of this tick: known now
             lo = 0 if i[I.SITE] == 0 else i[I.NM]
             put(s.obs, lo, s.applied)
@@ -560,18 +598,28 @@ ROW = (("tick", "1"), ("t", "1"), ("mode", "1"), ("late", "1"), ("rtt", "1"), ("
        ("saturated", "n"), ("energy", "1"), ("true_q", "n"), ("true_qd", "n"), ("true_force", "r"), ("d", "n"))
 #: the controller site's further columns
 CONTROLLER_ROW = (("reads", "reads"), ("state", "ss"), ("tau_cmd", "cmd"), ("signals", "nsig"))
+#: a site-local half's further columns: its reading and the payload it used, its state, torque and signals, the
+#: payload it sent and its port
+LOCAL_ROW = (("reads", "reads"), ("state", "ss"), ("tau_cmd", "n"), ("signals", "nsig"), ("payload", "pw"),
+             ("port", "port"))
 
 
 def row_sizes(s: SiteState) -> dict:
     i = s.i
     return {"1": 1, "n": int(i[I.N]), "r": int(i[I.R]), "reads": int(s.reads.shape[0]), "ss": int(i[I.SS]),
-            "cmd": int(i[I.NM] + i[I.NS]), "nsig": int(i[I.NSIG])}
+            "cmd": int(i[I.NM] + i[I.NS]), "nsig": int(i[I.NSIG]), "pw": int(i[I.PW]), "port": int(s.port.shape[0])}
+
+
+def row_columns(s: SiteState) -> tuple:
+    """The log row's columns of this site: :data:`ROW`, then the controller's or the half's."""
+    if s.i[I.LOCAL]:
+        return ROW + LOCAL_ROW
+    return ROW + (CONTROLLER_ROW if s.i[I.CONTROLLER] else ())
 
 
 def row_width(s: SiteState) -> int:
     sizes = row_sizes(s)
-    cols = ROW + (CONTROLLER_ROW if s.i[I.CONTROLLER] else ())
-    return sum(sizes[k] for _, k in cols)
+    return sum(sizes[k] for _, k in row_columns(s))
 
 
 def log_row(s: SiteState, row):
@@ -600,12 +648,18 @@ def log_row(s: SiteState, row):
     if i[I.CONTROLLER]:
         k = s.reads.shape[0]
         ss, c, nsig = i[I.SS], i[I.NM] + i[I.NS], i[I.NSIG]
+        if i[I.LOCAL]:
+            c = n
         if i[I.RAN]:
             put(row, o, s.reads)
             put(row, o + k, s.ctl_before)
             put(row, o + k + ss, s.ctl_out)
         else:                                    # the controller did not run in this tick
             row[o:o + k + ss + c + nsig] = np.nan
+        if i[I.LOCAL]:                           # the payload sent and the port (also when it did not run)
+            o += k + ss + c + nsig
+            put(row, o, s.pay)
+            put(row, o + s.pay.shape[0], s.port)
 
 
 # -- what the phases evaluate: the equations (reference path), or the kernels (:mod:`bilateral.realtime.native`) ---
@@ -618,8 +672,9 @@ class PythonSteps:
     (:func:`bilateral.realtime.site.safe_hold`), ``limits`` the device's torque limits.
     """
 
-    def __init__(self, tick, hold, limits):
+    def __init__(self, tick, hold, limits, half=None):
         self.tick, self.hold_fn, self.limits = tick, hold, np.asarray(limits, dtype=float)
+        self.half = half          #: a site-local half's :class:`~bilateral.control.sitelocal.HalfParams` (or None)
 
     def readings(self, s):
         from bilateral.control.tick import Readings
@@ -632,6 +687,34 @@ class PythonSteps:
 
     def time(self, s):
         return float(s.i[I.TICK]) * float(s.f[F.PERIOD])
+
+
+def _half_reading(s: SiteState):
+    from bilateral.control.sitelocal import SiteReading
+    n, r = int(s.i[I.N]), int(s.i[I.R])
+    rd = s.reads
+    return SiteReading(rd[:n].copy(), rd[n:2 * n].copy(), rd[2 * n:2 * n + r].copy(),
+                       rd[2 * n + r:3 * n + r].copy()), rd[3 * n + r:].copy()
+
+
+def eval_half_init(ev, s: SiteState):
+    """A half's state at this tick's reading (:func:`~bilateral.control.sitelocal.half_init`); its port and the
+    payload it last sent are kept (the energies are the run's, not the engagement's)."""
+    from bilateral.control.sitelocal import half_init
+    reading, _ = _half_reading(s)
+    s.ctl_state[:] = half_init(ev.half, reading)[0]
+
+
+def eval_half(ev, s: SiteState):
+    """One tick of a half (:func:`~bilateral.control.sitelocal.half_tick`): its torque and signals into ``ctl_out``,
+    its next state, port and payload."""
+    from bilateral.control.sitelocal import half_tick
+    reading, received = _half_reading(s)
+    tau, local, port, payload, sig = half_tick(ev.half, s.ctl_state.copy(), s.port.copy(), reading, received)
+    s.ctl_out[:] = np.concatenate((np.asarray(tau, dtype=float), np.asarray(sig, dtype=float)))
+    s.ctl_state[:] = np.asarray(local, dtype=float)
+    s.port[:] = np.asarray(port, dtype=float)
+    s.pay[:] = np.asarray(payload, dtype=float)
 
 
 def eval_init(ev, s: SiteState):

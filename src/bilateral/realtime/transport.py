@@ -81,11 +81,14 @@ class InProcessLink:
     open = None            #: no site process opens it: both sites run in one process (lock-step)
 
     def __init__(self, ticks: int, rate_hz: float, to_master: Channel | None = None, to_slave: Channel | None = None,
-                 seed: int = 0):
+                 seed: int = 0, min_lag: int = 0):
         self.tick = 0
-        self._arrive = {
-            "master": arrival_ticks(to_master or Channel(), ticks, rate_hz, seed, STREAMS["measurements"]),
-            "slave": arrival_ticks(to_slave or Channel(), ticks, rate_hz, seed, STREAMS["commands"])}
+        j = np.arange(ticks)
+        self._arrive = {            # (``min_lag``: a packet is delivered that many ticks after it was sent at the least)
+            "master": np.maximum(arrival_ticks(to_master or Channel(), ticks, rate_hz, seed, STREAMS["measurements"]),
+                                 j + min_lag),
+            "slave": np.maximum(arrival_ticks(to_slave or Channel(), ticks, rate_hz, seed, STREAMS["commands"]),
+                                j + min_lag)}
         self._queues: dict[str, list] = {"master": [], "slave": []}
         self._sent = {"master": 0, "slave": 0}
         self._spikes: list = []

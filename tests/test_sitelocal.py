@@ -9,7 +9,6 @@ from bilateral.control import CONTROLLERS, is_site_local
 from bilateral.control.passivity import PORT
 from bilateral.models.settings import declared
 from bilateral.sim.engine import simulate
-from bilateral.studies.reader import ScenarioError
 from bilateral.studies.scenario import parse_scenario, read_scenario_data
 
 LOCAL = [name for name, law in CONTROLLERS.items() if is_site_local(law)]
@@ -50,9 +49,10 @@ def test_the_site_local_laws_are_registered_whole_and_not_in_the_default_run():
 
 
 def test_a_site_local_law_in_continuous_mode_is_one_line():
+    from bilateral.sim.options import SimulationError
     sc = parse_scenario(*read_scenario_data("paper"))
-    with pytest.raises(ScenarioError, match='site-local.*simulation.mode = "sampled"'):
-        sc.controller("wave")
+    with pytest.raises(SimulationError, match='site-local.*sampled mode only'):
+        simulate(sc.system, sc.controller("wave"), sc.options)
 
 
 @pytest.mark.parametrize("engine", [
@@ -164,3 +164,18 @@ def test_its_two_sites_in_lockstep_equal_its_sampled_simulation_over_a_jittered_
     assert all(s.is_local for s in sites.values()) and res.metadata["packets_lost"]["slave"] > 0
     for k in ref.signals:
         assert np.max(np.abs(res[k] - ref[k])) <= 1e-12 * max(1.0, np.abs(ref[k]).max()), (name, k)
+
+
+@pytest.mark.skipif(not __import__("importlib").util.find_spec("numba"), reason="needs the fast extra")
+@pytest.mark.parametrize("name", ["wave", "ndob-tdpa"])
+def test_its_compiled_sites_take_the_same_numbers(name):
+    """Each site's half compiled (its kernels traced from the same half tick, inside the compiled site) on
+    compiled devices: the simulator's numbers to rounding."""
+    from bilateral.realtime.lockstep import run_lockstep
+    sc = scenario(0.25, one_way_s=0.006, jitter_s=0.004, loss=0.05, **LINK)
+    res, sites = run_lockstep(sc, name, compiled=True)
+    ref = run(name, sc, "python")
+    assert set(res.metadata["ran"].values()) == {"compiled site, compiled device"}
+    assert res.completed and len(res.t) == len(ref.t)
+    for k in ref.signals:
+        assert np.max(np.abs(res[k] - ref[k])) <= 1e-9 * max(1.0, np.abs(ref[k]).max()), (name, k)

@@ -229,7 +229,7 @@ def half_tick(h: HalfParams, state, port, reading: SiteReading, received):
 def half_init(h: HalfParams, reading: SiteReading):
     """A half at its first reading: its state and the payload it sends at rest (its E_in zero)."""
     local, payload = law_of(h.inner).local_init(h.inner, h.site, reading, model_terms(h.ctl, reading.q, reading.qd))
-    return np.asarray(local, dtype=float), np.concatenate((np.asarray(payload, dtype=float), [0.0]))
+    return np.asarray(local), np.concatenate((np.asarray(payload), np.zeros(1)))
 
 
 def halves(p: SiteLocalParams) -> dict:
@@ -303,6 +303,7 @@ class SiteLocalController:
     seed: int = 0
     name: str = field(init=False)
     discrete = True           #: the law returns the next tick's state (sampled mode only)
+    sampled_only = "is site-local: each site runs its half tick by tick, so it"
 
     def __post_init__(self):
         object.__setattr__(self, "name", self.inner.name)

@@ -213,14 +213,19 @@ def _local_site(sc, name, peer, net, device, transport, settings, tick: LocalTic
     """A site-local law's site: its half, the payloads at rest, the hold policy of the channel that reaches it."""
     from bilateral.models.network import Network
     into = directions(net or Network())["to_master" if name == "master" else "to_slave"]
-    if compiled and notify is not None:
-        notify(f"the {name} site's half runs in Python (a site-local half has no compiled tick yet)")
     peer_n = (sc.system.slave if name == "master" else sc.system.master).n
-    return Site(name, device, transport, settings, sc.options.rate_hz, tick=None, model=site_model(sc, name),
-                peer_n=peer_n, sigma=sc.system.sigma, force_rate=sc.options.exogenous_force_rate == "analytic",
-                hold_measurements=into.on_loss == "hold", hold_commands=into.on_loss == "hold",
-                initial_peer=tick.payloads[peer] if initial else None, clock=clock, half=tick.halves[name],
-                initial_payload=tick.payloads[name])
+    kw = dict(tick=None, model=site_model(sc, name), peer_n=peer_n, sigma=sc.system.sigma,
+              force_rate=sc.options.exogenous_force_rate == "analytic", hold_measurements=into.on_loss == "hold",
+              hold_commands=into.on_loss == "hold", initial_peer=tick.payloads[peer] if initial else None,
+              clock=clock, half=tick.halves[name], initial_payload=tick.payloads[name])
+    if compiled:
+        try:
+            from bilateral.realtime.native import compiled_site
+            return Site(name, device, transport, settings, sc.options.rate_hz, compiled=compiled_site(notify), **kw)
+        except Exception as err:          # no numba, casadi or compiler, or a model that cannot be traced
+            if notify is not None:
+                notify(f"the {name} site's half runs in Python ({err})")
+    return Site(name, device, transport, settings, sc.options.rate_hz, **kw)
 
 
 def log_header(scenario, site: str, controller_name: str, settings, placement: str, device=None, *,

@@ -117,6 +117,35 @@ def _tick_kernels(tick, nm: int, ns: int, notify):
     return ki, kc, ks, handed_size
 
 
+def _half_kernels(half, n: int, r: int, notify):
+    """The init and tick kernels of a site-local half (:func:`~bilateral.control.sitelocal.half_init`,
+    :func:`~bilateral.control.sitelocal.half_tick`): input ``u`` = the reading (q̃, v, f̃, τ_a: 3n + r) and the peer
+    half's payload; the tick's state = the half's state and its port; its output τ, the next state, the next
+    port, the payload, the signals (as the site lays them out)."""
+    from bilateral.control.base import law_of
+    from bilateral.control.passivity import PORT
+    from bilateral.control.sitelocal import SiteReading, half_init, half_tick
+    law = law_of(half.inner)
+    other = "slave" if half.site == "master" else "master"
+    ss = int(law.local_state_size(half.inner, half.site))
+    ppw = law.payload_size(half.inner, other) + 1
+    label = f"the {type(half.inner).__name__} {half.site} half ({n} DOF)"
+    kind = f"half {half.site} {type(half.inner).__module__}.{type(half.inner).__qualname__}"
+
+    def reading(u):
+        return SiteReading(u[:n], u[n:2 * n], u[2 * n:2 * n + r], u[2 * n + r:3 * n + r])
+
+    def init(h, _, u, t):
+        return (half_init(h, reading(u))[0],)
+
+    def tick(h, state, u, t):
+        return half_tick(h, state[:ss], state[ss:ss + len(PORT)], reading(u), u[3 * n + r:3 * n + r + ppw])
+
+    ki = TracedKernel(half, init, 0, 3 * n + r + ppw, label + ": init", kind + " init", notify)
+    kt = TracedKernel(half, tick, ss + len(PORT), 3 * n + r + ppw, label + ": tick", kind + " tick", notify)
+    return ki, kt, ss
+
+
 def _signals(tick):
     from bilateral.control.base import law_of
     return law_of(tick.inner).signals(tick.inner)
@@ -143,16 +172,29 @@ class NativeSiteSteps(NamedTuple):
     out_state: np.ndarray    #: the step kernel's output
     limits: np.ndarray       #: the device's torque limits (the hold is clipped to them)
     out: np.ndarray          #: the command kernel's output: τ_m, τ_s, the logged signals, what it hands the step
+    a_half_init: int         #: a site-local half's kernels (0: none)
+    a_half: int
+    th_half_init: np.ndarray
+    th_half: np.ndarray
+    half_state: np.ndarray   #: the half kernel's state: the half's state, then its port
+    half_out: np.ndarray     #: its output: τ, the next state and port, the payload, the signals
 
     def copy(self):
         return NativeSiteSteps(*(a.copy() if isinstance(a, np.ndarray) else a for a in self))
 
 
-def site_steps(tick, model, n: int, r: int, limits, notify=None) -> NativeSiteSteps:
-    """The compiled evaluator of a site: its controller's tick (the controller site) and its safe hold."""
+def site_steps(tick, model, n: int, r: int, limits, notify=None, half=None) -> NativeSiteSteps:
+    """The compiled evaluator of a site: its controller's tick (the controller site) or its half (a site-local
+    law's), and its safe hold."""
     from bilateral.control.tick import state_size
     hold = S.SafeHoldKernel(model.traceable_model(), n, r, notify)
     zero = np.zeros(1)
+    halves = (0, 0, zero, zero, zero, zero)
+    half_work = 0
+    if half is not None:
+        hi, ht, hss = _half_kernels(half, n, r, notify)
+        halves = (hi._address, ht._address, hi.th, ht.th, np.zeros(hss + 5), np.zeros(ht._n_out))
+        half_work = max(hi._w.size, ht._w.size)
     if tick is not None:
         nm, ns = tick.n_m, tick.n_s
         ki, kc, ks, handed = _tick_kernels(tick, nm, ns, notify)
@@ -163,9 +205,9 @@ def site_steps(tick, model, n: int, r: int, limits, notify=None) -> NativeSiteSt
         ss, out = state_size(tick), np.zeros(kc._n_out)
     else:
         addr, th, u, work, ss, out = (0, 0, 0), (zero, zero, zero), zero, hold._w.size, 0, zero
-    return NativeSiteSteps(*addr, hold._address, *th, hold.th, np.zeros(work), u, np.zeros(1), np.zeros(2 * n),
-                           np.zeros(r + 2), np.zeros(n), np.zeros(0), np.zeros(max(ss, 1)),
-                           np.array(limits, dtype=float), out)
+    return NativeSiteSteps(*addr, hold._address, *th, hold.th, np.zeros(max(work, half_work)), u, np.zeros(1),
+                           np.zeros(2 * n), np.zeros(r + 2), np.zeros(n), np.zeros(0), np.zeros(max(ss, 1)),
+                           np.array(limits, dtype=float), out, *halves)
 
 
 def _is_site(ev):
@@ -232,8 +274,9 @@ def _eval_half_init(ev, s):
     if not _is_site(ev):
         return None
 
-    def impl(ev, s):                           # (a Site refuses a compiled half before it runs: never reached)
-        raise ValueError("a site-local half has no compiled tick yet")
+    def impl(ev, s):
+        ev.t1[0] = 0.0
+        call_kernel(ev.a_half_init, (ev.th_half_init, ev.none, s.reads, ev.t1), s.ctl_state, ev.w)
     return impl
 
 
@@ -243,7 +286,28 @@ def _eval_half(ev, s):
         return None
 
     def impl(ev, s):
-        raise ValueError("a site-local half has no compiled tick yet")
+        ss = s.ctl_state.shape[0]
+        n = s.q.shape[0]
+        for j in range(ss):
+            ev.half_state[j] = s.ctl_state[j]
+        for j in range(s.port.shape[0]):
+            ev.half_state[ss + j] = s.port[j]
+        ev.t1[0] = 0.0
+        call_kernel(ev.a_half, (ev.th_half, ev.half_state, s.reads, ev.t1), ev.half_out, ev.w)
+        o = ev.half_out                        # τ, the state, the port, the payload, the signals
+        for j in range(n):
+            s.ctl_out[j] = o[j]
+        for j in range(ss):
+            s.ctl_state[j] = o[n + j]
+        k = n + ss
+        for j in range(s.port.shape[0]):
+            s.port[j] = o[k + j]
+        k += s.port.shape[0]
+        for j in range(s.pay.shape[0]):
+            s.pay[j] = o[k + j]
+        k += s.pay.shape[0]
+        for j in range(s.ctl_out.shape[0] - n):
+            s.ctl_out[n + j] = o[k + j]
     return impl
 
 
@@ -309,8 +373,8 @@ def bind_site(ev, s, dev=None, ds=None):
 
 def compiled_site(notify=None):
     """What :class:`~bilateral.realtime.site.Site` takes as ``compiled``: its tick's kernels and :func:`bind_site`."""
-    def make(tick, model, n, r, limits):
-        return site_steps(tick, model, n, r, limits, notify), bind_site
+    def make(tick, model, n, r, limits, half=None):
+        return site_steps(tick, model, n, r, limits, notify, half), bind_site
     return make
 
 

@@ -314,11 +314,14 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 break
         # -- the run -------------------------------------------------------------------------------
         if outcome == "completed":
-            say(f"{site_name}: started ({settings.transport}, {rate:g} Hz, controller at the {placement}; "
+            where = "a site-local half at each site" if site.is_local else f"controller at the {placement}"
+            say(f"{site_name}: started ({settings.transport}, {rate:g} Hz, {where}; "
                 f"clock offset to the master {1e6 * site.clock_offset:.0f} µs)")
             safe_since = None
             k = 0
-            wait = settings.controller_wait_fraction if site.is_controller else settings.remote_wait_fraction
+            # (a half waits for nothing: it runs on the newest payload there is, as it runs in the simulation)
+            wait = 0.0 if site.is_local else \
+                settings.controller_wait_fraction if site.is_controller else settings.remote_wait_fraction
             site.defer_log = True
 
             def idle(left):

@@ -432,10 +432,9 @@ class Site:
     def _steps(self, compiled) -> None:
         """The tick's evaluator and how its entries are bound: the compiled ones where given, else the Python
         ones."""
-        if compiled is not None and self.is_local:
-            raise ValueError("a site-local half runs on the Python site only (its compiled tick is not built yet)")
         if compiled is not None:
-            self.ev, self._binder = compiled(self.tick_params, self.model, self.n, self.r, self.hold_limits)
+            self.ev, self._binder = compiled(self.tick_params, self.model, self.n, self.r, self.hold_limits,
+                                             half=self.half)
         else:
             self.ev, self._binder = T.PythonSteps(self.tick_params, partial(safe_hold, self.model), self.hold_limits,
                                                   half=self.half), python_entry

@@ -328,8 +328,9 @@ def simulate(system: TeleoperationSystem, controller, options: SimulationOptions
     discrete = bool(getattr(controller, "discrete", False))
     if discrete:
         if options.mode != "sampled":
-            raise SimulationError(f"the {controller.name} controller with sensors, actuators or a network runs in "
-                                  'sampled mode only (simulation.mode = "sampled")')
+            why = getattr(controller, "sampled_only", "with sensors, actuators or a network")
+            raise SimulationError(f"the {controller.name} controller {why} runs in sampled mode only "
+                                  '(simulation.mode = "sampled")')
         if controller.rate_hz != options.rate_hz:
             raise SimulationError(f"the controller runs at {controller.rate_hz:g} Hz but simulation.rate_hz is "
                                   f"{options.rate_hz:g} Hz")

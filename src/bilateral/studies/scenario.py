@@ -106,15 +106,12 @@ class Scenario:
 
 
     def _site_local(self, ctl):
-        """A site-local law as its two sites run it: tick by tick, with the scenario's sensors, actuators and
-        network where it has them (ideal ones where not)."""
+        """A site-local law as its two sites run it: tick by tick (the simulator runs it in sampled mode only),
+        with the scenario's sensors, actuators and network where it has them (ideal ones where not)."""
         from bilateral.control.sitelocal import SiteLocalController
         from bilateral.models.actuators import Actuator
         from bilateral.models.network import Network
         from bilateral.models.sensors import Sensors
-        if self.options.mode != "sampled":
-            raise ScenarioError(f'the {ctl.name} controller is site-local: each site runs its half tick by tick, '
-                                'so it needs simulation.mode = "sampled"')
         n_m, n_s = self.system.master.n, self.system.slave.n
         rw = self.realism or RealWorld(Sensors.ideal(n_m), Sensors.ideal(n_s), Actuator.ideal(n_m), Actuator.ideal(n_s),
                                        Network())

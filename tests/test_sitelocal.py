@@ -179,3 +179,45 @@ def test_its_compiled_sites_take_the_same_numbers(name):
     assert res.completed and len(res.t) == len(ref.t)
     for k in ref.signals:
         assert np.max(np.abs(res[k] - ref[k])) <= 1e-9 * max(1.0, np.abs(ref[k]).max()), (name, k)
+
+
+@pytest.mark.parametrize("name", ["ndob-tdpa"])
+def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_percent_loss(tmp_path, name):
+    """``bilateral link`` (its own process: 50 ms each way, 2 % of the packets lost, seeded) between the two site
+    processes of ``bilateral teleop`` over UDP: each site runs its half on what reaches it, the run completes on
+    both sites without a tick in the safe state, the round trip the sites measure is the link's, and the merged
+    run tracks as the simulation over the same link says it should (within a few millimetres)."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    link = subprocess.Popen([sys.executable, "-m", "bilateral.cli", "link", "--master", "127.0.0.1:47501", "--slave",
+                             "127.0.0.1:47502", "--to-slave", "127.0.0.1:47503", "--to-master", "127.0.0.1:47504",
+                             "--delay-ms", "50", "--loss", "0.02", "--seed", "3"], stdout=subprocess.PIPE, text=True)
+    try:
+        p = subprocess.run([sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--controller", name,
+                            "--transport", "udp", "--duration", "2.0", "--no-figures", "--out", str(tmp_path),
+                            "--set", 'teleop.master_udp="127.0.0.1:47501"', "--set",
+                            'teleop.slave_udp="127.0.0.1:47502"', "--set", 'teleop.udp_to_slave="127.0.0.1:47503"',
+                            "--set", 'teleop.udp_to_master="127.0.0.1:47504"'],
+                           capture_output=True, text=True, timeout=240)
+    finally:
+        link.send_signal(signal.SIGINT)
+        counts = link.communicate(timeout=30)[0]
+    assert p.returncode in (0, 8), (p.stdout[-1500:], p.stderr[-1500:])
+    for site in ("master", "slave"):
+        s = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        assert s["outcome"] in ("completed", "ticks skipped") and "safe" not in s.get("detail", ""), s
+        assert 0.100 <= s["round_trip"]["p50_us"] * 1e-6 <= 0.110, s["round_trip"]
+    assert "lost" in counts
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["controllers"][name]["status"] == "completed"
+    rms = m["controllers"][name]["phases"]["disturbance-free"]["e_P_rms"]
+    data, source = read_scenario_data("paper")
+    data["simulation"].update(mode="sampled", duration_s=2.0)
+    ch = {"delay_s": 0.05, "loss_probability": 0.02}
+    data["network"] = {"placement": "master", "measurements": dict(ch), "commands": dict(ch)}
+    sim = run(name, parse_scenario(data, source))
+    first = sim.t <= 2.0
+    sim_rms = float(np.sqrt(np.mean(np.sum(sim["e_P"][first] ** 2, axis=1))))
+    assert sim.completed and abs(rms - sim_rms) < 0.005, (rms, sim_rms)

@@ -16,6 +16,9 @@ name           each site's half
                task-space mass and damper driven by the coupling and its measured contact force,
                and the two sites are coupled by waves
 ``ndob-tdpa``  the same local NDOB and linearisation, coupled by the PD of ``pp`` in the TDPA
+``4ch``        the 4-channel law (Lawrence), acceleration-based: the same local NDOB and
+               linearisation (the DOB), ``pp``'s position channels and force channels (each
+               site sends its measured contact force; with gain 1 it is transparent)
 =============  =====================================================================================
 
 Conventions. Task-space positions and speeds ``x = h(q)``, ``ẋ = J q̇`` from each
@@ -110,6 +113,13 @@ class NdobLocalSettings(WaveSettings):
     target_damping_Ns_m: float = setting(20.0, ge=0, unit="N·s/m", doc="the damping it is made to have")
     observer_gains_master: object = setting(100.0, size="n_m", gt=0, unit="1/s", doc="diagonal of L_mc, eq. (30)")
     observer_gains_slave: object = setting(100.0, size="n_s", gt=0, unit="1/s", doc="diagonal of L_sc, eq. (30)")
+
+
+@dataclass(frozen=True)
+class FourChannelSettings(NdobLocalSettings):
+    """Keys of ``[controllers.4ch]``."""
+
+    force_gain: float = setting(1.0, ge=0, unit="", doc="the force channels' gain (1: the transparent 4-channel)")
 
 
 @dataclass(frozen=True)
@@ -280,6 +290,8 @@ class NdobParams(NamedTuple):
     pp: bool                 #: coupled by the PD of ``pp`` (with the TDPA) instead of waves
     k: float
     b: float
+    four: bool               #: and by the forces too (the 4-channel law): each sends its measured contact force
+    force_gain: float        #: the force channels' gain (1: Lawrence's transparent 4-channel)
 
 
 def _wave_params(s: WaveSettings, system, postures, ndob=None) -> WaveParams:
@@ -382,18 +394,20 @@ def _ndob_torque(p: WaveParams, site, state, reading, terms, force, T):
 class _NdobLocal(SiteLaw):
     settings = NdobLocalSettings
     Params = WaveParams
+    four = False
 
     @classmethod
     def params(cls, s, system, postures):
         nd = NdobParams(positive_vector("observer_gains_master", s.observer_gains_master, system.master.n),
                         positive_vector("observer_gains_slave", s.observer_gains_slave, system.slave.n),
                         float(s.target_mass_kg), float(s.target_damping_Ns_m), cls.pp, float(s.stiffness_N_m),
-                        float(s.damping_Ns_m))
+                        float(s.damping_Ns_m), cls.four, float(getattr(s, "force_gain", 0.0)))
         return cls.Params(*_wave_params(s, system, postures, nd))
 
     @staticmethod
     def payload_size(p, site):
-        return 2 * p.local.r if p.ndob.pp else WaveVariables.payload_size(p, site)
+        r = p.local.r
+        return (3 * r if p.ndob.four else 2 * r) if p.ndob.pp else WaveVariables.payload_size(p, site)
 
     @staticmethod
     def local_state_size(p, site):
@@ -410,7 +424,8 @@ class _NdobLocal(SiteLaw):
         L = p.ndob.L_m if site == "master" else p.ndob.L_s
         z0 = ndob_init(L, terms, reading.qd, np.zeros(L.shape[0]))
         if p.ndob.pp:
-            return z0, _position_payload(terms, reading)
+            pay = _position_payload(terms, reading)
+            return z0, (np.concatenate((pay, reading.f)) if p.ndob.four else pay)
         state, pay = _wave_init(p, site, reading, terms)
         return np.concatenate((state, z0)), pay
 
@@ -428,7 +443,14 @@ class _NdobLocal(SiteLaw):
             force = _pd(nd.k, nd.b, received[:r] / a, received[r:2 * r] / a, x, xd)
         else:
             force = -beta * _pd(nd.k, nd.b, x / a, xd / a, received[:r], received[r:2 * r])
-        return force, state, _position_payload(terms, reading)
+        pay = _position_payload(terms, reading)
+        if not nd.four:
+            return force, state, pay
+        # the force channels: at rest F_m = −f_h, F_s = −f_e; with gain c the two balances give f_h = −β f_e for
+        # any c ≠ −1, and, at c = 1, x_m = α x_s whatever the contact (Lawrence's transparent 4-channel)
+        f_peer = received[2 * r:3 * r]
+        force = force + nd.force_gain * (beta * f_peer if site == "master" else f_peer / beta)
+        return force, state, np.concatenate((pay, reading.f))
 
     torque = staticmethod(_ndob_torque)
 
@@ -456,5 +478,20 @@ class NdobTdpa(_NdobLocal):
     style = {"ls": "-", "color": "C1", "label": "NDOB + TDPA"}
 
 
-__all__ = ["PositionForce", "PositionPosition", "PositionPositionTdpa", "WaveVariables", "NdobWave", "NdobTdpa",
+@register
+class FourChannel(_NdobLocal):
+    """The 4-channel law (Lawrence), site-local and acceleration-based: each site's NDOB (30) and feedback
+    linearisation make its robot a task-space mass and damper (the DOB of the Ohnishi school), driven by the
+    position channels of ``pp`` and the force channels (each site sends its measured contact force)."""
+
+    name = "4ch"
+    order = 26.0
+    pp = True
+    four = True
+    settings = FourChannelSettings
+    Params = params_type(WaveParams, "FourChannelParams")
+    style = {"ls": "--", "color": "C4", "label": "4-channel"}
+
+
+__all__ = ["FourChannel", "PositionForce", "PositionPosition", "PositionPositionTdpa", "WaveVariables", "NdobWave", "NdobTdpa",
            "wave_coupling"]

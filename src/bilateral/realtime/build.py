@@ -78,17 +78,25 @@ class LocalTick(NamedTuple):
     payloads: dict
 
 
-def controller_tick(scenario, controller_name: str):
+def controller_tick(scenario, controller_name: str, *, over_network: bool = False):
     """The controller's tick of a scenario (:class:`~bilateral.control.tick.TickParams`): the realistic
     controller's where the scenario has sensors, actuators or a network, else the bare law's (its observers fed
-    its own torques, ḟ^r as ``simulation.exogenous_force_rate`` says); a site-local law's :class:`LocalTick`."""
+    its own torques, ḟ^r as ``simulation.exogenous_force_rate`` says); a site-local law's :class:`LocalTick`.
+
+    ``over_network``: the sites are processes with a real network between them, whatever the scenario declares
+    (``[network]`` may say none): the observers then take the torques the devices report applied (the local
+    robot's, and the remote robot's from its packet), never the law's own commands, which the remote actuator
+    applies only after the network's delay. Fed the commands, the proposed controller's NDOBs take that delay
+    for a disturbance: over a link delayed 4-5 ms each way it diverged within 0.2 s."""
     ctl = scenario.controller(controller_name)
     if isinstance(ctl, SiteLocalController):
         return local_tick(scenario, ctl), ctl
     if isinstance(ctl, RealisticController):
-        return ctl.params.tick, ctl
-    opt = scenario.options
-    return tick_params(ctl, rate_hz=opt.rate_hz, force_channel=opt.exogenous_force_rate), ctl
+        tick = ctl.params.tick
+    else:
+        opt = scenario.options
+        tick = tick_params(ctl, rate_hz=opt.rate_hz, force_channel=opt.exogenous_force_rate)
+    return (tick._replace(sees_command=False) if over_network else tick), ctl
 
 
 def local_tick(scenario, ctl) -> LocalTick:

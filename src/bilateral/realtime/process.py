@@ -205,7 +205,7 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     clock = time.monotonic
-    tick, ctl = controller_tick(sc, controller_name)
+    tick, ctl = controller_tick(sc, controller_name, over_network=True)
     rest = rest_state(sc, ctl)
     epoch_box = [-1.0]
 
@@ -311,6 +311,11 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 last_heard = max(last_heard, site.last_valid)
             if clock() - last_heard > settings.connect_timeout_s:
                 outcome = "no peer"
+                stale = site.receiver.dropped.get("stale", 0)
+                if stale and not site.heard:
+                    say(f"{site_name}: every one of the peer's {stale} packets arrived older than "
+                        f"teleop.max_packet_age_s = {settings.max_packet_age_s:g} s: the link's one-way delay is "
+                        "longer (or the clocks differ by more); raise teleop.max_packet_age_s above it")
                 break
         # -- the run -------------------------------------------------------------------------------
         if outcome == "completed":
@@ -449,5 +454,5 @@ def timing_text(s: dict) -> str:
     def p(key):
         v = s.get(key)
         return "-" if not v else f"{v['p50_us']:.0f}/{v['p99_us']:.0f}/{v['max_us']:.0f} µs"
-    return (f"jitter {p('jitter')}  compute {p('compute')}  round trip {p('round_trip')} (p50/p99/max)  "
-            f"missed {s['missed']} of {s.get('deadlines', s['ticks'])} deadlines")
+    return (f"jitter {p('jitter')}  compute {p('compute')}  round trip {p('round_trip')}  one way {p('one_way')} "
+            f"(p50/p99/max)  missed {s['missed']} of {s.get('deadlines', s['ticks'])} deadlines")

@@ -145,12 +145,15 @@ class Series:
 
 class Timing:
     """Per-tick timing of a site: jitter (wake-up after the deadline: one per deadline, a skipped tick's too, so
-    that its maximum is the latest a deadline was met or given up), compute, round trip, missed deadlines."""
+    that its maximum is the latest a deadline was met or given up), compute, round trip, the one-way delay of
+    each packet accepted (its age at arrival on this site's clock, the clock offset to the peer corrected),
+    missed deadlines."""
 
     def __init__(self):
         self.jitter = Series()
         self.compute = Series()
         self.rtt = Series()
+        self.one_way = Series()
         self.missed = 0
         self.skipped = 0
         self.ticks = 0
@@ -173,7 +176,8 @@ class Timing:
         return {"ticks": self.ticks, "missed": self.missed, "skipped": self.skipped,
                 "deadlines": self.ticks + self.skipped,   # (a skipped tick is a missed deadline, not a tick run)
                 "missed_fraction": self.missed / (self.ticks + self.skipped) if self.ticks else 0.0,
-                "jitter": pct(self.jitter), "compute": pct(self.compute), "round_trip": pct(self.rtt)}
+                "jitter": pct(self.jitter), "compute": pct(self.compute), "round_trip": pct(self.rtt),
+                "one_way": pct(self.one_way)}
 
 
 class Drops:
@@ -491,6 +495,8 @@ class Site:
                 rx.dropped[DROP_REASONS[code - 1]] += 1
                 continue
             rx.accepted += 1
+            if s.i[I.TICK] >= 0:
+                self.timing.one_way.append(float(s.f[F.ONE_WAY]))
             if s.i[I.RTT_NEW]:
                 s.i[I.RTT_NEW] = 0
                 self.timing.rtt.append(float(s.f[F.RTT]))

@@ -120,7 +120,7 @@ F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "
                   "DEADLINE", "WAITED", "PERIOD", "WATCHDOG", "MAX_SPEED", "RESYNC_TICKS", "RAMP_STEP", "SIGMA",
                   "DAMPING", "MAX_AGE", "MAX_SKEW", "PEER_SEND", "PEER_ACK_TIME", "PEER_EPOCH",
                   "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ", "REST_SPEED", "HOLD_DRIFT", "MAX_TRAVEL",
-                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED", "MAX_TORQUE"], start=0)
+                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED", "MAX_TORQUE", "ONE_WAY"], start=0)
 
 #: the send times kept for round trips
 SENT_RING = 256
@@ -381,6 +381,7 @@ def receive(s: SiteState, raw, now) -> int:
     if rx[W_SENT] > t_recv + f[F.MAX_SKEW]:
         return 11                                    # future
     i[I.LAST_SEQ] = seq
+    f[F.ONE_WAY] = t_recv - rx[W_SENT]              # this packet's one-way delay (the offset to the peer corrected)
     n, r = i[I.NP], i[I.R]
     o = W_BODY
     take(s.p_q, rx, o + body_at(B_Q, n, r))

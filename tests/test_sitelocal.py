@@ -221,3 +221,59 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     first = sim.t <= 2.0
     sim_rms = float(np.sqrt(np.mean(np.sum(sim["e_P"][first] ** 2, axis=1))))
     assert sim.completed and abs(rms - sim_rms) < 0.005, (rms, sim_rms)
+
+
+@pytest.mark.parametrize("name", ["pp-tdpa", "ndob-tdpa", "4ch-tdpa"])
+def test_the_ports_energies_are_the_sum_of_their_logged_powers_and_the_damping_acts_only_when_w_would_fall(name):
+    """From the logged readings and coupling forces alone (not the law's code): each port's E_in and E_out are the
+    sums of T max(±P, 0) of its power P = −scale F_c·J(q̃) v (scale 1/(α β) at the master); the damping γ of a tick
+    is positive exactly when the uncontrolled force F_c + γ ẋ would have left W = E_in(peer) − E_out below zero,
+    and a positive γ below its cap leaves W at zero (or, after a capped tick left a deficit, lets nothing out)."""
+    sc = scenario(2.0, one_way_s=0.03)
+    res = run(name, sc)
+    assert res.completed
+    T = 1.0 / sc.options.rate_hz
+    cap = CONTROLLERS[name].settings().tdpa_damping_max_Ns_m
+    alpha, beta = sc.system.alpha, sc.system.beta
+    acted = 0
+    for tag, robot, scale in (("m", sc.system.master, 1.0 / (alpha * beta)), ("s", sc.system.slave, 1.0)):
+        port = res[f"passivity_{tag}"]
+        q, v, f = res[f"q_{tag}_meas"], res[f"qd_{tag}_meas"], res[f"coupling_{tag}"]
+        xd = np.array([robot.J(qk) @ vk for qk, vk in zip(q, v)])
+        p = -scale * np.sum(f * xd, axis=1)
+        assert np.allclose(port[:, E_IN], np.cumsum(np.maximum(p, 0)) * T, rtol=1e-9, atol=1e-12), tag
+        assert np.allclose(port[:, E_OUT], np.cumsum(np.maximum(-p, 0)) * T, rtol=1e-9, atol=1e-12), tag
+        gamma = port[:, DAMPING]
+        p_free = -scale * np.sum((f + gamma[:, None] * xd) * xd, axis=1)        # the force before the damping
+        peer = port[:, W] + port[:, E_OUT]                                       # the peer's E_in it used
+        e_out_before = np.concatenate(([0.0], port[:-1, E_OUT]))
+        w_free = peer - e_out_before - np.maximum(-p_free, 0) * T
+        assert np.all(gamma[w_free >= 0] == 0.0), tag
+        moving = np.sum(xd * xd, axis=1) > 1e-12
+        assert np.all(gamma[(w_free < -1e-12) & moving] > 0), tag
+        below = (gamma > 0) & (gamma < cap - 1e-9)
+        # within its cap it leaves W at zero, or, where a deficit was left before (W < 0 already), lets no energy out
+        held = np.isclose(port[:, W], 0.0, atol=1e-9) | (port[:, E_OUT] - e_out_before <= 1e-15)
+        assert np.all(held[below]), tag
+        acted += int(np.sum(gamma > 0))
+    assert acted > 10
+
+
+def test_the_admittance_port_never_gives_out_energy_it_lacks_and_its_drift_is_pulled_back_by_the_compensation():
+    """``pp-tdpa`` with the slave's passivity controller of admittance causality (it damps the reference velocity
+    the slave follows) over 2 × 60 ms: the slave port's W stays at zero or above to rounding at every tick; the
+    damped reference leaves the slave's position drifting from the master's (several centimetres), and the drift
+    compensation (within the port's energy) brings the error back to the impedance form's."""
+    def last_rms(res):
+        e = np.linalg.norm(res["e_P"], axis=1)
+        return float(np.sqrt(np.mean(e[res.t > res.t[-1] - 1.0] ** 2)))
+    base = {"controllers.pp-tdpa.slave_causality": "admittance"}
+    impedance = run("pp-tdpa", scenario(3.0, one_way_s=0.06))
+    drifting = run("pp-tdpa", scenario(3.0, one_way_s=0.06, **base))
+    held = run("pp-tdpa", scenario(3.0, one_way_s=0.06, **base, **{"controllers.pp-tdpa.drift_gain_1_s": 5.0}))
+    assert impedance.completed and drifting.completed and held.completed
+    for res in (drifting, held):
+        assert res["passivity_s"][:, W].min() >= -1e-12
+        assert res["passivity_s"][:, DAMPING].max() > 0
+    assert last_rms(drifting) > 2 * last_rms(impedance)
+    assert last_rms(held) < 1.2 * last_rms(impedance)

@@ -255,7 +255,7 @@ def _study(args) -> int:
         if bar:
             bar.done()
         print(f"study {name}: stability along the values (× marks in the figure)")
-        print(format_limits(STUDIES[name], outcome["limits"]))
+        print(format_limits(STUDIES[name], outcome["limits"], outcome["rows"]))
         print(f"wrote {outcome['table']} and {outcome['figure']} ({time.perf_counter() - t0:.1f} s)")
     return 0
 

@@ -11,7 +11,7 @@ baseline   nonlinear feedback linearisation                     (28), (27)
 
 and, site-local (each site runs its half, :mod:`bilateral.control.sitelocal`;
 the laws in :mod:`bilateral.control.coupling`): ``pf``, ``pp``, ``pp-tdpa``,
-``wave``, ``ndob-wave``, ``ndob-tdpa``, ``4ch``.
+``wave``, ``ndob-wave``, ``ndob-tdpa``, ``4ch``, ``4ch-tdpa``.
 
 A controller is a :class:`~bilateral.control.base.Law` in one module, registered
 with :func:`~bilateral.control.base.register` (:data:`CONTROLLERS`). Importing

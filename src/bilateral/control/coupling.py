@@ -19,6 +19,7 @@ name           each site's half
 ``4ch``        the 4-channel law (Lawrence), acceleration-based: the same local NDOB and
                linearisation (the DOB), ``pp``'s position channels and force channels (each
                site sends its measured contact force; with gain 1 it is transparent)
+``4ch-tdpa``   ``4ch`` in the TDPA
 =============  =====================================================================================
 
 Conventions. Task-space positions and speeds ``x = h(q)``, ``ẋ = J q̇`` from each
@@ -83,6 +84,13 @@ class CouplingSettings(LocalSettings):
     stiffness_N_m: float = setting(2000.0, gt=0, unit="N/m", doc="the coupling's stiffness, in the slave's units")
     damping_Ns_m: float = setting(150.0, ge=0, unit="N·s/m", doc="the coupling's damping, in the slave's units")
     force_gain: float = setting(1.0, ge=0, unit="", doc="pf: the share of β f̃_e the master renders")
+    slave_causality: str = setting("impedance", choices=("impedance", "admittance"),
+                                   doc='the slave port\'s passivity controller: "impedance" damps the coupling force; '
+                                       '"admittance" damps the reference velocity the slave follows (its position '
+                                       'then drifts from the master\'s: drift_gain_1_s pulls it back)')
+    drift_gain_1_s: float = setting(0.0, ge=0, unit="1/s",
+                                    doc="admittance causality: the slave's reference pulled toward the master's "
+                                        "position at this rate, within the energy the port has (0: none)")
 
 
 @dataclass(frozen=True)
@@ -181,11 +189,14 @@ class CouplingParams(NamedTuple):
     b: float
     force_gain: float
     channel: ChannelParams
+    admittance: bool         #: the slave port's passivity controller acts on the reference velocity
+    drift: float             #: its drift compensation's rate, 1/s
 
 
 def _coupling_params(s: CouplingSettings, system, postures) -> CouplingParams:
     lp = local_params(s, system, postures)
-    return CouplingParams(lp, float(s.stiffness_N_m), float(s.damping_Ns_m), float(s.force_gain), lp.channel)
+    return CouplingParams(lp, float(s.stiffness_N_m), float(s.damping_Ns_m), float(s.force_gain), lp.channel,
+                          s.slave_causality == "admittance", float(s.drift_gain_1_s))
 
 
 def _position_payload(terms, reading):
@@ -208,10 +219,43 @@ class _Coupled(SiteLaw):
     def payload_size(p, site):
         return 2 * p.local.r if site == "master" else 3 * p.local.r
 
+    @staticmethod
+    def local_state_size(p, site):
+        return p.local.r if (site == "slave" and p.admittance) else 0
+
+    @staticmethod
+    def port_in_law(p, site):
+        """The slave's port in admittance causality is the law's own (:meth:`coupling_port`)."""
+        return site == "slave" and p.admittance
+
     @classmethod
     def local_init(cls, p, site, reading, terms):
         pay = _position_payload(terms, reading)
-        return np.zeros(0), (pay if site == "master" else np.concatenate((pay, reading.f)))
+        if site == "master":
+            return np.zeros(0), pay
+        return (terms.x if p.admittance else np.zeros(0)), np.concatenate((pay, reading.f))
+
+    @staticmethod
+    def coupling_port(p, site, state, port, reading, received, terms, T, cap, scale):
+        """The slave's half with its port in admittance causality: ``(F_s, next state, payload, next port)``.
+
+        The channel hands the slave the reference velocity ``v = ẋ_m/α + λ (x_m/α − x_r)`` (λ the drift
+        compensation), its PD meets it with ``F = K (x_r + T v − x_s) + B (v − ẋ_s)``; the passivity controller
+        damps the velocity (``v ← v − γ F``, :func:`~bilateral.control.passivity.port_step` with admittance
+        causality) as far as W ≥ 0 needs, the reference ``x_r ← x_r + T v`` integrates what is left, and the
+        robot gets ``K (x_r − x_s) + B (v − ẋ_s)``. The drift a damped reference leaves is pulled back only with
+        energy the port has (the compensation is inside the velocity the controller judges)."""
+        from bilateral.control.passivity import port_step
+        lp, r = p.local, p.local.r
+        a = lp.model.alpha
+        x, xd = terms.x, mv(terms.J, reading.qd)
+        x_m, v_m = received[:r] / a, received[r:2 * r] / a
+        v = v_m + p.drift * (x_m - state)
+        pre = p.k * (state + T * v - x) + p.b * (v - xd)
+        port, v, _ = port_step(port, pre, v, received[-1], T, cap, False, scale)
+        x_r = state + T * v
+        force = p.k * (x_r - x) + p.b * (v - xd)
+        return force, x_r, np.concatenate((_position_payload(terms, reading), reading.f)), port
 
     @classmethod
     def coupling(cls, p, site, state, reading, received, terms, T):
@@ -493,5 +537,22 @@ class FourChannel(_NdobLocal):
     style = {"ls": "--", "color": "C4", "label": "4-channel"}
 
 
-__all__ = ["FourChannel", "PositionForce", "PositionPosition", "PositionPositionTdpa", "WaveVariables", "NdobWave", "NdobTdpa",
-           "wave_coupling"]
+@dataclass(frozen=True)
+class FourChannelTdpaSettings(FourChannelSettings):
+    passivity: str = setting("tdpa", choices=PASSIVITY,
+                             doc='"tdpa": the passivity controllers act; "none": the observers only (logged)')
+
+
+@register
+class FourChannelTdpa(FourChannel):
+    """``4ch`` in the passivity layer (``passivity = "tdpa"``)."""
+
+    name = "4ch-tdpa"
+    order = 27.0
+    settings = FourChannelTdpaSettings
+    Params = params_type(WaveParams, "FourChannelTdpaParams")
+    style = {"ls": "-", "color": "C0", "label": "4-channel + TDPA"}
+
+
+__all__ = ["FourChannel", "FourChannelTdpa", "PositionForce", "PositionPosition", "PositionPositionTdpa",
+           "WaveVariables", "NdobWave", "NdobTdpa", "wave_coupling"]

@@ -136,6 +136,18 @@ class SiteLaw(Law):
         raise NotImplementedError
 
     @staticmethod
+    def port_in_law(p, site: str) -> bool:
+        """True where the law runs this site's port itself (:meth:`coupling_port`: a passivity controller of
+        admittance causality acts inside the law, on what the coupling outputs)."""
+        return False
+
+    @staticmethod
+    def coupling_port(p, site: str, state, port, reading: SiteReading, received, terms, T: float, cap: float,
+                      scale: float):
+        """``(F_c, next state, payload, next port)``, where :meth:`port_in_law`; ``received`` with its E_in."""
+        raise NotImplementedError
+
+    @staticmethod
     def coupling(p, site: str, state, reading: SiteReading, received, terms, T: float):
         """``(F_c, next state, payload)``: the coupling force on the robot (task space), the half's state after
         the coupling, what it sends. ``received``: the other site's newest payload (its energy cut off)."""
@@ -214,16 +226,27 @@ class HalfParams(NamedTuple):
 
 def half_tick(h: HalfParams, state, port, reading: SiteReading, received):
     """One tick of one site's half (module docstring, steps 1-3): ``(τ, next state, next port, payload with its
-    E_in, signals)``; ``received``: the other site's newest payload, its E_in last. What the simulation runs at
-    both sites, and what a site of the real loop runs at its own."""
+    E_in, signals (:func:`half_signals`))``; ``received``: the other site's newest payload, its E_in last. What
+    the simulation runs at both sites, and what a site of the real loop runs at its own."""
     law = law_of(h.inner)
     terms = model_terms(h.ctl, reading.q, reading.qd)
     ch = h.inner.channel
-    force, local, payload = law.coupling(h.inner, h.site, state, reading, received[:-1], terms, h.T)
-    port, force, _ = port_step(port, force, mv(terms.J, reading.qd), received[-1], h.T,
-                               ch.damping_max if ch.tdpa else 0.0, True, h.scale)
+    cap = ch.damping_max if ch.tdpa else 0.0
+    if law.port_in_law(h.inner, h.site):          # the law runs its port itself (admittance causality)
+        force, local, payload, port = law.coupling_port(h.inner, h.site, state, port, reading, received, terms,
+                                                        h.T, cap, h.scale)
+    else:
+        force, local, payload = law.coupling(h.inner, h.site, state, reading, received[:-1], terms, h.T)
+        port, force, _ = port_step(port, force, mv(terms.J, reading.qd), received[-1], h.T, cap, True, h.scale)
     tau, local, sig = law.torque(h.inner, h.site, local, reading, terms, force, h.T)
-    return tau, local, port, np.concatenate((payload, port[PORT.E_IN:PORT.E_IN + 1])), sig
+    return tau, local, port, np.concatenate((payload, port[PORT.E_IN:PORT.E_IN + 1])), np.concatenate((sig, force))
+
+
+def half_signals(inner, site: str, r: int) -> tuple:
+    """``(name, size)`` of a half's logged signals: its law's, then ``coupling_m`` / ``coupling_s``, the coupling
+    force its robot got (task space, r values, after the passivity controller)."""
+    law = law_of(inner)
+    return tuple(law.site_signals(inner, site)) + ((f"coupling_{site[0]}", int(r)),)
 
 
 def half_init(h: HalfParams, reading: SiteReading):
@@ -345,15 +368,15 @@ class SiteLocalController:
 
     @property
     def signal_names(self) -> tuple:
-        law, ip = self.inner.law, self.inner.params
-        own = tuple(n for site in SITES for n, _ in law.site_signals(ip, site))
+        ip = self.inner.params
+        own = tuple(n for site in SITES for n, _ in half_signals(ip, site, self.master.r))
         return own + ("tau_cmd_m", "tau_cmd_s", "saturated_m", "saturated_s") + READING_SIGNALS + \
             ("passivity_m", "passivity_s")
 
     @property
     def signal_sizes(self) -> tuple:
-        law, ip = self.inner.law, self.inner.params
-        own = tuple(int(k) for site in SITES for _, k in law.site_signals(ip, site))
+        ip = self.inner.params
+        own = tuple(int(k) for site in SITES for _, k in half_signals(ip, site, self.master.r))
         n_m, n_s, r = self.master.n, self.slave.n, self.master.r
         return own + (n_m, n_s, n_m, n_s, n_m, n_m, r, n_s, n_s, r, len(PORT), len(PORT))
 
@@ -433,5 +456,5 @@ class SiteLocalController:
 
 
 __all__ = ["SiteLaw", "SiteReading", "ChannelParams", "SiteLocalController", "SiteLocalParams", "sitelocal_law",
-           "HalfParams", "half_tick", "half_init", "halves",
+           "HalfParams", "half_tick", "half_init", "halves", "half_signals",
            "is_site_local", "directions", "PASSIVITY"]

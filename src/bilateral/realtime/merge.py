@@ -126,15 +126,16 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
 
 def _halves(controller, col, nm, ns, r):
     """A site-local law's readings, signals, commands and ports from both sites' logs (each its own half's)."""
+    from bilateral.control.sitelocal import half_signals
     reading, own = {}, {}
-    law, ip = controller.law, controller.inner.params
+    ip = controller.inner.params
     for tag, site, n in (("m", "master", nm), ("s", "slave", ns)):
         reads = col(tag, "reads")
         names = READING_SIGNALS[:3] if tag == "m" else READING_SIGNALS[3:]
         for name, (a, b) in zip(names, ((0, n), (n, 2 * n), (2 * n, 2 * n + r))):
             reading[name] = reads[:, a:b]
         sig, so = col(tag, "signals"), 0
-        for name, size in law.site_signals(ip, site):
+        for name, size in half_signals(ip, site, r):
             own[name] = sig[:, so:so + int(size)]
             so += int(size)
     extra = {"tau_cmd_m": col("m", "tau_cmd"), "tau_cmd_s": col("s", "tau_cmd"), "saturated_m": col("m", "saturated"),

@@ -372,9 +372,10 @@ class Site:
         nsig = sum(int(k) for _, k in law_of(tick.inner).signals(tick.inner)) if tick is not None else 0
         pw = ppw = 0
         if half is not None:
+            from bilateral.control.sitelocal import half_signals
             law, other = law_of(half.inner), self.peer
             ss = int(law.local_state_size(half.inner, name))
-            nsig = sum(int(k) for _, k in law.site_signals(half.inner, name))
+            nsig = sum(int(k) for _, k in half_signals(half.inner, name, self.r))
             pw, ppw = law.payload_size(half.inner, name) + 1, law.payload_size(half.inner, other) + 1
         words = max(packet_size(self.n, self.r, pw), packet_size(peer_n, self.r, ppw)) // 8
         s = self.s = T.site_state(controller=self.is_controller, site=SITES.index(name), n=self.n, pn=peer_n,

@@ -228,7 +228,11 @@ def stability_limits(study: EffectStudy, rows, controllers) -> dict:
 
 
 def _limit(study: EffectStudy, status: dict):
+    """(An invalid run, one that could not be built, is no evidence either way: its value is left out.)"""
     ideal = {"delay": 0, "noise": 0.0, "rate": 10000, "torque-limit": 1.5}.get(study.name, 1.0)
+    status = {v: st for v, st in status.items() if st != RunStatus.INVALID}
+    if not status:
+        return None, None
     values = sorted(status)
     if study.name == "mismatch":         # both directions from 1.0: (lowest stable, highest stable)
         lo = hi = None
@@ -299,9 +303,14 @@ def _bottom(rows, col):
     return min(vals) / 3 if vals else 1e-6
 
 
-def format_limits(study: EffectStudy, limits: dict) -> str:
-    """The stability limits as lines of text, one per panel and controller."""
+def format_limits(study: EffectStudy, limits: dict, rows=()) -> str:
+    """The stability limits as lines of text, one per panel and controller; then, where ``rows`` has runs that
+    could not be built (invalid), how many and the first reason."""
     lines = []
+    bad = [r for r in rows if r.get("status") == RunStatus.INVALID]
+    if bad:
+        lines.append(f"  ({len(bad)} of {len(rows)} runs invalid, left out: {bad[0]['controller']} at "
+                     f"{_show(bad[0]['value'])}: {bad[0]['reason']})")
     for (panel, name), (a, b) in limits.items():
         where = f" ({panel})" if panel else ""
         if study.name == "mismatch":

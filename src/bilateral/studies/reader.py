@@ -160,7 +160,8 @@ def copy_data(x):
 
 # -- the keys of a scenario's data ------------------------------------------------------------
 
-_TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
+#: a TOML bare key (letters, digits, ``_`` and ``-``: ``controllers.pp-tdpa``, ``controllers.4ch``), then indices
+_TOKEN = re.compile(r"([A-Za-z0-9_-]+)((?:\[\d+\])*)")
 
 
 def parse_key(key: str) -> list:

@@ -61,7 +61,7 @@ from bilateral.models.chain import (
     unpack,
 )
 from bilateral.models.chain import state_size as chain_size
-from bilateral.models.network import MAX_HISTORY_TICKS, Network, arrival_ticks, oldest_age, receive_ages
+from bilateral.models.network import MAX_HISTORY_TICKS, Network, arrival_ticks, oldest_age, receive_ages, youngest_age
 from bilateral.models.noise import STREAMS, sensor_noise
 from bilateral.models.ops import equal, is_traced, less
 from bilateral.models.robots.base import model_terms
@@ -83,6 +83,8 @@ class RealisticParams(NamedTuple):
     hold_measurements: bool   #: no new packet at a tick: hold the last one (else zeros)
     command_history: int      #: commands to the remote robot kept
     hold_commands: bool
+    youngest: int = 0         #: the least age a remote packet arrives with (its channel's delay in ticks): the
+    cmd_youngest: int = 0     #: candidates of a pick start there (a constant delay picks from one)
 
 
 def _chains(p: RealisticParams):
@@ -143,7 +145,8 @@ def _read(p: RealisticParams, parts: dict, meas):
         chain = p.chain_m if remote == "m" else p.chain_s
         width = packet_width(chain)
         rows = [packets[remote]] + _rows(parts["hist"], p.history, width)
-        read[remote] = pick(rows, ext["age"][0], parts["held"] if p.hold_measurements else np.zeros(width))
+        read[remote] = pick(rows[p.youngest:], ext["age"][0] - p.youngest,
+                            parts["held"] if p.hold_measurements else np.zeros(width))
         if p.history:
             nxt["hist"] = np.concatenate(rows[:p.history])
         nxt["held"] = read[remote]
@@ -170,7 +173,8 @@ def realistic_law(p: RealisticParams, state, meas, tm, ts):
     if remote is not None:
         n = (p.chain_m if remote == "m" else p.chain_s).n
         cands = [recv[remote]] + _rows(parts["cmd"], p.command_history, n)
-        recv[remote] = pick(cands, ext["cmd_age"][0], parts["heldcmd"] if p.hold_commands else np.zeros(n))
+        recv[remote] = pick(cands[p.cmd_youngest:], ext["cmd_age"][0] - p.cmd_youngest,
+                            parts["heldcmd"] if p.hold_commands else np.zeros(n))
         nxt["heldcmd"] = recv[remote]
         if p.command_history:
             nxt["cmd"] = np.concatenate(cands[:p.command_history])
@@ -283,7 +287,9 @@ class RealisticController:
         hist = oldest_age(net.measurements, self.rate_hz) if remote != "none" else 0
         cmds = oldest_age(net.commands, self.rate_hz) if remote != "none" else 0
         return RealisticParams(tick, cm, cs, remote, hist, net.measurements.on_loss == "hold", cmds,
-                               net.commands.on_loss == "hold")
+                               net.commands.on_loss == "hold",
+                               youngest_age(net.measurements, self.rate_hz) if remote != "none" else 0,
+                               youngest_age(net.commands, self.rate_hz) if remote != "none" else 0)
 
     def rest_torque(self, robot: str, chain: Chain, q0) -> np.ndarray:
         """``τ₋₁``: the gravity torque of the controller's model of ``robot`` at its initial reading (what held it

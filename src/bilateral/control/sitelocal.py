@@ -67,7 +67,7 @@ from bilateral.models.chain import (
     unpack,
 )
 from bilateral.models.chain import state_size as chain_size
-from bilateral.models.network import MAX_HISTORY_TICKS, Channel, Network, oldest_age, receive_ages
+from bilateral.models.network import MAX_HISTORY_TICKS, Channel, Network, oldest_age, receive_ages, youngest_age
 from bilateral.models.noise import STREAMS, sensor_noise
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms
@@ -306,7 +306,7 @@ def directions(network: Network) -> dict:
 
 def _youngest(ch: Channel, rate_hz: float) -> int:
     """The least age (ticks) a packet of ``ch`` arrives with: its delay, one tick at least."""
-    return max(1, int(np.ceil(ch.delay_s * rate_hz - 1e-9)))
+    return max(1, youngest_age(ch, rate_hz))
 
 
 @dataclass(frozen=True)

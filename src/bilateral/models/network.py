@@ -178,6 +178,11 @@ def receive_ages(arrive: np.ndarray) -> np.ndarray:
     return np.where(fresh, np.arange(ticks) - newest, -1).astype(float)
 
 
+def youngest_age(ch: Channel, rate_hz: float) -> int:
+    """The least age a new packet can have: the delay in ticks (no packet arrives sooner; a pick starts there)."""
+    return int(math.ceil(ch.delay_s * rate_hz - 1e-9))
+
+
 def oldest_age(ch: Channel, rate_hz: float) -> int:
     """The largest age a new packet can have: the delay and the jitter bound in ticks (the history to keep)."""
     return int(math.ceil((ch.delay_s + ch.jitter_bound_s) * rate_hz - 1e-9))

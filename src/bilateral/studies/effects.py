@@ -24,8 +24,12 @@ torque-limit   every joint's torque limit, as a fraction (0.3-1.5) of that joint
                the controller's own ideal run
 ============== ===================================================================================
 
-For each run the table (``study.csv``) holds the stability verdict and the RMS
-of ‖e_P‖ and ‖e_F‖ over the run's last second. A run is **unstable** when the
+For each run the table (``study.csv``) holds the stability verdict, the RMS
+of ‖e_P‖ and ‖e_F‖ over the run's last second, the **transparency** error
+(``RMS ‖f_h + β f_e‖ / RMS ‖β f_e‖`` over that second: 0 when the operator feels
+the environment's force exactly, 1 when the error is as large as the force) and,
+for a site-local law, the least observed energy W of its two ports (J: below zero,
+the channel gave out energy it had not received). A run is **unstable** when the
 simulator's stop conditions end it (a runaway joint speed, a near-singular
 Jacobian, a non-finite state; :class:`~bilateral.sim.options.StopCode`): the
 figure marks, per controller, the first value at which it stops being stable.
@@ -122,7 +126,7 @@ def _run_one(task):
                        plant_settings=sc.plant_settings)
     except (ScenarioError, SimulationError, PlantError) as err:
         return {**row, "status": RunStatus.INVALID, "stop_time_s": "", "e_P_last_rms_m": "", "e_F_last_rms_N": "",
-                "reason": str(err), "plant": ""}
+                "transparency": "", "energy_min_J": "", "reason": str(err), "plant": ""}
     row["plant"] = res.metadata["plant"]
     stable = res.completed
     last = res.t >= res.t[-1] - LAST_S + 1e-12
@@ -130,9 +134,14 @@ def _run_one(task):
     for sig in ("e_P", "e_F"):
         norms = np.linalg.norm(res[sig][last], axis=1)
         rms[sig] = float(np.sqrt(np.mean(norms ** 2))) if stable else ""
+    felt = float(np.sqrt(np.mean(np.sum((sc.system.beta * res["f_e"][last]) ** 2, axis=1))))
+    transparency = rms["e_F"] / felt if stable and felt > 0 else ""
+    ports = [res[k][:, 4] for k in ("passivity_m", "passivity_s") if k in res.signals]
+    energy = float(min(p.min() for p in ports)) if ports and len(ports[0]) else ""
     return {**row, "status": "stable" if stable else "unstable",
             "stop_time_s": "" if stable else float(res.metadata["stop_time_s"]),
-            "e_P_last_rms_m": rms["e_P"], "e_F_last_rms_N": rms["e_F"], "reason": res.stop_reason or ""}
+            "e_P_last_rms_m": rms["e_P"], "e_F_last_rms_N": rms["e_F"], "transparency": transparency,
+            "energy_min_J": energy, "reason": res.stop_reason or ""}
 
 
 def ideal_peaks(name: str, scenario: str = "paper") -> tuple:
@@ -202,7 +211,7 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
 
 #: the columns of ``study.csv``
 COLUMNS = ["study", "panel", "value", "controller", "status", "stop_time_s", "e_P_last_rms_m", "e_F_last_rms_N",
-           "plant", "reason"]
+           "transparency", "energy_min_J", "plant", "reason"]
 
 
 class StudyInterrupted(KeyboardInterrupt):

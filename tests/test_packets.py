@@ -162,3 +162,14 @@ def test_a_sequence_number_beyond_the_window_is_dropped_and_the_genuine_ones_go_
     assert rx.accept(encode(packet(seq=6, t=1.001)), now_s=1.001)
     assert rx.accept(encode(packet(seq=6 + SEQ_WINDOW, t=1.002)), now_s=1.002)    # at the window's edge: accepted
     assert rx.accepted == 3
+
+
+def test_the_stale_limit_follows_the_links_delay():
+    """Over a link 0.8 s long (beyond ``max_packet_age_s`` = 0.5 s) every packet is accepted: a packet is stale when
+    it is older than the youngest one seen by more than the limit; one held 0.6 s longer than the link is stale."""
+    rx = Receiver("slave", "measurement", 2, 2, max_age_s=0.5)
+    for s in range(1, 200):
+        assert rx.accept(encode(packet(seq=s, t=1e-3 * s)), now_s=1e-3 * s + 0.8 + 1e-4 * (s % 7)) is not None
+    assert rx.accept(encode(packet(seq=200, t=0.2)), now_s=0.2 + 0.8 + 0.6) is None
+    assert rx.dropped == {"stale": 1}
+    assert rx.accept(encode(packet(seq=201, t=0.201)), now_s=0.201 + 0.8 + 0.4) is not None   # within the limit

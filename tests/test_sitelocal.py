@@ -186,7 +186,8 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     """``bilateral link`` (its own process: 50 ms each way, 2 % of the packets lost, seeded) between the two site
     processes of ``bilateral teleop`` over UDP: each site runs its half on what reaches it, the run completes on
     both sites without a tick in the safe state, the round trip the sites measure is the link's, and the merged
-    run tracks as the simulation over the same link says it should (within a few millimetres)."""
+    run tracks as the simulation over the same link says it should (within a few millimetres) and its ports'
+    observed energy stays bounded (W above −1 J)."""
     import json
     import signal
     import subprocess
@@ -209,6 +210,7 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
         assert s["outcome"] in ("completed", "ticks skipped") and "safe" not in s.get("detail", ""), s
         assert 0.100 <= s["round_trip"]["p50_us"] * 1e-6 <= 0.110, s["round_trip"]
+        assert 0.050 <= s["one_way"]["p50_us"] * 1e-6 <= 0.055, s["one_way"]       # each packet's, as measured
     assert "lost" in counts
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["controllers"][name]["status"] == "completed"
@@ -221,6 +223,9 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     first = sim.t <= 2.0
     sim_rms = float(np.sqrt(np.mean(np.sum(sim["e_P"][first] ** 2, axis=1))))
     assert sim.completed and abs(rms - sim_rms) < 0.005, (rms, sim_rms)
+    from bilateral.sim.result import Result
+    merged = Result.load(tmp_path / name)
+    assert min(merged["passivity_m"][:, W].min(), merged["passivity_s"][:, W].min()) > -1.0
 
 
 @pytest.mark.parametrize("name", ["pp-tdpa", "ndob-tdpa", "4ch-tdpa"])
@@ -277,3 +282,36 @@ def test_the_admittance_port_never_gives_out_energy_it_lacks_and_its_drift_is_pu
         assert res["passivity_s"][:, DAMPING].max() > 0
     assert last_rms(drifting) > 2 * last_rms(impedance)
     assert last_rms(held) < 1.2 * last_rms(impedance)
+
+
+def test_plain_teleop_paper_through_the_emulator_at_5_ms_each_way_no_longer_diverges(tmp_path):
+    """``bilateral teleop paper`` with nothing declared in ``[network]`` (the proposed controller at the master's
+    site), through ``bilateral link`` at 5 ms each way: its observers take the torques the devices applied, and the
+    run stays bounded (the version before diverged within 0.2 s, |τ_s| to 32,700 N·m). The watchdog is set to
+    20 ms here: a loaded 2-core machine delays packets beyond the default 5 ms now and then."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    from bilateral.sim.result import Result
+    link = subprocess.Popen([sys.executable, "-m", "bilateral.cli", "link", "--master", "127.0.0.1:47511", "--slave",
+                             "127.0.0.1:47512", "--to-slave", "127.0.0.1:47513", "--to-master", "127.0.0.1:47514",
+                             "--delay-ms", "5", "--seed", "2"], stdout=subprocess.PIPE, text=True)
+    try:
+        p = subprocess.run([sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--transport", "udp",
+                            "--duration", "2.0", "--no-figures", "--out", str(tmp_path), "--set",
+                            "teleop.watchdog_s=0.02", "--set", 'teleop.master_udp="127.0.0.1:47511"', "--set",
+                            'teleop.slave_udp="127.0.0.1:47512"', "--set", 'teleop.udp_to_slave="127.0.0.1:47513"',
+                            "--set", 'teleop.udp_to_master="127.0.0.1:47514"'],
+                           capture_output=True, text=True, timeout=240)
+    finally:
+        link.send_signal(signal.SIGINT)
+        link.communicate(timeout=30)
+    assert p.returncode in (0, 8), (p.stdout[-1500:], p.stderr[-1500:])
+    for site in ("master", "slave"):
+        s = json.loads((tmp_path / f"{site}.timing.json").read_text())
+        assert s["outcome"] in ("completed", "ticks skipped") and 0.010 <= s["round_trip"]["p50_us"] * 1e-6 < 0.014 \
+            if site == "slave" else s["outcome"] in ("completed", "ticks skipped"), s
+    res = Result.load(tmp_path / "proposed")
+    assert res.completed and np.abs(res["tau_s"]).max() < 500.0 and np.abs(res["tau_m"]).max() < 200.0
+    assert np.linalg.norm(res["e_P"], axis=1).max() < 0.1

@@ -313,9 +313,8 @@ def run_site(scenario, site_name: str, controller_name: str, out_dir, *, setting
                 outcome = "no peer"
                 stale = site.receiver.dropped.get("stale", 0)
                 if stale and not site.heard:
-                    say(f"{site_name}: every one of the peer's {stale} packets arrived older than "
-                        f"teleop.max_packet_age_s = {settings.max_packet_age_s:g} s: the link's one-way delay is "
-                        "longer (or the clocks differ by more); raise teleop.max_packet_age_s above it")
+                    say(f"{site_name}: every one of the peer's {stale} packets arrived stale (older than the "
+                        f"youngest by more than teleop.max_packet_age_s = {settings.max_packet_age_s:g} s)")
                 break
         # -- the run -------------------------------------------------------------------------------
         if outcome == "completed":

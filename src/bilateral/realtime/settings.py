@@ -37,7 +37,9 @@ class TeleopSettings:
                                    doc="tick 0 this long after the master first hears the slave")
     connect_timeout_s: float = setting(20.0, gt=0, le=3600.0, unit="s",
                                        doc="give up when the peer is not heard for this long")
-    max_packet_age_s: float = setting(0.5, ge=0.001, le=60.0, unit="s", doc="an older packet is stale (dropped)")
+    max_packet_age_s: float = setting(0.5, ge=0.001, le=60.0, unit="s",
+                                      doc="a packet older than the youngest one seen by more than this is stale "
+                                          "(dropped): the limit follows the link's delay")
     key_file: str = setting("", text=True,
                             doc="the sites' shared key (hex, owner-readable only; `bilateral teleop-key FILE`): every "
                                 "packet of a run carries a tag from a session key derived from it and both sites' "

@@ -120,7 +120,8 @@ F = IntEnum("F", ["LAST_VALID", "ACK_TIME", "RAMP", "ENERGY", "RTT", "OFFSET", "
                   "DEADLINE", "WAITED", "PERIOD", "WATCHDOG", "MAX_SPEED", "RESYNC_TICKS", "RAMP_STEP", "SIGMA",
                   "DAMPING", "MAX_AGE", "MAX_SKEW", "PEER_SEND", "PEER_ACK_TIME", "PEER_EPOCH",
                   "PEER_ENERGY", "PEER_TICK", "PEER_ACK", "PEER_SEQ", "REST_SPEED", "HOLD_DRIFT", "MAX_TRAVEL",
-                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED", "MAX_TORQUE", "ONE_WAY"], start=0)
+                  "FORCE_BOUND", "ESCALATE_AFTER", "HOLD_SINCE", "HOLD_SPEED", "MAX_TORQUE", "ONE_WAY", "BASE_AGE"],
+            start=0)
 
 #: the send times kept for round trips
 SENT_RING = 256
@@ -198,7 +199,7 @@ def site_state(*, controller: bool, site: int, n: int, pn: int, r: int, ss: int,
     i[I.LAST_SEQ], i[I.EV_MAX], i[I.SEQ_WINDOW], i[I.MAX_ATTEMPTS] = -1, EVENTS, SEQ_WINDOW, 2 ** 62
     f[F.BEST_RTT], f[F.LAST_VALID], f[F.ACK_TIME], f[F.EPOCH], f[F.RTT] = math.inf, -math.inf, -1.0, -1.0, math.nan
     f[F.REST_SPEED], f[F.HOLD_DRIFT], f[F.MAX_TRAVEL], f[F.FORCE_BOUND] = math.inf, math.inf, math.inf, math.inf
-    f[F.HOLD_SPEED], f[F.MAX_TORQUE] = math.inf, math.inf
+    f[F.HOLD_SPEED], f[F.MAX_TORQUE], f[F.BASE_AGE] = math.inf, math.inf, math.inf
     z = np.zeros
     return SiteState(i, f, z(n), z(n), z(r), z(r), z(n), z(n), np.full(3 * n + r, np.nan), z(n), z(n), z(n), z(npk),
                      z(npk), z(npk), z(r), z(r), z(npk), z(ss * c), z(ss * c), z(reads), z(out),
@@ -376,7 +377,12 @@ def receive(s: SiteState, raw, now) -> int:
     if seq > i[I.LAST_SEQ] + i[I.SEQ_WINDOW]:        # further ahead than the peer can have counted since
         return 12                                    # ahead
     t_recv = now + (f[F.OFFSET] if i[I.SITE] == 1 else -f[F.OFFSET])
-    if rx[W_SENT] < t_recv - f[F.MAX_AGE]:
+    # the stale limit follows the link: a packet is stale when older than the youngest one seen plus MAX_AGE (a
+    # link's own delay is no staleness; what comes here passed the authentication, its time stamp is the peer's)
+    age = t_recv - rx[W_SENT]
+    if age < f[F.BASE_AGE]:
+        f[F.BASE_AGE] = age
+    if age > max(f[F.BASE_AGE], 0.0) + f[F.MAX_AGE]:
         return 10                                    # stale
     if rx[W_SENT] > t_recv + f[F.MAX_SKEW]:
         return 11                                    # future

@@ -293,6 +293,7 @@ def test_plain_teleop_paper_through_the_emulator_at_5_ms_each_way_no_longer_dive
     import signal
     import subprocess
     import sys
+
     from bilateral.sim.result import Result
     link = subprocess.Popen([sys.executable, "-m", "bilateral.cli", "link", "--master", "127.0.0.1:47511", "--slave",
                              "127.0.0.1:47512", "--to-slave", "127.0.0.1:47513", "--to-master", "127.0.0.1:47514",

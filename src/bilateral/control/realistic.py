@@ -61,7 +61,15 @@ from bilateral.models.chain import (
     unpack,
 )
 from bilateral.models.chain import state_size as chain_size
-from bilateral.models.network import MAX_HISTORY_TICKS, Network, arrival_ticks, oldest_age, receive_ages, youngest_age
+from bilateral.models.network import (
+    KERNEL_DELAY_LINE_VALUES,
+    MAX_HISTORY_TICKS,
+    Network,
+    arrival_ticks,
+    oldest_age,
+    receive_ages,
+    youngest_age,
+)
 from bilateral.models.noise import STREAMS, sensor_noise
 from bilateral.models.ops import equal, is_traced, less
 from bilateral.models.robots.base import model_terms
@@ -233,6 +241,21 @@ class RealisticController:
                                  "a run keeps (lower the delay, the jitter bound or the rate)")
 
     # -- what the engine asks of a controller --------------------------------------------
+    @property
+    def prefers_python(self) -> str | None:
+        """Why ``engine = "auto"`` runs this on the python engine (None: the kernels are worth compiling): a delay
+        line longer than :data:`~bilateral.models.network.KERNEL_DELAY_LINE_VALUES` compiles slower than it
+        runs."""
+        p = self.params
+        remote = {"master": p.chain_m, "slave": p.chain_s}.get(p.remote)
+        if remote is None:
+            return None
+        kept = p.history * packet_width(remote) + p.command_history * remote.n
+        if kept > KERNEL_DELAY_LINE_VALUES:
+            return (f"a delay line of {kept} values compiles slower than it runs in Python "
+                    f"(more than {KERNEL_DELAY_LINE_VALUES})")
+        return None
+
     @property
     def master(self):
         return self.inner.master

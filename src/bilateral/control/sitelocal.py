@@ -67,16 +67,21 @@ from bilateral.models.chain import (
     unpack,
 )
 from bilateral.models.chain import state_size as chain_size
-from bilateral.models.network import MAX_HISTORY_TICKS, Channel, Network, oldest_age, receive_ages, youngest_age
+from bilateral.models.network import (
+    KERNEL_DELAY_LINE_VALUES,
+    MAX_HISTORY_TICKS,
+    Channel,
+    Network,
+    oldest_age,
+    receive_ages,
+    youngest_age,
+)
 from bilateral.models.noise import STREAMS, sensor_noise
 from bilateral.models.ops import mv
 from bilateral.models.robots.base import model_terms
 
 SITES = ("master", "slave")
-#: delay lines longer than this (values kept, both directions) run on the python engine under ``engine = "auto"``:
-#: their kernels take longer to compile than the run takes in Python (measured: 1 s to compile at 50 ms each way,
-#: 100 s at 500 ms, against about 1 ms a tick in Python)
-KERNEL_DELAY_LINE_VALUES = 2000
+
 PASSIVITY = ("none", "tdpa")
 #: the readings logged, in order (the standard trajectory's reading columns)
 READING_SIGNALS = ("q_m_meas", "qd_m_meas", "f_h_meas", "q_s_meas", "qd_s_meas", "f_e_meas")

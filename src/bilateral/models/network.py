@@ -44,6 +44,10 @@ LOSS_POLICIES = ("hold", "zero")
 
 #: the longest history (ticks) the kernels keep per channel: a packet older than this cannot be read
 MAX_HISTORY_TICKS = 2048
+#: delay lines longer than this (values kept, both directions) run on the python engine under ``engine = "auto"``:
+#: their kernels take longer to compile than the run takes in Python (measured, a site-local law on ``paper``:
+#: 1 s to compile at 50 ms each way, 100 s at 500 ms, against about 1 ms a tick in Python)
+KERNEL_DELAY_LINE_VALUES = 2000
 #: the largest delay or jitter bound a channel takes, s (an hour: any real link's is far below)
 MAX_DELAY_S = 3600.0
 

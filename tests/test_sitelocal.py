@@ -213,10 +213,11 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
         assert 0.050 <= s["one_way"]["p50_us"] * 1e-6 <= 0.055, s["one_way"]       # each packet's, as measured
     assert "lost" in counts
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["controllers"][name]["status"] == "completed"
+    assert m["controllers"][name]["status"] == "completed", m["controllers"][name].get("stop_reason")
     rms = m["controllers"][name]["phases"]["disturbance-free"]["e_P_rms"]
     data, source = read_scenario_data("paper")
     data["simulation"].update(mode="sampled", duration_s=2.0)
+    data["phases"] = [{"name": "disturbance-free", "start_s": 0.0, "end_s": 2.0}]
     ch = {"delay_s": 0.05, "loss_probability": 0.02}
     data["network"] = {"placement": "master", "measurements": dict(ch), "commands": dict(ch)}
     sim = run(name, parse_scenario(data, source))

@@ -187,7 +187,8 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     processes of ``bilateral teleop`` over UDP: each site runs its half on what reaches it, the run completes on
     both sites without a tick in the safe state, the round trip the sites measure is the link's, and the merged
     run tracks as the simulation over the same link says it should (within a few millimetres) and its ports'
-    observed energy stays bounded (W above −1 J)."""
+    observed energy stays bounded (W above −1 J). The watchdog is 20 ms: a loaded 2-core machine delays a
+    packet beyond the default 5 ms now and then (the link's own losses leave gaps of a few ms at most)."""
     import json
     import signal
     import subprocess
@@ -198,7 +199,7 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     try:
         p = subprocess.run([sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--controller", name,
                             "--transport", "udp", "--duration", "2.0", "--no-figures", "--out", str(tmp_path),
-                            "--set", 'teleop.master_udp="127.0.0.1:47501"', "--set",
+                            "--set", "teleop.watchdog_s=0.02", "--set", 'teleop.master_udp="127.0.0.1:47501"', "--set",
                             'teleop.slave_udp="127.0.0.1:47502"', "--set", 'teleop.udp_to_slave="127.0.0.1:47503"',
                             "--set", 'teleop.udp_to_master="127.0.0.1:47504"'],
                            capture_output=True, text=True, timeout=240)

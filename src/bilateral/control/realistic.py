@@ -74,7 +74,7 @@ from bilateral.models.noise import STREAMS, sensor_noise
 from bilateral.models.ops import equal, is_traced, less
 from bilateral.models.robots.base import model_terms
 
-__all__ = ["FORCE_CHANNELS", "RealisticController", "RealisticParams", "realistic_law", "pick"]
+__all__ = ["FORCE_CHANNELS", "AroundLaw", "RealisticController", "RealisticParams", "realistic_law", "pick"]
 
 #: the readings the wrapper logs, in order (the standard trajectory's reading columns)
 READING_SIGNALS = ("q_m_meas", "qd_m_meas", "f_h_meas", "q_s_meas", "qd_s_meas", "f_e_meas")
@@ -204,8 +204,32 @@ def realistic_law(p: RealisticParams, state, meas, tm, ts):
 WRAPPERS[RealisticParams] = realistic_law
 
 
+class AroundLaw:
+    """What a controller built around a law (``inner``) with each robot's sensors and actuators at ``rate_hz``
+    shares: its robots and style are the law's, each robot's chain is made here."""
+
+    @property
+    def master(self):
+        return self.inner.master
+
+    @property
+    def slave(self):
+        return self.inner.slave
+
+    @property
+    def style(self):
+        return self.inner.style
+
+    def chain(self, robot: str) -> Chain:
+        """The :class:`~bilateral.models.chain.Chain` of ``robot`` ("master" or "slave")."""
+        m = robot == "master"
+        rb = self.master if m else self.slave
+        return chain_of(self.sensors_master if m else self.sensors_slave,
+                        self.actuator_master if m else self.actuator_slave, rb.n, rb.r, self.rate_hz)
+
+
 @dataclass(frozen=True)
-class RealisticController:
+class RealisticController(AroundLaw):
     """A controller with sensors, actuators and a network (module docstring).
 
     ``inner`` is a built controller (:class:`~bilateral.control.base.Controller`)
@@ -257,18 +281,6 @@ class RealisticController:
         return None
 
     @property
-    def master(self):
-        return self.inner.master
-
-    @property
-    def slave(self):
-        return self.inner.slave
-
-    @property
-    def style(self):
-        return self.inner.style
-
-    @property
     def signal_names(self) -> tuple:
         return tuple(self.inner.signal_names) + ("tau_cmd_m", "tau_cmd_s", "saturated_m", "saturated_s") + \
             READING_SIGNALS
@@ -281,13 +293,6 @@ class RealisticController:
     @property
     def state_size(self) -> int:
         return sum(size for _, size in state_layout(self.params))
-
-    def chain(self, robot: str) -> Chain:
-        """The :class:`~bilateral.models.chain.Chain` of ``robot`` ("master" or "slave")."""
-        m = robot == "master"
-        rb = self.master if m else self.slave
-        return chain_of(self.sensors_master if m else self.sensors_slave,
-                        self.actuator_master if m else self.actuator_slave, rb.n, rb.r, self.rate_hz)
 
     def _anchor(self, robot, q0, anchor, chain):
         if anchor != "initial":

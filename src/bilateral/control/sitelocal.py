@@ -53,12 +53,11 @@ import numpy as np
 
 from bilateral.control.base import WRAPPERS, Law, law_of
 from bilateral.control.passivity import PORT, port_state, port_step
-from bilateral.control.realistic import pick
+from bilateral.control.realistic import AroundLaw, pick
 from bilateral.control.tick import traceable_or_robot
 from bilateral.models.chain import (
     Chain,
     actuate,
-    chain_of,
     initial_state,
     join,
     rest_packet,
@@ -315,7 +314,7 @@ def _youngest(ch: Channel, rate_hz: float) -> int:
 
 
 @dataclass(frozen=True)
-class SiteLocalController:
+class SiteLocalController(AroundLaw):
     """A site-local law (``inner``: a built :class:`~bilateral.control.base.Controller` whose law is a
     :class:`SiteLaw`) run as two sites with their sensors, actuators and the network (module docstring)."""
 
@@ -344,18 +343,6 @@ class SiteLocalController:
             if h > MAX_HISTORY_TICKS:
                 raise ValueError(f"a delay of {h} ticks is longer than the {MAX_HISTORY_TICKS} ticks of history "
                                  "a run keeps (lower the delay, the jitter bound or the rate)")
-
-    @property
-    def master(self):
-        return self.inner.master
-
-    @property
-    def slave(self):
-        return self.inner.slave
-
-    @property
-    def style(self):
-        return self.inner.style
 
     @property
     def law(self):
@@ -388,12 +375,6 @@ class SiteLocalController:
     @property
     def state_size(self) -> int:
         return sum(size for _, size in state_layout(self.params))
-
-    def chain(self, robot: str) -> Chain:
-        m = robot == "master"
-        rb = self.master if m else self.slave
-        return chain_of(self.sensors_master if m else self.sensors_slave,
-                        self.actuator_master if m else self.actuator_slave, rb.n, rb.r, self.rate_hz)
 
     @cached_property
     def params(self) -> SiteLocalParams:

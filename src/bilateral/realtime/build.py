@@ -206,14 +206,7 @@ def build_site(scenario, name: str, device, transport, settings, *, placement: s
               force_rate=sc.options.exogenous_force_rate == "analytic",
               hold_measurements=net is None or net.measurements.on_loss == "hold",
               hold_commands=net is None or net.commands.on_loss == "hold", initial_peer=initial_peer, clock=clock)
-    if compiled:
-        try:
-            from bilateral.realtime.native import compiled_site
-            return Site(name, device, transport, settings, sc.options.rate_hz, compiled=compiled_site(notify), **kw)
-        except Exception as err:          # no numba, casadi or compiler, or a model that cannot be traced
-            if notify is not None:
-                notify(f"the {name} site's tick runs in Python ({err})")
-    return Site(name, device, transport, settings, sc.options.rate_hz, **kw)
+    return _site(sc, name, device, transport, settings, compiled, notify, "tick", kw)
 
 
 def _local_site(sc, name, peer, net, device, transport, settings, tick: LocalTick, clock, compiled, initial,
@@ -226,13 +219,18 @@ def _local_site(sc, name, peer, net, device, transport, settings, tick: LocalTic
               force_rate=sc.options.exogenous_force_rate == "analytic", hold_measurements=into.on_loss == "hold",
               hold_commands=into.on_loss == "hold", initial_peer=tick.payloads[peer] if initial else None,
               clock=clock, half=tick.halves[name], initial_payload=tick.payloads[name])
+    return _site(sc, name, device, transport, settings, compiled, notify, "half", kw)
+
+
+def _site(sc, name, device, transport, settings, compiled, notify, what: str, kw) -> Site:
+    """The site compiled where it can be (``what`` it runs: its "tick" or its "half"), else in Python, saying why."""
     if compiled:
         try:
             from bilateral.realtime.native import compiled_site
             return Site(name, device, transport, settings, sc.options.rate_hz, compiled=compiled_site(notify), **kw)
         except Exception as err:          # no numba, casadi or compiler, or a model that cannot be traced
             if notify is not None:
-                notify(f"the {name} site's half runs in Python ({err})")
+                notify(f"the {name} site's {what} runs in Python ({err})")
     return Site(name, device, transport, settings, sc.options.rate_hz, **kw)
 
 

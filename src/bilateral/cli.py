@@ -139,6 +139,21 @@ def _parser():
     kp = sub.add_parser("teleop-key", help="write a new shared key for two sites (teleop --site ... --key-file FILE)")
     kp.add_argument("file", help="where to write it (readable by its owner only; never overwritten)")
 
+    an = sub.add_parser("analyse", help="linearise a scenario's sampled loop: eigenvalues and exact delay margins "
+                                        "of every controller (table, JSON, CSV, figure)")
+    an.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
+    an.add_argument("--controller", action="append", choices=list(CONTROLLERS),
+                    help="controller to analyse (repeatable; default: every registered one)")
+    an.add_argument("--at", choices=("equilibrium", "initial"), default="equilibrium",
+                    help="linearise at the equilibrium next to the initial state (default) or at the initial state")
+    an.add_argument("--time", type=float, default=0.0, metavar="S",
+                    help="freeze the exogenous signals (f^r, disturbances) at their values at this time (default 0)")
+    an.add_argument("--rate-hz", type=_positive, help="controller rate (default: the scenario's simulation.rate_hz)")
+    an.add_argument("--max-round-trip-ms", type=_positive, default=1000.0,
+                    help="search the delay margins up to this round trip (default 1000)")
+    an.add_argument("--out", help="output directory (default: results/<scenario name>-analysis)")
+    an.add_argument("--no-figures", action="store_true", help="skip the figure")
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
     return p
@@ -279,6 +294,8 @@ def main(argv=None) -> int:
             return _study(args)
         if args.command == "cache":
             return _cache(args.action)
+        if args.command == "analyse":
+            return _analyse(args)
         if args.command == "teleop":
             from bilateral.cli_teleop import teleop
             return teleop(args)
@@ -317,6 +334,28 @@ def main(argv=None) -> int:
     except OSError as err:
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
+
+
+def _analyse(args) -> int:
+    """``bilateral analyse SCENARIO``: the table on the terminal, then analysis.json / .csv and the figure."""
+    from bilateral.studies.analyse import analyse, format_analysis, write_analysis
+    t0 = time.perf_counter()
+    name = load_scenario(args.scenario).name
+    out = args.out or str(Path("results") / f"{name}-analysis")
+    _check_writable(out)
+    if not math.isfinite(args.time) or args.time < 0:
+        raise ScenarioError(f"--time must be a finite time ≥ 0 s (got {args.time})")
+
+    def progress(controller, done, total):
+        print(f"bilateral: analysed {controller} ({done}/{total}, {time.perf_counter() - t0:.1f} s)",
+              file=sys.stderr, flush=True)
+    result = analyse(args.scenario, args.controller, at=args.at, time_s=args.time, rate_hz=args.rate_hz,
+                     max_round_trip_ms=args.max_round_trip_ms, progress=progress)
+    print(format_analysis(result))
+    paths = write_analysis(result, out, figures=not args.no_figures)
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    print(f"total wall time {time.perf_counter() - t0:.1f} s")
+    return 0
 
 
 def _check_writable(out) -> None:

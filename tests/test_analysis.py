@@ -1,0 +1,181 @@
+"""The linearised sampled loop (bilateral.analysis): its Jacobian is the simulator's own tick's, the delay states
+appended by the registers are the ones the simulator keeps, the two stability tests agree, and a predicted delay
+margin is where the simulation starts to diverge."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from bilateral.analysis.linear import MARGINAL_TOLERANCE, expand, feeding_states, linearise, tick_map  # noqa: E402
+from bilateral.analysis.margins import WindingTest, delay_margin, radius_at  # noqa: E402
+from bilateral.studies.scenario import parse_scenario, read_scenario_data  # noqa: E402
+
+
+def scenario(name="paper", meas_ticks=0, cmd_ticks=0, rate_hz=1000.0, duration=0.5, constant=True):
+    """The scenario sampled at ``rate_hz`` with constant delays; ``constant``: every signal a constant (its value at
+    t = 0), so that the simulator's tick is the time-invariant map the analysis linearises."""
+    data, source = read_scenario_data(name)
+    data["simulation"].update(mode="sampled", rate_hz=rate_hz, duration_s=duration)
+    data["phases"] = [{"name": "all", "start_s": 0.0, "end_s": duration}]
+    if constant and name == "paper":
+        data["operator"]["exogenous_force"] = [{"start_s": 0.0, "kind": "constant", "value": [-5.0, 10.0]}]
+        for side, value in (("master", [10.0, 10.0]), ("slave", [20.0, 20.0])):
+            data[side]["disturbance"] = [{"start_s": 0.0, "kind": "constant", "value": value}]
+    if meas_ticks or cmd_ticks:
+        data["network"] = {"placement": "master", "measurements": {"delay_s": meas_ticks / rate_hz},
+                           "commands": {"delay_s": cmd_ticks / rate_hz}}
+    return parse_scenario(data, source)
+
+
+def simulator_tick(sc, ctl, e, y):
+    """The state after one tick of the simulator's own loop (``run_rows``, the reference path) from state ``y``."""
+    from bilateral.sim import loop
+    from bilateral.sim.engine import build_plant, loop_options, reference_params, signal_layout, tableaus_of
+    pl = build_plant(sc.system, sc.options, ctl)
+    opt = loop_options(sc.options, bool(getattr(ctl, "discrete", False)))
+    width = sum(signal_layout(sc.system, ctl).values())
+    rows = 2
+    T, D = np.empty(rows), np.empty((rows, width))
+    E = np.tile(np.asarray(e, dtype=float), (rows, 1)) if np.size(e) else np.zeros((rows, 0))
+    info = np.zeros(8)
+    work = loop.loop_work(pl, y.size, width, opt.stages)
+    loop.work_views(work, y.size, opt.stages, pl.r)[3][:] = y
+    loop.run_rows(loop.ReferenceSteps(*tableaus_of(sc.options)), reference_params(sc.system, ctl), pl, opt, y.size,
+                  0, 1, T, D, E, info, work)
+    assert info[0] == 0, info
+    return loop.work_views(work, y.size, opt.stages, pl.r)[3].copy()
+
+
+@pytest.mark.parametrize("name,meas,cmd", [("proposed", 0, 0), ("proposed", 1, 1), ("mdob", 0, 0),
+                                           ("pp-tdpa", 1, 1), ("4ch", 1, 1)])
+def test_the_jacobian_is_that_of_the_simulators_own_tick(name, meas, cmd):
+    sc = scenario(meas_ticks=meas, cmd_ticks=cmd)
+    ctl = sc.controller(name)
+    loop = linearise(sc.system, ctl, sc.options)
+    tm = tick_map(sc.system, ctl, sc.options)
+    rng = np.random.default_rng(1)
+    y = loop.point + 1e-3 * rng.standard_normal(loop.size)        # a state off the equilibrium
+    from bilateral.analysis.linear import evaluate
+    A, F = evaluate(tm, y)
+    assert np.allclose(F, simulator_tick(sc, ctl, tm.e, y), rtol=1e-12, atol=1e-12)
+    h = 1e-6
+    fd = np.empty_like(A)
+    for i in range(y.size):
+        dy = np.zeros(y.size)
+        dy[i] = h
+        fd[:, i] = (simulator_tick(sc, ctl, tm.e, y + dy) - simulator_tick(sc, ctl, tm.e, y - dy)) / (2 * h)
+    assert np.abs(fd - A).max() <= 1e-6 * max(1.0, np.abs(A).max())
+    keep = feeding_states(A)
+    lam = np.sort(np.abs(np.linalg.eigvals(A[np.ix_(keep, keep)])))
+    lam_fd = np.sort(np.abs(np.linalg.eigvals(fd[np.ix_(keep, keep)])))
+    assert np.allclose(lam, lam_fd, atol=1e-5)
+
+
+def test_the_equilibrium_is_a_fixed_point_of_the_tick():
+    sc = scenario()
+    loop = linearise(sc.system, sc.controller("proposed"), sc.options)
+    assert loop.at == "equilibrium" and loop.residual < 1e-10
+    tm = tick_map(sc.system, sc.controller("proposed"), sc.options)
+    assert np.allclose(simulator_tick(sc, sc.controller("proposed"), tm.e, loop.point), loop.point, atol=1e-10)
+    # at rest: the joint speeds are zero, and the NDOB's estimates are the constant disturbances
+    n = sc.system.master.n
+    assert np.abs(loop.point[n:2 * n]).max() < 1e-9
+
+
+@pytest.mark.parametrize("name,meas,cmd", [("proposed", 3, 2), ("proposed", 0, 4), ("pp", 3, 5), ("wave", 2, 2)])
+def test_appended_delay_states_are_the_ones_the_simulator_keeps(name, meas, cmd):
+    """The registers of the one-tick trace, lengthened, have the eigenvalues of the loop traced with the delays (at
+    the initial state: the wave law's equilibria form a line, and Newton's method may stop at two points of it)."""
+    one = scenario(meas_ticks=1, cmd_ticks=1)
+    built = linearise(one.system, one.controller(name), one.options, at="initial").with_delays(meas, cmd)
+    sc = scenario(meas_ticks=meas, cmd_ticks=cmd)
+    direct = linearise(sc.system, sc.controller(name), sc.options, at="initial")
+    assert built.shape == direct.A.shape or name == "proposed"     # a channel of no delay has no register
+    lam_b = np.linalg.eigvals(built[np.ix_(*2 * [feeding_states(built)])])
+    lam_d = np.linalg.eigvals(direct.A[np.ix_(*2 * [feeding_states(direct.A)])])
+    big_b = np.sort(np.abs(lam_b[np.abs(lam_b) > 0.05]))      # below: the delay lines' zero eigenvalues, which
+    big_d = np.sort(np.abs(lam_d[np.abs(lam_d) > 0.05]))      # rounding scatters to ~1e-3 (nilpotent blocks)
+    assert big_b.size == big_d.size and np.allclose(big_b, big_d, atol=1e-9)
+
+
+def test_expanding_a_register_to_one_tick_reorders_nothing_else():
+    sc = scenario(meas_ticks=1, cmd_ticks=1)
+    loop = linearise(sc.system, sc.controller("proposed"), sc.options)
+    regs = loop.registers
+    order = np.concatenate([np.setdiff1d(np.arange(loop.size), np.concatenate(
+        [np.arange(r.offset, r.offset + r.width) for r in regs]))] + [np.arange(r.offset, r.offset + r.width)
+                                                                       for r in regs])
+    assert np.array_equal(expand(loop.A, regs, [1, 1]), loop.A[np.ix_(order, order)])
+
+
+@pytest.mark.parametrize("name", ["proposed", "wave", "mdob"])
+def test_the_winding_count_agrees_with_the_eigenvalues(name):
+    sc = scenario(meas_ticks=1, cmd_ticks=1)
+    loop = linearise(sc.system, sc.controller(name), sc.options)
+    test = WindingTest(loop, "split", 60)
+    ds = list(range(1, 41, 3))
+    counts = test.unstable_counts(ds)
+    for d, count in zip(ds, counts):     # None: a root too near the circle (the margin then asks the eigenvalues)
+        A = loop.with_delays(d, d)
+        keep = feeding_states(A)
+        lam = np.abs(np.linalg.eigvals(A[np.ix_(keep, keep)]))
+        assert count is None or count == int(np.sum(lam > 1 + MARGINAL_TOLERANCE)), (d, count)
+    assert sum(c is not None for c in counts) >= 0.7 * len(ds)
+
+
+def test_a_predicted_delay_margin_is_where_the_simulation_diverges():
+    """The proposed controller on the paper's plant (constant signals, 3 s): stable one tick below its predicted
+    split margin, diverging at it, as fast as the predicted eigenvalue says."""
+    from bilateral.sim.engine import simulate
+    one = scenario(meas_ticks=1, cmd_ticks=1)
+    loop = linearise(one.system, one.controller("proposed"), one.options)
+    ideal_sc = scenario()
+    ideal = linearise(ideal_sc.system, ideal_sc.controller("proposed"), ideal_sc.options)
+    m = delay_margin(loop, "split", ideal=ideal, max_ticks=40)
+    assert m.ticks is not None and m.radius > 1 + MARGINAL_TOLERANCE >= m.radius_before
+    growth = np.log(m.radius) * loop.rate_hz                        # 1/s
+    runs = {}
+    for d in (m.ticks - 1, m.ticks):
+        sc = scenario(meas_ticks=d, cmd_ticks=d, duration=3.0)
+        runs[d] = simulate(sc.system, sc.controller("proposed"), sc.options, notify=lambda _: None)
+    stable, unstable = runs[m.ticks - 1], runs[m.ticks]
+    assert stable.completed
+
+    def envelope_rate(res):
+        """The growth rate (1/s) of the envelope of ‖e_P‖ from [1.5, 2] s to [2, 2.5] s."""
+        e = np.linalg.norm(res["e_P"], axis=1)
+        a = e[(res.t > 1.5) & (res.t <= 2.0)].max()
+        b = e[(res.t > 2.0) & (res.t <= 2.5)].max()
+        return np.log(b / a) / 0.5
+    assert np.isclose(envelope_rate(stable), np.log(m.radius_before) * loop.rate_hz, rtol=0.3)
+    if unstable.completed:
+        assert np.isclose(envelope_rate(unstable), growth, rtol=0.3)
+    else:
+        assert unstable.metadata["stop_time_s"] > 0.5
+
+
+def test_site_local_laws_have_a_least_delay_and_passive_ones_no_margin():
+    sc = scenario(meas_ticks=1, cmd_ticks=1)
+    loop = linearise(sc.system, sc.controller("pp"), sc.options)
+    assert loop.min_delay == 1
+    with pytest.raises(ValueError, match="whole number of ticks ≥ 1"):
+        loop.with_delays(0, 1)
+    m = delay_margin(loop, "split", max_ticks=500)
+    assert m.ticks is None and m.every_delay
+    assert radius_at(loop, 200, 200) < 1 + MARGINAL_TOLERANCE     # a delay far past the scan: still stable
+
+
+def test_analyse_reports_every_controller_and_writes_its_files(tmp_path):
+    from bilateral.studies.analyse import analyse, format_analysis, write_analysis
+    a = analyse("paper", ["proposed", "pp", "4ch-rfob"], max_round_trip_ms=100)
+    assert a.controllers["proposed"].margins["split"].ticks == 10     # 20 ms round trip (the delay study: 16-20)
+    assert a.controllers["pp"].margins["split"].every_delay
+    assert a.controllers["4ch-rfob"].margins["split"].ticks == 1      # the RFOB under the printed contact sign
+    text = format_analysis(a)
+    assert "proposed" in text and "every delay" in text
+    paths = write_analysis(a, tmp_path)
+    import json
+    rec = json.loads((tmp_path / "analysis.json").read_text())
+    assert rec["controllers"]["proposed"]["margins"]["split"]["ms"] == 10.0
+    assert (tmp_path / "analysis_margins.png").stat().st_size > 10_000 and len(paths) == 3

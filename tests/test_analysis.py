@@ -178,4 +178,79 @@ def test_analyse_reports_every_controller_and_writes_its_files(tmp_path):
     import json
     rec = json.loads((tmp_path / "analysis.json").read_text())
     assert rec["controllers"]["proposed"]["margins"]["split"]["ms"] == 10.0
-    assert (tmp_path / "analysis_margins.png").stat().st_size > 10_000 and len(paths) == 3
+    assert (tmp_path / "analysis_margins.png").stat().st_size > 10_000 and len(paths) == 4
+    assert rec["controllers"]["4ch-rfob"]["transparency"] is None          # unstable: no steady response
+    ratio = np.array(rec["controllers"]["proposed"]["transparency"]["ratio"])  # (frequency, axis, re/im)
+    assert np.abs(ratio[0, :, 0] - 1).max() < 1e-3                           # transparent at 0.5 Hz (Theorem 4)
+
+
+def test_llewellyn_on_textbook_two_ports():
+    """A series resistance R and a shunt conductance G (an L-section): h = [[R, 1], [−1, G]], passive, so
+    absolutely stable with η = 1 + 2 R G; the ideal teleoperator of (6) is lossless (η = 1); a negative resistance
+    or a gain loop p = h12 h21 = 3 with R = G = 1 are not."""
+    from bilateral.analysis.transparency import ideal_hybrid, llewellyn, llewellyn_two_port
+    R, G = 2.0, 0.3
+    w = np.geomspace(0.1, 100, 7)
+    L = llewellyn_two_port(R + 0j * w, 1.0 + 0j * w, -1.0 + 0j * w, G + 0j * w)
+    assert np.allclose(L["eta"], 1 + 2 * R * G) and L["absolutely_stable"].all()
+    ideal = llewellyn(ideal_hybrid(1.0, 0.5, 2)[None], 2, axis=1)
+    assert np.isclose(ideal["eta"][0], 1.0) and ideal["absolutely_stable"][0]
+    assert not llewellyn_two_port(np.array([-1.0]), np.array([1.0]), np.array([-1.0]), np.array([1.0]))[
+        "absolutely_stable"][0]
+    bad = llewellyn_two_port(np.array([1.0]), np.array([3.0]), np.array([1.0]), np.array([1.0]))
+    assert np.isclose(bad["eta"][0], (2 - 3) / 3) and not bad["absolutely_stable"][0]
+
+
+@pytest.mark.parametrize("hz", [1.0, 5.0])
+def test_the_predicted_transmitted_impedance_is_the_simulated_one(hz):
+    from bilateral.analysis.transparency import port_responses, transmitted_impedance, two_port
+    from bilateral.studies.analyse import analysis_overrides, frozen_signal_overrides, load_scenario, simulated_impedance
+    sc = load_scenario("paper", {**analysis_overrides(), **frozen_signal_overrides("paper")})
+    tp = two_port(sc.system, sc.controller("proposed"), sc.options)
+    Zp = transmitted_impedance(port_responses(tp, [2 * np.pi * hz]), tp.r, tp.sigma)[0]
+    Zs = simulated_impedance("paper", "proposed", hz)
+    assert np.linalg.norm(Zs - Zp) <= 1e-4 * np.linalg.norm(Zp)
+
+
+def test_the_hybrid_matrix_does_not_depend_on_the_terminations():
+    """H is a property of the teleoperator: the operator's impedance (a termination) changed fivefold leaves it."""
+    from bilateral.analysis.transparency import hybrid_matrix, port_responses, two_port
+    from bilateral.studies.analyse import analysis_overrides, frozen_signal_overrides, load_scenario
+    w = 2 * np.pi * np.array([0.5, 3.0])
+    Hs = []
+    for k_h in (1500.0, 7500.0):
+        ov = {**analysis_overrides(), **frozen_signal_overrides("paper"), "operator.stiffness_N_m": k_h}
+        sc = load_scenario("paper", ov)
+        ctl = sc.controller("pp")
+        tp = two_port(sc.system, ctl, sc.options)
+        Hs.append(hybrid_matrix(port_responses(tp, w), tp.r, tp.sigma))
+    # pp's law does not use the operator's impedance; its equilibrium moves with k_h, so H agrees to the
+    # linearisation's dependence on the pose
+    assert np.abs(Hs[0] - Hs[1]).max() <= 0.05 * np.abs(Hs[0]).max()
+
+
+def test_the_ultimate_bound_of_theorem_3_holds_on_the_papers_phases():
+    from bilateral.studies.analyse import theorem4_report
+    rows = {r["phase"]: r for r in theorem4_report("paper")}
+    tv = rows["time-varying"]
+    assert np.isclose(tv["k_dm"], 10 * np.sqrt(2), rtol=1e-6) and np.isclose(tv["k_ds"], 20 * np.sqrt(2), rtol=1e-6)
+    assert 0 < tv["simulated_sup_w1"] < tv["bound_w1"]
+    for name in ("disturbance-free", "constant"):      # ḋ = 0: the region is the origin, the errors decay to it
+        assert rows[name]["bound_w1"] == 0 and rows[name]["simulated_sup_w1"] < 1e-6
+
+
+def test_the_rate_sweep_approaches_the_continuous_margin(monkeypatch):
+    from bilateral.studies import analyse as an
+    monkeypatch.setattr(an, "SWEEP_RATES_HZ", (500.0, 2000.0))
+    rows = an.margin_sweep("paper", ["proposed"], "rate", max_round_trip_ms=60)
+    ms = [r["margin_round_trip_ms"] for r in rows]
+    assert ms[0] >= ms[1] > 16.0                      # finer ticks: the margin falls towards the continuous one
+
+
+def test_z_width_reads_the_stiffest_stable_environment():
+    from bilateral.studies.analyse import z_width
+    rows = [{"controller": "proposed", "rate_hz": 1000.0, "stiffness_N_m": k, "margin_ticks": m, "every_delay": False,
+             "margin_round_trip_ms": None if m is None else 2.0 * m, "searched_ms": 400.0, "radius": 0.9}
+            for k, m in ((10.0, 30), (100.0, 20), (1000.0, 4), (10000.0, 0))]
+    zw = {r["round_trip_ms"]: r["max_stiffness_N_m"] for r in z_width(rows, (0.0, 10.0, 50.0))}
+    assert zw == {0.0: 1000.0, 10.0: 100.0, 50.0: 10.0}

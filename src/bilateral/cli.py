@@ -152,7 +152,13 @@ def _parser():
     an.add_argument("--max-round-trip-ms", type=_positive, default=1000.0,
                     help="search the delay margins up to this round trip (default 1000)")
     an.add_argument("--out", help="output directory (default: results/<scenario name>-analysis)")
-    an.add_argument("--no-figures", action="store_true", help="skip the figure")
+    an.add_argument("--no-figures", action="store_true", help="skip the figures")
+    an.add_argument("--sweep", action="append", choices=("rate", "gains", "zwidth"), default=[],
+                    help="also the split delay margin against the rate (250 Hz-10 kHz), against each gain "
+                         "(x0.25-x4) or against the environment's stiffness at 250 Hz, 1 kHz and 10 kHz "
+                         "(the Z-width); repeatable")
+    an.add_argument("--no-bound", action="store_true",
+                    help="skip the ultimate bound (50) of Theorem 3 (a simulated run of the proposed controller)")
 
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
@@ -338,7 +344,16 @@ def main(argv=None) -> int:
 
 def _analyse(args) -> int:
     """``bilateral analyse SCENARIO``: the table on the terminal, then analysis.json / .csv and the figure."""
-    from bilateral.studies.analyse import analyse, format_analysis, write_analysis
+    from bilateral.studies.analyse import (
+        analyse,
+        format_analysis,
+        format_sweep,
+        format_theorem4,
+        margin_sweep,
+        theorem4_report,
+        write_analysis,
+        write_sweep,
+    )
     t0 = time.perf_counter()
     name = load_scenario(args.scenario).name
     out = args.out or str(Path("results") / f"{name}-analysis")
@@ -352,7 +367,21 @@ def _analyse(args) -> int:
     result = analyse(args.scenario, args.controller, at=args.at, time_s=args.time, rate_hz=args.rate_hz,
                      max_round_trip_ms=args.max_round_trip_ms, progress=progress)
     print(format_analysis(result))
-    paths = write_analysis(result, out, figures=not args.no_figures)
+    bound = None
+    if not args.no_bound and "proposed" in result.controllers:
+        bound = theorem4_report(args.scenario)
+        print()
+        print(format_theorem4(bound))
+    paths = write_analysis(result, out, figures=not args.no_figures, bound=bound)
+    for sweep in dict.fromkeys(args.sweep):
+        from bilateral.studies.study import Progress
+        bar = Progress(f"sweep {sweep}")
+        rows = margin_sweep(args.scenario, args.controller, sweep, at=args.at, time_s=args.time,
+                            progress=lambda done, total: bar(done / total))
+        bar.done()
+        print()
+        print(format_sweep(rows, sweep))
+        paths += write_sweep(rows, sweep, out, figures=not args.no_figures)
     print(f"wrote {', '.join(str(p) for p in paths)}")
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     return 0

@@ -45,6 +45,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bilateral.models.ops import mv
+
 #: the loop is unstable when an eigenvalue's modulus exceeds 1 by more than this (a mode growing more slowly —
 #: at 1 kHz, by e in more than 1,000 s — counts as marginal; a direction of equilibria has modulus 1 exactly)
 MARGINAL_TOLERANCE = 1e-6
@@ -56,6 +58,8 @@ EDGE_TOLERANCE = 1e-13
 #: Newton's method for an equilibrium: iterations, and the residual ‖F(Y) − Y‖∞ (relative to 1 + ‖Y‖∞) it stops at
 NEWTON_ITERATIONS = 40
 NEWTON_TOLERANCE = 1e-11
+#: halvings of a Newton step before the search gives up
+NEWTON_HALVINGS = 30
 
 
 class LinearisationError(ValueError):
@@ -89,7 +93,7 @@ class LinearLoop:
     at: str                         #: "equilibrium" or "initial": what ``point`` is
     min_delay: int = 0              #: the least delay (ticks) of a channel: 1 for site-local laws
     notes: tuple = ()
-    _feeding: np.ndarray = field(default=None, repr=False, compare=False)
+    tick: TickMap | None = field(default=None, repr=False, compare=False)   #: the traced tick (with its ports)
 
     @property
     def size(self) -> int:
@@ -153,6 +157,54 @@ def expand(A: np.ndarray, registers, delays) -> np.ndarray:
     return P + Q @ reads
 
 
+def expand_io(A, B, C, D, registers, delays):
+    """:func:`expand` with inputs and outputs: the loop ``Y' = A Y + B u``, ``p = C Y + D u`` with each register
+    one tick long becomes ``(A_d, B_d, C_d, D_d)`` on the state of :func:`expand` (an input that writes into a
+    register reaches the loop through its stages; an output that reads a register reads its last stage)."""
+    N = A.shape[0]
+    m = B.shape[1]
+    R = [np.arange(g.offset, g.offset + g.width) for g in registers]
+    reg = np.concatenate(R) if R else np.zeros(0, dtype=int)
+    X = np.setdiff1d(np.arange(N), reg)
+    nX, nr = X.size, reg.size
+    A_d = expand(A, registers, delays)
+    S = A_d.shape[0]
+    start, s = [], nX
+    for g, d in zip(registers, delays):
+        start.append(s)
+        s += d * g.width
+    G, F, E = np.zeros((nr, S)), np.zeros((nr, nr)), np.zeros((nr, m), dtype=B.dtype)
+    B_s = np.zeros((S, m), dtype=B.dtype)
+    B_s[:nX] = B[X]
+    o = 0
+    for g, d, idx, st in zip(registers, delays, R, start):
+        rows = slice(o, o + g.width)
+        o += g.width
+        if d == 0:
+            G[rows, :nX] = A[np.ix_(idx, X)]
+            F[rows] = A[np.ix_(idx, reg)]
+            E[rows] = B[idx]
+        else:
+            G[rows, st + (d - 1) * g.width:st + d * g.width] = np.eye(g.width)
+            B_s[st:st + g.width] = B[idx]
+    if nr:                                            # the reads' dependence on the input, through F
+        solve = np.linalg.solve(np.eye(nr) - F, np.concatenate([G, E], axis=1).astype(np.result_type(G, E)))
+        reads_s, reads_u = solve[:, :S], solve[:, S:]
+        Q = np.zeros((S, nr))
+        Q[:nX] = A[np.ix_(X, reg)]
+        for g, d, idx, st in zip(registers, delays, R, start):
+            if d:
+                Q[st:st + g.width] = A[np.ix_(idx, reg)]
+        B_s = B_s + Q @ reads_u
+        C_d = np.zeros((C.shape[0], S), dtype=C.dtype)
+        C_d[:, :nX] = C[:, X]
+        C_d = C_d + C[:, reg] @ reads_s
+        D_d = D + C[:, reg] @ reads_u
+    else:
+        C_d, D_d = C[:, X], D
+    return A_d, B_s, C_d, D_d
+
+
 def feeding_states(A: np.ndarray) -> np.ndarray:
     """Indices of the states that feed back into the loop: every state but those whose changes reach only
     states of the same kind (module docstring). ``A`` is block-triangular in the others, so the eigenvalues
@@ -195,6 +247,10 @@ class TickMap(NamedTuple):
     e: np.ndarray            #: the external inputs of one tick (constant: ages of the packets, no noise)
     y0: np.ndarray           #: the loop's state at tick 0 (plant then controller)
     labels: tuple
+    ports: object = None     #: ``(th, e, y) → (P, ∂P/∂y, ∂F/∂a, ∂P/∂a)`` (``tick_map(ports=True)``; else None)
+    amplitude_slots: np.ndarray = None   #: where in ``th`` the amplitudes of f_h^r then f_e^r are (2 r entries)
+    frequency_slots: np.ndarray = None   #: their ω
+    phase_slots: np.ndarray = None       #: their φ
 
 
 def _frozen_signals(pl, time_s: float) -> list:
@@ -262,11 +318,23 @@ def registers_of(system, controller) -> tuple:
     return tuple(out)
 
 
-def tick_map(system, controller, options, *, time_s: float = 0.0) -> TickMap:
+#: traced ticks of this process by their structure (a sweep of a gain or a stiffness traces once); the oldest
+#: is dropped past MAX_TRACES
+_TRACES: dict = {}
+MAX_TRACES = 64
+
+
+def tick_map(system, controller, options, *, time_s: float = 0.0, ports: bool = False) -> TickMap:
     """Trace one tick of ``controller`` on ``system`` in sampled mode (``options``: rate, integrator, largest
-    step) into a CasADi function of the loop's state (module docstring)."""
+    step) into a CasADi function of the loop's state (module docstring).
+
+    ``ports``: also the port variables at the tick, ``P = [f_h, f_e, ẋ_m, ẋ_s]`` (the contact forces (3) and the
+    end-effector velocities ``J q̇``), and the derivatives of F and P by the amplitudes ``a`` of f_h^r and f_e^r
+    (the sinusoid ``a sin(ω t + φ)`` the signal slots of ``th`` carry): the inputs of the two-port
+    (:mod:`bilateral.analysis.transparency`)."""
     from bilateral.sim import kernels, loop
     from bilateral.sim.engine import _NotTraceable, build_plant, tableaus_of
+    from bilateral.sim.integrators import rk_step
     from bilateral.sim.trace import TracingError, expression, flat, require_casadi, symbols
     ca = require_casadi()
     if options.mode != "sampled":
@@ -277,7 +345,7 @@ def tick_map(system, controller, options, *, time_s: float = 0.0) -> TickMap:
         raise LinearisationError(f"cannot linearise: the {err}") from None
     pl = build_plant(system, options, controller)
     lp = controller.params
-    th_par, _ = kernels.parameters_and_structure(lp, pl_t)
+    th_par, structure = kernels.parameters_and_structure(lp, pl_t)
     T = 1.0 / options.rate_hz
     p = getattr(controller, "params", None)
     kept = max([int(getattr(p, k, 0) or 0) for k in ("history", "command_history", "hist_m", "hist_s")] + [0])
@@ -291,25 +359,57 @@ def tick_map(system, controller, options, *, time_s: float = 0.0) -> TickMap:
     tm, ts, meas = loop.measure(pl, time_s, time_s, y, e_now)
     cm, cs = loop.controller_terms(pl, meas, tm, ts)
     y0 = np.concatenate([y, np.asarray(controller.init(meas, cm, cs), dtype=float)])
+    th_num = np.concatenate([th_par] + _frozen_signals(pl, time_s))
+    steps = max(1, int(math.ceil(T / options.max_step_s - 1e-9)))    # as loop.integrate splits a tick
+    fixed = tableaus_of(options)[0]
+    key = (structure, T, steps, fixed.name, float(time_s), e_now.size, y0.size, bool(ports))
+    if key in _TRACES:                           # the same code: only the numbers of th differ (a gain, a mass, k_e)
+        fn, slots = _TRACES[key]
+        return TickMap(fn, th_num, e_now, y0, state_labels(system, controller), **slots)
     try:
         th, lp_s, pl_s = kernels._symbolic_plant(lp, pl_t, th_par.size)
         e_sym, e_s = symbols("e", e_now.size)
         y_sym, y_s = symbols("y", y0.size)
-        _, cdot, tau_m, tau_s, _, _ = loop.row_values(lp_s, pl_s, time_s, time_s, y_s, e_s)
-        steps = max(1, int(math.ceil(T / options.max_step_s - 1e-9)))    # as loop.integrate splits a tick
-        fixed = tableaus_of(options)[0]
-        y_p = y_s[:n_plant]
+        row, cdot, tau_m, tau_s, J_m, J_s = loop.row_values(lp_s, pl_s, time_s, time_s, y_s, e_s)
+        # the plant under the held torques: loop.fixed_step's steps, with the plant's derivative traced once as a
+        # function and called per stage (a 3-DOF chain traced per stage costs seconds)
+        tq_m, tq_m_s = symbols("tau_m", system.master.n)
+        tq_s, tq_s_s = symbols("tau_s", system.slave.n)
+        yp, yp_s = symbols("y_plant", n_plant)
+        ts_sym, ts_s = symbols("t", 1)
+        rate = ca.Function("plant_rate", [th, e_sym, ts_sym, yp, tq_m, tq_s], [expression(flat((loop.derivative(
+            lp_s, pl_s, ts_s[0], time_s, yp_s, e_s, n_plant, False, tq_m_s, tq_s_s),)))])
+        held = (expression(tau_m), expression(tau_s))
+
+        def f(t, x):
+            return rate(th, e_sym, t, x, *held)
+        y_p = y_sym[:n_plant]
         for i in range(steps):
-            y_p = loop.fixed_step(fixed, lp_s, pl_s, time_s + i * T / steps, time_s, T / steps, y_p, e_s, n_plant,
-                                  False, tau_m, tau_s)
+            y_p = rk_step(fixed, f, time_s + i * T / steps, T / steps, y_p)[0]
         c_next = cdot if getattr(controller, "discrete", False) else y_s[n_plant:] + T * cdot
-        out = expression(flat((y_p, c_next)))
+        out = ca.vertcat(y_p, expression(flat((c_next,))))
     except TracingError as err:
         raise LinearisationError(f"cannot linearise the {controller.name} controller: {err}") from None
     fn = ca.Function("tick_linearised", [th, e_sym, y_sym], [ca.jacobian(out, y_sym), out], ["th", "e", "y"],
                      ["A", "F"])
-    th_num = np.concatenate([th_par] + _frozen_signals(pl, time_s))
-    return TickMap(fn, th_num, e_now, y0, state_labels(system, controller))
+    slots = {}
+    if ports:
+        r, n_m = system.master.r, system.master.n
+        o = n_plant + 2 * r                                      # row: plant state, x_m, x_s, f_h, f_e, ...
+        f_h, f_e = row[o:o + r], row[o + r:o + 2 * r]
+        v_m = mv(J_m, y_s[n_m:2 * n_m])
+        v_s = mv(J_s, y_s[2 * n_m + system.slave.n:n_plant])
+        P = expression(flat((f_h, f_e, v_m, v_s)))
+        k0 = th_par.size                                         # the slots of f_h^r, then of f_e^r: [offset|a|ω|φ]
+        amp = np.concatenate([k0 + r + np.arange(r), k0 + 5 * r + np.arange(r)])
+        a_sym = ca.vertcat(*[th[int(i)] for i in amp])
+        slots = {"ports": ca.Function("tick_ports", [th, e_sym, y_sym],
+                                      [P, ca.jacobian(P, y_sym), ca.jacobian(out, a_sym), ca.jacobian(P, a_sym)]),
+                 "amplitude_slots": amp, "frequency_slots": amp + r, "phase_slots": amp + 2 * r}
+    if len(_TRACES) >= MAX_TRACES:
+        _TRACES.pop(next(iter(_TRACES)))
+    _TRACES[key] = (fn, slots)
+    return TickMap(fn, th_num, e_now, y0, state_labels(system, controller), **slots)
 
 
 def _without_noise(controller, e: np.ndarray) -> np.ndarray:
@@ -344,18 +444,28 @@ def equilibrium(tm: TickMap, y0: np.ndarray, notify: Callable | None = None):
         if res <= NEWTON_TOLERANCE * (1.0 + float(np.abs(y).max())):
             return y, res
         step = np.linalg.lstsq(A - np.eye(y.size), -r, rcond=None)[0]
-        y = y + step
+        lam = 1.0
+        for _ in range(NEWTON_HALVINGS):        # backtracking: a full step may leave the region where the tick
+            y_try = y + lam * step               # is defined (a singular pose) or make the residual worse
+            r_try = tm.function(tm.th, tm.e, y_try)[1]
+            r_try = np.array(r_try, dtype=float).ravel() - y_try
+            if np.all(np.isfinite(r_try)) and np.abs(r_try).max() < res:
+                break
+            lam *= 0.5
+        else:
+            return None, res
+        y = y_try
     return None, res
 
 
 def linearise(system, controller, options, *, at: str = "equilibrium", time_s: float = 0.0,
-              notify: Callable | None = None) -> LinearLoop:
+              notify: Callable | None = None, ports: bool = False) -> LinearLoop:
     """The :class:`LinearLoop` of ``controller`` on ``system`` at the state of tick 0 (``at="initial"``) or at
     the equilibrium next to it with the signals frozen at ``time_s`` (``at="equilibrium"``; when Newton's
     method does not find one the initial state is used and a note says so)."""
     if at not in ("equilibrium", "initial"):
         raise ValueError(f'at must be "equilibrium" or "initial" (got {at!r})')
-    tm = tick_map(system, controller, options, time_s=time_s)
+    tm = tick_map(system, controller, options, time_s=time_s, ports=ports)
     notes = []
     point, used = tm.y0, "initial"
     if at == "equilibrium":
@@ -372,8 +482,8 @@ def linearise(system, controller, options, *, at: str = "equilibrium", time_s: f
     from bilateral.control.sitelocal import SiteLocalController
     regs = registers_of(system, controller)
     return LinearLoop(A, tm.labels, regs, point, float(np.abs(F - point).max()), float(options.rate_hz),
-                      float(time_s), used, 1 if isinstance(controller, SiteLocalController) else 0, tuple(notes))
+                      float(time_s), used, 1 if isinstance(controller, SiteLocalController) else 0, tuple(notes), tm)
 
 
-__all__ = ["LinearLoop", "LinearisationError", "Register", "TickMap", "expand", "feeding_states", "linearise",
+__all__ = ["LinearLoop", "LinearisationError", "Register", "TickMap", "expand", "expand_io", "feeding_states", "linearise",
            "loop_radius", "registers_of", "spectral_radius", "state_labels", "tick_map", "evaluate", "equilibrium"]

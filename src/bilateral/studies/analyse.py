@@ -442,8 +442,9 @@ def z_width(rows, round_trips_ms=ZWIDTH_ROUND_TRIPS_MS) -> list[dict]:
         for d in round_trips_ms:
             best = None
             for r in pts:
-                stable = r["margin_ticks"] is None and r["radius"] is not None and (
-                    r["every_delay"] or r["searched_ms"] >= d) or (r["margin_round_trip_ms"] is not None and r["margin_round_trip_ms"] > d)
+                m = r["margin_round_trip_ms"]
+                stable = (r["margin_ticks"] is None and r["radius"] is not None
+                          and (r["every_delay"] or r["searched_ms"] >= d)) or (m is not None and m > d)
                 if not stable:
                     break
                 best = r["stiffness_N_m"]

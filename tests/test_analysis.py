@@ -178,7 +178,9 @@ def test_analyse_reports_every_controller_and_writes_its_files(tmp_path):
     import json
     rec = json.loads((tmp_path / "analysis.json").read_text())
     assert rec["controllers"]["proposed"]["margins"]["split"]["ms"] == 10.0
-    assert (tmp_path / "analysis_margins.png").stat().st_size > 10_000 and len(paths) == 4
+    import importlib.util
+    figures = 2 if importlib.util.find_spec("control") else 1      # the Bode figure needs python-control
+    assert (tmp_path / "analysis_margins.png").stat().st_size > 10_000 and len(paths) == 2 + figures
     assert rec["controllers"]["4ch-rfob"]["transparency"] is None          # unstable: no steady response
     ratio = np.array(rec["controllers"]["proposed"]["transparency"]["ratio"])  # (frequency, axis, re/im)
     assert np.abs(ratio[0, :, 0] - 1).max() < 1e-3                           # transparent at 0.5 Hz (Theorem 4)
@@ -254,3 +256,25 @@ def test_z_width_reads_the_stiffest_stable_environment():
             for k, m in ((10.0, 30), (100.0, 20), (1000.0, 4), (10000.0, 0))]
     zw = {r["round_trip_ms"]: r["max_stiffness_N_m"] for r in z_width(rows, (0.0, 10.0, 50.0))}
     assert zw == {0.0: 1000.0, 10.0: 100.0, 50.0: 10.0}
+
+
+def test_analyse_without_casadi_is_one_line(monkeypatch, capsys):
+    from bilateral.cli import main
+    from bilateral.sim import trace
+
+    def missing():
+        raise trace.TracingError('CasADi is not installed (pip install "bilateral[fast]")')
+    monkeypatch.setattr(trace, "require_casadi", missing)
+    monkeypatch.setattr("bilateral.analysis.linear._TRACES", {})
+    assert main(["analyse", "paper", "--controller", "proposed", "--no-figures", "--no-bound",
+                 "--out", str(__import__("tempfile").mkdtemp())]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("bilateral: error: proposed:") and 'bilateral[analysis]' in err[-1]
+
+
+def test_bad_input_to_analyse_is_one_line(capsys, tmp_path):
+    from bilateral.cli import main
+    assert main(["analyse", "nonesuch", "--out", str(tmp_path)]) == 2
+    assert "no scenario file 'nonesuch'" in capsys.readouterr().err
+    assert main(["analyse", "paper", "--controller", "proposed", "--time", "-1", "--out", str(tmp_path)]) == 2
+    assert "--time must be" in capsys.readouterr().err

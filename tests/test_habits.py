@@ -41,7 +41,7 @@ def test_no_source_copies_or_signature_strings():
 
 #: the layers, lowest first: a module imports only from its own layer and those below (lazy imports included);
 #: ``_files`` and ``_version`` serve every layer; the top-level modules (``cli``, ``cli_teleop``) sit above all
-LAYERS = ("models", "control", "sim", "realtime", "studies")
+LAYERS = ("models", "control", "sim", "analysis", "realtime", "studies")
 
 
 def test_every_import_runs_down_the_layers():

@@ -345,12 +345,13 @@ def main(argv=None) -> int:
 def _analyse(args) -> int:
     """``bilateral analyse SCENARIO``: the table on the terminal, then analysis.json / .csv and the figure."""
     from bilateral.studies.analyse import (
+        FigureDrawer,
         analyse,
         format_analysis,
         format_sweep,
         format_theorem4,
         margin_sweep,
-        theorem4_report,
+        theorem4_in_background,
         write_analysis,
         write_sweep,
     )
@@ -364,15 +365,25 @@ def _analyse(args) -> int:
     def progress(controller, done, total):
         print(f"bilateral: analysed {controller} ({done}/{total}, {time.perf_counter() - t0:.1f} s)",
               file=sys.stderr, flush=True)
-    result = analyse(args.scenario, args.controller, at=args.at, time_s=args.time, rate_hz=args.rate_hz,
-                     max_round_trip_ms=args.max_round_trip_ms, progress=progress)
+    wants_bound = not args.no_bound and (not args.controller or "proposed" in args.controller)
+    bound_rows = theorem4_in_background(args.scenario) if wants_bound else None   # on the other core
+    drawer = FigureDrawer() if not args.no_figures else None                      # imports matplotlib meanwhile
+    try:
+        result = analyse(args.scenario, args.controller, at=args.at, time_s=args.time, rate_hz=args.rate_hz,
+                         max_round_trip_ms=args.max_round_trip_ms, progress=progress)
+    except BaseException:
+        if drawer is not None:
+            drawer.cancel()
+        if bound_rows is not None:
+            bound_rows.cancel()
+        raise
     print(format_analysis(result))
     bound = None
-    if not args.no_bound and "proposed" in result.controllers:
-        bound = theorem4_report(args.scenario)
+    if bound_rows is not None:
+        bound = bound_rows()
         print()
         print(format_theorem4(bound))
-    paths = write_analysis(result, out, figures=not args.no_figures, bound=bound)
+    paths = write_analysis(result, out, figures=not args.no_figures, bound=bound, drawer=drawer)
     for sweep in dict.fromkeys(args.sweep):
         from bilateral.studies.study import Progress
         bar = Progress(f"sweep {sweep}")

@@ -60,17 +60,14 @@ def feedback_matrix_bound(master, slave, alpha: float, beta: float, b_h: float, 
                           configurations: int = CONFIGURATIONS, seed: int = SEED, extra=()) -> float:
     """λ_Fx2: the largest ``λ_max(F_xᵀ F_x)`` of (40) over random configurations of both robots (and ``extra``:
     pairs (q_m, q_s) to include)."""
-    from bilateral.models.robots.base import model_terms
     rng = np.random.default_rng(seed)
     n_m, n_s, r = master.n, slave.n, master.r
     pairs = [(np.asarray(a, float), np.asarray(b, float)) for a, b in extra]
     pairs += [(rng.uniform(-np.pi, np.pi, n_m), rng.uniform(-np.pi, np.pi, n_s)) for _ in range(configurations)]
     best = 0.0
     for q_m, q_s in pairs:
-        tm = model_terms(master, q_m, np.zeros(n_m))
-        ts = model_terms(slave, q_s, np.zeros(n_s))
-        f1 = np.asarray(tm.J) @ np.linalg.inv(np.asarray(tm.M))
-        f2 = np.asarray(ts.J) @ np.linalg.inv(np.asarray(ts.M))
+        f1 = np.linalg.solve(np.asarray(master.M(q_m), float).T, np.asarray(master.J(q_m), float).T).T   # J M⁻¹
+        f2 = np.linalg.solve(np.asarray(slave.M(q_s), float).T, np.asarray(slave.J(q_s), float).T).T
         Fx = np.zeros((3 * r, n_m + n_s))
         Fx[r:2 * r, :n_m], Fx[r:2 * r, n_m:] = f1, -alpha * f2
         Fx[2 * r:, :n_m], Fx[2 * r:, n_m:] = -b_h * f1, -beta * b_e * f2

@@ -58,8 +58,11 @@ EDGE_TOLERANCE = 1e-13
 #: Newton's method for an equilibrium: iterations, and the residual ‖F(Y) − Y‖∞ (relative to 1 + ‖Y‖∞) it stops at
 NEWTON_ITERATIONS = 40
 NEWTON_TOLERANCE = 1e-11
-#: halvings of a Newton step before the search gives up
+#: halvings of a Newton step that leaves the region where the tick is defined (a non-finite tick: a singular
+#: pose) or multiplies the residual by more than NEWTON_GROWTH, before the search gives up (a smaller growth is
+#: taken: the TDPA's switch, a workspace wall — a non-smooth law's residual may grow on the way)
 NEWTON_HALVINGS = 30
+NEWTON_GROWTH = 100.0
 
 
 class LinearisationError(ValueError):
@@ -336,7 +339,10 @@ def tick_map(system, controller, options, *, time_s: float = 0.0, ports: bool = 
     from bilateral.sim.engine import _NotTraceable, build_plant, tableaus_of
     from bilateral.sim.integrators import rk_step
     from bilateral.sim.trace import TracingError, expression, flat, require_casadi, symbols
-    ca = require_casadi()
+    try:
+        ca = require_casadi()
+    except TracingError:
+        raise LinearisationError('the analysis needs CasADi (pip install "bilateral[analysis]")') from None
     if options.mode != "sampled":
         raise LinearisationError('the analysis linearises the sampled loop (simulation.mode = "sampled")')
     try:
@@ -432,7 +438,20 @@ def evaluate(tm: TickMap, y: np.ndarray):
 
 def equilibrium(tm: TickMap, y0: np.ndarray, notify: Callable | None = None):
     """A fixed point of the tick (``F(Y) = Y``) near ``y0`` by Newton's method (least squares: the states that
-    only accumulate make ``A − I`` singular); ``(Y, residual)``, or ``(None, residual)`` when it fails."""
+    only accumulate make ``A − I`` singular); ``(Y, residual)``, or ``(None, residual)`` when it fails.
+
+    Newton's steps are taken whole while they keep the tick finite and the residual within NEWTON_GROWTH of
+    what it was (a non-smooth law's residual may grow on the way: the TDPA's switch); should that not converge,
+    a second search halves every step until the residual falls (a law whose full steps run away: a workspace
+    wall on the way)."""
+    y, res = _newton(tm, y0, NEWTON_GROWTH)
+    if y is None:
+        y, res2 = _newton(tm, y0, 1.0)
+        res = res2 if y is not None else min(res, res2)
+    return y, res
+
+
+def _newton(tm: TickMap, y0: np.ndarray, growth: float):
     y = np.array(y0, dtype=float)
     res = math.inf
     for _ in range(NEWTON_ITERATIONS):
@@ -445,11 +464,11 @@ def equilibrium(tm: TickMap, y0: np.ndarray, notify: Callable | None = None):
             return y, res
         step = np.linalg.lstsq(A - np.eye(y.size), -r, rcond=None)[0]
         lam = 1.0
-        for _ in range(NEWTON_HALVINGS):        # backtracking: a full step may leave the region where the tick
-            y_try = y + lam * step               # is defined (a singular pose) or make the residual worse
-            r_try = tm.function(tm.th, tm.e, y_try)[1]
-            r_try = np.array(r_try, dtype=float).ravel() - y_try
-            if np.all(np.isfinite(r_try)) and np.abs(r_try).max() < res:
+        for _ in range(NEWTON_HALVINGS):
+            y_try = y + lam * step
+            r_try = np.array(tm.function(tm.th, tm.e, y_try)[1], dtype=float).ravel() - y_try
+            bound = growth * max(res, 1.0) if growth > 1.0 else res
+            if np.all(np.isfinite(r_try)) and np.abs(r_try).max() < bound:
                 break
             lam *= 0.5
         else:

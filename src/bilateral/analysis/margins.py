@@ -46,6 +46,10 @@ SCAN_STATES = 240
 #: samples of the upper half of the circle per tick of delay and per state (at least MIN_SAMPLES)
 SAMPLES_PER_TICK = 12
 MIN_SAMPLES = 2048
+#: samples of the upper half circle for the small-gain (delay-independence) test, beside those near G's poles
+COARSE_SAMPLES = 768
+#: where about each pole p of G the circle is sampled too, in units of its distance 1 − |p| to the circle
+POLE_OFFSETS = np.array([-8.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0, 8.0])
 #: delays tested at once by the winding test (memory: CHUNK × samples × channels complex values)
 CHUNK = 16
 FAMILIES = ("measurements", "commands", "split")
@@ -135,7 +139,7 @@ class WindingTest:
         n = samples or max(MIN_SAMPLES, SAMPLES_PER_TICK * (max_ticks + xi.size))
         uniform = np.pi * (np.arange(n) + 0.5) / n
         near_one = np.geomspace(MARGINAL_TOLERANCE / 100, 20 * np.pi / n, 400)
-        near_poles = [np.abs(np.angle(p)) + max(abs(1.0 - abs(p)), 1e-7) * np.linspace(-10, 10, 41)
+        near_poles = [np.abs(np.angle(p)) + max(abs(1.0 - abs(p)), 1e-7) * POLE_OFFSETS
                       for p in lam if abs(p) > 0.5]            # a lightly damped mode's resonance, sampled
         self.theta = np.unique(np.clip(np.concatenate([[0.0], near_one, uniform, [np.pi]] + near_poles), 0, np.pi))
         z = self.radius * np.exp(1j * self.theta)
@@ -204,7 +208,7 @@ def delay_margin(loop: LinearLoop, family: str, *, ideal: LinearLoop | None = No
         start = 1
     found, method = None, "eigenvalues"
     ds = list(range(start, max_ticks + 1))
-    coarse = WindingTest(loop, family, max_ticks, samples=MIN_SAMPLES)
+    coarse = WindingTest(loop, family, max_ticks, samples=COARSE_SAMPLES)
     if coarse.delay_independent:      # the stability at one delay is the stability at every delay
         ds = ds[:1]
     done, test = 0, None

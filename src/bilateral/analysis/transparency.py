@@ -101,9 +101,9 @@ def port_responses(tp: TwoPort, omega) -> np.ndarray:
             th = tm.th.copy()
             th[tm.frequency_slots] = w
             th[tm.phase_slots] = phase - w * loop.time_s
-            P, dP_dy, dF_da, dP_da = (np.array(v, dtype=float) for v in tm.ports(th, tm.e, loop.point))
-            mats.append((dP_dy, dF_da, dP_da))
-        C = mats[0][0]
+            got = tm.ports(th, tm.e, loop.point)
+            mats.append((got[1], np.array(got[2], dtype=float), np.array(got[3], dtype=float)))
+        C = np.array(mats[0][0], dtype=float)      # ∂P/∂y: the same at both phases (the amplitude is 0)
         B = mats[0][1] + 1j * mats[1][1]            # Re(U e^{jωt}) = Re U cos ωt − Im U sin ωt
         D = mats[0][2] + 1j * mats[1][2]
         Ad, Bd, Cd, Dd = (A, B, C, D) if tp.delays is None else expand_io(A, B, C, D, loop.registers,

@@ -25,6 +25,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -129,7 +131,6 @@ def theorem4_report(scenario="paper", *, overrides: dict | None = None, engine: 
     (:mod:`bilateral.analysis.bounds`, from its gains and the phase's disturbance-rate bounds) beside the
     supremum of ‖w1‖ in its simulated run (the scenario as it is) after :data:`BOUND_SETTLE_S` of the phase."""
     from bilateral.analysis.bounds import derivative_bound, feedback_matrix_bound, theorem4_bound
-    from bilateral.models.robots.base import model_terms
     from bilateral.sim.engine import simulate
     sc = load_scenario(scenario, overrides)
     S = sc.system
@@ -139,9 +140,14 @@ def theorem4_report(scenario="paper", *, overrides: dict | None = None, engine: 
     lam = feedback_matrix_bound(S.master, S.slave, S.alpha, S.beta, S.operator.damping_Ns_m,
                                 S.environment.damping_Ns_m, extra=[(S.q_m0, S.q_s0)])
     res = simulate(S, ctl, sc.options, notify=lambda _: None, engine=engine)
-    J_m = np.array([np.asarray(model_terms(S.master, q, v).J) @ v for q, v in zip(res["q_m"], res["qd_m"])])
-    J_s = np.array([np.asarray(model_terms(S.slave, q, v).J) @ v for q, v in zip(res["q_s"], res["qd_s"])])
-    w1 = np.linalg.norm(np.concatenate([res["e_P"], J_m - S.alpha * J_s, res["e_F"]], axis=1), axis=1)
+    settled = np.zeros(res.t.size, dtype=bool)
+    for ph in sc.phases:
+        settled |= (res.t > ph.start_s + BOUND_SETTLE_S) & (res.t <= ph.end_s)
+    w1 = np.full(res.t.size, np.nan)
+    for k in np.flatnonzero(settled):               # ė_P = J_m q̇_m − α J_s q̇_s at the rows compared
+        ed = np.asarray(S.master.J(res["q_m"][k]), float) @ res["qd_m"][k] - \
+            S.alpha * (np.asarray(S.slave.J(res["q_s"][k]), float) @ res["qd_s"][k])
+        w1[k] = np.linalg.norm(np.concatenate([res["e_P"][k], ed, res["e_F"][k]]))
     rows = []
     for ph in sc.phases:
         k_dm = derivative_bound(S.disturbance_master, ph.start_s, ph.end_s)
@@ -234,14 +240,13 @@ class Analysis:
 
 def analyse(scenario="paper", controllers=None, *, at: str = "equilibrium", time_s: float = 0.0,
             rate_hz: float | None = None, max_round_trip_ms: float = MAX_ROUND_TRIP_MS, overrides: dict | None = None,
-            progress: Callable | None = None, transparency: bool = True, families=None) -> Analysis:
+            progress: Callable | None = None, transparency: bool = True, families=None,
+            processes: int | None = None) -> Analysis:
     """Linearise ``scenario``'s loop for each of ``controllers`` (default: every registered one) and find its
     delay margins (module docstring). ``overrides``: dotted keys applied to the scenario first. ``progress``
     is called with ``(controller, done, total)`` as each finishes. ``transparency=False`` skips the two-port;
-    ``families``: the delay families to search (default all three)."""
-    from bilateral.analysis.linear import LinearisationError, linearise
-    from bilateral.analysis.margins import FAMILIES, delay_margin, radius_of
-    from bilateral.control.sitelocal import SiteLocalController
+    ``families``: the delay families to search (default all three). ``processes`` = 2 (the default where the
+    system can fork and has two cores) analyses every other controller in a forked child."""
     t_all = time.perf_counter()
     names = list(controllers or CONTROLLERS)
     for n in names:
@@ -253,50 +258,37 @@ def analyse(scenario="paper", controllers=None, *, at: str = "equilibrium", time
     sc0 = load_scenario(scenario, base)
     rate = sc0.options.rate_hz
     sc1 = load_scenario(scenario, {**(overrides or {}), **analysis_overrides(rate_hz, 1, rate)})
+    args = (sc0, sc1, at, time_s, max_round_trip_ms, transparency, families)
+    theirs = names[1::2] if (processes or _default_processes()) > 1 and len(names) > 3 else []
+    child = _share_in_child(theirs, args) if theirs else None
+    if child is None:
+        theirs = []
     out = {}
-    for i, name in enumerate(names):
-        t0 = time.perf_counter()
-        notes = []
-        try:
-            delayed_ctl = sc1.controller(name)
-            site_local = isinstance(delayed_ctl, SiteLocalController)
-            delayed = linearise(sc1.system, delayed_ctl, sc1.options, at=at, time_s=time_s,
-                                ports=site_local and transparency)
-            ideal = None if site_local else linearise(sc0.system, sc0.controller(name), sc0.options, at=at,
-                                                      ports=transparency,
-                                                      time_s=time_s)
-        except LinearisationError as err:
-            raise ScenarioError(f"{name}: {err}") from None
-        for loop in (ideal, delayed):
-            if loop is not None:
-                notes += [n for n in loop.notes if n not in notes]
-        margins = {}
-        for fam in (families or FAMILIES):
-            split_family = fam == "split"
-            most = int(math.floor(max_round_trip_ms * 1e-3 * rate / (2 if split_family else 1) + 1e-9))
-            margins[fam] = delay_margin(delayed, fam, ideal=ideal, max_ticks=max(most, delayed.min_delay))
-        least = ideal if ideal is not None else delayed
-        A = least.A if ideal is not None else delayed.with_delays(1, 1)
-        from bilateral.analysis.linear import feeding_states
-        keep = feeding_states(A)
-        lam = np.linalg.eigvals(A[np.ix_(keep, keep)]) if keep.size else np.zeros(0, dtype=complex)
-        order = np.argsort(-np.abs(lam))
-        dominant = [z for z in lam[order] if z.imag >= 0][:DOMINANT]
-        radius = radius_of(ideal) if ideal is not None else float(np.abs(lam).max(initial=0.0))
-        out[name] = ControllerAnalysis(name, "site-local" if site_local else "centralised", ideal, delayed, margins,
-                                       radius, dominant, time.perf_counter() - t0, notes)
-        if transparency:
-            out[name].transparency = transparency_of(least, sc0.system if ideal is not None else sc1.system)
-        out[name].seconds = time.perf_counter() - t0
+    done = 0
+    for name in names:
+        if name in theirs:
+            continue
+        out[name] = _analyse_one(name, *args)
+        done += 1
         if progress is not None:
-            progress(name, i + 1, len(names))
+            progress(name, done, len(names))
+    if theirs:
+        got = child()
+        for name in theirs:
+            if isinstance(got.get(name), str):
+                raise ScenarioError(got[name])
+            out[name] = got[name] if name in got else _analyse_one(name, *args)
+            done += 1
+            if progress is not None:
+                progress(name, done, len(names))
+    out = {n: out[n] for n in names}
     return Analysis(sc0.name, sc0.source, rate, at, time_s, max_round_trip_ms, out, time.perf_counter() - t_all)
 
 
 #: the frequencies of the transparency's curves (Hz): from this to the lesser of TOP_HZ and 0.45 · rate, log-spaced
 BOTTOM_HZ = 0.1
 TOP_HZ = 100.0
-CURVE_POINTS = 100
+CURVE_POINTS = 60
 #: the frequencies the table and the JSON report the impedance ratio at (Hz), and the simulated test's
 CHECK_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
 
@@ -342,6 +334,89 @@ def transparency_record(tr) -> dict | None:
             "llewellyn_eta_min": [float(np.nanmin(L["eta"])) for L in tr["llewellyn"]],
             "absolutely_stable_share": [float(np.mean(L["absolutely_stable"])) for L in tr["llewellyn"]]}
 
+
+
+def _default_processes() -> int:
+    return 2 if hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1 else 1
+
+
+def _analyse_one(name, sc0, sc1, at, time_s, max_round_trip_ms, transparency, families) -> ControllerAnalysis:
+    """One controller of :func:`analyse`."""
+    from bilateral.analysis.linear import LinearisationError, feeding_states, linearise
+    from bilateral.analysis.margins import FAMILIES, delay_margin, radius_of
+    from bilateral.control.sitelocal import SiteLocalController
+    rate = sc0.options.rate_hz
+    t0 = time.perf_counter()
+    notes = []
+    try:
+        delayed_ctl = sc1.controller(name)
+        site_local = isinstance(delayed_ctl, SiteLocalController)
+        delayed = linearise(sc1.system, delayed_ctl, sc1.options, at=at, time_s=time_s,
+                            ports=site_local and transparency)
+        ideal = None if site_local else linearise(sc0.system, sc0.controller(name), sc0.options, at=at,
+                                                  ports=transparency, time_s=time_s)
+    except LinearisationError as err:
+        raise ScenarioError(f"{name}: {err}") from None
+    for loop in (ideal, delayed):
+        if loop is not None:
+            notes += [n for n in loop.notes if n not in notes]
+    margins = {}
+    for fam in (families or FAMILIES):
+        split_family = fam == "split"
+        most = int(math.floor(max_round_trip_ms * 1e-3 * rate / (2 if split_family else 1) + 1e-9))
+        margins[fam] = delay_margin(delayed, fam, ideal=ideal, max_ticks=max(most, delayed.min_delay))
+    least = ideal if ideal is not None else delayed
+    A = least.A if ideal is not None else delayed.with_delays(1, 1)
+    keep = feeding_states(A)
+    lam = np.linalg.eigvals(A[np.ix_(keep, keep)]) if keep.size else np.zeros(0, dtype=complex)
+    order = np.argsort(-np.abs(lam))
+    dominant = [z for z in lam[order] if z.imag >= 0][:DOMINANT]
+    radius = radius_of(ideal) if ideal is not None else float(np.abs(lam).max(initial=0.0))
+    res = ControllerAnalysis(name, "site-local" if site_local else "centralised", ideal, delayed, margins,
+                             radius, dominant, time.perf_counter() - t0, notes)
+    if transparency:
+        res.transparency = transparency_of(least, sc0.system if ideal is not None else sc1.system)
+    res.seconds = time.perf_counter() - t0
+    return res
+
+
+def _share_in_child(names, args):
+    """Analyse ``names`` in a forked child (beside this process, on the other core); the returned callable waits
+    and gives ``{name: ControllerAnalysis (without its traced functions) or an error's text}`` (empty when the
+    child failed: the caller then analyses them itself). None where this system cannot fork."""
+    import dataclasses
+    import pickle
+    import tempfile
+    fd, tmp = tempfile.mkstemp(suffix=".pickle", prefix="bilateral-analyse-")
+    os.close(fd)
+
+    def work():
+        got = {}
+        for n in names:
+            try:
+                c = _analyse_one(n, *args)
+            except ScenarioError as err:
+                got[n] = str(err)
+                continue
+            got[n] = dataclasses.replace(
+                c, ideal=None if c.ideal is None else dataclasses.replace(c.ideal, tick=None),
+                delayed=dataclasses.replace(c.delayed, tick=None))
+        Path(tmp).write_bytes(pickle.dumps(got))
+    pid = _fork(work)
+    if pid is None:
+        Path(tmp).unlink(missing_ok=True)
+        return None
+
+    def result():
+        try:
+            if os.waitpid(pid, 0)[1] == 0:
+                data = Path(tmp).read_bytes()
+                if data:
+                    return pickle.loads(data)
+            return {}
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+    return result
 
 # -- sweeps: margins against the rate, each gain, the environment's stiffness (Z-width) -------------------------
 
@@ -598,9 +673,10 @@ CSV_COLUMNS = ("controller", "kind", "family", "margin_ticks", "margin_ms", "eve
                "radius_at_margin", "radius_before", "method", "spectral_radius", "operating_point")
 
 
-def write_analysis(a: Analysis, out_dir, figures: bool = True, bound=None) -> list[Path]:
+def write_analysis(a: Analysis, out_dir, figures: bool = True, bound=None, drawer=None) -> list[Path]:
     """``analysis.json`` (with ``bound``, :func:`theorem4_report`'s rows, under ``theorem4_bound``),
-    ``analysis.csv`` (one row per controller and family) and the figures in ``out_dir``; returns the paths."""
+    ``analysis.csv`` (one row per controller and family) and the figures in ``out_dir``; returns the paths.
+    ``drawer``: a :class:`FigureDrawer` started before the analysis (the figures drawn there; here if it fails)."""
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -622,11 +698,164 @@ def write_analysis(a: Analysis, out_dir, figures: bool = True, bound=None) -> li
                                 "" if _finite(m.radius_before) is None else m.radius_before, m.method, c.radius,
                                 (c.ideal or c.delayed).at])
     paths.append(d / "analysis.csv")
+    if figures and drawer is not None and drawer.send(a, d):   # a child that imported matplotlib meanwhile
+        if drawer.wait():
+            paths.append(d / "analysis_margins.png")
+            if (d / "analysis_transparency.png").exists():
+                paths.append(d / "analysis_transparency.png")
+            return paths
     if figures:
-        paths.append(plot_margins(a, d / "analysis_margins.png"))
+        bode = None
         if any(c.transparency is not None for c in a.controllers.values()):
-            paths.append(plot_transparency(a, d / "analysis_transparency.png"))
+            try:
+                import control  # noqa: F401
+            except ImportError:
+                import warnings
+                warnings.warn('the transparency figure needs python-control (pip install "bilateral[analysis]"): '
+                              "not drawn", stacklevel=2)
+            else:
+                bode = d / "analysis_transparency.png"
+        pid = _fork(lambda: plot_transparency(a, bode)) if bode is not None else None   # two figures at once
+        try:
+            paths.append(plot_margins(a, d / "analysis_margins.png"))
+        finally:
+            status = os.waitpid(pid, 0)[1] if pid is not None else None
+        if bode is not None:
+            if status != 0 or not bode.exists():     # the child did not draw it (no fork, a failure): here
+                plot_transparency(a, bode)
+            paths.append(bode)
     return paths
+
+
+class FigureDrawer:
+    """A forked child that imports matplotlib and python-control while the analysis runs, then draws its two
+    figures from the result sent through a pipe (:func:`write_analysis`): the imports (1.5 s) off the path."""
+
+    def __init__(self):
+        self.pid = None
+        if not (hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1):
+            return
+        r, w = os.pipe()
+        try:
+            pid = os.fork()
+        except OSError:
+            os.close(r)
+            os.close(w)
+            return
+        if pid == 0:
+            os.close(w)
+            code = 1
+            try:
+                code = self._child(r)
+            finally:
+                os._exit(code)
+        os.close(r)
+        self.pid, self.fd = pid, w
+
+    @staticmethod
+    def _child(r) -> int:
+        import pickle
+
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401
+        try:
+            import control  # noqa: F401
+            bode = True
+        except ImportError:
+            bode = False
+        with os.fdopen(r, "rb") as fh:
+            data = fh.read()
+        if not data:
+            return 1
+        a, d = pickle.loads(data)
+        plot_margins(a, d / "analysis_margins.png")
+        if bode and any(c.transparency is not None for c in a.controllers.values()):
+            plot_transparency(a, d / "analysis_transparency.png")
+        return 0
+
+    def send(self, a: Analysis, d: Path) -> bool:
+        """Hand the child the analysis (without its traced functions) and where to draw; False: no child."""
+        import dataclasses
+        import pickle
+        if self.pid is None:
+            return False
+        light = dataclasses.replace(a, controllers={
+            n: dataclasses.replace(c, ideal=None if c.ideal is None else dataclasses.replace(c.ideal, tick=None),
+                                   delayed=dataclasses.replace(c.delayed, tick=None))
+            for n, c in a.controllers.items()})
+        try:
+            with os.fdopen(self.fd, "wb") as fh:
+                fh.write(pickle.dumps((light, Path(d))))
+        except OSError:
+            return False
+        return True
+
+    def wait(self) -> bool:
+        """True when the child drew the figures."""
+        if self.pid is None:
+            return False
+        status = os.waitpid(self.pid, 0)[1]
+        self.pid = None
+        return status == 0
+
+    def cancel(self) -> None:
+        """Let the child go without drawing (nothing to draw: an error, ``--no-figures``)."""
+        if self.pid is not None:
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+            os.waitpid(self.pid, 0)
+            self.pid = None
+
+
+def _fork(fn) -> int | None:
+    """Run ``fn()`` in a forked child (exit status 0 when it returns); None where this system cannot fork."""
+    if not (hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1):
+        return None
+    try:
+        pid = os.fork()
+    except OSError:
+        return None
+    if pid == 0:
+        code = 1
+        try:
+            fn()
+            code = 0
+        finally:
+            os._exit(code)
+    return pid
+
+
+def theorem4_in_background(scenario, **kw):
+    """Start :func:`theorem4_report` in a forked child (it runs beside :func:`analyse` on the other core); the
+    returned callable waits for it and gives its rows (computed here instead when the child could not run)."""
+    import tempfile
+    fd, tmp = tempfile.mkstemp(suffix=".json", prefix="bilateral-bound-")
+    os.close(fd)
+
+    def child():
+        Path(tmp).write_text(json.dumps(theorem4_report(scenario, **kw)))
+    pid = _fork(child)
+
+    def result():
+        try:
+            if pid is not None and os.waitpid(pid, 0)[1] == 0:
+                text = Path(tmp).read_text()
+                if text:
+                    return json.loads(text)
+            return theorem4_report(scenario, **kw)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+
+    def cancel():
+        if pid is not None:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+        Path(tmp).unlink(missing_ok=True)
+    result.cancel = cancel
+    return result
 
 
 def plot_transparency(a: Analysis, path) -> Path:
@@ -646,7 +875,7 @@ def plot_transparency(a: Analysis, path) -> Path:
         w = 2 * np.pi * tr["hz"]
         frds.append(ct.frd(tr["ratio"][:, 0], w))
         names.append(n)
-    ct.bode_plot(frds, Hz=True, ax=axes[:2].reshape(2, 1), label=names, title="")
+    ct.bode_plot(frds, Hz=True, ax=axes[:2].reshape(2, 1), label=names, title="", wrap_phase=True)
     axes[0].axhline(1.0, color="k", lw=0.8, ls=":")
     axes[0].set_ylabel("|Z_t / ((β/α) Z_e)|")
     axes[1].set_ylabel("phase, deg")
@@ -661,7 +890,7 @@ def plot_transparency(a: Analysis, path) -> Path:
     fig.suptitle(f"{a.scenario}: the impedance the operator feels against the environment's (scaled by (6)), "
                  f"at the least delay" + (f"; unstable, not shown: {', '.join(skipped)}" if skipped else ""),
                  fontsize=9)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.06, top=0.95, hspace=0.15)
     with atomic_path(Path(path)) as p:
         fig.savefig(p, dpi=110, format="png")
     plt.close(fig)
@@ -669,55 +898,61 @@ def plot_transparency(a: Analysis, path) -> Path:
 
 
 def plot_margins(a: Analysis, path) -> Path:
-    """Left: each controller's delay margins (round trip, ms; an arrow: stable for every delay or to the end of
-    the search). Right: its dominant eigenvalues as continuous-time equivalents (growth rate, frequency)."""
+    """Left: each controller's delay margins (round trip for the split family, one way for the others, ms; a pale
+    bar to the edge: stable for every delay or to the end of the search). Right: its dominant eigenvalues as
+    continuous-time equivalents (growth rate, 1/s; colour: frequency)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     names = list(a.controllers)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 0.45 * len(names) + 2.2), gridspec_kw={"width_ratios": [3, 2]})
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 0.42 * len(names) + 1.8), gridspec_kw={"width_ratios": [3, 2]})
+    fig.subplots_adjust(left=0.09, right=0.93, bottom=0.55 / (0.42 * len(names) + 1.8) * 2.2, top=0.9, wspace=0.35)
     y = np.arange(len(names))[::-1]
-    top = a.max_round_trip_ms
+    tick_ms = 1e3 / a.rate_hz
+    top = a.max_round_trip_ms * 1.3
     fams = (("split", 2, "C0", "split (round trip)"), ("measurements", 1, "C1", "measurements late"),
             ("commands", 1, "C2", "commands late"))
+    low = 0.25 * tick_ms
     for k, (fam, factor, color, label) in enumerate(fams):
+        widths, alphas, ys, texts = [], [], [], []
         for yi, n in zip(y, names):
-            m = a.controllers[n].margins[fam]
-            yy = yi + (1 - k) * 0.25
-            if m.ticks is None:
-                ax.barh(yy, top, height=0.22, color=color, alpha=0.35, label=label if yi == y[0] else None)
-                ax.annotate("", (top * 1.02, yy), (top * 0.9, yy), arrowprops={"arrowstyle": "->", "color": color})
-            else:
-                ms = 1e3 * factor * m.ticks / a.rate_hz
-                ax.barh(yy, max(ms, 0.3 * 1e3 / a.rate_hz), height=0.22, color=color,
-                        label=label if yi == y[0] else None)
-                ax.text(max(ms, 1e3 / a.rate_hz) * 1.05, yy, f"{ms:g}", va="center", fontsize=7)
-    ax.set_xscale("symlog", linthresh=1e3 / a.rate_hz)
-    ax.set_xlim(0, top * 1.6)
+            m = a.controllers[n].margins.get(fam)
+            if m is None:
+                continue
+            ms = top if m.ticks is None else max(factor * m.ticks * tick_ms, low * 1.01)
+            widths.append(ms - low)
+            alphas.append(0.3 if m.ticks is None else 1.0)
+            ys.append(yi + (1 - k) * 0.27)
+            texts.append("every delay" if m.every_delay else ("" if m.ticks is None else f"{factor * m.ticks * tick_ms:g}"))
+        bars = ax.barh(ys, widths, left=low, height=0.25, color=color, label=label)
+        for b, al, yy, tx in zip(bars, alphas, ys, texts):
+            b.set_alpha(al)
+            if tx and tx != "every delay":
+                ax.text(low + b.get_width() * 1.06, yy, tx, va="center", fontsize=7)
+    ax.set_xscale("log")
+    ax.set_xlim(low, top * 1.5)
     ax.set_yticks(y, names)
-    ax.set_xlabel("delay at which the loop first becomes unstable, ms (→: stable throughout)")
+    ax.set_xlabel("delay at which the loop first becomes unstable, ms (pale: stable throughout)")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(axis="x", alpha=0.3)
     for yi, n in zip(y, names):
         s = continuous(a.controllers[n].dominant, a.rate_hz)
-        bx.scatter(s.real, np.full(s.size, yi), c=np.abs(s.imag) / (2 * np.pi), cmap="viridis", s=18,
-                   vmin=0, vmax=50)
+        sc = bx.scatter(s.real, np.full(s.size, yi), c=np.abs(s.imag) / (2 * np.pi), cmap="viridis", s=18,
+                        vmin=0, vmax=50)
     bx.axvline(0, color="k", lw=0.8)
     bx.set_yticks(y, names)
     bx.set_xscale("symlog", linthresh=0.1)
-    bx.set_xlabel("growth rate of the dominant modes at the least delay, 1/s (right of 0: unstable)")
-    sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, 50))
-    fig.colorbar(sm, ax=bx, label="frequency, Hz")
+    bx.set_xlabel("growth rate of the dominant modes, 1/s (right of 0: unstable)")
+    fig.colorbar(sc, ax=bx, label="frequency, Hz")
     fig.suptitle(f"{a.scenario}: delay margins and dominant modes of the loop at {a.rate_hz:g} Hz "
                  f"({a.at}, signals at t = {a.time_s:g} s)", fontsize=10)
-    fig.tight_layout()
     with atomic_path(Path(path)) as p:
-        fig.savefig(p, dpi=110, format="png")
+        fig.savefig(p, dpi=100, format="png")
     plt.close(fig)
     return Path(path)
 
 
 __all__ = ["Analysis", "ControllerAnalysis", "analyse", "frozen_signal_overrides", "simulated_impedance",
            "margin_sweep", "z_width", "gain_settings", "SWEEPS", "write_sweep", "format_sweep", "plot_sweep",
-           "theorem4_report", "format_theorem4", "format_analysis", "write_analysis", "plot_margins",
-           "continuous", "MAX_ROUND_TRIP_MS"]
+           "theorem4_report", "format_theorem4", "theorem4_in_background", "FigureDrawer", "format_analysis",
+           "write_analysis", "plot_margins", "plot_transparency", "continuous", "MAX_ROUND_TRIP_MS"]

@@ -249,13 +249,33 @@ def test_the_rate_sweep_approaches_the_continuous_margin(monkeypatch):
     assert ms[0] >= ms[1] > 16.0                      # finer ticks: the margin falls towards the continuous one
 
 
+def test_a_tdpa_law_is_linearised_with_its_passivity_controller_idle():
+    """With a reserve in the channel the TDPA's damping is off at the equilibrium: the loop's eigenvalues are the
+    bare law's, at a soft environment too (at rest W = 0 would put its switch, at its cap, into the Jacobian)."""
+    for k_e in (10.0, 1000.0):
+        from bilateral.studies.analyse import analysis_overrides
+        from bilateral.studies.scenario import load_scenario
+        sc = load_scenario("paper", {**analysis_overrides(), "environment.stiffness_N_m": k_e})
+        lam = {}
+        for name in ("pp", "pp-tdpa"):
+            loop = linearise(sc.system, sc.controller(name), sc.options)
+            A = loop.A[np.ix_(*2 * [feeding_states(loop.A)])]
+            lam[name] = np.sort(np.abs(np.linalg.eigvals(A)))[::-1][:8]
+            damping = [loop.point[loop.labels.index(f"port_{t}[3]")] for t in "ms"] if name == "pp-tdpa" else []
+            assert all(abs(g) < 1e-12 for g in damping)          # no damping (1e-21: the least-squares steps)
+        assert np.allclose(lam["pp"], lam["pp-tdpa"], atol=1e-9)
+
+
 def test_z_width_reads_the_stiffest_stable_environment():
     from bilateral.studies.analyse import z_width
     rows = [{"controller": "proposed", "rate_hz": 1000.0, "stiffness_N_m": k, "margin_ticks": m, "every_delay": False,
+             "least_ticks": 0,
              "margin_round_trip_ms": None if m is None else 2.0 * m, "searched_ms": 400.0, "radius": 0.9}
             for k, m in ((10.0, 30), (100.0, 20), (1000.0, 4), (10000.0, 0))]
     zw = {r["round_trip_ms"]: r["max_stiffness_N_m"] for r in z_width(rows, (0.0, 10.0, 50.0))}
     assert zw == {0.0: 1000.0, 10.0: 100.0, 50.0: 10.0}
+    site = [dict(r, controller="pp", least_ticks=1, margin_ticks=1, margin_round_trip_ms=2.0) for r in rows]
+    assert all(r["max_stiffness_N_m"] is None for r in z_width(site, (0.0,)))   # unstable at its least delay
 
 
 def test_analyse_without_casadi_is_one_line(monkeypatch, capsys):

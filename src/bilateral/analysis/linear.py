@@ -64,6 +64,11 @@ NEWTON_TOLERANCE = 1e-11
 NEWTON_HALVINGS = 30
 NEWTON_GROWTH = 100.0
 
+#: the energy (J) the analysis puts into a TDPA channel before it looks for the equilibrium: at rest the observed
+#: energy W is zero and the passivity controller sits on its switching threshold (a rounding error decides whether
+#: its damping, at its cap, is in the Jacobian); with this reserve it is idle, as in a channel that has been used
+TDPA_RESERVE_J = 1e-3
+
 
 class LinearisationError(ValueError):
     """The loop cannot be linearised (a model that cannot be traced, a non-finite Jacobian, ...): one line says why."""
@@ -486,9 +491,14 @@ def linearise(system, controller, options, *, at: str = "equilibrium", time_s: f
         raise ValueError(f'at must be "equilibrium" or "initial" (got {at!r})')
     tm = tick_map(system, controller, options, time_s=time_s, ports=ports)
     notes = []
-    point, used = tm.y0, "initial"
+    start = tm.y0
+    from bilateral.control.sitelocal import SiteLocalController, energy_reserve
+    if isinstance(controller, SiteLocalController) and controller.params.inner.channel.tdpa:
+        n_plant = 2 * (system.master.n + system.slave.n)     # the TDPA off its threshold (energy_reserve)
+        start = np.concatenate([tm.y0[:n_plant], energy_reserve(controller.params, tm.y0[n_plant:], TDPA_RESERVE_J)])
+    point, used = start, "initial"
     if at == "equilibrium":
-        y_eq, res = equilibrium(tm, tm.y0, notify)
+        y_eq, res = equilibrium(tm, start, notify)
         if y_eq is None:
             notes.append(f"no equilibrium found from the initial state (Newton's residual {res:.3g}): "
                          "linearised at the initial state")
@@ -498,7 +508,6 @@ def linearise(system, controller, options, *, at: str = "equilibrium", time_s: f
     if not np.all(np.isfinite(A)):
         raise LinearisationError(f"the Jacobian of the {controller.name} controller's tick is not finite at the "
                                  f"{used} state")
-    from bilateral.control.sitelocal import SiteLocalController
     regs = registers_of(system, controller)
     return LinearLoop(A, tm.labels, regs, point, float(np.abs(F - point).max()), float(options.rate_hz),
                       float(time_s), used, 1 if isinstance(controller, SiteLocalController) else 0, tuple(notes), tm)

@@ -299,6 +299,21 @@ def sitelocal_law(p: SiteLocalParams, state, meas, tm, ts):
 WRAPPERS[SiteLocalParams] = sitelocal_law
 
 
+def energy_reserve(p: SiteLocalParams, state, joules: float) -> np.ndarray:
+    """``state`` with ``joules`` more in each port's E_in, wherever the loop holds it (the ports, the payloads in
+    flight and held), and so in each port's observed energy W: the channel at rest with a passive reserve. At
+    rest W is zero and the passivity controller sits on its threshold; with a reserve it is idle."""
+    parts = split(np.array(state, dtype=float), state_layout(p))
+    for tag in ("m", "s"):
+        parts[f"port_{tag}"][PORT.E_IN] += joules
+        parts[f"port_{tag}"][PORT.W] += joules
+    for sent, width, count, held in (("sent_m", p.w_m, p.hist_m, "held_s"), ("sent_s", p.w_s, p.hist_s, "held_m")):
+        for j in range(count):
+            parts[sent][(j + 1) * width - 1] += joules      # a payload's last value is its site's E_in
+        parts[held][-1] += joules
+    return np.asarray(join(parts, state_layout(p)), dtype=float)
+
+
 def directions(network: Network) -> dict:
     """The channel of each direction, ``{"to_slave": Channel, "to_master": Channel}`` (module docstring)."""
     if network.placement == "slave":
@@ -443,4 +458,4 @@ class SiteLocalController(AroundLaw):
 
 __all__ = ["SiteLaw", "SiteReading", "ChannelParams", "SiteLocalController", "SiteLocalParams", "sitelocal_law",
            "HalfParams", "half_tick", "half_init", "halves", "half_signals",
-           "is_site_local", "directions", "PASSIVITY"]
+           "is_site_local", "directions", "PASSIVITY", "energy_reserve"]

@@ -360,6 +360,9 @@ def _analyse_one(name, sc0, sc1, at, time_s, max_round_trip_ms, transparency, fa
     for loop in (ideal, delayed):
         if loop is not None:
             notes += [n for n in loop.notes if n not in notes]
+    channel = getattr(getattr(getattr(delayed_ctl, "inner", None), "params", None), "channel", None)
+    if getattr(channel, "tdpa", False):
+        notes.append(TDPA_NOTE)
     margins = {}
     for fam in (families or FAMILIES):
         split_family = fam == "split"
@@ -419,6 +422,10 @@ def _share_in_child(names, args):
     return result
 
 # -- sweeps: margins against the rate, each gain, the environment's stiffness (Z-width) -------------------------
+
+#: what the analysis says of a law inside the TDPA (its passivity controller is a switch, idle at an equilibrium)
+TDPA_NOTE = ("linearised with 1 mJ in the channel, where the TDPA is idle (its damping acts only when the observed "
+             "energy would fall below zero): the bare law's linearisation; the layer's effect is nonlinear (simulate it)")
 
 #: the sweeps of ``bilateral analyse --sweep``: the values of each
 SWEEP_RATES_HZ = (250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)
@@ -496,7 +503,7 @@ def margin_sweep(scenario, controllers=None, sweep: str = "rate", *, at: str = "
             continue
         for n, c in a.controllers.items():
             m = c.margins["split"]
-            rows.append({"controller": n, **label, "rate_hz": a.rate_hz,
+            rows.append({"controller": n, **label, "rate_hz": a.rate_hz, "least_ticks": m.least,
                          "margin_ticks": m.ticks,
                          "margin_round_trip_ms": None if m.ticks is None else 2e3 * m.ticks / a.rate_hz,
                          "every_delay": m.every_delay, "searched_ms": 2e3 * m.searched / a.rate_hz,
@@ -508,7 +515,8 @@ def margin_sweep(scenario, controllers=None, sweep: str = "rate", *, at: str = "
 
 def z_width(rows, round_trips_ms=ZWIDTH_ROUND_TRIPS_MS) -> list[dict]:
     """From a ``zwidth`` sweep: per controller, rate and round trip, the stiffest environment of the grid rendered
-    stably with every softer one of the grid stable too (None: not even the softest)."""
+    stably with every softer one of the grid stable too (None: not even the softest). A site-local law is read at
+    its least round trip (two ticks) where ``round_trips_ms`` asks for less."""
     out = []
     keys = sorted({(r["controller"], r["rate_hz"]) for r in rows}, key=lambda k: (list(CONTROLLERS).index(k[0]), k[1]))
     for name, rate in keys:
@@ -518,8 +526,10 @@ def z_width(rows, round_trips_ms=ZWIDTH_ROUND_TRIPS_MS) -> list[dict]:
             best = None
             for r in pts:
                 m = r["margin_round_trip_ms"]
+                least = 2e3 * r.get("least_ticks", 0) / rate            # a site-local law's least round trip
                 stable = (r["margin_ticks"] is None and r["radius"] is not None
-                          and (r["every_delay"] or r["searched_ms"] >= d)) or (m is not None and m > d)
+                          and (r["every_delay"] or r["searched_ms"] >= d)) or \
+                    (m is not None and m > max(d, least))
                 if not stable:
                     break
                 best = r["stiffness_N_m"]

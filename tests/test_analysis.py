@@ -298,3 +298,16 @@ def test_bad_input_to_analyse_is_one_line(capsys, tmp_path):
     assert "no scenario file 'nonesuch'" in capsys.readouterr().err
     assert main(["analyse", "paper", "--controller", "proposed", "--time", "-1", "--out", str(tmp_path)]) == 2
     assert "--time must be" in capsys.readouterr().err
+
+
+def test_the_two_port_goes_to_python_control_as_frequency_response_data():
+    pytest.importorskip("control")
+    from bilateral.analysis.transparency import as_frd, hybrid_matrix, port_responses, two_port
+    from bilateral.studies.analyse import analysis_overrides, load_scenario
+    sc = load_scenario("paper", analysis_overrides())
+    tp = two_port(sc.system, sc.controller("proposed"), sc.options)
+    w = 2 * np.pi * np.array([0.5, 2.0, 8.0])
+    H = hybrid_matrix(port_responses(tp, w), tp.r, tp.sigma)
+    frd = as_frd(H, w)
+    assert (frd.noutputs, frd.ninputs) == (4, 4)
+    assert np.allclose(np.moveaxis(frd.frequency_response(w).complex, -1, 0), H)

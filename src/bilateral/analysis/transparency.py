@@ -172,6 +172,19 @@ def llewellyn_two_port(h11, h12, h21, h22) -> dict:
     return llewellyn(H, 1, 0)
 
 
+def as_frd(values, omega):
+    """python-control's frequency-response data of ``values`` (shape (len(omega), outputs, inputs), or
+    (len(omega),) for one channel) at ``omega`` (rad/s): H, Z_t or a ratio handed to its tools
+    (``bode_plot``, ``nyquist_plot``, ``stability_margins`` for one channel)."""
+    try:
+        import control as ct
+    except ImportError:
+        raise ImportError('python-control is not installed (pip install "bilateral[analysis]")') from None
+    v = np.asarray(values)
+    data = v if v.ndim == 1 else np.moveaxis(v, 0, -1)
+    return ct.frd(data, np.asarray(omega, dtype=float))
+
+
 def ideal_hybrid(alpha: float, beta: float, r: int = 1) -> np.ndarray:
     """The hybrid matrix of the ideal teleoperator of (6), ``F_h = β F_e`` and ``V_e = V_h / α``:
     ``[[0, β], [−1/α, 0]]`` per axis (Llewellyn's η = 1: lossless, absolutely stable at the margin)."""
@@ -180,4 +193,4 @@ def ideal_hybrid(alpha: float, beta: float, r: int = 1) -> np.ndarray:
 
 
 __all__ = ["TwoPort", "two_port", "two_port_of", "port_responses", "blocks", "hannaford", "hybrid_matrix", "transmitted_impedance",
-           "environment_impedance", "llewellyn", "llewellyn_two_port", "ideal_hybrid"]
+           "environment_impedance", "llewellyn", "llewellyn_two_port", "ideal_hybrid", "as_frd"]

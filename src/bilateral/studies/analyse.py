@@ -155,8 +155,10 @@ def theorem4_report(scenario="paper", *, overrides: dict | None = None, engine: 
         b = theorem4_bound(g.k_PD, g.k_PP, g.k_F, law.L_m, law.L_s, lam, k_dm, k_ds, S.master.r)
         sel = (res.t > ph.start_s + BOUND_SETTLE_S) & (res.t <= ph.end_s)
         sup = float(w1[sel].max()) if sel.any() else None
+        end = float(w1[sel][-1]) if sel.any() else None          # at the phase's end: decaying towards a bound 0
         rows.append({"phase": ph.name, "start_s": ph.start_s, "end_s": ph.end_s, "k_dm": k_dm, "k_ds": k_ds,
-                     "bound_w1": b.w1, "simulated_sup_w1": sup, "ratio": (sup / b.w1) if sup and b.w1 else None,
+                     "bound_w1": b.w1, "simulated_sup_w1": sup, "simulated_end_w1": end,
+                     "ratio": (sup / b.w1) if sup and b.w1 else None,
                      "lambda_Fx2": lam, "epsilon_star": b.epsilon_star, "completed": res.completed})
     return rows
 
@@ -165,12 +167,15 @@ def format_theorem4(rows) -> str:
     lines = ["the ultimate bound (50) of Theorem 3 on ‖w1‖ = ‖[e_P, ė_P, e_F]‖ (proposed controller; Q_c = Q_o = I, "
              "ε → ε*) against its simulated supremum after the first "
              f"{BOUND_SETTLE_S:g} s of each phase",
-             f"{'phase':>18s} {'k_dm':>9s} {'k_ds':>9s} {'bound (50)':>11s} {'simulated':>11s} {'ratio':>9s}"]
+             f"{'phase':>18s} {'k_dm':>9s} {'k_ds':>9s} {'bound (50)':>11s} {'simulated':>11s} {'ratio':>9s} "
+             f"{'at its end':>11s}"]
     for r in rows:
         sim = "-" if r["simulated_sup_w1"] is None else f"{r['simulated_sup_w1']:.3g}"
         ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2g}"
         bound = f"{r['bound_w1']:.3g}" + (" (→0)" if r["bound_w1"] == 0 else "")
-        lines.append(f"{r['phase']:>18s} {r['k_dm']:9.3g} {r['k_ds']:9.3g} {bound:>11s} {sim:>11s} {ratio:>9s}")
+        end = "-" if r.get("simulated_end_w1") is None else f"{r['simulated_end_w1']:.3g}"
+        lines.append(f"{r['phase']:>18s} {r['k_dm']:9.3g} {r['k_ds']:9.3g} {bound:>11s} {sim:>11s} {ratio:>9s} "
+                     f"{end:>11s}")
     return "\n".join(lines)
 
 
@@ -585,6 +590,13 @@ def format_sweep(rows, sweep: str) -> str:
     return "\n".join(lines)
 
 
+def _style(name: str) -> dict:
+    """A controller's line style from the registry (its label the controller's name, as in the tables)."""
+    st = dict(getattr(CONTROLLERS.get(name), "style", None) or {})
+    st["label"] = name
+    return st
+
+
 def plot_sweep(rows, sweep: str, path) -> Path:
     """The split margin against the sweep's variable per controller (log axes; ∞ drawn at the top with a marker)."""
     import matplotlib
@@ -621,7 +633,7 @@ def plot_sweep(rows, sweep: str, path) -> Path:
         for ax, rate in zip(axes[0], rates):
             for n in dict.fromkeys(r["controller"] for r in rows):
                 pts = [r for r in rows if r["controller"] == n and r["rate_hz"] == rate]
-                ax.plot([r["stiffness_N_m"] for r in pts], [y(r) for r in pts], "o-", ms=3, label=n)
+                ax.plot([r["stiffness_N_m"] for r in pts], [y(r) for r in pts], marker="o", ms=3, **_style(n))
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.axhline(top, color="0.6", lw=0.6, ls=":")
@@ -636,7 +648,7 @@ def plot_sweep(rows, sweep: str, path) -> Path:
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for n in dict.fromkeys(r["controller"] for r in rows):
             pts = [r for r in rows if r["controller"] == n]
-            ax.plot([r["rate_hz"] for r in pts], [y(r) for r in pts], "o-", ms=3, label=n)
+            ax.plot([r["rate_hz"] for r in pts], [y(r) for r in pts], marker="o", ms=3, **_style(n))
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.axhline(top, color="0.6", lw=0.6, ls=":")
@@ -877,13 +889,13 @@ def plot_transparency(a: Analysis, path) -> Path:
     import control as ct
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(3, 1, figsize=(9, 10), sharex=True)
+    from bilateral.analysis.transparency import as_frd
     names, frds = [], []
     for n, c in a.controllers.items():
         tr = c.transparency
         if tr is None:
             continue
-        w = 2 * np.pi * tr["hz"]
-        frds.append(ct.frd(tr["ratio"][:, 0], w))
+        frds.append(as_frd(tr["ratio"][:, 0], 2 * np.pi * tr["hz"]))
         names.append(n)
     ct.bode_plot(frds, Hz=True, ax=axes[:2].reshape(2, 1), label=names, title="", wrap_phase=True)
     axes[0].axhline(1.0, color="k", lw=0.8, ls=":")
@@ -891,7 +903,7 @@ def plot_transparency(a: Analysis, path) -> Path:
     axes[1].set_ylabel("phase, deg")
     for n in names:
         tr = a.controllers[n].transparency
-        axes[2].semilogx(tr["hz"], np.clip(tr["llewellyn"][0]["eta"], -5, 5), label=n)
+        axes[2].semilogx(tr["hz"], np.clip(tr["llewellyn"][0]["eta"], -5, 5), **_style(n))
     axes[2].axhline(1.0, color="k", lw=0.8, ls=":")
     axes[2].set_ylabel("Llewellyn η, axis x (clipped to ±5)")
     axes[2].set_xlabel("frequency, Hz")

@@ -311,3 +311,31 @@ def test_the_two_port_goes_to_python_control_as_frequency_response_data():
     frd = as_frd(H, w)
     assert (frd.noutputs, frd.ninputs) == (4, 4)
     assert np.allclose(np.moveaxis(frd.frequency_response(w).complex, -1, 0), H)
+
+
+def test_an_error_in_analyse_leaves_no_child_behind(monkeypatch):
+    """The controllers analysed in a forked child: when this process fails on its share the child is stopped."""
+    import os
+
+    from bilateral.studies import analyse as an
+    real = an._analyse_one
+    pids = []
+    orig_fork = an._fork
+
+    def fork(fn):
+        pid = orig_fork(fn)
+        pids.append(pid)
+        return pid
+
+    def failing(name, *args):
+        if name == "proposed":
+            raise an.ScenarioError("proposed: a failure on this side")
+        return real(name, *args)
+    monkeypatch.setattr(an, "_fork", fork)
+    monkeypatch.setattr(an, "_analyse_one", failing)
+    with pytest.raises(an.ScenarioError, match="a failure on this side"):
+        an.analyse("paper", ["proposed", "pp", "wave", "4ch"], transparency=False, families=("split",))
+    for pid in pids:
+        if pid is not None:
+            with pytest.raises(ChildProcessError):
+                os.waitpid(pid, os.WNOHANG)          # already reaped: nothing left running

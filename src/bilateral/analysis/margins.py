@@ -18,15 +18,20 @@ site reads the other's packet of the last tick at the earliest). d = 0 (both
 channels without delay) is the loop with no network at all, linearised on its own.
 
 Two exact tests, the same answer
-    Up to :data:`DENSE_STATES` states the eigenvalues of the delayed loop are
-    computed (LAPACK). Beyond, the characteristic polynomial is counted on the
-    unit circle: with the register's reads r and writes w = G(z) r of the loop
-    without that register's delay (G: a transfer matrix of the other states,
-    evaluated by python-control), the delayed loop's eigenvalues outside the
-    unit circle are the unstable eigenvalues of the rest, P, less the winding
-    number of ``det(I − z^{−d} G(z))`` about 0 as z goes round the circle
-    (the argument principle; no Padé approximation). The tests agree where
-    both run (``tests/test_analysis.py``).
+    A delayed loop of up to :data:`SCAN_STATES` states is tested by its
+    eigenvalues (LAPACK). Beyond, the characteristic polynomial is counted on
+    the circle of radius 1 + :data:`~bilateral.analysis.linear.MARGINAL_TOLERANCE`:
+    with the register's reads r and writes w = G(z) r of the loop without that
+    register's delay, the delayed loop's eigenvalues outside the circle are the
+    unstable eigenvalues of the rest, P, less the winding number of
+    ``det(I − z^{−d} G(z))`` about 0 as z goes round it (the argument principle;
+    no Padé approximation), the eigenvalues again where a root lies too near the
+    circle for the samples. A margin found is confirmed by the eigenvalues at it
+    and one tick below (up to :data:`DENSE_STATES` states). Where every
+    eigenvalue of G(z) has modulus below 1 on the whole circle, no delay can put
+    a root on it: the loop is stable for every delay as it is for one
+    (:attr:`WindingTest.delay_independent`). The tests agree where both run
+    (``tests/test_analysis.py``).
 """
 
 from __future__ import annotations

@@ -270,13 +270,18 @@ def analyse(scenario="paper", controllers=None, *, at: str = "equilibrium", time
         theirs = []
     out = {}
     done = 0
-    for name in names:
-        if name in theirs:
-            continue
-        out[name] = _analyse_one(name, *args)
-        done += 1
-        if progress is not None:
-            progress(name, done, len(names))
+    try:
+        for name in names:
+            if name in theirs:
+                continue
+            out[name] = _analyse_one(name, *args)
+            done += 1
+            if progress is not None:
+                progress(name, done, len(names))
+    except BaseException:
+        if theirs:
+            child.cancel()                 # no child left computing after an error or Ctrl-C
+        raise
     if theirs:
         got = child()
         for name in theirs:
@@ -424,6 +429,15 @@ def _share_in_child(names, args):
             return {}
         finally:
             Path(tmp).unlink(missing_ok=True)
+
+    def cancel():
+        try:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+        except OSError:
+            pass
+        Path(tmp).unlink(missing_ok=True)
+    result.cancel = cancel
     return result
 
 # -- sweeps: margins against the rate, each gain, the environment's stiffness (Z-width) -------------------------
@@ -873,8 +887,11 @@ def theorem4_in_background(scenario, **kw):
 
     def cancel():
         if pid is not None:
-            os.kill(pid, 9)
-            os.waitpid(pid, 0)
+            try:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+            except OSError:
+                pass
         Path(tmp).unlink(missing_ok=True)
     result.cancel = cancel
     return result

@@ -139,7 +139,7 @@ def theorem4_report(scenario="paper", *, overrides: dict | None = None, engine: 
     g = law.gains
     lam = feedback_matrix_bound(S.master, S.slave, S.alpha, S.beta, S.operator.damping_Ns_m,
                                 S.environment.damping_Ns_m, extra=[(S.q_m0, S.q_s0)])
-    res = simulate(S, ctl, sc.options, notify=lambda _: None, engine=engine)
+    res = simulate(S, ctl, sc.options, engine=engine)        # a first run says what it compiles
     settled = np.zeros(res.t.size, dtype=bool)
     for ph in sc.phases:
         settled |= (res.t > ph.start_s + BOUND_SETTLE_S) & (res.t <= ph.end_s)

@@ -250,7 +250,7 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
     rows = [done[i] for i in range(len(tasks))]
     _write_table(table, rows)
     limits = stability_limits(study, rows, controllers)
-    figure = plot_effect_study(study, rows, controllers, limits, out / "study.png")
+    figure = plot_effect_study(study, rows, controllers, out / "study.png")
     return {"rows": rows, "table": table, "figure": figure, "limits": limits}
 
 
@@ -310,51 +310,53 @@ def _limit(study: EffectStudy, status: dict):
     return last_stable, first_unstable
 
 
-def plot_effect_study(study: EffectStudy, rows, controllers, limits, path) -> Path:
-    """RMS ‖e_P‖ and ‖e_F‖ over the last second against the study's value, one line per controller; a cross
-    at each controller's first unstable value (its runs stop from there on)."""
+def plot_effect_study(study: EffectStudy, rows, controllers, path) -> Path:
+    """RMS ‖e_P‖ and ‖e_F‖ over the last second against the study's value, one line per controller (stable runs
+    only), and below them a strip with one row per controller: a cross at every value where its run stopped
+    (an unstable run has no error to draw, so none is drawn at an invented height)."""
     import matplotlib.pyplot as plt
 
     from bilateral.studies.plots import _margins, _save, _style
     npan = len(study.panels)
-    fig, axs = plt.subplots(2, npan, figsize=(5.6 * npan, 5.4), squeeze=False, sharex="col")
+    fig, axs = plt.subplots(3, npan, figsize=(5.6 * npan, 5.4 + 0.16 * len(controllers)), squeeze=False,
+                            sharex="col", gridspec_kw={"height_ratios": [3, 3, 0.4 + 0.12 * len(controllers)]})
     for j, panel in enumerate(study.panels):
         for i, (col, label) in enumerate((("e_P_last_rms_m", "RMS ‖e_P‖, last s [m]"),
                                           ("e_F_last_rms_N", "RMS ‖e_F‖, last s [N]"))):
             ax = axs[i, j]
-            for k, name in enumerate(controllers):
+            for name in controllers:
                 pts = sorted((r["value"], r[col]) for r in rows
                              if r["panel"] == panel and r["controller"] == name and r["status"] == "stable")
-                style = _style(name)
                 if pts:
                     x, y = zip(*pts)
-                    ax.plot(x, np.maximum(y, 1e-12), marker="o", ms=3, lw=1.2, **style)
-                bad = [r["value"] for r in rows if r["panel"] == panel and r["controller"] == name
-                       and r["status"] == "unstable"]
-                if bad:
-                    first = limits[(panel, name)][1] if study.name != "mismatch" else None
-                    xs = [first] if first is not None else bad
-                    y0 = _bottom(rows, col) * 0.55 ** k          # one row of crosses per controller: none hidden
-                    ax.plot(xs, [y0] * len(xs), "x", ms=8, mew=2, color=style.get("color", "k"))
+                    ax.plot(x, np.maximum(y, 1e-12), marker="o", ms=3, lw=1.2, **_style(name))
             ax.set_yscale("log")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3, which="both")
+        strip = axs[2, j]
+        for k, name in enumerate(controllers):
+            bad = [r["value"] for r in rows if r["panel"] == panel and r["controller"] == name
+                   and r["status"] == "unstable"]
+            if bad:
+                strip.plot(bad, [k] * len(bad), "x", ms=6, mew=1.8, color=_style(name).get("color", "k"))
+        strip.set_yticks(range(len(controllers)))
+        strip.set_yticklabels(list(controllers) if j == 0 else [""] * len(controllers), fontsize=7)
+        strip.set_ylim(len(controllers) - 0.5, -0.5)
+        strip.grid(alpha=0.3, axis="x")
+        if j == 0:
+            strip.set_ylabel("× stopped", fontsize=8)
+        for ax in axs[:, j]:
             if study.log_x:
                 ax.set_xscale("log")
             elif study.symlog_x:
                 ax.set_xscale("symlog", linthresh=study.symlog_x)
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3, which="both")
         axs[-1, j].set_xlabel(study.parameter + (f" ({panel})" if panel else ""))
     axs[0, 0].legend(loc="best", fontsize=8)
-    fig.suptitle(f"study {study.name}: the paper at 1 kHz (× unstable: the run stopped)", fontsize=10)
-    _margins(fig, 2, npan, wspace=0.9, left=0.95)
+    fig.suptitle(f"study {study.name}: the paper at 1 kHz (lines: stable runs; ×: the run stopped)", fontsize=10)
+    _margins(fig, 3, npan, wspace=0.9, left=1.1)
     _save(fig, path)
     plt.close(fig)
     return Path(path)
-
-
-def _bottom(rows, col):
-    vals = [r[col] for r in rows if r["status"] == "stable" and isinstance(r[col], float) and r[col] > 0]
-    return min(vals) / 3 if vals else 1e-6
 
 
 def format_limits(study: EffectStudy, limits: dict, rows=()) -> str:

@@ -64,3 +64,43 @@ def test_every_import_runs_down_the_layers():
                 if parts[0] == "bilateral" and len(parts) > 1 and order.get(parts[1], len(LAYERS)) > layer:
                     upward.append(f"{f.relative_to(root)} imports {name}")
     assert not upward, upward
+
+
+def test_the_readmes_equation_table_names_what_exists():
+    """Every ``dir/module.name`` and ``dir/file.py`` of the README's "Where each equation lives" table is there (a
+    moved function fails here, not in a reader's hands), and so is every function named beside a module."""
+    import importlib
+    import re
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    table = text.split("## Where each equation lives", 1)[1].split("\n## ", 1)[0]
+    src = Path(__file__).resolve().parents[1] / "src" / "bilateral"
+    missing = []
+    for row in (line for line in table.splitlines() if line.startswith("|")):
+        cell = row.split("|")[2] if row.count("|") >= 3 else ""
+        module = None
+        for tok in re.findall(r"`([^`]+)`", cell):
+            path = tok.replace("robots/", "models/robots/") if tok.startswith("robots/") else tok
+            if re.fullmatch(r"[a-z_]+(/[a-z_0-9]+)*\.py", path):
+                module = path[:-3].replace("/", ".")
+                if not (src / path).exists() and not (src.parents[1] / path).exists():
+                    missing.append(tok)
+                continue
+            m = re.fullmatch(r"([a-z_]+(?:/[a-z_0-9]+)+)\.([A-Za-z_][A-Za-z_0-9]*)", path)
+            if m:
+                module = m.group(1).replace("/", ".")
+                names = [m.group(2)]
+            elif re.fullmatch(r"[A-Za-z_][A-Za-z_0-9]*", tok) and module and not module.startswith("tests"):
+                names = [tok]
+            else:
+                continue
+            try:
+                mod = importlib.import_module(f"bilateral.{module}")
+            except ImportError:
+                missing.append(f"{module} (module)")
+                continue
+            for n in names:
+                obj = getattr(mod, n, None)
+                if obj is None and not any(hasattr(getattr(mod, c), n) for c in dir(mod)
+                                           if isinstance(getattr(mod, c), type)):
+                    missing.append(f"{module}.{n}")
+    assert not missing, missing

@@ -1,6 +1,7 @@
 """The simulator on the paper scenario: analytic error dynamics, convergence, modes, stops."""
 
 import copy
+import importlib.util
 
 import numpy as np
 import pytest
@@ -302,3 +303,44 @@ def test_result_to_pandas_has_the_csv_columns(paper):
     df = res.to_pandas()
     assert isinstance(df, pd.DataFrame) and list(df.columns) == res.columns()[1:]
     assert np.array_equal(df.index.to_numpy(), res.t) and np.array_equal(df.to_numpy(), res.table()[:, 1:])
+
+
+def test_a_trajectory_written_as_mat_and_parquet_reads_back_as_the_csv(tmp_path):
+    """``Result.save(..., formats)``: MATLAB's file (read by scipy's reader) and Parquet (read by pyarrow) hold
+    the CSV's numbers exactly, with the metadata beside them."""
+    import json
+
+    from scipy.io import loadmat
+
+    sc = load_scenario("paper", {"simulation.duration_s": 0.2, "phases": [{"name": "all", "start_s": 0, "end_s": 0.2}]})
+    res = simulate(sc.system, sc.controller("proposed"), sc.options, notify=lambda _: None)
+    formats = ("mat", "parquet") if importlib.util.find_spec("pyarrow") else ("mat",)
+    res.save(tmp_path, formats)
+    back = Result.load(tmp_path)
+    m = loadmat(tmp_path / "trajectory.mat")
+    assert np.array_equal(m["t"].ravel(), back.t) and np.array_equal(m["e_F"], back["e_F"])
+    assert json.loads(str(m["metadata_json"][0]))["metadata"]["status"] == "completed"
+    if "parquet" in formats:
+        import pyarrow.parquet as pq
+        t = pq.read_table(tmp_path / "trajectory.parquet")
+        assert t.column_names == back.columns()
+        assert np.array_equal(t.column("tau_s_2").to_numpy(), back["tau_s"][:, 1])
+        assert json.loads(t.schema.metadata[b"bilateral"])["metadata"]["controller"] == "proposed"
+    with pytest.raises(ValueError, match="unknown format 'xlsx'"):
+        res.save(tmp_path, ("xlsx",))
+
+
+def test_parquet_without_pyarrow_is_one_line_before_any_run(monkeypatch, capsys, tmp_path):
+    import builtins
+
+    from bilateral.cli import main
+    real = builtins.__import__
+
+    def no_pyarrow(name, *a, **k):
+        if name.startswith("pyarrow"):
+            raise ImportError("No module named 'pyarrow'")
+        return real(name, *a, **k)
+    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    assert main(["run", "paper", "--controller", "proposed", "--format", "parquet", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == 'bilateral: error: Parquet needs pyarrow (pip install "bilateral[records]")'
+    assert not (tmp_path / "proposed").exists()            # refused before running

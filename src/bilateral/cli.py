@@ -14,6 +14,7 @@ from bilateral.realtime.transport import TRANSPORTS
 from bilateral.sim.engine import ENGINES, EngineError
 from bilateral.sim.options import MODES, SimulationError
 from bilateral.sim.plants import PlantError
+from bilateral.sim.result import FORMATS
 from bilateral.studies.effects import STUDIES, StudyError
 from bilateral.studies.scenario import ScenarioError, load_scenario, read_scenario_data, shipped_scenarios
 
@@ -34,6 +35,9 @@ def _parser():
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp):
+        sp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+                        help="also write each run's trajectory as Parquet (needs bilateral[records]) or MATLAB .mat, "
+                             "beside the CSV (repeatable)")
         sp.add_argument("--mode", choices=MODES, help="continuous (default of the scenario) or sampled")
         sp.add_argument("--rate-hz", type=_positive, help="controller rate in sampled mode")
         sp.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -190,7 +194,8 @@ def _report(study, out, claims):
         for c in study.claims:
             print("  " + c.line())
     stopped = {n: r for n, r in study.results.items() if not r.completed}
-    print(f"\nwrote {out}/<controller>/trajectory.csv, {out}/metrics.json"
+    also = "".join(f", trajectory.{f}" for f in study.formats)
+    print(f"\nwrote {out}/<controller>/trajectory.csv{also}, {out}/metrics.json"
           + (f" and {len(study.figures)} figures" if study.figures else ""))
     for n, r in stopped.items():
         print(f"run {n} stopped early at {r.stop_reason}", file=sys.stderr)
@@ -320,18 +325,21 @@ def main(argv=None) -> int:
             scenario = load_scenario("paper", _overrides(args))
             _check_writable(args.out)
             study = run_study(scenario, None, args.out, figures=not args.no_figures, claims=True,
-                              engine=args.engine)
+                              engine=args.engine, formats=tuple(dict.fromkeys(args.formats)))
             code = _report(study, args.out, True)
         else:
             scenario = load_scenario(args.scenario, _overrides(args))
             out = args.out or str(Path("results") / scenario.name)
             _check_writable(out)
             study = run_study(scenario, args.controller, out, figures=not args.no_figures, claims=args.claims,
-                              engine=args.engine)
+                              engine=args.engine, formats=tuple(dict.fromkeys(args.formats)))
             code = _report(study, out, args.claims)
         print(f"total wall time {time.perf_counter() - t0:.1f} s")
         return code
     except (ScenarioError, EngineError, SimulationError, PlantError, StudyError) as err:
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
+    except ImportError as err:             # an optional extra a chosen output needs (the message names it)
         print(f"bilateral: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:       # a sweep says what it kept and how to resume

@@ -13,6 +13,8 @@ from bilateral._files import atomic_path
 
 TRAJECTORY_FILE = "trajectory.csv"
 META_FILE = "result.json"
+#: the formats a run's trajectory can also be written in, beside the CSV (``Result.save(..., formats=...)``)
+FORMATS = ("parquet", "mat")
 
 
 class RunStatus(StrEnum):
@@ -72,14 +74,22 @@ class Result:
             raise ImportError("Result.to_pandas needs pandas (pip install pandas)") from None
         return pd.DataFrame(self.table()[:, 1:], index=pd.Index(self.t, name="t"), columns=self.columns()[1:])
 
-    def save(self, directory) -> Path:
-        """Write ``trajectory.csv`` and ``result.json`` into ``directory``.
+    def save(self, directory, formats=()) -> Path:
+        """Write ``trajectory.csv`` and ``result.json`` into ``directory``, and the trajectory also in each of
+        ``formats`` (:data:`FORMATS`): ``trajectory.parquet`` (the CSV's columns, the metadata in the file's
+        key-value metadata; needs pyarrow: ``bilateral[records]``) and ``trajectory.mat`` (MATLAB: ``t`` and one
+        T × k matrix per signal, ``columns`` and the metadata as JSON text; scipy writes it).
 
         Each file is written to a temporary name and then renamed: a run killed
         while writing leaves the previous file or none, never a truncated one.
         ``result.json`` is replaced last, so a folder whose ``result.json`` is
         new also holds the matching trajectory.
         """
+        for f in formats:
+            if f not in FORMATS:
+                raise ValueError(f"unknown format {f!r}; choose from {', '.join(FORMATS)} (the CSV is always written)")
+        if "parquet" in formats:
+            require_pyarrow()
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         with atomic_path(d / TRAJECTORY_FILE) as tmp:
@@ -87,6 +97,14 @@ class Result:
         meta = {"metadata": self.metadata, "scenario": self.scenario,
                 "signals": {k: int(v.shape[1]) for k, v in self.signals.items()}}
         text = json.dumps(meta, indent=2, default=_jsonable)
+        if "parquet" in formats:
+            write_parquet(d / "trajectory.parquet", self.columns(), self.table(), {"bilateral": text})
+        if "mat" in formats:
+            from scipy.io import savemat
+            with atomic_path(d / "trajectory.mat") as tmp:
+                savemat(tmp, {"t": self.t.reshape(-1, 1), **{k: np.asarray(v) for k, v in self.signals.items()},
+                              "columns": np.array(self.columns(), dtype=object), "metadata_json": text},
+                        do_compression=True, oned_as="column")
         with atomic_path(d / META_FILE) as tmp:
             tmp.write_text(text)
         return d
@@ -102,6 +120,27 @@ class Result:
             signals[name] = data[:, col:col + k]
             col += k
         return cls(data[:, 0], signals, meta.get("scenario"), meta.get("metadata", {}))
+
+
+def require_pyarrow():
+    """pyarrow, or a one-line error naming the extra that brings it."""
+    try:
+        import pyarrow
+    except ImportError:
+        raise ImportError('Parquet needs pyarrow (pip install "bilateral[records]")') from None
+    return pyarrow
+
+
+def write_parquet(path: Path, columns, table: np.ndarray, metadata: dict | None = None) -> Path:
+    """A numeric table as Parquet (one float64 column per name; ``metadata``: the file's key-value metadata)."""
+    pa = require_pyarrow()
+    import pyarrow.parquet as pq
+    t = pa.table({c: table[:, i] for i, c in enumerate(columns)})
+    if metadata:
+        t = t.replace_schema_metadata({k.encode(): v.encode() for k, v in metadata.items()})
+    with atomic_path(path) as tmp:
+        pq.write_table(t, tmp)
+    return path
 
 
 def _jsonable(o):

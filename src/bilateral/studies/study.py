@@ -49,6 +49,7 @@ class Study:
     metrics: dict = field(default_factory=dict)
     claims: list = field(default_factory=list)
     figures: list = field(default_factory=list)
+    formats: tuple = ()                   #: the formats each trajectory was also written in, beside the CSV
 
     @property
     def all_completed(self) -> bool:
@@ -56,10 +57,14 @@ class Study:
 
 
 def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=False, progress=True,
-              engine="auto") -> Study:
-    """Simulate ``controllers`` (default: the scenario's ``controllers.run``) and write the outputs."""
+              engine="auto", formats=()) -> Study:
+    """Simulate ``controllers`` (default: the scenario's ``controllers.run``) and write the outputs (each run's
+    trajectory also in ``formats``: :data:`~bilateral.sim.result.FORMATS`)."""
+    if "parquet" in formats:
+        from bilateral.sim.result import require_pyarrow
+        require_pyarrow()                 # before any run: nothing computed is lost to a missing extra
     names = list(controllers or scenario.run)
-    study = Study(scenario)
+    study = Study(scenario, formats=tuple(formats))
     out = Path(out_dir) if out_dir is not None else None
     for i, name in enumerate(names):
         ctl = scenario.controller(name)
@@ -72,7 +77,7 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
         study.results[name] = res
         study.metrics[name] = result_metrics(res, scenario)
         if out is not None:
-            res.save(out / name)      # written as soon as it is computed
+            res.save(out / name, formats)      # written as soon as it is computed
     return write_outputs(study, out, figures=figures, claims=claims)
 
 

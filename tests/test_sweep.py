@@ -110,3 +110,32 @@ def test_an_invalid_draw_is_recorded_not_fatal(short, tmp_path):
     good = [r for r in rows if r["status"] == "completed"]
     assert bad and good, [r["slave.masses_kg[1]"] for r in rows]
     assert all("slave.masses_kg[1] must be > 0" in r["stop_reason"] for r in bad)
+
+
+def test_a_sweep_and_a_study_table_as_mat_read_back_as_the_csv(tmp_path):
+    """``table_formats``: the runs' table as MATLAB columns (numbers as vectors with NaN for a blank, text as
+    cells) and as Parquet, equal to the CSV."""
+    import csv as _csv
+    import importlib.util
+
+    import numpy as np
+    from scipy.io import loadmat
+
+    from bilateral.studies.records import table_formats
+    table = tmp_path / "study.csv"
+    with open(table, "w", newline="") as fh:
+        w = _csv.writer(fh)
+        w.writerow(["controller", "value", "e_P_last_rms_m", "reason"])
+        w.writerow(["proposed", 10, 1.5e-3, ""])
+        w.writerow(["mdob", 20, "", "t = 1.2 s: runaway"])
+    formats = ("mat", "parquet") if importlib.util.find_spec("pyarrow") else ("mat",)
+    paths = table_formats(table, formats)
+    m = loadmat(tmp_path / "study.mat")
+    assert np.array_equal(m["value"].ravel(), [10.0, 20.0])
+    assert m["e_P_last_rms_m"].ravel()[0] == 1.5e-3 and np.isnan(m["e_P_last_rms_m"].ravel()[1])
+    assert [str(c[0]) for c in m["controller"].ravel()] == ["proposed", "mdob"]
+    if "parquet" in formats:
+        import pyarrow.parquet as pq
+        t = pq.read_table(tmp_path / "study.parquet")
+        assert t.column("value").to_pylist() == [10, 20] and t.column("e_P_last_rms_m").to_pylist()[1] is None
+    assert len(paths) == len(formats)

@@ -73,6 +73,8 @@ def _parser():
                     help="the scenario the study varies (default paper; its simulation.plant runs every run)")
     st.add_argument("--out", help="output directory (default: results/study-<name>)")
     st.add_argument("--processes", type=int, help="worker processes (default: all cores)")
+    st.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+                    help="also write study.csv as Parquet (bilateral[records]) or MATLAB .mat (repeatable)")
 
     sw = sub.add_parser("sweep", help="run many variants of a scenario (grid and/or Monte Carlo), resumable")
     sw.add_argument("scenario", help="a scenario TOML file, or the name of a shipped scenario")
@@ -89,6 +91,9 @@ def _parser():
     sw.add_argument("--chunk-size", type=int, default=20, help="variants per chunk written to disk (default 20)")
     sw.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (e.g. tcp://host:8786)")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    sw.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+                    help="also write runs.csv as MATLAB .mat, or insist on Parquet (written anyway where pyarrow "
+                         "is installed; repeatable)")
     engine(sw)
 
     tp = sub.add_parser("teleop", help="run a scenario for real: a master-site and a slave-site process exchanging "
@@ -235,7 +240,7 @@ def _sweep(args) -> int:
             bar = bar or Progress(f"sweep: {total} runs")
             bar(done / total if total else 1.0)
         outcome = run_sweep(spec, out, workers=args.workers, client=client, progress=progress,
-                            figures=not args.no_figures, engine=args.engine)
+                            figures=not args.no_figures, engine=args.engine, formats=args.formats)
         if bar:
             bar.done()
     except SweepError as err:
@@ -247,6 +252,7 @@ def _sweep(args) -> int:
           f"an earlier start); {stopped} stopped early" + (f", {len(invalid)} not run: their variant is not a "
                                                            f"valid scenario" if invalid else ""))
     print(f"wrote {outcome.table}" + (f", {outcome.parquet}" if outcome.parquet else "")
+          + (f", {outcome.mat}" if outcome.mat else "")
           + (f" and {len(outcome.figures)} figures" if outcome.figures else ""))
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     if invalid:                   # a variant no scenario allows is the sweep's mistake, not a run's outcome
@@ -277,7 +283,8 @@ def _study(args) -> int:
             nonlocal bar
             bar = bar or Progress(f"study {name}: {total} runs")
             bar(done / total)
-        outcome = run_effect_study(name, out, processes=args.processes, progress=progress, scenario=args.scenario)
+        outcome = run_effect_study(name, out, processes=args.processes, progress=progress, scenario=args.scenario,
+                                   formats=args.formats)
         if bar:
             bar.done()
         print(f"study {name}: stability along the values (× marks in the figure)")

@@ -203,9 +203,10 @@ def tasks_of(study: EffectStudy, controllers, scenario: str = "paper") -> list:
 
 
 def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, progress=None,
-                     scenario: str = "paper") -> dict:
+                     scenario: str = "paper", formats=()) -> dict:
     """Run study ``name`` (:data:`STUDIES`) on ``scenario`` (the paper's by default; its plant runs every run),
-    write ``study.csv`` and ``study.png`` into ``out_dir``.
+    write ``study.csv`` (and it also in ``formats``: :func:`bilateral.studies.records.table_formats`) and
+    ``study.png`` into ``out_dir``.
 
     Returns ``{"rows": [...], "table": path, "figure": path, "limits": {...}}``
     where ``limits[(panel, controller)]`` is ``(largest stable value, first
@@ -215,6 +216,8 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
         raise StudyError(f"unknown study {name!r}; choose from {', '.join(STUDIES)}")
     study = STUDIES[name]
     controllers = tuple(controllers or CONTROLLERS)
+    from bilateral.studies.records import check_formats, table_formats
+    formats = check_formats(formats)
     try:
         base = load_scenario(scenario, BASE)
         require_plant(base.options.plant)            # every run needs it: refused before the first
@@ -249,6 +252,7 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
                          f"{table}") from None
     rows = [done[i] for i in range(len(tasks))]
     _write_table(table, rows)
+    table_formats(table, formats)
     limits = stability_limits(study, rows, controllers)
     figure = plot_effect_study(study, rows, controllers, out / "study.png")
     return {"rows": rows, "table": table, "figure": figure, "limits": limits}

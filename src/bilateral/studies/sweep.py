@@ -268,6 +268,7 @@ class SweepOutcome:
     rows: list = field(default_factory=list)
     table: Path | None = None
     parquet: Path | None = None
+    mat: Path | None = None
     figures: list = field(default_factory=list)
     resumed_chunks: int = 0
     ran_chunks: int = 0
@@ -435,13 +436,15 @@ def _run_dask(client, todo, make_args, finished) -> None:
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=None,
-              figures=True, engine="auto") -> SweepOutcome:
+              figures=True, engine="auto", formats=()) -> SweepOutcome:
     """Run (or resume) a sweep locally on ``workers`` processes, or on a Dask ``client``.
 
     The output folder is locked for the sweep. Ctrl-C stops it promptly with
     :class:`SweepInterrupted`; every finished chunk is kept, and the same call
     again resumes with the missing ones.
     """
+    from bilateral.studies.records import check_formats
+    formats = check_formats(formats)      # before any run
     base, source, chunks, out = prepare(spec, out_dir)
     with _locked(out):
         manifest = out / "sweep.json"
@@ -455,7 +458,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=N
         (out / "chunks").mkdir(exist_ok=True)
         with atomic_path(manifest) as tmp:
             tmp.write_text(json.dumps(spec.to_json(), indent=2))
-        return _run(spec, base, source, chunks, out, workers, client, progress, figures, engine)
+        return _run(spec, base, source, chunks, out, workers, client, progress, figures, engine, formats)
 
 
 _CHUNK_NAME = re.compile(r"chunk_(\d+)\.csv")
@@ -465,7 +468,7 @@ def _chunk_file(out: Path, i: int) -> Path:
     return out / "chunks" / f"chunk_{i:05d}.csv"
 
 
-def _run(spec, base, source, chunks, out, workers, client, progress, figures, engine) -> SweepOutcome:
+def _run(spec, base, source, chunks, out, workers, client, progress, figures, engine, formats=()) -> SweepOutcome:
     outcome = SweepOutcome()
     done = {int(m.group(1)) for m in map(_CHUNK_NAME.fullmatch, os.listdir(out / "chunks"))
             if m and int(m.group(1)) < len(chunks)}
@@ -510,13 +513,14 @@ def _run(spec, base, source, chunks, out, workers, client, progress, figures, en
     outcome.rows = rows
     outcome.table = out / "runs.csv"
     _write_rows(outcome.table, rows)
-    try:
-        import pyarrow.csv as pacsv
-        import pyarrow.parquet as pq
-        pq.write_table(pacsv.read_csv(outcome.table), out / "runs.parquet")
-        outcome.parquet = out / "runs.parquet"
+    from bilateral.studies.records import table_formats
+    try:                                  # Parquet where pyarrow is there (asked for or not)
+        outcome.parquet = table_formats(outcome.table, ("parquet",))[0]
     except ImportError:
-        pass
+        if "parquet" in formats:
+            raise
+    if "mat" in formats:
+        outcome.mat = table_formats(outcome.table, ("mat",))[0]
     if figures and rows:
         from bilateral.studies.plots import plot_sweep
         outcome.figures = plot_sweep(rows, spec, out)

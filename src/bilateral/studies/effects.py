@@ -354,6 +354,9 @@ def plot_effect_study(study: EffectStudy, rows, controllers, path) -> Path:
                 ax.set_xscale("log")
             elif study.symlog_x:
                 ax.set_xscale("symlog", linthresh=study.symlog_x)
+        values = [float(r["value"]) for r in rows if r["panel"] == panel]
+        if values and not study.log_x:            # the strip's crosses at 0 must not open a negative axis
+            axs[-1, j].set_xlim(min(values), max(values) * 1.15 if max(values) > 0 else None)
         axs[-1, j].set_xlabel(study.parameter + (f" ({panel})" if panel else ""))
     axs[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle(f"study {study.name}: the paper at 1 kHz (lines: stable runs; ×: the run stopped)", fontsize=10)

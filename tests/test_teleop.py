@@ -320,3 +320,15 @@ def test_a_python_site_warms_up_at_a_singular_zero_pose_and_is_left_as_it_was():
     before = [a.copy() for a in site.s]
     site.warm_up()
     assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(before, site.s))
+
+
+def test_a_teleop_run_writes_its_merged_trajectory_as_mat_too(tmp_path):
+    from scipy.io import loadmat
+
+    from bilateral.cli import main
+    from bilateral.sim.result import Result
+    assert main(["teleop", "paper", "--transport", "inprocess", "--duration", "0.05", "--format", "mat",
+                 "--no-figures", "--out", str(tmp_path)]) in (0, 8)
+    res = Result.load(tmp_path / "proposed")
+    m = loadmat(tmp_path / "proposed" / "trajectory.mat")
+    assert np.array_equal(m["tau_m"], res["tau_m"]) and m["t"].shape == (res.t.size, 1)

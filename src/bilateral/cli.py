@@ -119,12 +119,16 @@ def _parser():
     tp.add_argument("--python", action="store_true", help="controller and simulated plants in Python (no compiled kernels)")
     tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
     tp.add_argument("--no-figures", action="store_true", help="skip the figures of the merged run")
+    tp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+                    help="also write the merged trajectory as Parquet (bilateral[records]) or MATLAB .mat")
 
     mp = sub.add_parser("teleop-merge", help="merge the two site logs of one run (the two-shell --site form): the "
                                              "trajectory, metrics.json and figures, as for a simulated run")
     mp.add_argument("dir", help="the folder with master.log and slave.log (both sites' --out)")
     mp.add_argument("--slave-log", help="the slave's log, if not DIR/slave.log (e.g. copied from its host)")
     mp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    mp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+                    help="also write the merged trajectory as Parquet (bilateral[records]) or MATLAB .mat")
 
     lp = sub.add_parser("link", help="a link emulator between two UDP sites: delay, jitter, loss, bursts "
                                      "(the sites send to it: teleop.udp_to_slave, teleop.udp_to_master)")

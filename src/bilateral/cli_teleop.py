@@ -78,6 +78,8 @@ def _teleop(args) -> int:
     from bilateral.models.settings import SettingError
     if args.duration is not None and args.duration > MAX_DURATION_S:
         raise SettingError("duration", f"--duration must be at most {MAX_DURATION_S:g} s (a day; got {args.duration:g})")
+    from bilateral.studies.records import check_formats
+    args.formats = check_formats(getattr(args, "formats", ()))   # a missing extra refuses before any motor moves
     sc = _scenario(args)
     settings = _settings(args, sc)
     if (args.master_endpoint or args.slave_endpoint) and settings.transport != "zenoh":
@@ -96,7 +98,7 @@ def _teleop(args) -> int:
         t0 = time.perf_counter()
         res, sites = run_lockstep(sc, args.controller, settings=settings, compiled=compiled, out_dir=out,
                                   ticks=None if args.duration is None else int(round(args.duration * sc.options.rate_hz)) + 1)
-        res.save(out / args.controller)
+        res.save(out / args.controller, args.formats)
         print(f"lock-step run of both sites in {time.perf_counter() - t0:.1f} s: {res.metadata['status']}"
               + (f" ({res.stop_reason})" if res.stop_reason else ""))
         _outputs(res, sc, args.controller, out, figures=not args.no_figures)
@@ -173,7 +175,7 @@ def _both(args, sc, settings, out: Path) -> int:
     if (out / "master.log").exists() and (out / "slave.log").exists():
         try:
             res = _merge(out / "master.log", out / "slave.log", sc, args.controller, out, codes=codes,
-                         figures=not args.no_figures)
+                         figures=not args.no_figures, formats=args.formats)
         except MergeError as e:
             print(f"bilateral teleop: {e}; the site logs are in {out}", file=sys.stderr)
             return _exit_status(codes) or 1
@@ -182,12 +184,14 @@ def _both(args, sc, settings, out: Path) -> int:
     return _exit_status(codes)
 
 
-def _merge(master_log: Path, slave_log: Path, sc, controller: str, out: Path, *, codes=None, figures=True):
-    """The two site logs merged into ``out/<controller>``, with ``metrics.json`` and figures; printed."""
+def _merge(master_log: Path, slave_log: Path, sc, controller: str, out: Path, *, codes=None, figures=True,
+           formats=()):
+    """The two site logs merged into ``out/<controller>`` (the trajectory also in ``formats``), with
+    ``metrics.json`` and figures; printed."""
     res = merge_logs(master_log, slave_log, sc, sc.controller(controller))
     if codes is not None:
         res.metadata["exit_status"] = codes
-    res.save(out / controller)
+    res.save(out / controller, formats)
     print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"
           + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / controller}")
     _outputs(res, sc, controller, out, figures=figures)
@@ -217,7 +221,12 @@ def teleop_merge(args) -> int:
         head = read_log(master_log)[0]
         data = head.get("scenario_data")
         sc = parse_scenario(data, f"{master_log} (its header)") if data else load_scenario(head["scenario"])
-        res = _merge(master_log, slave_log, sc, head["controller"], out, figures=not args.no_figures)
+        from bilateral.studies.records import check_formats
+        res = _merge(master_log, slave_log, sc, head["controller"], out, figures=not args.no_figures,
+                     formats=check_formats(args.formats))
+    except ImportError as err:            # an extra a chosen format needs
+        print(f"bilateral: error: {err}", file=sys.stderr)
+        return 2
     except (MergeError, ScenarioError, KeyError, ValueError, OSError) as err:
         what = f"no {err} in its header" if isinstance(err, KeyError) else str(err)
         print(f"bilateral: error: cannot merge {master_log} and {slave_log}: {what}", file=sys.stderr)

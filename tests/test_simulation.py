@@ -344,3 +344,32 @@ def test_parquet_without_pyarrow_is_one_line_before_any_run(monkeypatch, capsys,
     assert main(["run", "paper", "--controller", "proposed", "--format", "parquet", "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip() == 'bilateral: error: Parquet needs pyarrow (pip install "bilateral[records]")'
     assert not (tmp_path / "proposed").exists()            # refused before running
+
+
+def test_a_run_recorded_as_mcap_is_read_back_by_the_mcap_reader(tmp_path):
+    """``run.mcap``: the mcap package's own reader finds every row on /signals with the run's numbers, the 3-D
+    scene at its rate, and the run's metadata."""
+    pytest.importorskip("mcap")
+    import json
+
+    from mcap.reader import make_reader
+
+    from bilateral.sim.mcap_record import SCENE_RATE_HZ
+    sc = load_scenario("paper", {"simulation.duration_s": 0.2, "phases": [{"name": "all", "start_s": 0, "end_s": 0.2}]})
+    res = simulate(sc.system, sc.controller("proposed"), sc.options, notify=lambda _: None)
+    res.save(tmp_path, ("mcap",))
+    with open(tmp_path / "run.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        schemas = {s.name for s in reader.get_summary().schemas.values()}
+        rows, scenes = [], []
+        for schema, channel, message in reader.iter_messages():
+            (rows if channel.topic == "/signals" else scenes).append(json.loads(message.data))
+        fh.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    assert schemas == {"bilateral.Signals", "foxglove.SceneUpdate"}
+    assert len(rows) == res.t.size and np.allclose([r["e_P"] for r in rows], res["e_P"], rtol=0, atol=0)
+    assert len(scenes) == int(np.ceil(res.t.size / round(1000.0 / SCENE_RATE_HZ)))
+    tip = scenes[-1]["entities"][0]["lines"][0]["points"][0]
+    k = (len(scenes) - 1) * round(1000.0 / SCENE_RATE_HZ)
+    assert np.allclose([tip["x"], tip["y"]], res["x_m"][k])
+    assert json.loads(meta["run"]["status"]) == "completed"

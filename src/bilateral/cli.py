@@ -36,8 +36,9 @@ def _parser():
 
     def common(sp):
         sp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
-                        help="also write each run's trajectory as Parquet (needs bilateral[records]) or MATLAB .mat, "
-                             "beside the CSV (repeatable)")
+                        help="also write each run's trajectory as Parquet (bilateral[records]), MATLAB .mat or an MCAP "
+                             "recording (run.mcap, bilateral[viz]: Foxglove, the mcap tools), beside the CSV "
+                             "(repeatable)")
         sp.add_argument("--mode", choices=MODES, help="continuous (default of the scenario) or sampled")
         sp.add_argument("--rate-hz", type=_positive, help="controller rate in sampled mode")
         sp.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -73,7 +74,7 @@ def _parser():
                     help="the scenario the study varies (default paper; its simulation.plant runs every run)")
     st.add_argument("--out", help="output directory (default: results/study-<name>)")
     st.add_argument("--processes", type=int, help="worker processes (default: all cores)")
-    st.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+    st.add_argument("--format", action="append", choices=("parquet", "mat"), default=[], dest="formats",
                     help="also write study.csv as Parquet (bilateral[records]) or MATLAB .mat (repeatable)")
 
     sw = sub.add_parser("sweep", help="run many variants of a scenario (grid and/or Monte Carlo), resumable")
@@ -91,7 +92,7 @@ def _parser():
     sw.add_argument("--chunk-size", type=int, default=20, help="variants per chunk written to disk (default 20)")
     sw.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (e.g. tcp://host:8786)")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
-    sw.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
+    sw.add_argument("--format", action="append", choices=("parquet", "mat"), default=[], dest="formats",
                     help="also write runs.csv as MATLAB .mat, or insist on Parquet (written anyway where pyarrow "
                          "is installed; repeatable)")
     engine(sw)
@@ -120,7 +121,8 @@ def _parser():
     tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
     tp.add_argument("--no-figures", action="store_true", help="skip the figures of the merged run")
     tp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
-                    help="also write the merged trajectory as Parquet (bilateral[records]) or MATLAB .mat")
+                    help="also write the merged trajectory as Parquet (bilateral[records]), MATLAB .mat or MCAP "
+                         "(bilateral[viz])")
 
     mp = sub.add_parser("teleop-merge", help="merge the two site logs of one run (the two-shell --site form): the "
                                              "trajectory, metrics.json and figures, as for a simulated run")
@@ -128,7 +130,8 @@ def _parser():
     mp.add_argument("--slave-log", help="the slave's log, if not DIR/slave.log (e.g. copied from its host)")
     mp.add_argument("--no-figures", action="store_true", help="skip the figures")
     mp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
-                    help="also write the merged trajectory as Parquet (bilateral[records]) or MATLAB .mat")
+                    help="also write the merged trajectory as Parquet (bilateral[records]), MATLAB .mat or MCAP "
+                         "(bilateral[viz])")
 
     lp = sub.add_parser("link", help="a link emulator between two UDP sites: delay, jitter, loss, bursts "
                                      "(the sites send to it: teleop.udp_to_slave, teleop.udp_to_master)")

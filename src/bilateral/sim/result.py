@@ -14,7 +14,7 @@ from bilateral._files import atomic_path
 TRAJECTORY_FILE = "trajectory.csv"
 META_FILE = "result.json"
 #: the formats a run's trajectory can also be written in, beside the CSV (``Result.save(..., formats=...)``)
-FORMATS = ("parquet", "mat")
+FORMATS = ("parquet", "mat", "mcap")
 
 
 class RunStatus(StrEnum):
@@ -77,8 +77,9 @@ class Result:
     def save(self, directory, formats=()) -> Path:
         """Write ``trajectory.csv`` and ``result.json`` into ``directory``, and the trajectory also in each of
         ``formats`` (:data:`FORMATS`): ``trajectory.parquet`` (the CSV's columns, the metadata in the file's
-        key-value metadata; needs pyarrow: ``bilateral[records]``) and ``trajectory.mat`` (MATLAB: ``t`` and one
-        T × k matrix per signal, ``columns`` and the metadata as JSON text; scipy writes it).
+        key-value metadata; needs pyarrow: ``bilateral[records]``), ``trajectory.mat`` (MATLAB: ``t`` and one
+        T × k matrix per signal, ``columns`` and the metadata as JSON text; scipy writes it) and ``run.mcap``
+        (an MCAP recording for Foxglove and the MCAP tools: :mod:`bilateral.sim.mcap_record`; ``bilateral[viz]``).
 
         Each file is written to a temporary name and then renamed: a run killed
         while writing leaves the previous file or none, never a truncated one.
@@ -90,6 +91,9 @@ class Result:
                 raise ValueError(f"unknown format {f!r}; choose from {', '.join(FORMATS)} (the CSV is always written)")
         if "parquet" in formats:
             require_pyarrow()
+        if "mcap" in formats:
+            from bilateral.sim.mcap_record import require_mcap
+            require_mcap()
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         with atomic_path(d / TRAJECTORY_FILE) as tmp:
@@ -105,6 +109,9 @@ class Result:
                 savemat(tmp, {"t": self.t.reshape(-1, 1), **{k: np.asarray(v) for k, v in self.signals.items()},
                               "columns": np.array(self.columns(), dtype=object), "metadata_json": text},
                         do_compression=True, oned_as="column")
+        if "mcap" in formats:
+            from bilateral.sim.mcap_record import write_mcap
+            write_mcap(self, d / "run.mcap")
         with atomic_path(d / META_FILE) as tmp:
             tmp.write_text(text)
         return d

@@ -217,7 +217,7 @@ def run_effect_study(name: str, out_dir, *, controllers=None, processes=None, pr
     study = STUDIES[name]
     controllers = tuple(controllers or CONTROLLERS)
     from bilateral.studies.records import check_formats, table_formats
-    formats = check_formats(formats)
+    formats = check_formats(formats, tables=True)
     try:
         base = load_scenario(scenario, BASE)
         require_plant(base.options.plant)            # every run needs it: refused before the first

@@ -16,16 +16,24 @@ import numpy as np
 from bilateral._files import atomic_path
 from bilateral.sim.result import FORMATS, require_pyarrow
 
+#: the formats a table of runs can also be written in (MCAP is a run's recording, not a table's)
+TABLE_FORMATS = ("parquet", "mat")
 
-def check_formats(formats) -> tuple:
+
+def check_formats(formats, tables: bool = False) -> tuple:
     """``formats`` without repeats, each one of :data:`~bilateral.sim.result.FORMATS`, and the extra that Parquet
     needs there (checked before any run: a missing extra loses nothing computed)."""
     out = tuple(dict.fromkeys(formats or ()))
+    allowed = TABLE_FORMATS if tables else FORMATS
     for f in out:
-        if f not in FORMATS:
-            raise ValueError(f"unknown format {f!r}; choose from {', '.join(FORMATS)} (the CSV is always written)")
+        if f not in allowed:
+            raise ValueError(f"unknown format {f!r} for a {'table of runs' if tables else 'run'}; choose from "
+                             f"{', '.join(allowed)} (the CSV is always written)")
     if "parquet" in out:
         require_pyarrow()
+    if "mcap" in out:
+        from bilateral.sim.mcap_record import require_mcap
+        require_mcap()
     return out
 
 
@@ -67,4 +75,4 @@ def table_formats(table: Path, formats) -> list[Path]:
     return paths
 
 
-__all__ = ["check_formats", "table_formats"]
+__all__ = ["check_formats", "table_formats", "TABLE_FORMATS"]

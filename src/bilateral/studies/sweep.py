@@ -444,7 +444,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=N
     again resumes with the missing ones.
     """
     from bilateral.studies.records import check_formats
-    formats = check_formats(formats)      # before any run
+    formats = check_formats(formats, tables=True)      # before any run
     base, source, chunks, out = prepare(spec, out_dir)
     with _locked(out):
         manifest = out / "sweep.json"

@@ -1,0 +1,109 @@
+"""A run as an MCAP recording (the format of rosbag2 and Foxglove's viewer): its signals and a 3-D scene.
+
+:func:`write_mcap` writes, per row of a :class:`~bilateral.sim.result.Result`,
+
+* on ``/signals`` (schema ``bilateral.Signals``, JSON): the time and every signal of the run (joints, end
+  effectors, forces, torques, errors, estimates, a site-local law's port energies, ...), as plotted by any
+  MCAP tool;
+* on ``/scene`` (schema ``foxglove.SceneUpdate``, JSON), at :data:`SCENE_RATE_HZ`: both end effectors as
+  spheres and the contact forces f_h, f_e as arrows at them (N → m by :data:`FORCE_SCALE_M_PER_N`), the
+  planar arms in the z = 0 plane;
+
+and the run's metadata (status, stop reason, engine, version, scenario) as MCAP metadata records. The robots'
+links are not drawn yet: the scene holds the end effectors and the forces. Needs the ``mcap`` package
+(``bilateral[viz]``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from bilateral._files import atomic_path
+
+#: the rate of the 3-D scene's messages (the signals have every row)
+SCENE_RATE_HZ = 50.0
+#: the length of a force arrow per newton, m
+FORCE_SCALE_M_PER_N = 0.01
+
+
+def require_mcap():
+    """The ``mcap`` package, or a one-line error naming the extra that brings it."""
+    try:
+        import mcap.writer
+    except ImportError:
+        raise ImportError('MCAP recordings need the mcap package (pip install "bilateral[viz]")') from None
+    return mcap.writer
+
+
+SIGNALS_SCHEMA = {"type": "object", "title": "bilateral.Signals",
+                  "description": "one row of a bilateral run: its time (s) and every signal (arrays)",
+                  "properties": {"t": {"type": "number"}}, "additionalProperties": {"type": "array"}}
+SCENE_SCHEMA = {"type": "object", "title": "foxglove.SceneUpdate",
+                "properties": {"deletions": {"type": "array"}, "entities": {"type": "array"}}}
+
+
+def _stamp(t: float) -> dict:
+    sec = int(np.floor(t))
+    return {"sec": sec, "nsec": int(round((t - sec) * 1e9))}
+
+
+def _point(v) -> dict:
+    v = list(np.asarray(v, float).ravel()) + [0.0, 0.0, 0.0]
+    return {"x": v[0], "y": v[1], "z": v[2]}
+
+
+def scene(t: float, x_m, x_s, f_h, f_e) -> dict:
+    """The ``foxglove.SceneUpdate`` of one instant: the end effectors and the contact forces."""
+    color = {"m": {"r": 0.2, "g": 0.4, "b": 0.9, "a": 1.0}, "s": {"r": 0.9, "g": 0.3, "b": 0.2, "a": 1.0}}
+    ents = []
+    for tag, x, f in (("m", x_m, f_h), ("s", x_s, f_e)):
+        p = _point(x)
+        tip = np.asarray(list(np.asarray(x, float).ravel()) + [0.0] * 3)[:3] + \
+            FORCE_SCALE_M_PER_N * np.asarray(list(np.asarray(f, float).ravel()) + [0.0] * 3)[:3]
+        ents.append({"timestamp": _stamp(t), "frame_id": "world", "id": f"{'master' if tag == 'm' else 'slave'}",
+                     "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
+                     "spheres": [{"pose": {"position": p, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                                  "size": {"x": 0.05, "y": 0.05, "z": 0.05}, "color": color[tag]}],
+                     "lines": [{"type": 0, "pose": {"position": _point([0, 0, 0]),
+                                                    "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                                "thickness": 0.01, "scale_invariant": False, "points": [p, _point(tip)],
+                                "color": color[tag], "colors": [], "indices": []}]})
+    return {"deletions": [], "entities": ents}
+
+
+def write_mcap(result, path) -> Path:
+    """``result`` as an MCAP file at ``path`` (module docstring)."""
+    writer_mod = require_mcap()
+    path = Path(path)
+    names = list(result.signals)
+    has_scene = all(k in result.signals for k in ("x_m", "x_s", "f_h", "f_e"))
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        w = writer_mod.Writer(fh)
+        w.start(profile="", library="bilateral")
+        sig_schema = w.register_schema("bilateral.Signals", "jsonschema", json.dumps(SIGNALS_SCHEMA).encode())
+        sig = w.register_channel("/signals", "json", sig_schema)
+        scn = None
+        if has_scene:
+            scn_schema = w.register_schema("foxglove.SceneUpdate", "jsonschema", json.dumps(SCENE_SCHEMA).encode())
+            scn = w.register_channel("/scene", "json", scn_schema)
+        every = max(1, int(round(1.0 / (SCENE_RATE_HZ * float(np.median(np.diff(result.t))))))) \
+            if result.t.size > 1 else 1
+        for k, t in enumerate(result.t):
+            ns = int(round(float(t) * 1e9))
+            row = {"t": float(t), **{n: result.signals[n][k].tolist() for n in names}}
+            w.add_message(sig, log_time=ns, data=json.dumps(row).encode(), publish_time=ns, sequence=k)
+            if scn is not None and k % every == 0:
+                s = scene(float(t), *(result.signals[n][k] for n in ("x_m", "x_s", "f_h", "f_e")))
+                w.add_message(scn, log_time=ns, data=json.dumps(s).encode(), publish_time=ns, sequence=k)
+        meta = result.metadata
+        w.add_metadata("run", {k: json.dumps(v, default=str) for k, v in meta.items()})
+        if result.scenario is not None:
+            w.add_metadata("scenario", {"toml_data": json.dumps(result.scenario, default=str)})
+        w.finish()
+    return path
+
+
+__all__ = ["write_mcap", "scene", "require_mcap", "SCENE_RATE_HZ", "FORCE_SCALE_M_PER_N"]

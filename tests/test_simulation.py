@@ -357,7 +357,7 @@ def test_a_run_recorded_as_mcap_is_read_back_by_the_mcap_reader(tmp_path):
     from bilateral.sim.mcap_record import SCENE_RATE_HZ
     sc = load_scenario("paper", {"simulation.duration_s": 0.2, "phases": [{"name": "all", "start_s": 0, "end_s": 0.2}]})
     res = simulate(sc.system, sc.controller("proposed"), sc.options, notify=lambda _: None)
-    res.save(tmp_path, ("mcap",))
+    res.save(tmp_path, ("mcap",), robots=(sc.system.master, sc.system.slave))
     with open(tmp_path / "run.mcap", "rb") as fh:
         reader = make_reader(fh)
         schemas = {s.name for s in reader.get_summary().schemas.values()}
@@ -373,3 +373,7 @@ def test_a_run_recorded_as_mcap_is_read_back_by_the_mcap_reader(tmp_path):
     k = (len(scenes) - 1) * round(1000.0 / SCENE_RATE_HZ)
     assert np.allclose([tip["x"], tip["y"]], res["x_m"][k])
     assert json.loads(meta["run"]["status"]) == "completed"
+    arm = scenes[-1]["entities"][1]["lines"][1]["points"]        # the slave, drawn through its joints
+    pts = np.array([[p["x"], p["y"], p["z"]] for p in arm])
+    assert np.allclose(pts[0], 0) and np.allclose(pts[-1, :2], res["x_s"][k])
+    assert np.isclose(np.linalg.norm(pts[1]), sc.system.slave.lengths_m[0])

@@ -190,3 +190,13 @@ def test_device3d_step_is_converged_for_every_controller():
         b = simulate(sc.system, ctl, SimulationOptions(duration_s=0.5, max_step_s=sc.options.max_step_s / 2))
         assert a.completed and b.completed, (name, a.stop_reason, b.stop_reason)
         assert max(np.abs(a[k] - b[k]).max() for k in ("x_m", "x_s")) < 1e-7, name
+
+
+def test_a_urdf_chain_is_drawn_through_its_joints_to_its_end_effector(urdf_robot, rng):
+    """``joint_positions`` (the arm in a recording's 3-D scene): it starts at the base, ends at the end-effector
+    frame, whose task coordinates are h(q), and its segments keep their lengths whatever the pose."""
+    q1, q2 = (rng.uniform(-1.0, 1.0, urdf_robot.n) for _ in range(2))
+    p1, p2 = urdf_robot.joint_positions(q1), urdf_robot.joint_positions(q2)
+    assert np.allclose(p1[0], 0) and p1.shape[1] == 3
+    assert np.allclose(p1[-1][urdf_robot.axes], urdf_robot.h(q1), atol=1e-12)
+    assert np.allclose(np.linalg.norm(np.diff(p1, axis=0), axis=1), np.linalg.norm(np.diff(p2, axis=0), axis=1))

@@ -98,7 +98,7 @@ def _teleop(args) -> int:
         t0 = time.perf_counter()
         res, sites = run_lockstep(sc, args.controller, settings=settings, compiled=compiled, out_dir=out,
                                   ticks=None if args.duration is None else int(round(args.duration * sc.options.rate_hz)) + 1)
-        res.save(out / args.controller, args.formats)
+        res.save(out / args.controller, args.formats, robots=(sc.system.master, sc.system.slave))
         print(f"lock-step run of both sites in {time.perf_counter() - t0:.1f} s: {res.metadata['status']}"
               + (f" ({res.stop_reason})" if res.stop_reason else ""))
         _outputs(res, sc, args.controller, out, figures=not args.no_figures)
@@ -191,7 +191,7 @@ def _merge(master_log: Path, slave_log: Path, sc, controller: str, out: Path, *,
     res = merge_logs(master_log, slave_log, sc, sc.controller(controller))
     if codes is not None:
         res.metadata["exit_status"] = codes
-    res.save(out / controller, formats)
+    res.save(out / controller, formats, robots=(sc.system.master, sc.system.slave))
     print(f"merged the site logs: {res.metadata['teleop']['ticks']} ticks, {res.metadata['status']}"
           + (f" ({res.stop_reason})" if res.stop_reason else "") + f"; wrote {out / controller}")
     _outputs(res, sc, controller, out, figures=figures)

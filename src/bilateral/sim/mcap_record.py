@@ -6,12 +6,13 @@
   effectors, forces, torques, errors, estimates, a site-local law's port energies, ...), as plotted by any
   MCAP tool;
 * on ``/scene`` (schema ``foxglove.SceneUpdate``, JSON), at :data:`SCENE_RATE_HZ`: both end effectors as
-  spheres and the contact forces f_h, f_e as arrows at them (N → m by :data:`FORCE_SCALE_M_PER_N`), the
-  planar arms in the z = 0 plane;
+  spheres, the contact forces f_h, f_e as lines from them (N → m by :data:`FORCE_SCALE_M_PER_N`) and the
+  arms (below), the planar ones in the z = 0 plane;
 
-and the run's metadata (status, stop reason, engine, version, scenario) as MCAP metadata records. The robots'
-links are not drawn yet: the scene holds the end effectors and the forces. Needs the ``mcap`` package
-(``bilateral[viz]``).
+and the run's metadata (status, stop reason, engine, version, scenario) as MCAP metadata records. Given the
+robots, the scene draws each arm as the line through its joints (``joint_positions``: the planar arms and URDF
+chains have it), in its own base frame (master blue, slave red: where they overlap, the slave tracks). Needs the
+``mcap`` package (``bilateral[viz]``).
 """
 
 from __future__ import annotations
@@ -55,11 +56,18 @@ def _point(v) -> dict:
     return {"x": v[0], "y": v[1], "z": v[2]}
 
 
-def scene(t: float, x_m, x_s, f_h, f_e) -> dict:
-    """The ``foxglove.SceneUpdate`` of one instant: the end effectors and the contact forces."""
+def _strip(points, color, thickness) -> dict:
+    return {"type": 0, "pose": {"position": _point([0, 0, 0]), "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+            "thickness": thickness, "scale_invariant": False, "points": [_point(p) for p in points],
+            "color": color, "colors": [], "indices": []}
+
+
+def scene(t: float, x_m, x_s, f_h, f_e, arm_m=None, arm_s=None) -> dict:
+    """The ``foxglove.SceneUpdate`` of one instant: the end effectors, the contact forces and, where given, each
+    arm as the line through its joints (``arm_m``, ``arm_s``: (k, 3) points, a robot's ``joint_positions``)."""
     color = {"m": {"r": 0.2, "g": 0.4, "b": 0.9, "a": 1.0}, "s": {"r": 0.9, "g": 0.3, "b": 0.2, "a": 1.0}}
     ents = []
-    for tag, x, f in (("m", x_m, f_h), ("s", x_s, f_e)):
+    for tag, x, f, arm in (("m", x_m, f_h, arm_m), ("s", x_s, f_e, arm_s)):
         p = _point(x)
         tip = np.asarray(list(np.asarray(x, float).ravel()) + [0.0] * 3)[:3] + \
             FORCE_SCALE_M_PER_N * np.asarray(list(np.asarray(f, float).ravel()) + [0.0] * 3)[:3]
@@ -67,15 +75,14 @@ def scene(t: float, x_m, x_s, f_h, f_e) -> dict:
                      "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
                      "spheres": [{"pose": {"position": p, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
                                   "size": {"x": 0.05, "y": 0.05, "z": 0.05}, "color": color[tag]}],
-                     "lines": [{"type": 0, "pose": {"position": _point([0, 0, 0]),
-                                                    "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-                                "thickness": 0.01, "scale_invariant": False, "points": [p, _point(tip)],
-                                "color": color[tag], "colors": [], "indices": []}]})
+                     "lines": [_strip([[p["x"], p["y"], p["z"]], tip], color[tag], 0.01)]
+                     + ([_strip(arm, color[tag], 0.03)] if arm is not None else [])})
     return {"deletions": [], "entities": ents}
 
 
-def write_mcap(result, path) -> Path:
-    """``result`` as an MCAP file at ``path`` (module docstring)."""
+def write_mcap(result, path, robots=None) -> Path:
+    """``result`` as an MCAP file at ``path`` (module docstring); ``robots``: (master, slave) whose
+    ``joint_positions(q)`` draw the arms in the scene (None: the end effectors and forces only)."""
     writer_mod = require_mcap()
     path = Path(path)
     names = list(result.signals)
@@ -96,7 +103,13 @@ def write_mcap(result, path) -> Path:
             row = {"t": float(t), **{n: result.signals[n][k].tolist() for n in names}}
             w.add_message(sig, log_time=ns, data=json.dumps(row).encode(), publish_time=ns, sequence=k)
             if scn is not None and k % every == 0:
-                s = scene(float(t), *(result.signals[n][k] for n in ("x_m", "x_s", "f_h", "f_e")))
+                arms = [None, None]
+                if robots is not None:
+                    for i, (rb, q) in enumerate(zip(robots, ("q_m", "q_s"))):
+                        fn = getattr(rb, "joint_positions", None)
+                        if fn is not None and q in result.signals:
+                            arms[i] = np.asarray(fn(result.signals[q][k]), float)
+                s = scene(float(t), *(result.signals[n][k] for n in ("x_m", "x_s", "f_h", "f_e")), *arms)
                 w.add_message(scn, log_time=ns, data=json.dumps(s).encode(), publish_time=ns, sequence=k)
         meta = result.metadata
         w.add_metadata("run", {k: json.dumps(v, default=str) for k, v in meta.items()})

@@ -74,12 +74,13 @@ class Result:
             raise ImportError("Result.to_pandas needs pandas (pip install pandas)") from None
         return pd.DataFrame(self.table()[:, 1:], index=pd.Index(self.t, name="t"), columns=self.columns()[1:])
 
-    def save(self, directory, formats=()) -> Path:
+    def save(self, directory, formats=(), robots=None) -> Path:
         """Write ``trajectory.csv`` and ``result.json`` into ``directory``, and the trajectory also in each of
         ``formats`` (:data:`FORMATS`): ``trajectory.parquet`` (the CSV's columns, the metadata in the file's
         key-value metadata; needs pyarrow: ``bilateral[records]``), ``trajectory.mat`` (MATLAB: ``t`` and one
         T × k matrix per signal, ``columns`` and the metadata as JSON text; scipy writes it) and ``run.mcap``
-        (an MCAP recording for Foxglove and the MCAP tools: :mod:`bilateral.sim.mcap_record`; ``bilateral[viz]``).
+        (an MCAP recording for Foxglove and the MCAP tools: :mod:`bilateral.sim.mcap_record`; ``bilateral[viz]``;
+        ``robots``, (master, slave), draw the arms in its scene).
 
         Each file is written to a temporary name and then renamed: a run killed
         while writing leaves the previous file or none, never a truncated one.
@@ -111,7 +112,7 @@ class Result:
                         do_compression=True, oned_as="column")
         if "mcap" in formats:
             from bilateral.sim.mcap_record import write_mcap
-            write_mcap(self, d / "run.mcap")
+            write_mcap(self, d / "run.mcap", robots)
         with atomic_path(d / META_FILE) as tmp:
             tmp.write_text(text)
         return d

@@ -77,7 +77,7 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
         study.results[name] = res
         study.metrics[name] = result_metrics(res, scenario)
         if out is not None:
-            res.save(out / name, formats)      # written as soon as it is computed
+            res.save(out / name, formats, robots=(scenario.system.master, scenario.system.slave))  # at once
     return write_outputs(study, out, figures=figures, claims=claims)
 
 

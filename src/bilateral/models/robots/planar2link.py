@@ -155,6 +155,12 @@ class Planar2Link:
         q12 = q[0] + q[1]
         return np.array([l1 * np.cos(q[0]) + l2 * np.cos(q12), l1 * np.sin(q[0]) + l2 * np.sin(q12)])
 
+    def joint_positions(self, q):
+        """The base, the elbow and the end effector in the plane (z = 0), (3, 3): the arm as drawn."""
+        l1 = self.lengths_m[0]
+        tip = self.h(q)
+        return np.array([[0.0, 0.0, 0.0], [l1 * np.cos(q[0]), l1 * np.sin(q[0]), 0.0], [tip[0], tip[1], 0.0]])
+
     def J(self, q):
         """Jacobian J(q) of Section 5.1."""
         l1, l2 = self.lengths_m

@@ -248,6 +248,14 @@ class URDFRobot:
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         return self.data.oMf[self.frame_id].translation[self.axes].copy()
 
+    def joint_positions(self, q):
+        """The origin of every joint in the base frame, then the end-effector frame's, (k, 3): the chain as
+        drawn (its links as straight segments between joints)."""
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        pts = [np.zeros(3)] + [np.asarray(self.data.oMi[i].translation, float) for i in range(1, self.model.njoints)]
+        return np.array(pts + [np.asarray(self.data.oMf[self.frame_id].translation, float)])
+
     def J(self, q):
         pin = self._pin
         Jf = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, float), self.frame_id, self._rf)

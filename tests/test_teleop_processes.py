@@ -439,14 +439,17 @@ def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
             for p in (*procs.values(), extra):
                 if p.poll() is None:
                     p.kill()
+    # the sniffer and the replayer busy-read a raw socket: at the lowest priority the sites' ticks come first on
+    # two cores (an attacker's process does not get to decide the sites' scheduling)
     sniffer = subprocess.Popen([sys.executable, "-c", SNIFFER, *map(str, ports), str(capture), "60",
-                                str(tmp_path / "stop-sniffer")], stdout=subprocess.PIPE, text=True)
+                                str(tmp_path / "stop-sniffer")], stdout=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: os.nice(19))
     sniffer.stdout.readline()
     codes, captured = finish(sites(tmp_path / "first"), sniffer, tmp_path / "stop-sniffer")
     assert set(codes.values()) <= set(RAN)
     assert int(captured.split()[-1]) > 1500                 # the first run's packets, both ways
     replayer = subprocess.Popen([sys.executable, "-c", REPLAYER, str(capture), "60", str(tmp_path / "stop-replayer")],
-                                stdout=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(19))
     codes, _ = finish(sites(tmp_path / "second"), replayer, tmp_path / "stop-replayer")
     for site in ("master", "slave"):
         s = json.loads((tmp_path / "second" / f"{site}.timing.json").read_text())

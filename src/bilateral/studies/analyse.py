@@ -266,8 +266,6 @@ def analyse(scenario="paper", controllers=None, *, at: str = "equilibrium", time
     args = (sc0, sc1, at, time_s, max_round_trip_ms, transparency, families)
     theirs = names[1::2] if (processes or _default_processes()) > 1 and len(names) > 3 else []
     child = _share_in_child(theirs, args) if theirs else None
-    if child is None:
-        theirs = []
     out = {}
     done = 0
     try:
@@ -396,49 +394,56 @@ def _analyse_one(name, sc0, sc1, at, time_s, max_round_trip_ms, transparency, fa
 def _share_in_child(names, args):
     """Analyse ``names`` in a forked child (beside this process, on the other core); the returned callable waits
     and gives ``{name: ControllerAnalysis (without its traced functions) or an error's text}`` (empty when the
-    child failed: the caller then analyses them itself). None where this system cannot fork."""
-    import dataclasses
-    import pickle
-    import tempfile
-    fd, tmp = tempfile.mkstemp(suffix=".pickle", prefix="bilateral-analyse-")
-    os.close(fd)
-
+    child could not run or failed: the caller then analyses them itself); ``.cancel()`` stops the child."""
     def work():
         got = {}
         for n in names:
             try:
-                c = _analyse_one(n, *args)
+                got[n] = _without_traces(_analyse_one(n, *args))
             except ScenarioError as err:
                 got[n] = str(err)
-                continue
-            got[n] = dataclasses.replace(
-                c, ideal=None if c.ideal is None else dataclasses.replace(c.ideal, tick=None),
-                delayed=dataclasses.replace(c.delayed, tick=None))
-        Path(tmp).write_bytes(pickle.dumps(got))
-    pid = _fork(work)
-    if pid is None:
-        Path(tmp).unlink(missing_ok=True)
-        return None
+        return got
+    return _background(work, dict)
+
+
+def _without_traces(c: ControllerAnalysis) -> ControllerAnalysis:
+    """``c`` with its loops' traced functions dropped (CasADi functions do not cross a process boundary)."""
+    import dataclasses
+    return dataclasses.replace(c, ideal=None if c.ideal is None else dataclasses.replace(c.ideal, tick=None),
+                               delayed=dataclasses.replace(c.delayed, tick=None))
+
+
+def _background(fn, fallback):
+    """``fn()`` in a forked child, its (picklable) value handed back through a temporary file. The returned
+    callable waits for the child and gives the value, or ``fallback()`` where the child could not run or failed;
+    its ``.cancel()`` stops the child."""
+    import pickle
+    import tempfile
+    fd, tmp = tempfile.mkstemp(suffix=".pickle", prefix="bilateral-analyse-")
+    os.close(fd)
+    pid = _fork(lambda: Path(tmp).write_bytes(pickle.dumps(fn())))
 
     def result():
         try:
-            if os.waitpid(pid, 0)[1] == 0:
+            if pid is not None and os.waitpid(pid, 0)[1] == 0:
                 data = Path(tmp).read_bytes()
                 if data:
                     return pickle.loads(data)
-            return {}
+            return fallback()
         finally:
             Path(tmp).unlink(missing_ok=True)
 
     def cancel():
-        try:
-            os.kill(pid, 9)
-            os.waitpid(pid, 0)
-        except OSError:
-            pass
+        if pid is not None:
+            try:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+            except OSError:
+                pass
         Path(tmp).unlink(missing_ok=True)
     result.cancel = cancel
     return result
+
 
 # -- sweeps: margins against the rate, each gain, the environment's stiffness (Z-width) -------------------------
 
@@ -769,7 +774,7 @@ class FigureDrawer:
 
     def __init__(self):
         self.pid = None
-        if not (hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1):
+        if _default_processes() < 2:
             return
         r, w = os.pipe()
         try:
@@ -816,10 +821,7 @@ class FigureDrawer:
         import pickle
         if self.pid is None:
             return False
-        light = dataclasses.replace(a, controllers={
-            n: dataclasses.replace(c, ideal=None if c.ideal is None else dataclasses.replace(c.ideal, tick=None),
-                                   delayed=dataclasses.replace(c.delayed, tick=None))
-            for n, c in a.controllers.items()})
+        light = dataclasses.replace(a, controllers={n: _without_traces(c) for n, c in a.controllers.items()})
         try:
             with os.fdopen(self.fd, "wb") as fh:
                 fh.write(pickle.dumps((light, Path(d))))
@@ -848,7 +850,7 @@ class FigureDrawer:
 
 def _fork(fn) -> int | None:
     """Run ``fn()`` in a forked child (exit status 0 when it returns); None where this system cannot fork."""
-    if not (hasattr(os, "fork") and sys.platform == "linux" and (os.cpu_count() or 1) > 1):
+    if _default_processes() < 2:
         return None
     try:
         pid = os.fork()
@@ -867,34 +869,7 @@ def _fork(fn) -> int | None:
 def theorem4_in_background(scenario, **kw):
     """Start :func:`theorem4_report` in a forked child (it runs beside :func:`analyse` on the other core); the
     returned callable waits for it and gives its rows (computed here instead when the child could not run)."""
-    import tempfile
-    fd, tmp = tempfile.mkstemp(suffix=".json", prefix="bilateral-bound-")
-    os.close(fd)
-
-    def child():
-        Path(tmp).write_text(json.dumps(theorem4_report(scenario, **kw)))
-    pid = _fork(child)
-
-    def result():
-        try:
-            if pid is not None and os.waitpid(pid, 0)[1] == 0:
-                text = Path(tmp).read_text()
-                if text:
-                    return json.loads(text)
-            return theorem4_report(scenario, **kw)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
-
-    def cancel():
-        if pid is not None:
-            try:
-                os.kill(pid, 9)
-                os.waitpid(pid, 0)
-            except OSError:
-                pass
-        Path(tmp).unlink(missing_ok=True)
-    result.cancel = cancel
-    return result
+    return _background(lambda: theorem4_report(scenario, **kw), lambda: theorem4_report(scenario, **kw))
 
 
 def plot_transparency(a: Analysis, path) -> Path:

@@ -117,32 +117,40 @@ class LinearLoop:
                 raise ValueError(f"the {name}' delay must be a whole number of ticks ≥ {self.min_delay} (got {d})")
         return expand(self.A, self.registers, [int(delays[r.channel]) for r in self.registers])
 
-    def loop_states(self, d_meas: int, d_cmd: int) -> np.ndarray:
-        """Indices of :meth:`with_delays`'s states that feed back (:func:`feeding_states` on it)."""
-        return feeding_states(self.with_delays(d_meas, d_cmd))
-
 
 def expand(A: np.ndarray, registers, delays) -> np.ndarray:
-    """``A`` (each register one tick long) with register i made ``delays[i]`` ticks long (module docstring).
+    """``A`` (each register one tick long) with register i made ``delays[i]`` ticks long (module docstring):
+    :func:`expand_io` without inputs or outputs."""
+    N = A.shape[0]
+    return expand_io(A, np.zeros((N, 0)), np.zeros((0, N)), np.zeros((0, 0)), registers, delays)[0]
+
+
+def expand_io(A, B, C, D, registers, delays):
+    """The loop ``Y' = A Y + B u``, ``p = C Y + D u`` with each register one tick long, with register i made
+    ``delays[i]`` ticks long: ``(A_d, B_d, C_d, D_d)`` on the state ``s`` = the other states, then ``delays[i]``
+    stages of each register (module docstring).
 
     The reads ``r`` of the registers are the last stages of the longer ones and, for a register of no delay,
-    this tick's write; the writes are the register rows of ``A``. With ``r = G s + F r`` (F: a write that
-    reads another zero-delay register this tick) the new state ``s`` advances as ``s' = P s + Q r``.
+    this tick's write; the writes are the register rows of ``A`` (and ``B``: an input that writes into a register
+    reaches the loop through its stages). With ``r = G s + F r + E u`` (F: a write that reads another zero-delay
+    register this tick) the state advances as ``s' = P s + Q r + B_s u``, and an output that reads a register
+    reads ``r``.
     """
-    N = A.shape[0]
+    N, m = A.shape[0], B.shape[1]
     R = [np.arange(g.offset, g.offset + g.width) for g in registers]
     reg = np.concatenate(R) if R else np.zeros(0, dtype=int)
     X = np.setdiff1d(np.arange(N), reg)
     nX, nr = X.size, reg.size
-    start, s = [], nX
+    start, S = [], nX
     for g, d in zip(registers, delays):
-        start.append(s)
-        s += d * g.width
-    S = s
-    G, F = np.zeros((nr, S)), np.zeros((nr, nr))
-    P, Q = np.zeros((S, S)), np.zeros((S, nr))
+        start.append(S)
+        S += d * g.width
+    dtype = np.result_type(A, B)
+    G, F, E = np.zeros((nr, S)), np.zeros((nr, nr)), np.zeros((nr, m), dtype=dtype)
+    P, Q, B_s = np.zeros((S, S)), np.zeros((S, nr)), np.zeros((S, m), dtype=dtype)
     P[:nX, :nX] = A[np.ix_(X, X)]
     Q[:nX] = A[np.ix_(X, reg)]
+    B_s[:nX] = B[X]
     o = 0
     for g, d, idx, st in zip(registers, delays, R, start):
         rows = slice(o, o + g.width)
@@ -150,67 +158,24 @@ def expand(A: np.ndarray, registers, delays) -> np.ndarray:
         if d == 0:                                   # read = this tick's write
             G[rows, :nX] = A[np.ix_(idx, X)]
             F[rows] = A[np.ix_(idx, reg)]
+            E[rows] = B[idx]
             continue
         G[rows, st + (d - 1) * g.width:st + d * g.width] = np.eye(g.width)
         P[st:st + g.width, :nX] = A[np.ix_(idx, X)]   # stage 1 ← the write
         Q[st:st + g.width] = A[np.ix_(idx, reg)]
+        B_s[st:st + g.width] = B[idx]
         for i in range(1, d):                         # stage i + 1 ← stage i
             P[st + i * g.width:st + (i + 1) * g.width, st + (i - 1) * g.width:st + i * g.width] = np.eye(g.width)
+    C_s = np.zeros((C.shape[0], S), dtype=np.result_type(C, dtype))
+    C_s[:, :nX] = C[:, X]
     if nr == 0:
-        return P
+        return P, B_s, C_s, D
     try:
-        reads = np.linalg.solve(np.eye(nr) - F, G)
+        reads = np.linalg.solve(np.eye(nr) - F, np.concatenate([G, E], axis=1))
     except np.linalg.LinAlgError:
         raise LinearisationError("the channels of no delay form an algebraic loop that has no solution") from None
-    return P + Q @ reads
-
-
-def expand_io(A, B, C, D, registers, delays):
-    """:func:`expand` with inputs and outputs: the loop ``Y' = A Y + B u``, ``p = C Y + D u`` with each register
-    one tick long becomes ``(A_d, B_d, C_d, D_d)`` on the state of :func:`expand` (an input that writes into a
-    register reaches the loop through its stages; an output that reads a register reads its last stage)."""
-    N = A.shape[0]
-    m = B.shape[1]
-    R = [np.arange(g.offset, g.offset + g.width) for g in registers]
-    reg = np.concatenate(R) if R else np.zeros(0, dtype=int)
-    X = np.setdiff1d(np.arange(N), reg)
-    nX, nr = X.size, reg.size
-    A_d = expand(A, registers, delays)
-    S = A_d.shape[0]
-    start, s = [], nX
-    for g, d in zip(registers, delays):
-        start.append(s)
-        s += d * g.width
-    G, F, E = np.zeros((nr, S)), np.zeros((nr, nr)), np.zeros((nr, m), dtype=B.dtype)
-    B_s = np.zeros((S, m), dtype=B.dtype)
-    B_s[:nX] = B[X]
-    o = 0
-    for g, d, idx, st in zip(registers, delays, R, start):
-        rows = slice(o, o + g.width)
-        o += g.width
-        if d == 0:
-            G[rows, :nX] = A[np.ix_(idx, X)]
-            F[rows] = A[np.ix_(idx, reg)]
-            E[rows] = B[idx]
-        else:
-            G[rows, st + (d - 1) * g.width:st + d * g.width] = np.eye(g.width)
-            B_s[st:st + g.width] = B[idx]
-    if nr:                                            # the reads' dependence on the input, through F
-        solve = np.linalg.solve(np.eye(nr) - F, np.concatenate([G, E], axis=1).astype(np.result_type(G, E)))
-        reads_s, reads_u = solve[:, :S], solve[:, S:]
-        Q = np.zeros((S, nr))
-        Q[:nX] = A[np.ix_(X, reg)]
-        for g, d, idx, st in zip(registers, delays, R, start):
-            if d:
-                Q[st:st + g.width] = A[np.ix_(idx, reg)]
-        B_s = B_s + Q @ reads_u
-        C_d = np.zeros((C.shape[0], S), dtype=C.dtype)
-        C_d[:, :nX] = C[:, X]
-        C_d = C_d + C[:, reg] @ reads_s
-        D_d = D + C[:, reg] @ reads_u
-    else:
-        C_d, D_d = C[:, X], D
-    return A_d, B_s, C_d, D_d
+    reads_s, reads_u = reads[:, :S], reads[:, S:]
+    return (P + Q @ reads_s, B_s + Q @ reads_u, C_s + C[:, reg] @ reads_s, D + C[:, reg] @ reads_u)
 
 
 def feeding_states(A: np.ndarray) -> np.ndarray:

@@ -42,7 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bilateral.analysis.linear import MARGINAL_TOLERANCE, LinearLoop, expand, feeding_states
+from bilateral.analysis.linear import MARGINAL_TOLERANCE, LinearLoop, expand, feeding_states, loop_radius
 
 #: a margin found is confirmed by the delayed loop's eigenvalues up to this many states
 DENSE_STATES = 1500
@@ -106,10 +106,7 @@ def family_delays(family: str, d: int, min_delay: int) -> tuple[int, int]:
 
 def radius_at(loop: LinearLoop, d_meas: int, d_cmd: int) -> float:
     """The spectral radius of the states that feed back of the loop delayed by (d_meas, d_cmd) (eigenvalues)."""
-    A = loop.with_delays(d_meas, d_cmd)
-    keep = feeding_states(A)
-    Ak = A[np.ix_(keep, keep)]
-    return float(np.abs(np.linalg.eigvals(Ak)).max()) if Ak.size else 0.0
+    return loop_radius(loop.with_delays(d_meas, d_cmd))
 
 
 class WindingTest:
@@ -267,9 +264,7 @@ def states_at(loop: LinearLoop, d_meas: int, d_cmd: int) -> int:
 
 def radius_of(loop: LinearLoop) -> float:
     """The spectral radius of the states of ``loop.A`` that feed back."""
-    keep = feeding_states(loop.A)
-    Ak = loop.A[np.ix_(keep, keep)]
-    return float(np.abs(np.linalg.eigvals(Ak)).max()) if Ak.size else 0.0
+    return loop_radius(loop.A)
 
 
 __all__ = ["FAMILIES", "Margin", "WindingTest", "delay_margin", "family_delays", "radius_at", "radius_of"]

@@ -87,14 +87,7 @@ class Result:
         ``result.json`` is replaced last, so a folder whose ``result.json`` is
         new also holds the matching trajectory.
         """
-        for f in formats:
-            if f not in FORMATS:
-                raise ValueError(f"unknown format {f!r}; choose from {', '.join(FORMATS)} (the CSV is always written)")
-        if "parquet" in formats:
-            require_pyarrow()
-        if "mcap" in formats:
-            from bilateral.sim.mcap_record import require_mcap
-            require_mcap()
+        formats = check_formats(formats)
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         with atomic_path(d / TRAJECTORY_FILE) as tmp:
@@ -128,6 +121,22 @@ class Result:
             signals[name] = data[:, col:col + k]
             col += k
         return cls(data[:, 0], signals, meta.get("scenario"), meta.get("metadata", {}))
+
+
+def check_formats(formats, allowed=FORMATS, what: str = "run") -> tuple:
+    """``formats`` without repeats, each one of ``allowed``, with the extras they need importable (checked before
+    anything is computed: a missing extra loses nothing)."""
+    out = tuple(dict.fromkeys(formats or ()))
+    for f in out:
+        if f not in allowed:
+            raise ValueError(f"unknown format {f!r} for a {what}; choose from {', '.join(allowed)} (the CSV is "
+                             "always written)")
+    if "parquet" in out:
+        require_pyarrow()
+    if "mcap" in out:
+        from bilateral.sim.mcap_record import require_mcap
+        require_mcap()
+    return out
 
 
 def require_pyarrow():

@@ -15,26 +15,15 @@ import numpy as np
 
 from bilateral._files import atomic_path
 from bilateral.sim.result import FORMATS, require_pyarrow
+from bilateral.sim.result import check_formats as _check
 
 #: the formats a table of runs can also be written in (MCAP is a run's recording, not a table's)
 TABLE_FORMATS = ("parquet", "mat")
 
 
 def check_formats(formats, tables: bool = False) -> tuple:
-    """``formats`` without repeats, each one of :data:`~bilateral.sim.result.FORMATS`, and the extra that Parquet
-    needs there (checked before any run: a missing extra loses nothing computed)."""
-    out = tuple(dict.fromkeys(formats or ()))
-    allowed = TABLE_FORMATS if tables else FORMATS
-    for f in out:
-        if f not in allowed:
-            raise ValueError(f"unknown format {f!r} for a {'table of runs' if tables else 'run'}; choose from "
-                             f"{', '.join(allowed)} (the CSV is always written)")
-    if "parquet" in out:
-        require_pyarrow()
-    if "mcap" in out:
-        from bilateral.sim.mcap_record import require_mcap
-        require_mcap()
-    return out
+    """:func:`bilateral.sim.result.check_formats` for a run's trajectory or (``tables``) a table of runs."""
+    return _check(formats, TABLE_FORMATS if tables else FORMATS, "table of runs" if tables else "run")
 
 
 def _column(values: list):

@@ -60,9 +60,8 @@ def run_study(scenario, controllers=None, out_dir=None, *, figures=True, claims=
               engine="auto", formats=()) -> Study:
     """Simulate ``controllers`` (default: the scenario's ``controllers.run``) and write the outputs (each run's
     trajectory also in ``formats``: :data:`~bilateral.sim.result.FORMATS`)."""
-    if "parquet" in formats:
-        from bilateral.sim.result import require_pyarrow
-        require_pyarrow()                 # before any run: nothing computed is lost to a missing extra
+    from bilateral.sim.result import check_formats
+    formats = check_formats(formats)      # before any run: nothing computed is lost to a missing extra
     names = list(controllers or scenario.run)
     study = Study(scenario, formats=tuple(formats))
     out = Path(out_dir) if out_dir is not None else None

@@ -339,3 +339,13 @@ def test_an_error_in_analyse_leaves_no_child_behind(monkeypatch):
         if pid is not None:
             with pytest.raises(ChildProcessError):
                 os.waitpid(pid, os.WNOHANG)          # already reaped: nothing left running
+
+
+def test_quantising_encoders_are_linearised_as_their_small_signal_gain():
+    """paper-realistic's 16-bit encoders: a quantiser's derivative is zero almost everywhere, which would cut the
+    loop; the analysis takes them as exact, says so, and finds the loop's equilibrium and a finite margin."""
+    from bilateral.studies.analyse import analyse
+    a = analyse("paper-realistic", ["proposed"], transparency=False, families=("split",), max_round_trip_ms=100)
+    c = a.controllers["proposed"]
+    assert any("quantisation is left out" in n for n in c.notes)
+    assert c.ideal.at == "equilibrium" and c.radius < 1 and c.margins["split"].ticks >= 1

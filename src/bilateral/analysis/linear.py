@@ -432,7 +432,12 @@ def _newton(tm: TickMap, y0: np.ndarray, growth: float):
             return None, res
         if res <= NEWTON_TOLERANCE * (1.0 + float(np.abs(y).max())):
             return y, res
-        step = np.linalg.lstsq(A - np.eye(y.size), -r, rcond=None)[0]
+        if not np.all(np.isfinite(A)):
+            return None, res
+        try:
+            step = np.linalg.lstsq(A - np.eye(y.size), -r, rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None, res
         lam = 1.0
         for _ in range(NEWTON_HALVINGS):
             y_try = y + lam * step

@@ -159,7 +159,8 @@ def theorem4_report(scenario="paper", *, overrides: dict | None = None, engine: 
         rows.append({"phase": ph.name, "start_s": ph.start_s, "end_s": ph.end_s, "k_dm": k_dm, "k_ds": k_ds,
                      "bound_w1": b.w1, "simulated_sup_w1": sup, "simulated_end_w1": end,
                      "ratio": (sup / b.w1) if sup and b.w1 else None,
-                     "lambda_Fx2": lam, "epsilon_star": b.epsilon_star, "completed": res.completed})
+                     "lambda_Fx2": lam, "epsilon_star": b.epsilon_star, "completed": res.completed,
+                     "ideal_loop": sc.realism is None and sc.options.mode == "continuous"})
     return rows
 
 
@@ -176,7 +177,36 @@ def format_theorem4(rows) -> str:
         end = "-" if r.get("simulated_end_w1") is None else f"{r['simulated_end_w1']:.3g}"
         lines.append(f"{r['phase']:>18s} {r['k_dm']:9.3g} {r['k_ds']:9.3g} {bound:>11s} {sim:>11s} {ratio:>9s} "
                      f"{end:>11s}")
+    if rows and not rows[0].get("ideal_loop", True):
+        lines.append("note: (50) bounds the ideal continuous loop of Theorem 3; this scenario's run is sampled or has "
+                     "sensors, actuators or a network, which the bound does not cover")
     return "\n".join(lines)
+
+
+#: what the analysis says where it left the encoders' quantisation out
+QUANTISER_NOTE = ("the {} encoders' quantisation is left out (its derivative is zero almost everywhere): the "
+                  "quantiser is taken as its small-signal gain, 1")
+
+
+def small_signal_overrides(scenario, overrides: dict | None = None) -> tuple[dict, list]:
+    """Overrides that make the scenario's quantising encoders exact (a quantiser's derivative is zero almost
+    everywhere, which would cut every loop through it), and the robots they concern."""
+    from bilateral.studies.reader import get_key
+    from bilateral.studies.scenario import read_scenario_data, set_key
+    data, _ = read_scenario_data(scenario) if isinstance(scenario, (str, Path)) else (scenario.data, None)
+    data = json.loads(json.dumps(data))
+    for k, v in (overrides or {}).items():
+        set_key(data, k, v)
+    out, robots = {}, []
+    for side in ("master", "slave"):
+        try:
+            counts = get_key(data, f"{side}.sensors.encoder_counts")
+        except ScenarioError:
+            continue
+        if np.any(np.asarray(counts, dtype=float) > 0):
+            out[f"{side}.sensors.encoder_counts"] = 0
+            robots.append(side)
+    return out, robots
 
 
 @dataclass
@@ -259,7 +289,9 @@ def analyse(scenario="paper", controllers=None, *, at: str = "equilibrium", time
             raise ScenarioError(f"unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}")
     if max_round_trip_ms <= 0 or not math.isfinite(max_round_trip_ms):
         raise ScenarioError(f"the largest round trip must be a finite number of ms > 0 (got {max_round_trip_ms})")
-    base = {**(overrides or {}), **analysis_overrides(rate_hz)}
+    small, quantised = small_signal_overrides(scenario, overrides)
+    overrides = {**(overrides or {}), **small}
+    base = {**overrides, **analysis_overrides(rate_hz)}
     sc0 = load_scenario(scenario, base)
     rate = sc0.options.rate_hz
     sc1 = load_scenario(scenario, {**(overrides or {}), **analysis_overrides(rate_hz, 1, rate)})
@@ -290,6 +322,9 @@ def analyse(scenario="paper", controllers=None, *, at: str = "equilibrium", time
             if progress is not None:
                 progress(name, done, len(names))
     out = {n: out[n] for n in names}
+    if quantised:
+        for c in out.values():
+            c.notes.append(QUANTISER_NOTE.format(", ".join(quantised)))
     return Analysis(sc0.name, sc0.source, rate, at, time_s, max_round_trip_ms, out, time.perf_counter() - t_all)
 
 

@@ -50,6 +50,13 @@ RAN = {0: "completed", 8: "ticks skipped"}
 LOADED = {**RAN, 9: "safe state"}
 
 
+#: the watchdog of the tests whose subject is not the watchdog (a device plugged in, forged and replayed packets,
+#: mutual TLS): a loaded 2-core CI machine stalls a site now and then for more than the default 5 ms (seen: 6-27
+#: ms), which puts both sites in their safe state and the run is no clean one; 100 ms keeps the test on its subject
+#: (the watchdog's own tests keep the default)
+PATIENT = ("--watchdog-s", "0.1")
+
+
 def ran_its_plan(code: int, summary: dict) -> bool:
     """Did a site run its plan, every tick engaged (the ticks a loaded machine skips aside)?"""
     return RAN.get(code) == summary["outcome"] and "safe" not in summary.get("detail", "")
@@ -188,7 +195,7 @@ def test_a_site_runs_on_a_device_plugged_in_from_outside(tmp_path):
     # (at 250 Hz: the device is the simulated robot stepped in Python, about 0.8 ms a tick here, which a loaded
     # 2-core machine cannot always keep within 1 ms)
     procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "1", "--site", site,
-                                           "--rate-hz", "250", "--watchdog-s", "0.02",
+                                           "--rate-hz", "250", *PATIENT,
                                            *(["--device", "mydevice:make"] if site == "slave" else []), ports=ports),
                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
              for site in ("slave", "master")}
@@ -298,7 +305,7 @@ def test_forged_packets_from_a_third_process_are_dropped_and_the_run_is_a_clean_
     attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, str(ports[0]), str(ports[1]), "60", str(stop)],
                                 stdout=subprocess.PIPE, text=True, env=env)
     procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "2", "--site", site,
-                                           ports=ports), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                           *PATIENT, ports=ports), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                     text=True, env=env)
              for site in ("slave", "master")}
     try:
@@ -426,7 +433,7 @@ def test_packets_captured_in_an_earlier_run_and_replayed_are_dropped(tmp_path):
 
     def sites(out):
         return {site: subprocess.Popen(teleop(out, "--transport", "udp", "--duration", "1", "--site", site,
-                                              "--key-file", key, ports=ports),
+                                              "--key-file", key, *PATIENT, ports=ports),
                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                 for site in ("slave", "master")}
 
@@ -565,7 +572,7 @@ def test_over_zenoh_the_sites_run_on_zenohs_own_mutual_tls(tmp_path):
                    f'connect_private_key: "{key}" }} }} }} }}')
     p = subprocess.run(teleop(tmp_path, "--transport", "zenoh", "--duration", "0.5", "--no-figures", "--set",
                               f'teleop.zenoh_config="{cfg}"', "--master-endpoint", "tls/localhost:47321",
-                              "--slave-endpoint", "tls/localhost:47322", ports=(47321, 47322)),
+                              "--slave-endpoint", "tls/localhost:47322", *PATIENT, ports=(47321, 47322)),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
     assert p.returncode in RAN, (p.stdout[-1500:], p.stderr[-1500:])
     for site in ("master", "slave"):

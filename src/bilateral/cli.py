@@ -176,6 +176,9 @@ def _parser():
     an.add_argument("--no-bound", action="store_true",
                     help="skip the ultimate bound (50) of Theorem 3 (a simulated run of the proposed controller)")
 
+    from bilateral.cli_bench import add_bench
+    add_bench(sub, engine)
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
     return p
@@ -229,17 +232,8 @@ def _sweep(args) -> int:
                          tuple((k, tuple(v)) for k, v in map(parse_set, args.set)), args.monte_carlo, args.seed,
                          tuple(parse_vary(v) for v in args.vary), args.chunk_size)
         out = args.out or str(Path("results") / f"{sc.name}-sweep")
-        client = None
-        if args.cluster:
-            try:
-                from dask.distributed import Client
-            except ImportError:
-                raise SweepError('--cluster needs Dask: pip install "bilateral[cluster]"') from None
-            try:
-                client = Client(args.cluster, timeout="20s")
-            except (OSError, TimeoutError, ValueError) as err:
-                raise SweepError(f"cannot reach the Dask scheduler at {args.cluster}: "
-                                 f"{str(err).splitlines()[0] if str(err) else type(err).__name__}") from None
+        from bilateral.studies.pool import connect_dask
+        client = connect_dask(args.cluster, SweepError) if args.cluster else None
         bar = None
 
         def progress(done, total):
@@ -321,6 +315,9 @@ def main(argv=None) -> int:
             return _cache(args.action)
         if args.command == "analyse":
             return _analyse(args)
+        if args.command == "bench":
+            from bilateral.cli_bench import bench
+            return bench(args)
         if args.command == "teleop":
             from bilateral.cli_teleop import teleop
             return teleop(args)

@@ -31,8 +31,8 @@ class Contact:
 
     Parameters
     ----------
-    damping_Ns_m : b (B = b I), N·s/m.
-    stiffness_N_m : k (K = k I), N/m.
+    damping_Ns_m : b (B = b I), N·s/m; ≥ 0.
+    stiffness_N_m : k (K = k I), N/m; ≥ 0 (both 0 with f^r = 0: no contact, free motion).
     exogenous_force : profile of f^r(t), N, with analytic rate.
     anchor : ``"initial"`` (spring rests at the robot's initial end-effector
         position; default, NOTES item 1) or ``"origin"`` (the literal eq. (3)).
@@ -46,8 +46,8 @@ class Contact:
     def __post_init__(self):
         for key in ("damping_Ns_m", "stiffness_N_m"):
             v = float(getattr(self, key))
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"contact: {key} must be > 0 (got {v})")
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"contact: {key} must be ≥ 0 (got {v})")
             object.__setattr__(self, key, v)
         if self.anchor not in ANCHORS:
             raise ValueError(f"contact: anchor must be one of {ANCHORS} (got {self.anchor!r})")

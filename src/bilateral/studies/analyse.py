@@ -515,7 +515,7 @@ def _nominal(sc, name: str, key: str, default):
     return np.asarray(v, dtype=float)
 
 
-def _sweep_points(scenario, names, sweep: str, overrides):
+def _sweep_points(scenario, names, sweep: str, overrides, zwidth_rates_hz=ZWIDTH_RATES_HZ):
     """``(controller or None for all, label, overrides)`` of each point of ``sweep``."""
     sc = load_scenario(scenario, {**(overrides or {}), **analysis_overrides()})
     pts = []
@@ -523,7 +523,7 @@ def _sweep_points(scenario, names, sweep: str, overrides):
         for r in SWEEP_RATES_HZ:
             pts.append((None, {"rate_hz": r}, {"simulation.rate_hz": r}))
     elif sweep == "zwidth":
-        for r in ZWIDTH_RATES_HZ:
+        for r in zwidth_rates_hz:
             for k in ZWIDTH_STIFFNESS_N_M:
                 pts.append((None, {"rate_hz": r, "stiffness_N_m": k},
                             {"simulation.rate_hz": r, "environment.stiffness_N_m": k}))
@@ -542,20 +542,23 @@ def _sweep_points(scenario, names, sweep: str, overrides):
 
 def margin_sweep(scenario, controllers=None, sweep: str = "rate", *, at: str = "equilibrium", time_s: float = 0.0,
                  overrides: dict | None = None, max_round_trip_ms: float = SWEEP_MAX_ROUND_TRIP_MS,
-                 progress: Callable | None = None) -> list[dict]:
+                 progress: Callable | None = None, zwidth_rates_hz=ZWIDTH_RATES_HZ,
+                 processes: int | None = None) -> list[dict]:
     """The split delay margin of each controller at every point of ``sweep`` (:data:`SWEEPS`): against the
-    rate, against each gain (×:data:`GAIN_FACTORS`), or against the environment's stiffness at several rates
-    (the Z-width: :func:`z_width`). A point the scenario refuses (a gain out of range) is a row with its
-    reason. Traces are shared by every point of one structure (only the parameters change)."""
+    rate, against each gain (×:data:`GAIN_FACTORS`), or against the environment's stiffness at the rates
+    ``zwidth_rates_hz`` (the Z-width: :func:`z_width`); ``processes`` as :func:`analyse`'s. A point the
+    scenario refuses (a gain out of range) is a row with its reason. Traces are shared by every point of one
+    structure (only the parameters change)."""
     names = list(controllers or CONTROLLERS)
-    pts = _sweep_points(scenario, names, sweep, overrides)
+    pts = _sweep_points(scenario, names, sweep, overrides, zwidth_rates_hz)
     rows = []
     for i, (only, label, ov) in enumerate(pts):
         todo = [only] if only else names
         rate = label.get("rate_hz")
         try:
             a = analyse(scenario, todo, at=at, time_s=time_s, rate_hz=rate, overrides={**(overrides or {}), **ov},
-                        max_round_trip_ms=max_round_trip_ms, transparency=False, families=("split",))
+                        max_round_trip_ms=max_round_trip_ms, transparency=False, families=("split",),
+                        processes=processes)
         except ScenarioError as err:
             rows += [{"controller": n, **label, "margin_ticks": None, "margin_round_trip_ms": None, "every_delay": None,
                       "radius": None, "reason": str(err)} for n in todo]

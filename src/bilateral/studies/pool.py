@@ -48,3 +48,40 @@ def run_local(fn, todo, make_args, n: int, finished) -> None:
         ex.shutdown(wait=False, cancel_futures=True)
         raise
     ex.shutdown()
+
+
+def run_dask(client, fn, todo, make_args, finished) -> None:
+    """``fn(make_args(i))`` for each ``i`` of ``todo`` on a Dask cluster, at most two per worker thread queued at a
+    time (a huge sweep never holds all its futures); ``finished(i, result)`` as each one ends. Ctrl-C, or an item
+    that raised, cancels what is queued."""
+    from dask.distributed import as_completed
+    todo = iter(todo)
+    window = 2 * max(1, sum(client.nthreads().values()))
+    futures = {}
+    for i in itertools.islice(todo, window):
+        futures[client.submit(fn, make_args(i), pure=False)] = i
+    queue = as_completed(list(futures))
+    try:
+        for fut in queue:
+            finished(futures.pop(fut), fut.result())
+            for j in itertools.islice(todo, 1):
+                nxt = client.submit(fn, make_args(j), pure=False)
+                futures[nxt] = j
+                queue.add(nxt)
+    except BaseException:                  # Ctrl-C or a failed item: nothing left running on the cluster
+        client.cancel(list(futures))
+        raise
+
+
+def connect_dask(address: str, error=RuntimeError):
+    """A Dask client of the scheduler at ``address``; ``error`` (one line) where Dask is missing or the scheduler
+    cannot be reached."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise error('--cluster needs Dask: pip install "bilateral[cluster]"') from None
+    try:
+        return Client(address, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as err:
+        raise error(f"cannot reach the Dask scheduler at {address}: "
+                    f"{str(err).splitlines()[0] if str(err) else type(err).__name__}") from None

@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bilateral.control import CONTROLLERS, NULL_SPACE_KD, NULL_SPACE_KP, build_controller, centralised, is_site_local
+from bilateral.control import CONTROLLERS, build_controller, centralised, is_site_local
 from bilateral.control.realistic import RealisticController
 from bilateral.models.actuators import Actuator
-from bilateral.models.interaction import CONTACT_SIGNS
 from bilateral.models.network import Network
 from bilateral.models.robots import smallest_singular_value
 from bilateral.models.sensors import Sensors
@@ -27,6 +26,7 @@ from bilateral.models.system import TeleoperationSystem, controller_view
 from bilateral.realtime.settings import TeleopSettings
 from bilateral.sim.options import SimulationOptions
 from bilateral.sim.plants.mujoco import MujocoSettings
+from bilateral.studies.declarations import ControllersSettings, PhaseSettings, SystemSettings
 from bilateral.studies.reader import ScenarioError, Table, UnknownKeyError, built, copy_data, read_settings, set_key
 from bilateral.studies.sections import (
     actuator_of,
@@ -212,9 +212,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
         raise ScenarioError(f"simulation: {err}") from None
 
     st = top.table("system")
-    alpha = st.number("alpha", 1.0, gt=0)
-    beta = st.number("beta", 1.0, gt=0)
-    sign = st.string("contact_sign", "paper", tuple(CONTACT_SIGNS))
+    alpha, beta, sign = read_settings(SystemSettings, st, {}).values()
     st.finish()
 
     robots, own, effects = {}, {}, {}
@@ -256,8 +254,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
             raise ScenarioError(f"controllers.run[{i}] must be one of {', '.join(CONTROLLERS)} (got {x!r})")
         if x in run[:i]:
             raise ScenarioError(f"controllers.run[{i}] names {x!r} a second time")
-    null_space = dict(null_space_kp=ct.number("null_space_kp_1_s2", NULL_SPACE_KP, ge=0),
-                      null_space_kd=ct.number("null_space_kd_1_s", NULL_SPACE_KD, ge=0))
+    null_space = read_settings(ControllersSettings, ct, {})
     sizes = {"n_m": m.n, "n_s": s.n, "r": m.r, "2r": 2 * m.r}
     controller_options = {name: dict(null_space, settings=controller_settings(cls, ct.table(name), sizes))
                           for name, cls in CONTROLLERS.items()}
@@ -265,7 +262,7 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
 
     phases: list[Phase] = []
     for t in top.tables("phases"):
-        ph = Phase(t.string("name"), t.number("start_s", ge=0), t.number("end_s", gt=0))
+        ph = Phase(**read_settings(PhaseSettings, t, {}))
         if ph.end_s <= ph.start_s or ph.end_s > options.duration_s + 1e-12:
             raise ScenarioError(f"{t.key('end_s')} must be in ({ph.start_s:g}, duration_s = {options.duration_s:g}]")
         t.finish()

@@ -8,12 +8,13 @@ import math
 import numpy as np
 
 from bilateral.models.actuators import Actuator, ActuatorSettings, JointFriction
-from bilateral.models.interaction import ANCHORS, Contact
+from bilateral.models.interaction import Contact
 from bilateral.models.network import PLACEMENTS, Channel, ChannelSettings, Network
 from bilateral.models.robots import ROBOT_MODELS
 from bilateral.models.sensors import Sensors, SensorSettings
 from bilateral.models.settings import SettingError, declared
 from bilateral.models.signals import Piecewise
+from bilateral.studies.declarations import ContactSettings, RobotSettings
 from bilateral.studies.reader import MISSING, ScenarioError, Table, built, read_settings
 
 
@@ -70,9 +71,9 @@ def robot_of(t: Table, side, base_dir):
     cls = ROBOT_MODELS[model]
     values = read_settings(cls.settings, t, {})
     robot = build_robot(cls, t, side, base_dir, values)
-    q0 = np.radians(t.vector("initial_joint_angles_deg", length=robot.n, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG))
-    qd0 = np.radians(t.vector("initial_joint_speeds_deg_s", [0.0] * robot.n, length=robot.n, ge=-MAX_SPEED_DEG_S,
-                              le=MAX_SPEED_DEG_S))
+    common = read_settings(RobotSettings, t, {"n": robot.n})
+    q0 = np.radians(common["initial_joint_angles_deg"])
+    qd0 = np.radians(common["initial_joint_speeds_deg_s"])
     why = unusable_dynamics(robot, q0, qd0)
     if why:
         raise ScenarioError(f"{t.path}: {why} at the initial state (masses or lengths too large or too small?)")
@@ -135,8 +136,6 @@ def network_of(top: Table) -> Network:
         raise ScenarioError(f"network: {err}") from None
 
 #: the largest initial joint angle accepted, degrees (ten turns), and the largest initial joint speed, deg/s
-MAX_ANGLE_DEG = 3600.0
-MAX_SPEED_DEG_S = 36_000.0
 #: largest condition number of M(q_0) accepted (beyond it the joint accelerations are numerically meaningless)
 MAX_INERTIA_CONDITION = 1e12
 
@@ -155,8 +154,7 @@ def unusable_dynamics(robot, q0, qd0) -> str:
 
 def contact_of(t: Table, r):
     force = profile(t.tables("exogenous_force"), r, t.key("exogenous_force"))
-    return Contact(t.number("damping_Ns_m", gt=0), t.number("stiffness_N_m", gt=0), force,
-                   t.string("anchor", "initial", ANCHORS))
+    return Contact(exogenous_force=force, **read_settings(ContactSettings, t, {}))
 
 def controller_settings(cls, t: Table, sizes: dict):
     """The settings of controller ``cls`` (its :class:`~bilateral.control.base.Law`) from its table, as they are

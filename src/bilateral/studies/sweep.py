@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import itertools
 import json
 import math
 import os
@@ -48,7 +47,7 @@ from bilateral._files import LockBusy, atomic_path, file_lock
 from bilateral.sim.plants import PlantError, require_plant
 from bilateral.sim.result import RunStatus
 from bilateral.studies.metrics import run_metrics
-from bilateral.studies.pool import WorkerDied, run_local
+from bilateral.studies.pool import WorkerDied, run_dask, run_local
 from bilateral.studies.reader import get_key, parse_key, set_key
 from bilateral.studies.scenario import ScenarioError, UnknownKeyError, parse_scenario, read_scenario_data
 
@@ -414,27 +413,6 @@ def _run_local(todo, make_args, n: int, finished) -> None:
                          f"to resume") from None
 
 
-def _run_dask(client, todo, make_args, finished) -> None:
-    """Run chunks ``todo`` on a Dask cluster, at most two per worker thread queued at a time (a huge sweep
-    never holds all its futures); Ctrl-C cancels what is queued."""
-    from dask.distributed import as_completed
-    window = 2 * max(1, sum(client.nthreads().values()))
-    futures = {}
-    for i in itertools.islice(todo, window):
-        futures[client.submit(run_chunk, make_args(i), pure=False)] = i
-    queue = as_completed(list(futures))
-    try:
-        for fut in queue:
-            finished(futures.pop(fut), fut.result())
-            for j in itertools.islice(todo, 1):
-                nxt = client.submit(run_chunk, make_args(j), pure=False)
-                futures[nxt] = j
-                queue.add(nxt)
-    except BaseException:                  # Ctrl-C or a failed chunk: nothing left running on the cluster
-        client.cancel(list(futures))
-        raise
-
-
 def run_sweep(spec: SweepSpec, out_dir, *, workers=None, client=None, progress=None,
               figures=True, engine="auto", formats=()) -> SweepOutcome:
     """Run (or resume) a sweep locally on ``workers`` processes, or on a Dask ``client``.
@@ -494,7 +472,7 @@ def _run(spec, base, source, chunks, out, workers, client, progress, figures, en
 
     try:
         if n_todo and client is not None:
-            _run_dask(client, todo, make_args, finished)
+            run_dask(client, run_chunk, todo, make_args, finished)
         elif n_todo:
             n = min(workers or os.cpu_count() or 1, n_todo)
             if n == 1:

@@ -66,12 +66,12 @@ def test_every_import_runs_down_the_layers():
     assert not upward, upward
 
 
-def test_the_readmes_equation_table_names_what_exists():
-    """Every ``dir/module.name`` and ``dir/file.py`` of the README's "Where each equation lives" table is there (a
+def test_the_docs_equation_table_names_what_exists():
+    """Every ``dir/module.name`` and ``dir/file.py`` of the docs' "Where each equation lives" table is there (a
     moved function fails here, not in a reader's hands), and so is every function named beside a module."""
     import importlib
     import re
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[1] / "docs" / "paper.md").read_text()
     table = text.split("## Where each equation lives", 1)[1].split("\n## ", 1)[0]
     src = Path(__file__).resolve().parents[1] / "src" / "bilateral"
     missing = []

@@ -347,8 +347,9 @@ def test_parquet_without_pyarrow_is_one_line_before_any_run(monkeypatch, capsys,
 
 
 def test_a_run_recorded_as_mcap_is_read_back_by_the_mcap_reader(tmp_path):
-    """``run.mcap``: the mcap package's own reader finds every row on /signals with the run's numbers, the 3-D
-    scene at its rate, and the run's metadata."""
+    """``run.mcap``: the mcap package's own reader finds every row on /signals with the run's numbers, the panels
+    (the errors' norms, the energies from the start) on /panels, the 3-D scene at its rate, and the run's
+    metadata."""
     pytest.importorskip("mcap")
     import json
 
@@ -361,13 +362,20 @@ def test_a_run_recorded_as_mcap_is_read_back_by_the_mcap_reader(tmp_path):
     with open(tmp_path / "run.mcap", "rb") as fh:
         reader = make_reader(fh)
         schemas = {s.name for s in reader.get_summary().schemas.values()}
-        rows, scenes = [], []
+        topics = {"/signals": [], "/panels": [], "/scene": []}
         for schema, channel, message in reader.iter_messages():
-            (rows if channel.topic == "/signals" else scenes).append(json.loads(message.data))
+            topics[channel.topic].append(json.loads(message.data))
+        rows, panels, scenes = topics.values()
         fh.seek(0)
         meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
-    assert schemas == {"bilateral.Signals", "foxglove.SceneUpdate"}
+    assert schemas == {"bilateral.Signals", "bilateral.Panels", "foxglove.SceneUpdate"}
     assert len(rows) == res.t.size and np.allclose([r["e_P"] for r in rows], res["e_P"], rtol=0, atol=0)
+    from bilateral.studies.metrics import run_metrics
+    assert len(panels) == res.t.size
+    assert np.allclose([p["errors/e_F_norm"] for p in panels], np.linalg.norm(res["e_F"], axis=1))
+    whole = run_metrics(res, sc.phases)["all"]            # the energy panel ends at the run's energy metric
+    assert panels[0]["energy/actuator_m"] == 0 and np.isclose(panels[-1]["energy/actuator_m"],
+                                                                whole["energy_actuator_m"], rtol=1e-12)
     assert len(scenes) == int(np.ceil(res.t.size / round(1000.0 / SCENE_RATE_HZ)))
     tip = scenes[-1]["entities"][0]["lines"][0]["points"][0]
     k = (len(scenes) - 1) * round(1000.0 / SCENE_RATE_HZ)
@@ -377,3 +385,33 @@ def test_a_run_recorded_as_mcap_is_read_back_by_the_mcap_reader(tmp_path):
     pts = np.array([[p["x"], p["y"], p["z"]] for p in arm])
     assert np.allclose(pts[0], 0) and np.allclose(pts[-1, :2], res["x_s"][k])
     assert np.isclose(np.linalg.norm(pts[1]), sc.system.slave.lengths_m[0])
+
+
+def test_a_run_recorded_for_rerun_is_loaded_back_by_the_rerun_sdk(tmp_path):
+    """``run.rrd``: the rerun SDK's own reader finds the recording, every signal component as a column of scalars
+    with the run's numbers on the timeline t, the panels, and both arms in the 3-D scene at its rate."""
+    pytest.importorskip("rerun")
+    import rerun.chunk
+
+    from bilateral.sim.scene import SCENE_RATE_HZ
+    sc = load_scenario("paper", {"simulation.duration_s": 0.2, "phases": [{"name": "all", "start_s": 0, "end_s": 0.2}]})
+    res = simulate(sc.system, sc.controller("proposed"), sc.options, notify=lambda _: None)
+    res.save(tmp_path, ("rerun",), robots=(sc.system.master, sc.system.slave))
+    reader = rerun.chunk.RrdReader(str(tmp_path / "run.rrd"))
+    assert [s.application_id for s in reader.recordings()] == ["bilateral"]
+    values, rows = {}, {}
+    for ch in reader.stream():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+        if ch.entity_path in ("/signals/e_P/2", "/errors/e_F_norm"):
+            b = ch.to_record_batch()
+            t = np.asarray(b.column("t").cast("int64")) * 1e-9
+            v = np.array([x[0] for x in b.column("Scalars:scalars").to_pylist()])
+            values[ch.entity_path] = (t, v)
+    t, v = values["/signals/e_P/2"]
+    assert np.allclose(t, res.t, atol=1e-9) and np.array_equal(v, res["e_P"][:, 1])
+    assert np.allclose(values["/errors/e_F_norm"][1], np.linalg.norm(res["e_F"], axis=1))
+    n_scene = int(np.ceil(res.t.size / round(1000.0 / SCENE_RATE_HZ)))
+    for side in ("master", "slave"):
+        for part in ("arm", "end_effector", "force"):
+            assert rows[f"/world/{side}/{part}"] == n_scene
+    assert {"/energy/actuator_m", "/energy/environment_port", "/run/metadata"} <= set(rows)

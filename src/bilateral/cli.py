@@ -36,9 +36,9 @@ def _parser():
 
     def common(sp):
         sp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
-                        help="also write each run's trajectory as Parquet (bilateral[records]), MATLAB .mat or an MCAP "
-                             "recording (run.mcap, bilateral[viz]: Foxglove, the mcap tools), beside the CSV "
-                             "(repeatable)")
+                        help="also write each run's trajectory as Parquet (bilateral[records]), MATLAB .mat, an MCAP "
+                             "recording (run.mcap, bilateral[viz]: Foxglove, the mcap tools) or a rerun recording "
+                             "(run.rrd, bilateral[viz]: bilateral view), beside the CSV (repeatable)")
         sp.add_argument("--mode", choices=MODES, help="continuous (default of the scenario) or sampled")
         sp.add_argument("--rate-hz", type=_positive, help="controller rate in sampled mode")
         sp.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -121,8 +121,13 @@ def _parser():
     tp.add_argument("--out", help="output directory (default: results/<scenario>-teleop)")
     tp.add_argument("--no-figures", action="store_true", help="skip the figures of the merged run")
     tp.add_argument("--format", action="append", choices=FORMATS, default=[], dest="formats",
-                    help="also write the merged trajectory as Parquet (bilateral[records]), MATLAB .mat or MCAP "
-                         "(bilateral[viz])")
+                    help="also write the merged trajectory as Parquet (bilateral[records]), MATLAB .mat, MCAP or "
+                         "rerun (bilateral[viz])")
+    tp.add_argument("--view", action="store_true",
+                    help="stream the run live to rerun (bilateral[viz]) from a process that follows the site logs: the "
+                         "native viewer with a display, else a web viewer; the sites' loops are not touched")
+    tp.add_argument("--view-web", action="store_true", help="with --view: serve the web viewer (port 9090)")
+    tp.add_argument("--view-save", metavar="FILE.rrd", help="with --view: stream into this file instead of a viewer")
 
     mp = sub.add_parser("teleop-merge", help="merge the two site logs of one run (the two-shell --site form): the "
                                              "trajectory, metrics.json and figures, as for a simulated run")
@@ -177,7 +182,9 @@ def _parser():
                     help="skip the ultimate bound (50) of Theorem 3 (a simulated run of the proposed controller)")
 
     from bilateral.cli_bench import add_bench
+    from bilateral.cli_records import add_records
     add_bench(sub, engine)
+    add_records(sub)
 
     sc = sub.add_parser("scenarios", help="list the shipped scenarios, or print one")
     sc.add_argument("name", nargs="?", help="print this shipped scenario (TOML) to copy and edit")
@@ -318,6 +325,12 @@ def main(argv=None) -> int:
         if args.command == "bench":
             from bilateral.cli_bench import bench
             return bench(args)
+        if args.command == "view":
+            from bilateral.cli_records import view
+            return view(args)
+        if args.command == "replay":
+            from bilateral.cli_records import replay_cmd
+            return replay_cmd(args)
         if args.command == "teleop":
             from bilateral.cli_teleop import teleop
             return teleop(args)

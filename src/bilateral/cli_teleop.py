@@ -103,13 +103,49 @@ def _teleop(args) -> int:
               + (f" ({res.stop_reason})" if res.stop_reason else ""))
         _outputs(res, sc, args.controller, out, figures=not args.no_figures)
         return 0 if res.completed else 1
+    view = _start_view(args, out)
+    try:
+        if args.site:
+            return run_site(sc, args.site, args.controller, out, settings=settings, duration_s=args.duration,
+                            compiled=compiled, device=_device_factory(args.device))
+        if args.device:
+            print("bilateral: error: --device needs --site (the device is one site's)", file=sys.stderr)
+            return 2
+        return _both(args, sc, settings, out)
+    finally:
+        _end_view(view)
+
+
+#: how long the live view may take to stream what is left after the sites' end, s
+VIEW_GRACE_S = 30.0
+
+
+def _start_view(args, out: Path):
+    """The live view's process (:mod:`bilateral.studies.live`), at the lowest priority (None without ``--view``)."""
+    if not (getattr(args, "view", False) or getattr(args, "view_save", None) or getattr(args, "view_web", False)):
+        return None
+    from bilateral.sim.rerun_record import require_rerun
+    require_rerun()                        # (a missing extra refuses before any motor moves)
+    cmd = [sys.executable, "-m", "bilateral.studies.live", str(out)]
     if args.site:
-        return run_site(sc, args.site, args.controller, out, settings=settings, duration_s=args.duration,
-                        compiled=compiled, device=_device_factory(args.device))
-    if args.device:
-        print("bilateral: error: --device needs --site (the device is one site's)", file=sys.stderr)
-        return 2
-    return _both(args, sc, settings, out)
+        cmd += ["--sites", args.site]
+    if args.view_save:
+        cmd += ["--save", args.view_save]
+    elif args.view_web:
+        cmd.append("--web")
+    for f in ("master.timing.json", "slave.timing.json"):    # (an earlier run's summary would end the view at once)
+        (out / f).unlink(missing_ok=True)
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
+
+
+def _end_view(view) -> None:
+    if view is None:
+        return
+    try:
+        view.wait(timeout=VIEW_GRACE_S)
+    except subprocess.TimeoutExpired:
+        view.terminate()
+        view.wait(timeout=5)
 
 
 def _check_memory(ticks: int, row_bytes: int = 4096) -> None:

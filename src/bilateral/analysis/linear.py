@@ -198,7 +198,7 @@ def feeding_states(A: np.ndarray) -> np.ndarray:
 
 
 def spectral_radius(A: np.ndarray) -> float:
-    """The largest |λ| of ``A`` (0 for an empty matrix)."""
+    """The largest abs(λ) of ``A`` (0 for an empty matrix)."""
     if A.size == 0:
         return 0.0
     return float(np.abs(np.linalg.eigvals(A)).max())

@@ -155,12 +155,12 @@ class WindingTest:
     @property
     def delay_independent(self) -> bool:
         """True when no eigenvalue of G reaches modulus 1 on the circle: then ``det(I − c G(z))`` never vanishes
-        there for any |c| = 1, the winding is the same for every delay, and so is the stability."""
+        there for any abs(c) = 1, the winding is the same for every delay, and so is the stability."""
         return bool(self.mu.size == 0 or np.abs(self.mu).max() < 1.0 - 1e-9)
 
     @property
     def largest_gain(self) -> float:
-        """max |μ_i| over the circle (below 1: :attr:`delay_independent`)."""
+        """max abs(μ_i) over the circle (below 1: :attr:`delay_independent`)."""
         return float(np.abs(self.mu).max()) if self.mu.size else 0.0
 
     def unstable_counts(self, ds) -> list:

@@ -38,7 +38,7 @@ The transmitted impedance
 Llewellyn's absolute stability
     A two-port is absolutely stable — stable with every passive operator and
     environment — when, per axis, Re h11 ≥ 0, Re h22 ≥ 0 and
-    η = (2 Re h11 Re h22 − Re(h12 h21)) / |h12 h21| ≥ 1 (:func:`llewellyn`).
+    η = (2 Re h11 Re h22 − Re(h12 h21)) / abs(h12 h21) ≥ 1 (:func:`llewellyn`).
     Applied to one task axis at a time (the diagonal entries of each block): the
     axes of the planar arms are coupled, so this is the axis-wise reading.
 """

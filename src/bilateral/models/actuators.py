@@ -17,7 +17,7 @@ observers see it as part of the disturbance)::
 
 viscous b (N·m·s/rad) plus a smooth Coulomb term of level c (N·m) whose sign
 change is spread over ``w = coulomb_width_rad_s`` (tanh reaches 76 % of c at
-|q̇| = w). It enters eq. (1) as ``M q̈ + C q̇ + G + d + τ_f + σ Jᵀ f = τ``.
+abs(q̇) = w). It enters eq. (1) as ``M q̈ + C q̇ + G + d + τ_f + σ Jᵀ f = τ``.
 """
 
 from __future__ import annotations

@@ -139,7 +139,7 @@ def clip(a, lo, hi):
 
 
 def absolute(a):
-    """Elementwise |a|."""
+    """Elementwise abs(a)."""
     return np.abs(a) if not _traced(a) else _elementwise(abs, a)
 
 

@@ -103,6 +103,11 @@ def merge_logs(master_log, slave_log, scenario, controller) -> Result:
         else:
             out[name] = np.ascontiguousarray(own[name])
     out["mode_m"], out["mode_s"] = col("m", "mode"), col("s", "mode")
+    for tag in ("m", "s"):                       # each site's loop timing, µs (the recordings' timing panel)
+        out[f"jitter_us_{tag}"] = 1e6 * col(tag, "jitter")
+        out[f"compute_us_{tag}"] = 1e6 * col(tag, "compute")
+    rtt = [col(tag, "rtt") for tag in ("m", "s")]  # measured at the site that waits for the other's answer
+    out["round_trip_us"] = 1e6 * max(rtt, key=lambda v: int(np.isfinite(v).sum()))
     events = read_events(master_log) + read_events(slave_log)
     planned = int(hm.get("ticks", 0))
     engaged = bool(np.all(out["mode_m"] == Mode.ENGAGED) and np.all(out["mode_s"] == Mode.ENGAGED))

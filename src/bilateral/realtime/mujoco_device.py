@@ -70,7 +70,7 @@ class MujocoRobot(SimulatedDevice):
         MuJoCo up to it by whole steps, from 0 at construction.
     q0, qd0, timestep_s, obstacle, disturbance, sigma, integrator, contact, anchor_m, friction :
         the plant's (:class:`~bilateral.sim.plants.mujoco.MujocoPlant`).
-    torque_limit_Nm : |τ| limit, per joint or one for all (None or 0: unlimited; default: the actuator's).
+    torque_limit_Nm : abs(τ) limit, per joint or one for all (None or 0: unlimited; default: the actuator's).
     sensors, actuator, rate_hz : the robot's :class:`~bilateral.models.sensors.Sensors` and
         :class:`~bilateral.models.actuators.Actuator` (default: ideal), discretised at the loop's rate.
     seed, site : the sensor noise's seed and the robot ("master" or "slave": its noise stream).

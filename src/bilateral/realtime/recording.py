@@ -81,6 +81,41 @@ def read_log(path) -> tuple:
     return header, cols
 
 
+class LogFollower:
+    """The rows of a site log as they are written (a viewer beside a running site): :meth:`new_rows` gives the
+    whole rows appended since its last call, the header once the file has one."""
+
+    def __init__(self, path):
+        self.path, self.header, self._fh, self._rest = Path(path), None, None, b""
+
+    def new_rows(self) -> dict | None:
+        """``{name: (rows, size)}`` of the rows appended since the last call (None before the header is there)."""
+        if self._fh is None:
+            try:
+                fh = open(self.path, "rb")
+            except OSError:
+                return None
+            line = fh.readline()
+            if not line.endswith(b"\n"):
+                fh.close()
+                return None
+            self._fh, self.header = fh, json.loads(line)
+        raw = self._rest + self._fh.read()
+        width = 8 * self.header["width"]
+        whole = len(raw) // width * width
+        self._rest = raw[whole:]
+        data = np.frombuffer(raw[:whole], dtype="<f8").reshape(-1, self.header["width"])
+        cols, o = {}, 0
+        for name, size in self.header["columns"]:
+            cols[name] = data[:, o:o + size]
+            o += size
+        return cols
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+
+
 def _event_lines(path) -> list:
     p = Path(path).with_suffix(".events.jsonl")
     if not p.exists():

@@ -10,20 +10,20 @@ Where a phase needs the controller's or the safe hold's numbers it calls an
 ``eval_*`` function: the equations of :mod:`bilateral.control.tick` on the
 reference path (:class:`PythonSteps`), their generated C kernels when compiled.
 
-=============  ======================================================================================
-:func:`begin`  the device's reading (put in the state by the site), its finite check, the actuator's
-               work over the last tick, the start
-:func:`receive` one packet: :func:`~bilateral.realtime.packets.check_packet`, then newer than the last
-               one accepted, neither stale nor from the future; the watchdog's clock, the round trip,
-               the clock offset, the epoch
-:func:`send`   the site's packet of this tick (:func:`~bilateral.realtime.packets.write_packet`)
-:func:`watch`  the safety modes (watchdog, peer, speed, workspace, escalation, overrun, handshake), then what the controller
-               reads (:func:`~bilateral.control.tick.tick_command`'s readings)
-:func:`command` the controller's torques (the controller site) or the command received (the remote
-               site), the ramp or the hold: the torque the site writes to its device
-:func:`observe` the controller's observers stepped with the torques applied (the device's write is the
-               site's), and the tick's log row
-=============  ======================================================================================
+================  ======================================================================================
+:func:`begin`     the device's reading (put in the state by the site), its finite check, the actuator's
+                  work over the last tick, the start
+:func:`receive`   one packet: :func:`~bilateral.realtime.packets.check_packet`, then newer than the last
+                  one accepted, neither stale nor from the future; the watchdog's clock, the round trip,
+                  the clock offset, the epoch
+:func:`send`      the site's packet of this tick (:func:`~bilateral.realtime.packets.write_packet`)
+:func:`watch`     the safety modes (watchdog, peer, speed, workspace, escalation, overrun, handshake), then what the controller
+                  reads (:func:`~bilateral.control.tick.tick_command`'s readings)
+:func:`command`   the controller's torques (the controller site) or the command received (the remote
+                  site), the ramp or the hold: the torque the site writes to its device
+:func:`observe`   the controller's observers stepped with the torques applied (the device's write is the
+                  site's), and the tick's log row
+================  ======================================================================================
 
 Modes (:class:`Mode`): ``starting`` (before tick 0), ``engaged`` (the controller's
 torques), ``safe`` (the hold: gravity and the measured contact, within a bound,

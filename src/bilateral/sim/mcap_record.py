@@ -5,9 +5,11 @@
 * on ``/signals`` (schema ``bilateral.Signals``, JSON): the time and every signal of the run (joints, end
   effectors, forces, torques, errors, estimates, a site-local law's port energies, ...), as plotted by any
   MCAP tool;
-* on ``/scene`` (schema ``foxglove.SceneUpdate``, JSON), at :data:`SCENE_RATE_HZ`: both end effectors as
-  spheres, the contact forces f_h, f_e as lines from them (N → m by :data:`FORCE_SCALE_M_PER_N`) and the
-  arms (below), the planar ones in the z = 0 plane;
+* on ``/panels`` (schema ``bilateral.Panels``, JSON): the derived panels of :func:`bilateral.sim.scene.panels`
+  (the errors' norms, the energies from the start, a real run's safety modes and loop timing);
+* on ``/scene`` (schema ``foxglove.SceneUpdate``, JSON), at :data:`~bilateral.sim.scene.SCENE_RATE_HZ`: both
+  end effectors as spheres, the contact forces f_h, f_e as lines from them (N → m by
+  :data:`~bilateral.sim.scene.FORCE_SCALE_M_PER_N`) and the arms (below), the planar ones in the z = 0 plane;
 
 and the run's metadata (status, stop reason, engine, version, scenario) as MCAP metadata records. Given the
 robots, the scene draws each arm as the line through its joints (``joint_positions``: the planar arms and URDF
@@ -23,11 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from bilateral._files import atomic_path
-
-#: the rate of the 3-D scene's messages (the signals have every row)
-SCENE_RATE_HZ = 50.0
-#: the length of a force arrow per newton, m
-FORCE_SCALE_M_PER_N = 0.01
+from bilateral.sim.scene import FORCE_SCALE_M_PER_N, SCENE_RATE_HZ, arms, as3, has_scene, panels, scene_rows
 
 
 def require_mcap():
@@ -42,6 +40,9 @@ def require_mcap():
 SIGNALS_SCHEMA = {"type": "object", "title": "bilateral.Signals",
                   "description": "one row of a bilateral run: its time (s) and every signal (arrays)",
                   "properties": {"t": {"type": "number"}}, "additionalProperties": {"type": "array"}}
+PANELS_SCHEMA = {"type": "object", "title": "bilateral.Panels",
+                 "description": "one row's derived panels: error norms, energies, safety modes, loop timing",
+                 "properties": {"t": {"type": "number"}}, "additionalProperties": {"type": "number"}}
 SCENE_SCHEMA = {"type": "object", "title": "foxglove.SceneUpdate",
                 "properties": {"deletions": {"type": "array"}, "entities": {"type": "array"}}}
 
@@ -52,8 +53,8 @@ def _stamp(t: float) -> dict:
 
 
 def _point(v) -> dict:
-    v = list(np.asarray(v, float).ravel()) + [0.0, 0.0, 0.0]
-    return {"x": v[0], "y": v[1], "z": v[2]}
+    x, y, z = as3(v)
+    return {"x": float(x), "y": float(y), "z": float(z)}
 
 
 def _strip(points, color, thickness) -> dict:
@@ -69,8 +70,7 @@ def scene(t: float, x_m, x_s, f_h, f_e, arm_m=None, arm_s=None) -> dict:
     ents = []
     for tag, x, f, arm in (("m", x_m, f_h, arm_m), ("s", x_s, f_e, arm_s)):
         p = _point(x)
-        tip = np.asarray(list(np.asarray(x, float).ravel()) + [0.0] * 3)[:3] + \
-            FORCE_SCALE_M_PER_N * np.asarray(list(np.asarray(f, float).ravel()) + [0.0] * 3)[:3]
+        tip = as3(x) + FORCE_SCALE_M_PER_N * as3(f)
         ents.append({"timestamp": _stamp(t), "frame_id": "world", "id": f"{'master' if tag == 'm' else 'slave'}",
                      "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
                      "spheres": [{"pose": {"position": p, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
@@ -86,30 +86,29 @@ def write_mcap(result, path, robots=None) -> Path:
     writer_mod = require_mcap()
     path = Path(path)
     names = list(result.signals)
-    has_scene = all(k in result.signals for k in ("x_m", "x_s", "f_h", "f_e"))
+    extra = panels(result)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         w = writer_mod.Writer(fh)
         w.start(profile="", library="bilateral")
         sig_schema = w.register_schema("bilateral.Signals", "jsonschema", json.dumps(SIGNALS_SCHEMA).encode())
         sig = w.register_channel("/signals", "json", sig_schema)
+        pan_schema = w.register_schema("bilateral.Panels", "jsonschema", json.dumps(PANELS_SCHEMA).encode())
+        pan = w.register_channel("/panels", "json", pan_schema)
         scn = None
-        if has_scene:
+        if has_scene(result):
             scn_schema = w.register_schema("foxglove.SceneUpdate", "jsonschema", json.dumps(SCENE_SCHEMA).encode())
             scn = w.register_channel("/scene", "json", scn_schema)
-        every = max(1, int(round(1.0 / (SCENE_RATE_HZ * float(np.median(np.diff(result.t))))))) \
-            if result.t.size > 1 else 1
+        instants = set(scene_rows(result.t).tolist())
         for k, t in enumerate(result.t):
             ns = int(round(float(t) * 1e9))
             row = {"t": float(t), **{n: result.signals[n][k].tolist() for n in names}}
             w.add_message(sig, log_time=ns, data=json.dumps(row).encode(), publish_time=ns, sequence=k)
-            if scn is not None and k % every == 0:
-                arms = [None, None]
-                if robots is not None:
-                    for i, (rb, q) in enumerate(zip(robots, ("q_m", "q_s"))):
-                        fn = getattr(rb, "joint_positions", None)
-                        if fn is not None and q in result.signals:
-                            arms[i] = np.asarray(fn(result.signals[q][k]), float)
-                s = scene(float(t), *(result.signals[n][k] for n in ("x_m", "x_s", "f_h", "f_e")), *arms)
+            w.add_message(pan, log_time=ns, data=json.dumps({"t": float(t), **{n: float(v[k]) for n, v in
+                                                                                 extra.items()}}).encode(),
+                          publish_time=ns, sequence=k)
+            if scn is not None and k in instants:
+                s = scene(float(t), *(result.signals[n][k] for n in ("x_m", "x_s", "f_h", "f_e")),
+                          *arms(result, robots, k))
                 w.add_message(scn, log_time=ns, data=json.dumps(s).encode(), publish_time=ns, sequence=k)
         meta = result.metadata
         w.add_metadata("run", {k: json.dumps(v, default=str) for k, v in meta.items()})

@@ -14,7 +14,7 @@ from bilateral._files import atomic_path
 TRAJECTORY_FILE = "trajectory.csv"
 META_FILE = "result.json"
 #: the formats a run's trajectory can also be written in, beside the CSV (``Result.save(..., formats=...)``)
-FORMATS = ("parquet", "mat", "mcap")
+FORMATS = ("parquet", "mat", "mcap", "rerun")
 
 
 class RunStatus(StrEnum):
@@ -80,7 +80,8 @@ class Result:
         key-value metadata; needs pyarrow: ``bilateral[records]``), ``trajectory.mat`` (MATLAB: ``t`` and one
         T × k matrix per signal, ``columns`` and the metadata as JSON text; scipy writes it) and ``run.mcap``
         (an MCAP recording for Foxglove and the MCAP tools: :mod:`bilateral.sim.mcap_record`; ``bilateral[viz]``;
-        ``robots``, (master, slave), draw the arms in its scene).
+        ``robots``, (master, slave), draw the arms in its scene) and ``run.rrd`` (a rerun recording:
+        :mod:`bilateral.sim.rerun_record`; ``bilateral[viz]``; the same scene).
 
         Each file is written to a temporary name and then renamed: a run killed
         while writing leaves the previous file or none, never a truncated one.
@@ -106,6 +107,9 @@ class Result:
         if "mcap" in formats:
             from bilateral.sim.mcap_record import write_mcap
             write_mcap(self, d / "run.mcap", robots)
+        if "rerun" in formats:
+            from bilateral.sim.rerun_record import write_rerun
+            write_rerun(self, d / "run.rrd", robots)
         with atomic_path(d / META_FILE) as tmp:
             tmp.write_text(text)
         return d
@@ -136,6 +140,9 @@ def check_formats(formats, allowed=FORMATS, what: str = "run") -> tuple:
     if "mcap" in out:
         from bilateral.sim.mcap_record import require_mcap
         require_mcap()
+    if "rerun" in out:
+        from bilateral.sim.rerun_record import require_rerun
+        require_rerun()
     return out
 
 

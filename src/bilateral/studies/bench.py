@@ -13,12 +13,13 @@ column               meaning
 status               ``stable`` (every tick ran), ``unstable`` (the simulator's stop conditions ended the run:
                      ``stop_time_s`` and ``cause`` say when and why) or ``invalid`` (it could not be built)
 e_P_rms_m, e_F_rms_N RMS of ‖e_P‖ = ‖x_m − α x_s‖ and ‖e_F‖ = ‖f_h + β f_e‖ over t ≥ :data:`SETTLE_S` (stable runs)
-impedance_error      |k_felt / ((β/α) k_e) − 1|: the stiffness the operator feels against the environment's,
+impedance_error      abs(k_felt / ((β/α) k_e) − 1): the stiffness the operator feels against the environment's,
                      scaled (:func:`~bilateral.studies.effects.felt_stiffness_ratio`, measured in the run; none
                      where the environment force hardly varies, as in free motion)
 energy_generated_J   the largest net energy the teleoperator delivered out of its two ports, ``max_t ∫ (σ ẋ_mᵀ
-                     f_h + σ ẋ_sᵀ f_e) dt`` (0 for one that only absorbed; a passive teleoperator starting at rest
-                     delivers at most what it stored)
+                     f_h + σ ẋ_sᵀ f_e) dt`` (0 for one that only absorbed; a passive teleoperator delivers at most
+                     what it stored at the start: a coupling's spring holds ½ K ‖x_m − α x_s‖² when the robots
+                     start apart, as the paper's do, 5° off)
 max_stiffness_N_m    the stiffest environment of the grid :data:`~bilateral.studies.analyse.ZWIDTH_STIFFNESS_N_M`
                      the controller renders stably at the profile's round trip, with every softer one stable too
                      (the Z-width, from the linearised loop of :mod:`bilateral.analysis`: whole-tick delays, no
@@ -210,7 +211,7 @@ def tasks_of(cases, networks, controllers, variants: int = 0, seed: int = 0, eng
 
 def energy_generated(res) -> float:
     """``max_t`` of the net energy the two robots delivered through their contacts (J), ≥ 0."""
-    from bilateral.studies.metrics import energy_increments
+    from bilateral.sim.energy import energy_increments
     if len(res.t) < 2:
         return 0.0
     inc = energy_increments(res)

@@ -9,7 +9,7 @@ none, so they are named here and printed with every verdict):
   errors are above those thresholds;
 - *much smaller* / *large*: a factor of at least ``MUCH_SMALLER`` between
   tail maxima (max over the phase's last second);
-- *similar torques*: the largest peak |τ| of the four controllers is at most
+- *similar torques*: the largest peak abs(τ) of the four controllers is at most
   ``SIMILAR_TORQUE_RATIO`` times the smallest, per robot (same order of magnitude);
 - Theorem 2 / eq. (32): with constant disturbances the NDOB error obeys
   ``e_d(t) = e_d(t₀) e^{−L_c (t − t₀)}``, compared over ``THEOREM_WINDOW_S``

@@ -20,7 +20,7 @@ mismatch       the controller's masses (both robots, ``mass_scale`` 0.5-1.5) and
                the contact stiffnesses it assumes (``controllers.model``, 0.5-1.5 × the true ones)
 noise          the force sensors' noise σ on both sites, 0-1 N per axis, unfiltered
 rate           the controller rate, 250 Hz-10 kHz (the plant steps at most 1 ms between ticks)
-torque-limit   every joint's torque limit, as a fraction (0.3-1.5) of that joint's peak |τ| in
+torque-limit   every joint's torque limit, as a fraction (0.3-1.5) of that joint's peak abs(τ) in
                the controller's own ideal run
 ============== ===================================================================================
 
@@ -80,7 +80,7 @@ class EffectStudy:
     symlog_x: float = 0.0   #: > 0: a symmetric-log axis, linear below this value (a range from 0 over decades)
 
     def overrides(self, panel: str, value: float, controller: str, peaks=None) -> dict:
-        """The scenario keys of one run (``peaks``: the controller's ideal peak |τ| per joint, torque-limit only)."""
+        """The scenario keys of one run (``peaks``: the controller's ideal peak abs(τ) per joint, torque-limit only)."""
         v = float(value)
         if self.name == "delay":
             one_way = {"delay_s": v / 2e3}
@@ -190,7 +190,7 @@ def _run_one(task):
 
 
 def ideal_peaks(name: str, scenario: str = "paper") -> tuple:
-    """Per joint, the peak |τ| of controller ``name``'s ideal 1 kHz run of the scenario (master, slave)."""
+    """Per joint, the peak abs(τ) of controller ``name``'s ideal 1 kHz run of the scenario (master, slave)."""
     sc = load_scenario(scenario, BASE)
     res = simulate(sc.system, sc.controller(name), sc.options, notify=lambda _: None, plant_settings=sc.plant_settings)
     return (np.abs(res["tau_m"]).max(axis=0).tolist(), np.abs(res["tau_s"]).max(axis=0).tolist())

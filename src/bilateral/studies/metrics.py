@@ -5,7 +5,7 @@ For each phase ``(start, end]`` (the first phase of a run includes t = 0):
 - ``e_P_rms``, ``e_P_max``: RMS and max of ‖e_P‖ (m) over the phase;
 - ``e_P_tail_rms``, ``e_P_tail_max``: the same over its last ``tail_s`` seconds;
 - ``e_P_end``: ‖e_P‖ at the phase end; likewise ``e_F_*`` (N);
-- ``tau_m_peak``, ``tau_s_peak``: peak |τ| over joints and the phase (N·m);
+- ``tau_m_peak``, ``tau_s_peak``: peak abs(τ) over joints and the phase (N·m);
 - where the controller has an NDOB: ``d_err_m_*``, ``d_err_s_*`` for ‖d̂ − d‖ (N·m);
 - energy over the phase (J), the first ingredient of a passivity analysis:
   ``energy_actuator_m``, ``energy_actuator_s``, the work of each site's
@@ -27,6 +27,8 @@ A phase the run did not reach (it stopped earlier) has ``None`` values and
 from __future__ import annotations
 
 import numpy as np
+
+from bilateral.sim.energy import energy_increments
 
 TAIL_S = 1.0
 
@@ -57,28 +59,6 @@ def _row_max_abs(x):
     for j in range(x.shape[1]):
         np.maximum(m, np.abs(x[:, j]), out=m)
     return m
-
-
-def energy_increments(result) -> dict:
-    """Per row interval k → k+1, the actuator work of each robot and the energy through each contact port (J).
-
-    See the module docstring; ``energy_*`` metrics are sums of these over a phase.
-    """
-    from bilateral.models.interaction import CONTACT_SIGNS
-    sign = CONTACT_SIGNS[((result.scenario or {}).get("system") or {}).get("contact_sign", "paper")]
-    held = result.metadata.get("mode") == "sampled"
-    out = {}
-    for side, port, f in (("m", "operator_port", "f_h"), ("s", "environment_port", "f_e")):
-        q, tau = result[f"q_{side}"], result[f"tau_{side}"]
-        dq = np.diff(q, axis=0)
-        if held:
-            out[f"actuator_{side}"] = np.einsum("ij,ij->i", tau[:-1], dq)
-        else:
-            out[f"actuator_{side}"] = 0.5 * np.einsum("ij,ij->i", tau[:-1] + tau[1:], dq)
-        x, fc = result[f"x_{side}"], result[f]
-        out[port] = sign * 0.5 * np.einsum("ij,ij->i", fc[:-1] + fc[1:], np.diff(x, axis=0))
-    out["net"] = out["actuator_m"] + out["actuator_s"]
-    return out
 
 
 def _norms(result) -> dict:

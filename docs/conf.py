@@ -31,7 +31,7 @@ extensions = [
     "sphinx_gallery.gen_gallery",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build", "**/*.ipynb", "**/*.py.md5", "**/*.zip", "**/*.codeobj.json", "sg_execution_times.rst"]
+exclude_patterns = ["_build", "bench/*.md", "_generated/*", "**/*.ipynb", "**/*.py.md5", "**/*.zip", "**/*.codeobj.json", "sg_execution_times.rst", "**/sg_execution_times.rst"]
 myst_enable_extensions = ["dollarmath"]
 myst_heading_anchors = 3
 suppress_warnings = ["myst.header", "ref.python"]  # (ambiguous short names in docstrings: many classes have an `r`)
@@ -45,7 +45,8 @@ napoleon_numpy_docstring = True
 
 html_theme = "furo"
 html_title = f"bilateral {__version__}"
-html_static_path = []
+html_static_path = ["_static"]
+html_favicon = "_static/favicon.svg"
 
 sphinx_gallery_conf = {
     "examples_dirs": str(HERE.parent / "examples"),
@@ -56,6 +57,7 @@ sphinx_gallery_conf = {
     "within_subsection_order": "FileNameSortKey",
     "show_memory": False,
     "abort_on_example_error": True,
+    "write_computation_times": False,      # (its page loads a table library from a CDN: nothing is fetched here)
 }
 
 # the key reference, from the declarations (it cannot drift from what the reader reads)

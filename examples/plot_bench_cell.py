@@ -9,6 +9,8 @@ master's site dies of the delay; a site-local passive law does not.
 
 import tempfile
 
+import matplotlib.pyplot as plt
+
 from bilateral.studies.bench import markdown_tables, plot_bench, run_bench
 
 out = run_bench(tempfile.mkdtemp(), cases=["contact"], networks=[0.0, 100.0], controllers=["proposed", "pp-tdpa"],
@@ -18,5 +20,8 @@ for r in out.rows:
 
 # %%
 # The same cells as the benchmark's figure draws them:
-plot_bench(out.rows, ["contact"], [0.0, 100.0], ["proposed", "pp-tdpa"], tempfile.mktemp(suffix=".png"))
+png = plot_bench(out.rows, ["contact"], [0.0, 100.0], ["proposed", "pp-tdpa"], tempfile.mktemp(suffix=".png"))
+fig, ax = plt.subplots(figsize=(6, 3))
+ax.imshow(plt.imread(png))
+ax.axis("off")
 print(markdown_tables(out.rows, ["contact"], [0.0, 100.0], ["proposed", "pp-tdpa"]).split("## contact")[1])

@@ -35,7 +35,8 @@ def test_the_suite_is_what_its_version_says():
         for d in (0.0, 500.0):
             sc = load_scenario(case.scenario, {**case.keys(), **network_overrides(d)})
             assert sc.options.mode == "sampled" and sc.options.duration_s == 4.0
-            assert sc.realism.network.placement == ("none" if d == 0 else "master")
+            placement = "none" if sc.realism is None else sc.realism.network.placement
+            assert placement == ("none" if d == 0 else "master")
     free = load_scenario("paper", CASES["free-motion"].keys()).system.environment
     assert free.stiffness_N_m == 0 and free.damping_Ns_m == 0
     walls = [load_scenario("paper-mujoco-wall", CASES[c].keys()) for c in ("stiff-wall", "soft-wall")]
@@ -101,7 +102,8 @@ def test_hidden_variants_are_drawn_from_the_seed_alone():
     # the same variant in a subset of the suite as in the whole
     sub = tasks_of(["device3d"], [100.0], ["pp"], variants=2, seed=7)
     full = tasks_of(list(CASES), NETWORKS_MS, ["pp", "proposed"], variants=2, seed=7)
-    assert set(sub) <= set(full)
+    key = [(t.case, t.network_ms, t.controller, t.variant, repr(t.overrides)) for t in (sub, full)[0]]
+    assert set(key) <= {(t.case, t.network_ms, t.controller, t.variant, repr(t.overrides)) for t in full}
 
 
 def test_the_table_is_the_same_for_one_worker_and_two(tmp_path):

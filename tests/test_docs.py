@@ -48,9 +48,13 @@ def test_the_site_builds_without_a_warning_and_runs_the_gallery(site):
     assert (out / "api" / "generated" / "bilateral.studies.bench.html").exists()
 
 
+class _Quiet(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args):
+        pass
+
+
 def _serve(directory: Path):
-    handler = partial(http.server.SimpleHTTPRequestHandler, directory=str(directory))
-    handler.log_message = lambda *a, **k: None
+    handler = partial(_Quiet, directory=str(directory))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     return server
@@ -74,7 +78,9 @@ def test_every_page_loads_in_headless_chromium_with_its_figures(site, tmp_path):
             errors: list = []
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
-            page.on("requestfailed", lambda r: errors.append(f"failed {r.url}"))
+            # (a request the next navigation cancels, the favicon's say, is aborted, not failed)
+            page.on("requestfailed", lambda r: None if "ERR_ABORTED" in (r.failure or "") else
+                    errors.append(f"failed {r.url}: {r.failure}"))
             for rel in pages:
                 errors.clear()
                 resp = page.goto(base + rel, wait_until="load")

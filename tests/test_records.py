@@ -44,10 +44,8 @@ def test_a_model_that_is_not_the_robot_shows_in_the_residuals(lockstep_run, tmp_
     needs to make the recorded motion (M's 20 %: of the order of the run's accelerations × 0.2 M)."""
     from bilateral.realtime.recording import read_log
     head, cols = read_log(lockstep_run / "slave.log")
-    import ast
-    data = ast.literal_eval(head["scenario_data"])
+    data = head["scenario_data"]
     data["slave"]["masses_kg"] = [1.2 * m for m in data["slave"]["masses_kg"]]
-    head["scenario_data"] = repr(data)
     raw = (lockstep_run / "slave.log").read_bytes()
     body = raw[raw.index(b"\n") + 1:]
     (tmp_path / "slave.log").write_bytes((json.dumps(head) + "\n").encode() + body)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -86,17 +85,27 @@ def view(args) -> int:
         return 2
     if args.record_only:
         return 0
-    exe = shutil.which("rerun")
-    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
+    cmd = [_viewer()]
     headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if args.web or headless:
-        cmd += ["--web-viewer", "--web-viewer-port", str(args.port)]
+        cmd += ["--web-viewer", "--web-viewer-port", str(args.port), "--port", "auto"]
         print(f"serving rerun's web viewer at http://127.0.0.1:{args.port} with {len(files)} recording(s); Ctrl-C "
               "stops it", flush=True)
+    sys.stdout.flush()
+    os.execv(cmd[0], cmd + [str(f) for f in files])      # this process becomes the viewer: a signal ends it
+
+
+def _viewer() -> str:
+    """The rerun viewer's executable (the binary rerun-sdk ships, not its Python wrapper, which would outlive a
+    signal to this process)."""
     try:
-        return subprocess.call(cmd + [str(f) for f in files])
-    except KeyboardInterrupt:
-        return 0
+        import rerun_cli
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.is_file():
+            return str(exe)
+    except ImportError:
+        pass
+    return shutil.which("rerun") or "rerun"
 
 
 def replay_cmd(args) -> int:

@@ -246,7 +246,7 @@ def teleop_merge(args) -> int:
     """``bilateral teleop-merge DIR``: the two site logs of one run (the two-shell form) merged, with the same
     outputs as ``bilateral teleop``; logs of different runs are refused in one line."""
     from bilateral.realtime.recording import read_log
-    from bilateral.studies.scenario import ScenarioError, load_scenario, parse_scenario
+    from bilateral.studies.scenario import ScenarioError, scenario_of_log
     out = Path(args.dir)
     master_log, slave_log = out / "master.log", Path(args.slave_log) if args.slave_log else out / "slave.log"
     for p in (master_log, slave_log):
@@ -255,8 +255,7 @@ def teleop_merge(args) -> int:
             return 2
     try:
         head = read_log(master_log)[0]
-        data = head.get("scenario_data")
-        sc = parse_scenario(data, f"{master_log} (its header)") if data else load_scenario(head["scenario"])
+        sc = scenario_of_log(head, str(master_log))
         from bilateral.studies.records import check_formats
         res = _merge(master_log, slave_log, sc, head["controller"], out, figures=not args.no_figures,
                      formats=check_formats(args.formats))

@@ -53,7 +53,7 @@ SAMPLES_PER_TICK = 12
 MIN_SAMPLES = 2048
 #: samples of the upper half circle for the small-gain (delay-independence) test, beside those near G's poles
 COARSE_SAMPLES = 768
-#: where about each pole p of G the circle is sampled too, in units of its distance 1 − |p| to the circle
+#: where about each pole p of G the circle is sampled too, in units of its distance 1 − abs(p) to the circle
 POLE_OFFSETS = np.array([-8.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0, 8.0])
 #: delays tested at once by the winding test (memory: CHUNK × samples × channels complex values)
 CHUNK = 16

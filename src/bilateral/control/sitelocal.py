@@ -409,8 +409,9 @@ class SiteLocalController(AroundLaw):
                                d["to_slave"].on_loss == "hold", d["to_master"].on_loss == "hold")
 
     def _rest(self, chain: Chain, model, q, qd, f):
-        """The chain's state before tick 0 and the robot's packet at rest (:func:`~bilateral.models.chain.
-        rest_packet`: no noise), with the torque that held it, the gravity of the site's model."""
+        """The chain's state before tick 0 and the robot's packet at rest
+        (:func:`~bilateral.models.chain.rest_packet`: no noise), with the torque that held it, the gravity of the
+        site's model."""
         tau0 = np.asarray(model_terms(model, rest_packet(chain, q, np.zeros(chain.n), np.zeros(chain.r),
                                                          np.zeros(chain.n))[:chain.n], np.zeros(chain.n)).G, float)
         return initial_state(chain, q, qd, f, tau0), rest_packet(chain, q, qd, f, tau0)

@@ -100,8 +100,9 @@ def controller_tick(scenario, controller_name: str, *, over_network: bool = Fals
 
 
 def local_tick(scenario, ctl) -> LocalTick:
-    """The :class:`LocalTick` of a built site-local controller (:class:`~bilateral.control.sitelocal.
-    SiteLocalController`): each half started at its rest reading (:func:`rest_state`)."""
+    """The :class:`LocalTick` of a built site-local controller
+    (:class:`~bilateral.control.sitelocal.SiteLocalController`): each half started at its rest reading
+    (:func:`rest_state`)."""
     hp = halves(ctl.params)
     rest = rest_state(scenario, ctl)
     cs = chains(scenario)

@@ -62,24 +62,31 @@ def _torque_limits(torque_limit_Nm, n: int) -> np.ndarray:
 class MujocoRobot(SimulatedDevice):
     """One robot as a device, its physics MuJoCo's (module docstring).
 
-    Parameters
-    ----------
-    robot : a :class:`~bilateral.models.robots.planar2link.Planar2Link` or a
-        :class:`~bilateral.models.robots.urdf.URDFRobot`.
-    clock : a callable giving the site's time in s; ``read`` (and ``write``) advance
-        MuJoCo up to it by whole steps, from 0 at construction.
-    q0, qd0, timestep_s, obstacle, disturbance, sigma, integrator, contact, anchor_m, friction :
-        the plant's (:class:`~bilateral.sim.plants.mujoco.MujocoPlant`).
-    torque_limit_Nm : abs(τ) limit, per joint or one for all (None or 0: unlimited; default: the actuator's).
-    sensors, actuator, rate_hz : the robot's :class:`~bilateral.models.sensors.Sensors` and
-        :class:`~bilateral.models.actuators.Actuator` (default: ideal), discretised at the loop's rate.
-    seed, site : the sensor noise's seed and the robot ("master" or "slave": its noise stream).
-    rest_torque : ``τ₋₁``, the torque that held the robot before tick 0 (default zero).
-
     ``read`` returns the chain's readings of MuJoCo's state (exact without
     sensor models), the contact force of the obstacle and of eq. (3) (their sum),
     and ``force_rate``, the analytic ``ḟ^r`` of eq. (3)'s profile (None without
     ``contact``).
+
+    Parameters
+    ----------
+    robot
+        a :class:`~bilateral.models.robots.planar2link.Planar2Link` or a
+        :class:`~bilateral.models.robots.urdf.URDFRobot`.
+    clock
+        a callable giving the site's time in s; ``read`` (and ``write``) advance MuJoCo up to it by whole steps,
+        from 0 at construction.
+    q0, qd0, timestep_s, obstacle, disturbance, sigma, integrator, contact, anchor_m, friction
+        the plant's (:class:`~bilateral.sim.plants.mujoco.MujocoPlant`).
+    torque_limit_Nm
+        abs(τ) limit, per joint or one for all (None or 0: unlimited; default: the actuator's).
+    sensors, actuator, rate_hz
+        the robot's :class:`~bilateral.models.sensors.Sensors` and :class:`~bilateral.models.actuators.Actuator`
+        (default: ideal), discretised at the loop's rate.
+    seed, site
+        the sensor noise's seed and the robot ("master" or "slave": its noise stream).
+    rest_torque
+        ``τ₋₁``, the torque that held the robot before tick 0 (default zero).
+
     """
 
     def __init__(self, robot, clock, *, q0, qd0=None, timestep_s: float = 1e-4, obstacle: Obstacle | None = None,

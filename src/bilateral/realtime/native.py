@@ -361,10 +361,10 @@ def no_device():
 
 def bind_site(ev, s, dev=None, ds=None):
     """The compiled entry of a site's tick on its state ``s`` (and, where given, a compiled simulated device's
-    evaluator and state): ``call(phase, k, k_dev, now, t_dev, flag, raw, row)``, :func:`bilateral.realtime.site.
-    site_call_device` with the states bound. Compiled, or loaded from the cache, once here; then called through
-    the compiled wrapper of that signature (numba's ``CompileResult.entry_point``), without the dispatcher's
-    per-call type resolution (about 25 µs for these arguments)."""
+    evaluator and state): ``call(phase, k, k_dev, now, t_dev, flag, raw, row)``,
+    :func:`~bilateral.realtime.site.site_call_device` with the states bound. Compiled, or loaded from the cache,
+    once here; then called through the compiled wrapper of that signature (numba's ``CompileResult.entry_point``),
+    without the dispatcher's per-call type resolution (about 25 µs for these arguments)."""
     if dev is None:
         dev, ds = no_device()
     states = (ev, s, dev, ds)

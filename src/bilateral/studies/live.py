@@ -28,13 +28,10 @@ SITES = ("master", "slave")
 
 def _robots(header):
     """The (master, slave) robots of the log's scenario, for the arms (None where it cannot be read)."""
-    import ast
-
-    from bilateral.studies.scenario import ScenarioError, parse_scenario
+    from bilateral.studies.scenario import ScenarioError, scenario_of_log
     try:
-        data = header["scenario_data"]
-        sc = parse_scenario(ast.literal_eval(data) if isinstance(data, str) else data, "<dict>")
-    except (KeyError, ValueError, SyntaxError, ScenarioError):
+        sc = scenario_of_log(header, "the site log")
+    except (ValueError, ScenarioError):
         return None
     return sc.system.master, sc.system.slave
 

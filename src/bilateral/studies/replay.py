@@ -72,7 +72,7 @@ def replay(log, *, truth: bool = False, instants: str = "log") -> Replay:
     from bilateral.realtime.devices import DF, DI, advance_project
     from bilateral.realtime.recording import read_log
     from bilateral.sim.plants.project import robot_plant
-    from bilateral.studies.scenario import ScenarioError, parse_scenario
+    from bilateral.studies.scenario import ScenarioError, scenario_of_log
     path = Path(log)
     try:
         head, cols = read_log(path)
@@ -82,11 +82,8 @@ def replay(log, *, truth: bool = False, instants: str = "log") -> Replay:
     if site not in ("master", "slave") or "scenario_data" not in head:
         raise ReplayError(f"{path}: not a site log of bilateral teleop (no site or scenario in its header)")
     try:
-        import ast
-        data = head["scenario_data"]
-        data = ast.literal_eval(data) if isinstance(data, str) else data
-        sc = parse_scenario(data, "<dict>")
-    except (ValueError, SyntaxError, ScenarioError) as err:
+        sc = scenario_of_log(head, str(path))
+    except (ValueError, ScenarioError) as err:
         raise ReplayError(f"{path}: its scenario cannot be read ({err})") from None
     if truth and not head.get("truth", False):
         raise ReplayError(f"{path}: the {site}'s device recorded no true state (a real robot): replay its readings")

@@ -342,5 +342,16 @@ def load_scenario(path_or_name, overrides: dict | None = None) -> Scenario:
     return parse_scenario(data, source)
 
 
+def scenario_of_log(header: dict, where: str) -> Scenario:
+    """The scenario a site log of ``bilateral teleop`` ran (its header holds the data, with every ``--set``; an old
+    log only the name); ``where`` names the log in an error."""
+    data = header.get("scenario_data")
+    if data:
+        return parse_scenario(data, f"{where} (its header)")
+    if "scenario" not in header:
+        raise ScenarioError(f"{where}: its header names no scenario")
+    return load_scenario(header["scenario"])
+
+
 __all__ = ["Scenario", "RealWorld", "Phase", "ScenarioError", "UnknownKeyError", "load_scenario", "parse_scenario",
-           "read_scenario_data", "shipped_scenarios", "set_key"]
+           "read_scenario_data", "scenario_of_log", "shipped_scenarios", "set_key"]

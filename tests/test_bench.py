@@ -137,3 +137,14 @@ def test_bench_on_the_command_line_and_its_errors(tmp_path):
                        (["--workers", "0"], "--workers must be ≥ 1")):
         p = bench(*args)
         assert p.returncode == 2 and "Traceback" not in p.stderr and says in p.stderr, (args, p.stderr)
+
+
+def test_a_dask_cluster_gives_the_local_table(tmp_path):
+    distributed = pytest.importorskip("dask.distributed", reason='needs the optional extra: pip install "bilateral[cluster]"')
+    kw = dict(cases=["contact"], networks=[0.0, 100.0], controllers=["baseline", "pp"], zwidth=False, figures=False)
+    run_bench(tmp_path / "local", workers=1, **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        with distributed.Client(cl) as client:
+            out = run_bench(tmp_path / "dask", client=client, **kw)
+    assert (tmp_path / "local" / "bench.csv").read_bytes() == (tmp_path / "dask" / "bench.csv").read_bytes()
+    assert json.loads((tmp_path / "dask" / "bench.json").read_text())["workers"] == "dask" and len(out.rows) == 4

@@ -133,3 +133,10 @@ def test_teleop_view_streams_every_row_of_both_sites(tmp_path):
         logged = len(read_log(out / f"{site}.log")[1]["tick"])
         assert rows[f"/{site}/q/1"] == rows[f"/{site}/timing/jitter_us"] == logged > 900
         assert rows[f"/world/{site}/arm"] >= 45
+    # the same real two-process run replayed: its residuals are printed and plotted; small (the device is the
+    # model stepped in real time), not zero (its reads and writes were not at the ticks)
+    p = bilateral("replay", str(out / "slave.log"), "--out", str(tmp_path / "replay"))
+    assert p.returncode == 0 and "torque residual per joint: RMS" in p.stdout, p.stderr
+    s = json.loads((tmp_path / "replay" / "replay.json").read_text())
+    assert s["compared"] > 800 and 0 < max(s["q_rad"]["rms"]) < 1e-3
+    assert (tmp_path / "replay" / "replay.png").exists()

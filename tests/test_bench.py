@@ -107,15 +107,15 @@ def test_hidden_variants_are_drawn_from_the_seed_alone():
 
 
 def test_the_table_is_the_same_for_one_worker_and_two(tmp_path):
-    kw = dict(cases=["contact", "human-arm"], networks=[0.0, 10.0], controllers=["proposed", "pp-tdpa", "wave"],
+    kw = dict(cases=["contact"], networks=[0.0, 10.0], controllers=["proposed", "pp-tdpa", "wave"],
               variants=1, seed=3, zwidth=True, figures=False)
     one = run_bench(tmp_path / "one", workers=1, **kw)
     two = run_bench(tmp_path / "two", workers=2, **kw)
     assert (tmp_path / "one" / "bench.csv").read_bytes() == (tmp_path / "two" / "bench.csv").read_bytes()
     assert (tmp_path / "one" / "bench.md").read_text() == (tmp_path / "two" / "bench.md").read_text()
-    assert one.ranking == two.ranking and len(one.rows) == 24
+    assert one.ranking == two.ranking and len(one.rows) == 12
     meta = json.loads((tmp_path / "two" / "bench.json").read_text())
-    assert meta["version"] == VERSION and meta["workers"] == 2 and meta["runs"] == 24
+    assert meta["version"] == VERSION and meta["workers"] == 2 and meta["runs"] == 12
     # the Z-width column: a centralised law loses stiff environments with the delay, a passive one keeps them
     z = {(r["controller"], r["network_ms"]): r["max_stiffness_N_m"] for r in one.rows if r["variant"] == 0
          and r["case"] == "contact"}

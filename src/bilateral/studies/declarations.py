@@ -17,7 +17,7 @@ from bilateral.models.interaction import ANCHORS, CONTACT_SIGNS
 from bilateral.models.network import PLACEMENTS
 from bilateral.models.settings import REQUIRED, setting
 
-#: bounds of a robot's initial state
+#: bounds of a robot's initial state: the largest initial joint angle, degrees (ten turns), and joint speed, deg/s
 MAX_ANGLE_DEG = 3600.0
 MAX_SPEED_DEG_S = 36_000.0
 

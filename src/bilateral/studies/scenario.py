@@ -212,7 +212,8 @@ def _parse(data: dict, source: str, copy: bool) -> Scenario:
         raise ScenarioError(f"simulation: {err}") from None
 
     st = top.table("system")
-    alpha, beta, sign = read_settings(SystemSettings, st, {}).values()
+    sys_kw = read_settings(SystemSettings, st, {})
+    alpha, beta, sign = sys_kw["alpha"], sys_kw["beta"], sys_kw["contact_sign"]
     st.finish()
 
     robots, own, effects = {}, {}, {}

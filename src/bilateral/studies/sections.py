@@ -135,7 +135,6 @@ def network_of(top: Table) -> Network:
     except ValueError as err:
         raise ScenarioError(f"network: {err}") from None
 
-#: the largest initial joint angle accepted, degrees (ten turns), and the largest initial joint speed, deg/s
 #: largest condition number of M(q_0) accepted (beyond it the joint accelerations are numerically meaningless)
 MAX_INERTIA_CONDITION = 1e12
 

@@ -31,7 +31,8 @@ extensions = [
     "sphinx_gallery.gen_gallery",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build", "bench/*.md", "_generated/*", "**/*.ipynb", "**/*.py.md5", "**/*.zip", "**/*.codeobj.json", "sg_execution_times.rst", "**/sg_execution_times.rst"]
+exclude_patterns = ["_build", "bench/*.md", "_generated/*", "**/*.ipynb", "**/*.py.md5", "**/*.zip",
+                    "**/*.codeobj.json", "sg_execution_times.rst", "**/sg_execution_times.rst"]
 myst_enable_extensions = ["dollarmath"]
 myst_heading_anchors = 3
 suppress_warnings = ["myst.header", "ref.python"]  # (ambiguous short names in docstrings: many classes have an `r`)

@@ -301,6 +301,12 @@ def _study(args) -> int:
     return 0
 
 
+#: the commands whose code lives in a module of its own, imported only when the command runs: (module, function)
+ELSEWHERE = {"bench": ("cli_bench", "bench"), "view": ("cli_records", "view"), "replay": ("cli_records", "replay_cmd"),
+             "teleop": ("cli_teleop", "teleop"), "link": ("cli_teleop", "link"),
+             "teleop-merge": ("cli_teleop", "teleop_merge"), "teleop-key": ("cli_teleop", "teleop_key")}
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     import warnings
@@ -322,27 +328,10 @@ def main(argv=None) -> int:
             return _cache(args.action)
         if args.command == "analyse":
             return _analyse(args)
-        if args.command == "bench":
-            from bilateral.cli_bench import bench
-            return bench(args)
-        if args.command == "view":
-            from bilateral.cli_records import view
-            return view(args)
-        if args.command == "replay":
-            from bilateral.cli_records import replay_cmd
-            return replay_cmd(args)
-        if args.command == "teleop":
-            from bilateral.cli_teleop import teleop
-            return teleop(args)
-        if args.command == "link":
-            from bilateral.cli_teleop import link
-            return link(args)
-        if args.command == "teleop-merge":
-            from bilateral.cli_teleop import teleop_merge
-            return teleop_merge(args)
-        if args.command == "teleop-key":
-            from bilateral.cli_teleop import teleop_key
-            return teleop_key(args.file)
+        if args.command in ELSEWHERE:
+            import importlib
+            module, name = ELSEWHERE[args.command]
+            return getattr(importlib.import_module(f"bilateral.{module}"), name)(args)
         from bilateral.studies.study import run_study
         t0 = time.perf_counter()
         if args.command == "reproduce":

@@ -50,8 +50,8 @@ def _record(run: Path) -> Path | None:
         try:
             sc = parse_scenario(res.scenario, "<dict>")
             robots = (sc.system.master, sc.system.slave)
-        except (ScenarioError, ValueError):
-            pass
+        except (ScenarioError, ValueError) as err:
+            print(f"{run}: its scenario cannot be read here ({err}): the end effectors and forces only, no arms")
     write_rerun(res, rrd, robots)
     print(f"recorded {rrd}")
     return rrd

@@ -46,9 +46,10 @@ def _settings(args, sc):
                            key_file=getattr(args, "key_file", None))
 
 
-def teleop_key(path: str) -> int:
+def teleop_key(args) -> int:
     """``bilateral teleop-key FILE``: a new shared key for two sites."""
     from bilateral.realtime.auth import AuthError, write_key
+    path = args.file
     try:
         write_key(path)
     except AuthError as err:

@@ -58,16 +58,22 @@ def signal_columns(result) -> dict:
     return out
 
 
+def log_side(rr, rec, side: str, x, f, arm=None) -> None:
+    """One robot's part of the 3-D scene at the recording's current time: its end effector, its contact force
+    as an arrow from it and, where given, its arm through its joints ((j, 3) points)."""
+    c = COLORS[side]
+    rr.log(f"world/{side}/end_effector", rr.Points3D([as3(x)], radii=0.025, colors=[c]), recording=rec)
+    rr.log(f"world/{side}/force", rr.Arrows3D(origins=[as3(x)], vectors=[FORCE_SCALE_M_PER_N * as3(f)], colors=[c]),
+           recording=rec)
+    if arm is not None:
+        rr.log(f"world/{side}/arm", rr.LineStrips3D([arm], radii=0.015, colors=[c]), recording=rec)
+
+
 def log_scene(rr, rec, t: float, x_m, x_s, f_h, f_e, arm_m=None, arm_s=None) -> None:
     """One instant of the 3-D scene (module docstring)."""
     rr.set_time("t", duration=float(t), recording=rec)
-    for side, x, f, arm in (("master", x_m, f_h, arm_m), ("slave", x_s, f_e, arm_s)):
-        c = COLORS[side]
-        rr.log(f"world/{side}/end_effector", rr.Points3D([as3(x)], radii=0.025, colors=[c]), recording=rec)
-        rr.log(f"world/{side}/force", rr.Arrows3D(origins=[as3(x)], vectors=[FORCE_SCALE_M_PER_N * as3(f)],
-                                                  colors=[c]), recording=rec)
-        if arm is not None:
-            rr.log(f"world/{side}/arm", rr.LineStrips3D([arm], radii=0.015, colors=[c]), recording=rec)
+    log_side(rr, rec, "master", x_m, f_h, arm_m)
+    log_side(rr, rec, "slave", x_s, f_e, arm_s)
 
 
 def write_rerun(result, path, robots=None) -> Path:
@@ -94,4 +100,4 @@ def write_rerun(result, path, robots=None) -> Path:
     return path
 
 
-__all__ = ["write_rerun", "require_rerun", "log_scalars", "log_scene", "signal_columns", "APPLICATION"]
+__all__ = ["write_rerun", "require_rerun", "log_scalars", "log_scene", "log_side", "signal_columns", "APPLICATION"]

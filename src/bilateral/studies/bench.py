@@ -552,14 +552,12 @@ def format_summary(rows, cases, networks, controllers, ranking=None) -> str:
         lines.append(f"  {s['controller']:<11s} {s['stable']:>4d} of {s['runs']:<3d} {_g(s['mean_rank'], 3):>10s} "
                      f"{s['best']:>4d} {_g(s['energy_max_J']):>9s} J")
     ranks = {k: v for k, v in rankings(rows).items() if k[0] == 0}
+    stable = {(r["case"], float(r["network_ms"])) for r in rows if int(r["variant"]) == 0 and r["status"] == "stable"}
     for c in cases:
         best = []
         for d in networks:
-            rk = ranks.get((0, c, d), {})
-            top = sorted(n for n, k in rk.items() if k == 1)
-            ok = [n for n in rk if any(r["controller"] == n and r["case"] == c and float(r["network_ms"]) == d and
-                                       int(r["variant"]) == 0 and r["status"] == "stable" for r in rows)]
-            best.append(f"{d:g} ms: {','.join(top) if ok else 'none stable'}")
+            top = sorted(n for n, k in ranks.get((0, c, d), {}).items() if k == 1)
+            best.append(f"{d:g} ms: {','.join(top) if (c, d) in stable else 'none stable'}")
         lines.append(f"  {c:<11s} best at " + "; ".join(best))
     if ranking:
         lines.append(f"  hidden variants: Kendall's τ {_g(ranking['kendall_tau_mean'])} on average (least "

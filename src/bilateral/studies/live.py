@@ -42,8 +42,8 @@ def stream(out_dir, rec, *, sites=SITES, timeout_s: float = 3600.0, poll_s: floa
     import rerun as rr
 
     from bilateral.realtime.recording import LogFollower
-    from bilateral.sim.rerun_record import COLORS
-    from bilateral.sim.scene import FORCE_SCALE_M_PER_N, SCENE_RATE_HZ, as3
+    from bilateral.sim.rerun_record import log_side
+    from bilateral.sim.scene import SCENE_RATE_HZ, as3
     out = Path(out_dir)
     follow = {s: LogFollower(out / f"{s}.log") for s in sites}
     rows = dict.fromkeys(sites, 0)
@@ -57,6 +57,9 @@ def stream(out_dir, rec, *, sites=SITES, timeout_s: float = 3600.0, poll_s: floa
                 continue
             if robots is None:
                 robots = _robots(f.header) or False
+                if not robots:
+                    print("live view: the log's scenario cannot be read here: no 3-D scene, the signals only",
+                          file=sys.stderr, flush=True)
             t = cols["tick"][:, 0] / float(f.header["rate_hz"])
             times = rr.TimeColumn("t", duration=t)
             series = {"mode": cols["mode"][:, 0], "timing/jitter_us": 1e6 * cols["jitter"][:, 0],
@@ -75,13 +78,7 @@ def stream(out_dir, rec, *, sites=SITES, timeout_s: float = 3600.0, poll_s: floa
                     q = cols["q"][k]
                     rr.set_time("t", duration=float(t[k]), recording=rec)
                     arm = np.asarray([as3(p) for p in rb.joint_positions(q)]) if hasattr(rb, "joint_positions") else None
-                    x = as3(rb.h(q))
-                    if arm is not None:
-                        rr.log(f"world/{site}/arm", rr.LineStrips3D([arm], radii=0.015, colors=[COLORS[site]]),
-                               recording=rec)
-                    rr.log(f"world/{site}/force", rr.Arrows3D(origins=[x], vectors=[FORCE_SCALE_M_PER_N *
-                                                                                    as3(cols["force"][k])],
-                                                             colors=[COLORS[site]]), recording=rec)
+                    log_side(rr, rec, site, rb.h(q), cols["force"][k], arm)
             rows[site] += len(t)
         if done:                 # (the summaries come after the logs' last rows: every row was read above)
             break

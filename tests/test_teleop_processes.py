@@ -57,6 +57,12 @@ LOADED = {**RAN, 9: "safe state"}
 PATIENT = ("--watchdog-s", "0.1")
 
 
+#: the mode changes of a hold and its way back (``tick.watch_modes``): held, the handshake (or lost again), the ramp
+#: (or held again), engaged; a loaded machine's run may end at any of these stages
+REENGAGING = {("engaged", "safe"), ("safe", "resync"), ("resync", "safe"), ("resync", "ramp"), ("ramp", "safe"),
+              ("ramp", "engaged")}
+
+
 def ran_its_plan(code: int, summary: dict) -> bool:
     """Did a site run its plan, every tick engaged (the ticks a loaded machine skips aside)?"""
     return RAN.get(code) == summary["outcome"] and "safe" not in summary.get("detail", "")
@@ -87,10 +93,13 @@ def test_both_sites_end_to_end(tmp_path, transport, ports):
         ticks[site] = s["ticks"]
         assert s["outcome"] in LOADED.values() and s["deadlines"] == 1501       # every deadline run or skipped
         assert (s["outcome"] == "completed") == (s["ticks"] == 1501 and not s["detail"])
-        if s["outcome"] == "safe state":            # a late packet on a loaded machine: held, then re-engaged
+        if s["outcome"] == "safe state":            # a late packet on a loaded machine: held, then re-engaging
             to = [e["to"] for e in read_events(tmp_path / f"{site}.log")]
-            assert ("watchdog" in s["detail"] or "peer safe" in s["detail"]) and to[-2:] == ["engaged", "stopped"], \
-                (s["detail"], to)
+            assert "watchdog" in s["detail"] or "peer safe" in s["detail"], s["detail"]
+            assert to[0] == "engaged" and to[-1] == "stopped" and "safe" in to, to
+            # every change on the way back is one of the re-engagement's (the run may end at any of its stages)
+            steps = set(zip(to[:-2], to[1:-1]))
+            assert steps <= REENGAGING, (steps - REENGAGING, to)
         assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale", "before the handshake"}

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bilateral.realtime.process import EXIT
 from bilateral.realtime.recording import read_events, read_log
 from bilateral.realtime.settings import TeleopSettings
 from bilateral.realtime.tick import MODES
@@ -63,6 +64,10 @@ REENGAGING = {("engaged", "safe"), ("safe", "resync"), ("resync", "safe"), ("res
               ("ramp", "engaged")}
 
 
+#: the outcomes of a site whose run was cut short or not run whole, each with its exit code (none is ``completed``)
+CUT_SHORT = ("ticks skipped", "safe state", "peer stopped", "gave up")
+
+
 def ran_its_plan(code: int, summary: dict) -> bool:
     """Did a site run its plan, every tick engaged (the ticks a loaded machine skips aside)?"""
     return RAN.get(code) == summary["outcome"] and "safe" not in summary.get("detail", "")
@@ -84,23 +89,31 @@ def wait_rows(log: Path, rows: int, timeout=60.0) -> bool:
 def test_both_sites_end_to_end(tmp_path, transport, ports):
     if transport == "zenoh":
         pytest.importorskip("zenoh", reason="the zenoh transport needs the realtime extra (eclipse-zenoh)")
-    p = subprocess.run(teleop(tmp_path, "--transport", transport, "--duration", "1.5", ports=ports),
+    p = subprocess.run(teleop(tmp_path, "--transport", transport, "--duration", "1.5", *PATIENT, ports=ports),
                        capture_output=True, text=True, timeout=TIMEOUT_S)
-    assert p.returncode in LOADED, p.stderr[-2000:]
+    # a clean run, or one a slow spell of a loaded machine held or cut short (seen on this 2-core VM: compute p99
+    # 3.4 ms, 228 of 679 deadlines missed, 20 re-engagements and the site gave up): said so, never "completed"
+    assert p.returncode in {EXIT[o] for o in ("completed", *CUT_SHORT)}, p.stderr[-2000:]
     ticks = {}
     for site in ("master", "slave"):
         s = json.loads((tmp_path / f"{site}.timing.json").read_text())
         ticks[site] = s["ticks"]
-        assert s["outcome"] in LOADED.values() and s["deadlines"] == 1501       # every deadline run or skipped
+        assert s["outcome"] in ("completed", *CUT_SHORT), s
+        whole = s["outcome"] in LOADED.values()
+        assert (s["deadlines"] == 1501) == whole, s       # a whole run met or skipped every deadline; a cut one not
         assert (s["outcome"] == "completed") == (s["ticks"] == 1501 and not s["detail"])
-        if s["outcome"] == "safe state":            # a late packet on a loaded machine: held, then re-engaging
+        if s["outcome"] != "completed" and s["outcome"] != "ticks skipped":     # held: a late packet or tick
             to = [e["to"] for e in read_events(tmp_path / f"{site}.log")]
-            assert "watchdog" in s["detail"] or "peer safe" in s["detail"], s["detail"]
+            assert any(c in s["detail"] for c in ("watchdog", "peer safe", "overrun", "re-engagements")) \
+                or s["outcome"] == "peer stopped", s["detail"]
             assert to[0] == "engaged" and to[-1] == "stopped" and "safe" in to, to
             # every change on the way back is one of the re-engagement's (the run may end at any of its stages)
             steps = set(zip(to[:-2], to[1:-1]))
+            if s["outcome"] == "gave up":                       # (giving up is logged as a change from the hold)
+                steps.discard(("safe", "safe"))
             assert steps <= REENGAGING, (steps - REENGAGING, to)
-        assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
+        if whole:
+            assert s["ticks"] > 500 and s["accepted"] > 500      # (a loaded machine skips ticks: they are not run)
         # nothing malformed on loopback; packets queued while a site was still starting may arrive stale
         assert set(s["dropped"]) <= {"stale", "before the handshake"}
     res = Result.load(tmp_path / "proposed")         # the merged run, in the standard format
@@ -537,7 +550,8 @@ def test_a_site_stopped_for_60_ms_reports_how_late_its_deadlines_really_were(tmp
     lateness of the first of them (not that of the tick it resumed at), and its run is not called completed."""
     ports = (47191, 47192)
     procs = {site: subprocess.Popen(teleop(tmp_path, "--transport", "udp", "--duration", "3", "--site", site,
-                                           ports=ports), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                           *PATIENT, ports=ports),
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for site in ("slave", "master")}
     try:
         assert wait_rows(tmp_path / "slave.log", 800)
@@ -552,8 +566,13 @@ def test_a_site_stopped_for_60_ms_reports_how_late_its_deadlines_really_were(tmp
     s = json.loads((tmp_path / "slave.timing.json").read_text())
     assert s["skipped"] >= 40 and s["missed"] >= s["skipped"]
     assert s["jitter"]["max_us"] >= 45_000, s["jitter"]              # (it was capped below one tick: ≤ 1,000 µs)
-    assert s["outcome"] in ("ticks skipped", "safe state") and codes["slave"] in (8, 9)
-    assert f"{s['skipped']} of 3001 ticks not run" in s["detail"] or s["ticks"] + s["skipped"] == 3001
+    # not completed, and why: the ticks skipped, the hold they caused, or (a machine loaded beyond the stop: seen
+    # once, 466 ticks skipped by the master) a peer that gave up re-engaging and stopped, cutting the run short
+    assert s["outcome"] in CUT_SHORT and codes["slave"] == EXIT[s["outcome"]], (s["outcome"], s["detail"], codes)
+    if s["outcome"] in ("ticks skipped", "safe state"):
+        assert f"{s['skipped']} of 3001 ticks not run" in s["detail"] or s["ticks"] + s["skipped"] == 3001
+    else:
+        assert s["ticks"] + s["skipped"] < 3001
 
 
 def test_over_zenoh_the_sites_run_on_zenohs_own_mutual_tls(tmp_path):

@@ -30,9 +30,9 @@ def endpoints(ports):
 class Receiver(threading.Thread):
     """Takes every datagram as it arrives, with its time."""
 
-    def __init__(self, sk, n, timeout=3.0):
+    def __init__(self, sk, n, timeout=3.0, silence=0.25):
         super().__init__(daemon=True)
-        self.sk, self.n, self.timeout, self.got = sk, n, timeout, {}
+        self.sk, self.n, self.timeout, self.silence, self.got = sk, n, timeout, silence, {}
         self.start()
 
     def run(self):
@@ -43,7 +43,7 @@ class Receiver(threading.Thread):
             try:
                 data = self.sk.recv(64)
             except TimeoutError:
-                if last is not None and time.monotonic() - last > 0.25:     # the rest was lost
+                if last is not None and time.monotonic() - last > self.silence:     # the rest was lost
                     return
                 continue
             last = self.got[int.from_bytes(data, "little")] = time.monotonic()
@@ -97,13 +97,18 @@ def test_the_loss_fraction_and_its_burst_length_are_as_asked_and_seeded(burst):
         master, slave = endpoints(ports)
         em = relay(ports, LinkProfile(loss=0.2, burst=burst), seed=5)
         try:
-            rx = Receiver(slave, 4000, timeout=1.5)
+            # (generous: this VM's slow spells stall the relay's thread for tens of ms now and then)
+            rx = Receiver(slave, 4000, timeout=10.0, silence=1.0)
             send_all(master, ports[2], 4000, gap_s=1e-4)
             got = rx.wait()
         finally:
             em.stop()
             master.close()
             slave.close()
+        st = em.stats()["to slave"]
+        # the same arrivals (none lost before the relay: its receive buffer holds a stall) and every datagram the
+        # relay let through received
+        assert st.received == 4000 and st.sent == len(got) == 4000 - st.lost, (st.received, st.sent, len(got))
         fates.append(np.array([k in got for k in range(4000)]))
     assert np.array_equal(fates[0], fates[1])
     lost = ~fates[0]

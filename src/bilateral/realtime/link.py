@@ -9,7 +9,11 @@ losses, or Gilbert–Elliott bursts of a mean length), and sends it on to the
 peer's own address (``teleop.slave_udp`` / ``teleop.master_udp``). Datagrams of
 one direction leave in the order they arrived unless ``reorder`` is set (then
 each leaves at its own time, as jitter on a real path may have it). The random
-draws are seeded: the same seed and the same arrivals give the same fate.
+draws are seeded: the same seed and the same arrivals give the same fate. Each
+direction's socket asks the kernel for a receive buffer of
+:data:`RECEIVE_BUFFER_BYTES` (capped by ``net.core.rmem_max``), so that a relay
+stalled for a moment (a loaded host) does not lose datagrams the profile would
+not have.
 
 From the command line: ``bilateral link`` (see ``bilateral link --help``). On a
 host with netem, the same emulation at the kernel: ``tc qdisc add dev lo root
@@ -29,6 +33,10 @@ import time
 from dataclasses import dataclass, field
 
 from bilateral.realtime.transport import TransportError, udp_address
+
+#: the receive buffer each direction's socket asks for: at the kernel's default (208 KiB: about 270 small
+#: datagrams) a relay that stalls for 30 ms at 10,000 datagrams/s would lose datagrams of its own
+RECEIVE_BUFFER_BYTES = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -72,6 +80,10 @@ class _Direction:
             self.sock.close()
             raise TransportError(f"the link emulator cannot bind UDP {listen}: {err.strerror}") from None
         self.sock.setblocking(False)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        except OSError:                # (best effort: the kernel's cap applies anyway)
+            pass
         self.to, self.profile, self.rng = udp_address(to), profile, rng
         self.held: list = []           # (leave time, arrival count, datagram, arrival time)
         self.count = 0

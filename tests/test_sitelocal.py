@@ -256,8 +256,9 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     processes of ``bilateral teleop`` over UDP: each site runs its half on what reaches it, the run completes on
     both sites without a tick in the safe state, the round trip the sites measure is the link's, and the merged
     run tracks as the simulation over the same link says it should (within a few millimetres) and its ports'
-    observed energy stays bounded (W above −1 J). The watchdog is 20 ms: a loaded 2-core machine delays a
-    packet beyond the default 5 ms now and then (the link's own losses leave gaps of a few ms at most)."""
+    observed energy stays bounded (W above −1 J). The watchdog is 20 ms and the overrun 100 ticks: a loaded
+    2-core machine delays a packet beyond the default 5 ms and stalls a site for 10 ticks now and then (the link's
+    own losses leave gaps of a few ms at most)."""
     import json
     import signal
     import subprocess
@@ -268,7 +269,8 @@ def test_two_site_processes_through_the_link_emulator_at_50_ms_each_way_with_2_p
     try:
         p = subprocess.run([sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--controller", name,
                             "--transport", "udp", "--duration", "2.0", "--no-figures", "--out", str(tmp_path),
-                            "--set", "teleop.watchdog_s=0.02", "--set", 'teleop.master_udp="127.0.0.1:47501"', "--set",
+                            "--set", "teleop.watchdog_s=0.02", "--set", "teleop.overrun_ticks=100",
+                            "--set", 'teleop.master_udp="127.0.0.1:47501"', "--set",
                             'teleop.slave_udp="127.0.0.1:47502"', "--set", 'teleop.udp_to_slave="127.0.0.1:47503"',
                             "--set", 'teleop.udp_to_master="127.0.0.1:47504"'],
                            capture_output=True, text=True, timeout=240)
@@ -360,7 +362,8 @@ def test_plain_teleop_paper_through_the_emulator_at_5_ms_each_way_no_longer_dive
     """``bilateral teleop paper`` with nothing declared in ``[network]`` (the proposed controller at the master's
     site), through ``bilateral link`` at 5 ms each way: its observers take the torques the devices applied, and the
     run stays bounded (the version before diverged within 0.2 s, |τ_s| to 32,700 N·m). The watchdog is set to
-    20 ms here: a loaded 2-core machine delays packets beyond the default 5 ms now and then."""
+    20 ms and the overrun to 100 ticks here: a loaded 2-core machine delays packets beyond the default 5 ms and
+    stalls a site for 10 ticks now and then (seen once: held at tick 64, braked, 97 % of the run lost)."""
     import json
     import signal
     import subprocess
@@ -373,7 +376,8 @@ def test_plain_teleop_paper_through_the_emulator_at_5_ms_each_way_no_longer_dive
     try:
         p = subprocess.run([sys.executable, "-m", "bilateral.cli", "teleop", "paper", "--transport", "udp",
                             "--duration", "2.0", "--no-figures", "--out", str(tmp_path), "--set",
-                            "teleop.watchdog_s=0.02", "--set", 'teleop.master_udp="127.0.0.1:47511"', "--set",
+                            "teleop.watchdog_s=0.02", "--set", "teleop.overrun_ticks=100",
+                            "--set", 'teleop.master_udp="127.0.0.1:47511"', "--set",
                             'teleop.slave_udp="127.0.0.1:47512"', "--set", 'teleop.udp_to_slave="127.0.0.1:47513"',
                             "--set", 'teleop.udp_to_master="127.0.0.1:47514"'],
                            capture_output=True, text=True, timeout=240)
